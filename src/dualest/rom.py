@@ -1,0 +1,320 @@
+r"""Reduced-order models: POD, DMD, the robust ROM and the adaptive polytopic ROM.
+
+Notation follows the paper (Mowlavi & Benosman, Sec. III) with the package's
+shape convention: one trajectory is a ``(time, space)`` array whose rows are
+snapshots :math:`z_k`.  For trajectory :math:`i` with snapshots
+:math:`z_0..z_m`, :math:`X^{(i)} = [z_0..z_{m-1}]` and :math:`Y^{(i)} =
+[z_1..z_m]` (columns are snapshots in the paper's notation); :math:`X, Y` are
+their concatenations over the training parameters.
+
+* POD: truncated SVD :math:`X \simeq U \Sigma V^T`, :math:`U \in R^{n\times r}`;
+  reduced state :math:`x = U^T z`.
+* Robust ROM (rROM): :math:`A_r = U^T Y V \Sigma^{-1}` (the projection of
+  :math:`A = Y X^\dagger` without forming the :math:`n \times n` matrix).
+* Local DMD operators: :math:`A^{(i)} = Y^{(i)} (X^{(i)})^\dagger` with the
+  pseudo-inverse of a rank-:math:`r_\ell` truncated SVD
+  :math:`X^{(i)} \simeq U_i \Sigma_i V_i^T`; projected on the global POD basis,
+  :math:`A_r^{(i)} = U^T A^{(i)} U = (U^T Y^{(i)} V_i) \Sigma_i^{-1} (U_i^T U)`,
+  again never forming an :math:`n \times n` matrix.
+* Adaptive polytopic ROM (apROM): :math:`\bar A_r(p) = \sum_i w_i(p) A_r^{(i)}`
+  with a swappable weight function (the paper's softmax weights by default).
+
+Fitting never mutates anything: ``fit_*`` return new frozen objects.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal, Protocol, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import scipy.linalg
+
+from .errors import ConfigError, DataError
+
+# --------------------------------------------------------------------------- POD / SVD
+
+
+@dataclass(frozen=True)
+class ThinSVD:
+    """Rank-``r`` truncated SVD of a ``(time, space)`` snapshot matrix ``Xt``.
+
+    ``Xt = V diag(s) U^T`` (i.e. the paper's ``X = U Sigma V^T``):
+    ``U`` is ``(space, r)`` (POD modes), ``s`` is ``(r,)``, ``V`` is ``(time, r)``.
+    """
+
+    U: np.ndarray
+    s: np.ndarray
+    V: np.ndarray
+
+
+def thin_svd(Xt: np.ndarray, rank: int, method: Literal["auto", "svd", "gram"] = "auto") -> ThinSVD:
+    """Leading ``rank`` singular triplets of the ``(time, space)`` matrix ``Xt``.
+
+    ``method="svd"`` is LAPACK's divide-and-conquer economy SVD.  ``"gram"``
+    eigen-decomposes the small ``(time, time)`` Gram matrix ``Xt Xt^T`` (for
+    tall-in-space data, e.g. CFD snapshots with ``space >> time``) and recovers
+    ``U = Xt^T V / s``; its relative accuracy on singular value ``s_j`` is about
+    ``eps * s_1^2 / s_j^2``, so it is only used for modes well above round-off
+    (``auto`` picks it when ``space > 4 * time``).
+    """
+    Xt = np.asarray(Xt, dtype=float)
+    if Xt.ndim != 2:
+        raise DataError(f"snapshot matrix must be 2-D (time, space), got shape {Xt.shape}")
+    max_rank = min(Xt.shape)
+    if not isinstance(rank, (int, np.integer)) or rank < 1:
+        raise ConfigError(f"rank must be a positive integer, got {rank!r}")
+    if rank > max_rank:
+        raise ConfigError(f"rank {rank} exceeds what the data allows (min(time, space) = {max_rank})")
+    if method == "auto":
+        method = "gram" if Xt.shape[1] > 4 * Xt.shape[0] else "svd"
+    if method == "svd":
+        V, s, Ut = scipy.linalg.svd(Xt, full_matrices=False, lapack_driver="gesdd", check_finite=False)
+        U, s, V = Ut[:rank].T, s[:rank], V[:, :rank]
+    elif method == "gram":
+        G = Xt @ Xt.T
+        n = G.shape[0]
+        evals, evecs = scipy.linalg.eigh(G, subset_by_index=[n - rank, n - 1], check_finite=False)
+        order = np.argsort(evals)[::-1]
+        evals, V = evals[order], evecs[:, order]
+        s = np.sqrt(np.clip(evals, 0.0, None))
+        U = (Xt.T @ V) / s
+    else:
+        raise ConfigError(f"unknown SVD method {method!r}; expected 'auto', 'svd' or 'gram'")
+    if s[-1] <= s[0] * 1e-13:
+        raise ConfigError(
+            f"rank {rank} exceeds the numerical rank of the data (singular value {rank} is {s[-1]:.3e}, "
+            f"leading is {s[0]:.3e})"
+        )
+    # Fix the sign ambiguity: largest-magnitude entry of each mode positive.
+    signs = np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(rank)])
+    signs[signs == 0] = 1.0
+    return ThinSVD(U=U * signs, s=s, V=V * signs)
+
+
+# --------------------------------------------------------------------------- DMD
+
+
+@dataclass(frozen=True)
+class DMD:
+    """Exact-DMD result for one trajectory, in its own POD basis.
+
+    ``operator = U_i^T Y V_i Sigma_i^-1`` is the ``(rank, rank)`` reduced operator
+    (PyDMD's ``Atilde``); ``eigenvalues`` are its eigenvalues (the DMD eigenvalues).
+    """
+
+    svd: ThinSVD
+    operator: np.ndarray
+    YV_over_s: np.ndarray  # (space, rank): Y V_i Sigma_i^-1, so A z = YV_over_s @ U_i^T z
+
+    @property
+    def eigenvalues(self) -> np.ndarray:
+        return np.linalg.eigvals(self.operator)
+
+    def project(self, basis: np.ndarray) -> np.ndarray:
+        """``basis^T A basis`` for the ``(space, r)`` orthonormal ``basis``, without forming A."""
+        return (basis.T @ self.YV_over_s) @ (self.svd.U.T @ basis)
+
+
+def _split_xy(trajectories: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    Xs, Ys = [], []
+    for i, Z in enumerate(trajectories):
+        Z = np.asarray(Z, dtype=float)
+        if Z.ndim != 2 or Z.shape[0] < 2:
+            raise DataError(f"trajectory {i} must be (time >= 2, space), got shape {Z.shape}")
+        Xs.append(Z[:-1])
+        Ys.append(Z[1:])
+    sizes = {X.shape[1] for X in Xs}
+    if len(sizes) != 1:
+        raise DataError(f"trajectories have different space sizes: {sorted(sizes)}")
+    return np.concatenate(Xs), np.concatenate(Ys)
+
+
+def dmd(trajectory: np.ndarray, rank: int, svd_method: str = "auto") -> DMD:
+    """Exact DMD of one ``(time, space)`` trajectory with a rank-``rank`` SVD of X."""
+    Xt, Yt = _split_xy([trajectory])
+    svd = thin_svd(Xt, rank, svd_method)
+    YV_over_s = (Yt.T @ svd.V) / svd.s
+    return DMD(svd=svd, operator=svd.U.T @ YV_over_s, YV_over_s=YV_over_s)
+
+
+# --------------------------------------------------------------------------- weights
+
+
+class WeightFunction(Protocol):
+    """Weights ``w_i(p)`` of the polytopic ROM: sum to one, increase as ``|p - p_i|`` decreases."""
+
+    def __call__(self, p: jax.Array, centers: jax.Array, p_range: float) -> jax.Array: ...
+
+
+@dataclass(frozen=True)
+class SoftmaxWeights:
+    r"""The paper's weights: :math:`w_i = \mathrm{softmax}_i(l)`,
+    :math:`l_i(p) = 1 / (\epsilon + |p - p^{(i)}| / \Delta p)`."""
+
+    eps: float = 1e-2
+
+    def __post_init__(self):
+        if not self.eps > 0:
+            raise ConfigError(f"softmax weight eps must be > 0, got {self.eps}")
+
+    def __call__(self, p, centers, p_range):
+        logits = 1.0 / (self.eps + jnp.abs(p - centers) / p_range)
+        return jax.nn.softmax(logits)
+
+
+@dataclass(frozen=True)
+class LinearInterpWeights:
+    """Piecewise-linear (hat-function) interpolation between neighbouring training
+    parameters; an extension beyond the paper (smooth in p between the nodes).
+    Outside the nodes the nearest end node gets weight one."""
+
+    def __call__(self, p, centers, p_range):
+        # w_i(p) = hat function of node i, i.e. interp(p, centers, e_i); clamped at the ends.
+        return jax.vmap(lambda row: jnp.interp(p, centers, row))(jnp.eye(centers.shape[0]))
+
+
+WEIGHT_FUNCTIONS = {"softmax": SoftmaxWeights, "linear": LinearInterpWeights}
+
+
+def make_weights(name: str, **kwargs) -> WeightFunction:
+    try:
+        cls = WEIGHT_FUNCTIONS[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown weight function {name!r}; expected one of {sorted(WEIGHT_FUNCTIONS)}"
+        ) from None
+    return cls(**kwargs)
+
+
+# --------------------------------------------------------------------------- ROMs
+
+
+@dataclass(frozen=True)
+class LinearROM:
+    """``x_{k+1} = A x_k + w_k`` on the POD basis ``U`` (space, r).
+
+    ``Q`` is the covariance of the one-step residuals ``x_{k+1} - A x_k`` on the
+    training data (in reduced coordinates), the default process noise.
+    """
+
+    U: np.ndarray
+    A: np.ndarray
+    Q: np.ndarray
+
+    @property
+    def rank(self) -> int:
+        return self.A.shape[0]
+
+
+@dataclass(frozen=True)
+class PolytopicROM:
+    """``x_{k+1} = sum_i w_i(p) A_i x_k + w_k`` on the global POD basis ``U``.
+
+    ``operators`` is ``(q, r, r)``, ``params`` the sorted training parameters
+    ``(q,)``; ``Q`` pools the local one-step residuals (each local model on its
+    own trajectory).
+    """
+
+    U: np.ndarray
+    operators: np.ndarray
+    params: np.ndarray
+    Q: np.ndarray
+    weights: WeightFunction = field(default_factory=SoftmaxWeights)
+
+    @property
+    def rank(self) -> int:
+        return self.operators.shape[1]
+
+    @property
+    def p_range(self) -> tuple[float, float]:
+        return float(self.params[0]), float(self.params[-1])
+
+    def weights_at(self, p) -> jax.Array:
+        lo, hi = self.p_range
+        return self.weights(p, jnp.asarray(self.params), hi - lo)
+
+    def operator(self, p) -> jax.Array:
+        """``A_r(p) = sum_i w_i(p) A_r^(i)`` (jit/vmap friendly in ``p``)."""
+        return jnp.tensordot(self.weights_at(p), jnp.asarray(self.operators), axes=1)
+
+    def local(self, i: int) -> LinearROM:
+        return LinearROM(self.U, self.operators[i], self.Q)
+
+
+def _residual_cov(xs: Sequence[np.ndarray], As: Sequence[np.ndarray]) -> np.ndarray:
+    res = np.concatenate([x[1:] - x[:-1] @ A.T for x, A in zip(xs, As)])
+    Q = res.T @ res / res.shape[0]
+    return 0.5 * (Q + Q.T)
+
+
+def _check_training(trajectories: np.ndarray, params=None) -> np.ndarray:
+    Z = np.asarray(trajectories, dtype=float) if not isinstance(trajectories, list) else trajectories
+    if isinstance(Z, list):
+        shapes = {np.shape(z) for z in Z}
+        if len(shapes) != 1:
+            raise DataError(f"training trajectories have unequal shapes: {sorted(shapes)}")
+        Z = np.asarray(Z, dtype=float)
+    if Z.ndim != 3:
+        raise DataError(f"training data must be (trajectory, time, space), got shape {Z.shape}")
+    if not np.isfinite(Z).all():
+        raise DataError("training snapshots contain non-finite values")
+    if params is not None:
+        params = np.asarray(params, dtype=float)
+        if params.shape != (Z.shape[0],):
+            raise DataError(f"need one parameter per trajectory: {params.shape} vs {Z.shape[0]} trajectories")
+        if np.any(np.diff(params) <= 0):
+            raise DataError(f"training parameters must be strictly increasing (sorted, no duplicates): {params}")
+    return Z
+
+
+def fit_pod(trajectories, rank: int, svd_method: str = "auto") -> ThinSVD:
+    """POD of the concatenated ``X`` matrix (all snapshots but each trajectory's last)."""
+    Z = _check_training(trajectories)
+    Xt, _ = _split_xy(list(Z))
+    return thin_svd(Xt, rank, svd_method)
+
+
+def fit_robust_rom(trajectories, rank: int, svd_method: str = "auto") -> LinearROM:
+    """rROM: one DMD model for all trajectories, ``A_r = U^T Y V Sigma^-1``."""
+    Z = _check_training(trajectories)
+    Xt, Yt = _split_xy(list(Z))
+    svd = thin_svd(Xt, rank, svd_method)
+    A = (Yt @ svd.U).T @ svd.V / svd.s
+    xs = [z @ svd.U for z in Z]
+    return LinearROM(U=svd.U, A=A, Q=_residual_cov(xs, [A] * len(xs)))
+
+
+def fit_polytopic_rom(
+    trajectories,
+    params,
+    rank: int,
+    local_rank: int | None = None,
+    weights: WeightFunction | None = None,
+    svd_method: str = "auto",
+    basis: np.ndarray | None = None,
+) -> PolytopicROM:
+    """apROM: local DMD operators per training parameter, on the global POD basis.
+
+    ``local_rank`` is the truncation of each local SVD of ``X^(i)`` (default:
+    ``rank``).  ``basis`` reuses a POD basis already computed (e.g. the rROM's).
+    """
+    Z = _check_training(trajectories, params)
+    params = np.asarray(params, dtype=float)
+    if len(params) < 2:
+        raise DataError("the polytopic ROM needs at least two training parameters")
+    U = fit_pod(Z, rank, svd_method).U if basis is None else np.asarray(basis)
+    if U.shape != (Z.shape[2], rank):
+        raise DataError(f"basis must be (space, rank) = {(Z.shape[2], rank)}, got {U.shape}")
+    local_rank = rank if local_rank is None else local_rank
+    ops = np.stack([dmd(z, local_rank, svd_method).project(U) for z in Z])
+    xs = [z @ U for z in Z]
+    return PolytopicROM(
+        U=U,
+        operators=ops,
+        params=params,
+        Q=_residual_cov(xs, list(ops)),
+        weights=weights if weights is not None else SoftmaxWeights(),
+    )
