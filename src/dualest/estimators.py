@@ -1,0 +1,242 @@
+r"""The paper's estimators, assembled from a ROM and the generic filters.
+
+Every estimator is a pair of pure functions over a parameter pytree
+(a NamedTuple of arrays), in the style of dynamax:
+
+* ``init(params) -> carry`` — the prior, taken to be at step ``k = -1``;
+* ``step(params, carry, y_k) -> (carry, Estimate)`` — one predict/update;
+
+and ``filter(params, ys)`` runs ``step`` over a ``(time, m)`` measurement
+sequence with one ``jax.lax.scan``.  The same ``step`` serves the offline
+batch (``jax.vmap`` over measurement sequences and over parameter pytrees)
+and a real-time loop (call it once per new measurement).
+
+Estimators (Mowlavi & Benosman, Sec. IV):
+
+* ``rrom-kf`` — robust ROM :math:`x_{k+1} = A_r x_k + w_k`, linear KF.
+* ``kf`` (oracle ``aprom-kf``) — the same KF with :math:`\bar A_r(p)` at a known p.
+* ``aprom-jkf`` — one UKF on :math:`[x; p]` with
+  :math:`f(x, p) = [\bar A_r(\mathrm{clip}(p)) x;\ p]`, process noise
+  :math:`\mathrm{blkdiag}(Q, q_p)`.  The measurement :math:`y = H x + v` is
+  linear, so the update is the exact Kalman update.
+* ``aprom-mkf`` — modular (dual) estimation.  At step k a parameter UKF
+  (random walk :math:`p_k = p_{k-1} + \eta`, observation
+  :math:`y_k = H \bar A_r(p_k) \hat x_{k-1} + \nu`) updates :math:`\hat p_k`,
+  then a state filter with :math:`\bar A_r(\hat p_k)` predicts and updates
+  :math:`\hat x_k`.  Given :math:`\hat p_k` the state model is linear, so the
+  state UKF of the paper is exactly a KF (tested: UKF = KF on linear models).
+  The parameter observation noise :math:`\nu` is either the sensor noise R
+  (``"sensor"``) or the state filter's predicted innovation covariance
+  :math:`H(\bar A P \bar A^T + Q)H^T + R` (``"innovation"``, the default:
+  it accounts for the uncertainty of :math:`\hat x_{k-1}`).
+
+Parameter constraint: the transition always evaluates
+:math:`\bar A_r(\mathrm{clip}(p, p_{min}, p_{max}))` and the posterior mean of
+p is clipped to the training range after every update (rule ``"clip"``).
+
+Missing data: a NaN entry of ``y_k`` marks a sensor that did not report; the
+update uses the others, and a step with none is a pure prediction.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .filters.kalman import Gaussian, kf_predict, kf_update
+from .filters.unscented import MerweScaledSigmaPoints, SigmaPointScheme, ukf_predict, ukf_update
+from .rom import WeightFunction
+
+
+class Estimate(NamedTuple):
+    """Per-step output of every estimator (a batch/time axis is prepended by scan/vmap)."""
+
+    x: jax.Array  # (r,) posterior mean of the reduced state
+    x_var: jax.Array  # (r,) posterior variances (diagonal of the covariance)
+    p: jax.Array  # () posterior mean of the parameter (the fixed one for KFs)
+    p_var: jax.Array  # () its variance (0 for KFs)
+    nis: jax.Array  # () normalised innovation squared of the state update
+    n_reported: jax.Array  # () number of sensors used at this step
+
+
+class KFParams(NamedTuple):
+    A: jax.Array  # (r, r)
+    Q: jax.Array  # (r, r)
+    H: jax.Array  # (m, r)
+    R: jax.Array  # (m, m)
+    m0: jax.Array  # (r,)
+    P0: jax.Array  # (r, r)
+    p: jax.Array  # () the parameter the model stands for (reported only)
+
+
+class AdaptiveParams(NamedTuple):
+    operators: jax.Array  # (q, r, r) local ROM operators
+    centers: jax.Array  # (q,) sorted training parameters
+    Q: jax.Array  # (r, r)
+    H: jax.Array  # (m, r)
+    R: jax.Array  # (m, m)
+    m0: jax.Array  # (r,)
+    P0: jax.Array  # (r, r)
+    p0: jax.Array  # () prior mean of p
+    p_var0: jax.Array  # () prior variance of p
+    q_p: jax.Array  # () random-walk variance of p per step
+
+
+def _mask(y):
+    mask = jnp.isfinite(y)
+    return jnp.where(mask, y, 0.0), mask
+
+
+def polytopic_operator(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
+    """``A_r(clip(p)) = sum_i w_i(clip(p)) A_r^(i)``."""
+    lo, hi = params.centers[0], params.centers[-1]
+    w = weights(jnp.clip(p, lo, hi), params.centers, hi - lo)
+    return jnp.tensordot(w, params.operators, axes=1)
+
+
+# --------------------------------------------------------------------------- linear KF
+
+
+def kf_init(params: KFParams) -> Gaussian:
+    return Gaussian(params.m0, params.P0)
+
+
+def kf_step(params: KFParams, carry: Gaussian, y) -> tuple[Gaussian, Estimate]:
+    y, mask = _mask(y)
+    pred = kf_predict(carry, params.A, params.Q)
+    post, info = kf_update(pred, y, params.H, params.R, mask)
+    out = Estimate(post.mean, jnp.diag(post.cov), params.p, jnp.zeros(()), info.nis, mask.sum())
+    return post, out
+
+
+# --------------------------------------------------------------------------- joint UKF
+
+
+class JointCarry(NamedTuple):
+    belief: Gaussian  # over [x; p], (r+1,)
+
+
+def jkf_init(params: AdaptiveParams) -> JointCarry:
+    r = params.m0.shape[0]
+    mean = jnp.concatenate([params.m0, params.p0[None]])
+    cov = jnp.zeros((r + 1, r + 1)).at[:r, :r].set(params.P0).at[r, r].set(params.p_var0)
+    return JointCarry(Gaussian(mean, cov))
+
+
+def jkf_step(
+    params: AdaptiveParams,
+    carry: JointCarry,
+    y,
+    *,
+    weights: WeightFunction,
+    scheme: SigmaPointScheme,
+) -> tuple[JointCarry, Estimate]:
+    r = params.m0.shape[0]
+    lo, hi = params.centers[0], params.centers[-1]
+    y, mask = _mask(y)
+
+    def f(s):
+        return jnp.concatenate([polytopic_operator(params, weights, s[r]) @ s[:r], s[r:]])
+
+    Qj = jnp.zeros((r + 1, r + 1)).at[:r, :r].set(params.Q).at[r, r].set(params.q_p)
+    pred = ukf_predict(carry.belief, f, Qj, scheme)
+    Hj = jnp.concatenate([params.H, jnp.zeros((params.H.shape[0], 1))], axis=1)
+    post, info = kf_update(pred, y, Hj, params.R, mask)
+    post = Gaussian(post.mean.at[r].set(jnp.clip(post.mean[r], lo, hi)), post.cov)
+    out = Estimate(
+        post.mean[:r], jnp.diag(post.cov)[:r], post.mean[r], post.cov[r, r], info.nis, mask.sum()
+    )
+    return JointCarry(post), out
+
+
+# --------------------------------------------------------------------------- modular (dual) UKF
+
+
+class DualCarry(NamedTuple):
+    state: Gaussian  # (r,)
+    param: Gaussian  # (1,)
+
+
+def mkf_init(params: AdaptiveParams) -> DualCarry:
+    return DualCarry(
+        Gaussian(params.m0, params.P0), Gaussian(params.p0[None], params.p_var0[None, None])
+    )
+
+
+def mkf_step(
+    params: AdaptiveParams,
+    carry: DualCarry,
+    y,
+    *,
+    weights: WeightFunction,
+    scheme: SigmaPointScheme,
+    param_noise: str = "innovation",
+) -> tuple[DualCarry, Estimate]:
+    lo, hi = params.centers[0], params.centers[-1]
+    y, mask = _mask(y)
+    x_prev, P_prev = carry.state
+    # Parameter filter: random walk, then update with y_k = H A(p) x_{k-1} + nu.
+    p_pred = Gaussian(carry.param.mean, carry.param.cov + params.q_p)
+    if param_noise == "innovation":
+        A_pred = polytopic_operator(params, weights, p_pred.mean[0])
+        R_p = params.R + params.H @ (A_pred @ P_prev @ A_pred.T + params.Q) @ params.H.T
+    elif param_noise == "sensor":
+        R_p = params.R
+    else:
+        raise ValueError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
+
+    def h(p):
+        return params.H @ (polytopic_operator(params, weights, p[0]) @ x_prev)
+
+    p_post, _ = ukf_update(p_pred, y, h, R_p, scheme, mask)
+    p_post = Gaussian(jnp.clip(p_post.mean, lo, hi), p_post.cov)
+    # State filter with the current parameter estimate.
+    A = polytopic_operator(params, weights, p_post.mean[0])
+    pred = kf_predict(carry.state, A, params.Q)
+    post, info = kf_update(pred, y, params.H, params.R, mask)
+    out = Estimate(post.mean, jnp.diag(post.cov), p_post.mean[0], p_post.cov[0, 0], info.nis, mask.sum())
+    return DualCarry(post, p_post), out
+
+
+# --------------------------------------------------------------------------- assembly
+
+
+class Estimator(NamedTuple):
+    """An estimator: ``init(params) -> carry`` and ``step(params, carry, y) -> (carry, Estimate)``."""
+
+    name: str
+    init: Callable
+    step: Callable
+
+    def filter(self, params, ys) -> Estimate:
+        """Run over ``ys`` (time, m); returns an :class:`Estimate` with a leading time axis."""
+        def body(carry, y):
+            return self.step(params, carry, y)
+
+        _, out = jax.lax.scan(body, self.init(params), ys)
+        return out
+
+
+def rrom_kf() -> Estimator:
+    return Estimator("rROM-KF", kf_init, kf_step)
+
+
+def oracle_kf() -> Estimator:
+    return Estimator("apROM-KF (true p)", kf_init, kf_step)
+
+
+def aprom_jkf(weights: WeightFunction, scheme: SigmaPointScheme | None = None) -> Estimator:
+    scheme = scheme or MerweScaledSigmaPoints()
+    step = partial(jkf_step, weights=weights, scheme=scheme)
+    return Estimator("apROM-jKF", jkf_init, step)
+
+
+def aprom_mkf(
+    weights: WeightFunction, scheme: SigmaPointScheme | None = None, param_noise: str = "innovation"
+) -> Estimator:
+    scheme = scheme or MerweScaledSigmaPoints()
+    step = partial(mkf_step, weights=weights, scheme=scheme, param_noise=param_noise)
+    return Estimator("apROM-mKF", mkf_init, step)

@@ -1,0 +1,250 @@
+"""From trajectories to estimates and metrics: the system-independent part of a study.
+
+``fit_models`` builds both ROMs from a training :class:`~dualest.data.TrajectorySet`;
+``filter_params`` turns them, a sensor layout and a :class:`Tuning` into the
+parameter pytrees of the estimators; ``run_estimators`` runs all four
+estimators over a batch of reference trajectories (one vmapped, jitted call
+per estimator); ``summarize`` reduces the result to the study's numbers.
+Every tuning choice is a field of :class:`Tuning` and is written into results.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable, Mapping, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import estimators as est
+from . import metrics
+from .data import TrajectorySet
+from .errors import ConfigError, DataError
+from .filters.unscented import MerweScaledSigmaPoints
+from .rom import LinearROM, PolytopicROM, fit_polytopic_rom, fit_robust_rom, make_weights
+from .sensors import PointSensors
+
+ESTIMATORS = ("rROM-KF", "apROM-jKF", "apROM-mKF", "apROM-KF (true p)")
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """Every tuning choice of the filters, with its principled default.
+
+    Attributes:
+        q_scale: process noise ``Q = q_scale * C_res``, where ``C_res`` is the
+            covariance of the model's own one-step residuals on the training data
+            (rROM: the robust model on all data; apROM: each local model on its
+            own trajectory, pooled).
+        p0_scale: initial state covariance ``P0 = p0_scale * E[x x^T]`` over the
+            training POD coefficients (the estimate starts at ``x = 0``).
+        param_var0: initial variance of p; ``None`` means ``dp^2 / 12``, the
+            variance of a uniform prior on the training range ``dp``.
+        param_walk_std: std of the random walk of p per step, as a fraction of ``dp``.
+        alpha, beta, kappa: van der Merwe scaled sigma points.
+        param_constraint: how p is kept in the training range ("clip": the
+            transition uses ``A(clip(p))`` and the mean is clipped after each update).
+        mkf_param_noise: observation noise of the mKF parameter filter,
+            "innovation" (state-filter predicted innovation covariance) or "sensor" (R).
+    """
+
+    q_scale: float = 1.0
+    p0_scale: float = 1.0
+    param_var0: float | None = None
+    param_walk_std: float = 1e-3
+    alpha: float = 1.0
+    beta: float = 2.0
+    kappa: float = 0.0
+    param_constraint: str = "clip"
+    mkf_param_noise: str = "innovation"
+
+    def __post_init__(self):
+        for name in ("q_scale", "p0_scale", "param_walk_std", "alpha"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ConfigError(f"tuning.{name} must be positive, got {v}")
+        if self.param_var0 is not None and not self.param_var0 > 0:
+            raise ConfigError(f"tuning.param_var0 must be positive, got {self.param_var0}")
+        if self.param_constraint != "clip":
+            raise ConfigError(f"tuning.param_constraint must be 'clip', got {self.param_constraint!r}")
+        if self.mkf_param_noise not in ("innovation", "sensor"):
+            raise ConfigError(
+                f"tuning.mkf_param_noise must be 'innovation' or 'sensor', got {self.mkf_param_noise!r}"
+            )
+
+
+class Models(NamedTuple):
+    robust: LinearROM
+    polytopic: PolytopicROM
+
+
+def fit_models(
+    train: TrajectorySet,
+    rank: int,
+    local_rank: int | None = None,
+    weights: str = "softmax",
+    weight_kwargs: Mapping | None = None,
+    svd_method: str = "auto",
+) -> Models:
+    order = np.argsort(train.params)
+    Z = train.snapshots[order]
+    robust = fit_robust_rom(Z, rank, svd_method)
+    poly = fit_polytopic_rom(
+        Z,
+        train.params[order],
+        rank,
+        local_rank=local_rank,
+        weights=make_weights(weights, **dict(weight_kwargs or {})),
+        svd_method=svd_method,
+        basis=robust.U,
+    )
+    return Models(robust, poly)
+
+
+class FilterParams(NamedTuple):
+    robust: est.KFParams
+    adaptive: est.AdaptiveParams
+    oracle: Callable[[np.ndarray], est.KFParams]  # true p (batch,) -> batched KFParams
+
+
+def filter_params(
+    models: Models, train: TrajectorySet, sensors: PointSensors, noise_std: float, tuning: Tuning
+) -> FilterParams:
+    if not (np.isfinite(noise_std) and noise_std > 0):
+        raise ConfigError(f"noise_std must be positive, got {noise_std}")
+    U = models.robust.U
+    r = U.shape[1]
+    H = jnp.asarray(sensors.reduced(U))
+    R = noise_std**2 * jnp.eye(sensors.n_meas)
+    x_train = train.snapshots.reshape(-1, train.n_space) @ U
+    P0 = tuning.p0_scale * (x_train.T @ x_train) / x_train.shape[0]
+    m0 = jnp.zeros(r)
+    lo, hi = models.polytopic.p_range
+    dp = hi - lo
+    p_var0 = tuning.param_var0 if tuning.param_var0 is not None else dp**2 / 12.0
+    robust = est.KFParams(
+        A=jnp.asarray(models.robust.A),
+        Q=tuning.q_scale * jnp.asarray(models.robust.Q),
+        H=H,
+        R=R,
+        m0=m0,
+        P0=jnp.asarray(P0),
+        p=jnp.asarray(np.nan),
+    )
+    adaptive = est.AdaptiveParams(
+        operators=jnp.asarray(models.polytopic.operators),
+        centers=jnp.asarray(models.polytopic.params),
+        Q=tuning.q_scale * jnp.asarray(models.polytopic.Q),
+        H=H,
+        R=R,
+        m0=m0,
+        P0=jnp.asarray(P0),
+        p0=jnp.asarray(float(np.mean(models.polytopic.params))),
+        p_var0=jnp.asarray(p_var0),
+        q_p=jnp.asarray((tuning.param_walk_std * dp) ** 2),
+    )
+
+    def oracle(p_true):
+        p_true = jnp.asarray(p_true)
+        A = jax.vmap(lambda p: est.polytopic_operator(adaptive, models.polytopic.weights, p))(p_true)
+        b = p_true.shape[0]
+        tile = lambda a: jnp.broadcast_to(a, (b,) + a.shape)
+        return est.KFParams(A, tile(adaptive.Q), tile(H), tile(R), tile(m0), tile(adaptive.P0), p_true)
+
+    return FilterParams(robust, adaptive, oracle)
+
+
+def make_estimators(models: Models, tuning: Tuning) -> dict[str, est.Estimator]:
+    scheme = MerweScaledSigmaPoints(alpha=tuning.alpha, beta=tuning.beta, kappa=tuning.kappa)
+    w = models.polytopic.weights
+    return {
+        "rROM-KF": est.rrom_kf(),
+        "apROM-jKF": est.aprom_jkf(w, scheme),
+        "apROM-mKF": est.aprom_mkf(w, scheme, tuning.mkf_param_noise),
+        "apROM-KF (true p)": est.oracle_kf(),
+    }
+
+
+def check_measurements(ys: np.ndarray, n_meas: int) -> np.ndarray:
+    ys = np.asarray(ys, dtype=float)
+    if ys.ndim != 3 or ys.shape[2] != n_meas:
+        raise DataError(f"measurements must be (batch, time, {n_meas}), got shape {ys.shape}")
+    if np.isinf(ys).any():
+        raise DataError("measurements contain infinite values (use NaN to mark a missing sensor value)")
+    return ys
+
+
+class RunResult(NamedTuple):
+    estimates: dict[str, est.Estimate]  # each field (batch, time, ...)
+    seconds: dict[str, float]  # wall time per estimator (compile + run)
+
+
+def run_estimators(
+    models: Models, fp: FilterParams, tuning: Tuning, ys: np.ndarray, p_true: np.ndarray
+) -> RunResult:
+    """All four estimators over ``ys`` (batch, time, m); ``p_true`` (batch,) for the oracle."""
+    ys = jnp.asarray(check_measurements(ys, fp.robust.H.shape[0]))
+    ests = make_estimators(models, tuning)
+    out, secs = {}, {}
+    for name, e in ests.items():
+        t0 = time.perf_counter()
+        if name == "rROM-KF":
+            fn = jax.jit(jax.vmap(e.filter, in_axes=(None, 0)))
+            res = fn(fp.robust, ys)
+        elif name.startswith("apROM-KF"):
+            fn = jax.jit(jax.vmap(e.filter, in_axes=(0, 0)))
+            res = fn(fp.oracle(np.asarray(p_true)), ys)
+        else:
+            fn = jax.jit(jax.vmap(e.filter, in_axes=(None, 0)))
+            res = fn(fp.adaptive, ys)
+        res = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(res))
+        secs[name] = time.perf_counter() - t0
+        out[name] = res
+    return RunResult(out, secs)
+
+
+def state_errors(z: np.ndarray, estimates: Mapping[str, est.Estimate], U: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-step relative error (batch, time) for each estimator, plus the projection lower bound."""
+    errs = {name: metrics.relative_error(z, e.x, U) for name, e in estimates.items()}
+    errs["lower bound"] = metrics.projection_error(z, U)
+    return errs
+
+
+def summarize(
+    errors: Mapping[str, np.ndarray],
+    estimates: Mapping[str, est.Estimate],
+    p_true: np.ndarray,
+    dt: float,
+    p_tol: float,
+) -> list[dict]:
+    """One row per (estimator, true parameter): means and stds over initial conditions."""
+    rows = []
+    p_true = np.asarray(p_true)
+    for name, e in errors.items():
+        for p in np.unique(p_true):
+            sel = p_true == p
+            row = {
+                "estimator": name,
+                "p": float(p),
+                "n_runs": int(sel.sum()),
+                "error_mean_all": float(metrics.time_average(e[sel], "all").mean()),
+                "error_std_all": float(metrics.time_average(e[sel], "all").std()),
+                "error_mean_second_half": float(metrics.time_average(e[sel], "second_half").mean()),
+                "error_std_second_half": float(metrics.time_average(e[sel], "second_half").std()),
+            }
+            if name in estimates and name.startswith("apROM-") and "true p" not in name:
+                ph = estimates[name].p[sel]
+                row["p_final_mean"] = float(ph[:, -1].mean())
+                row["p_final_std"] = float(ph[:, -1].std())
+                row["p_final_abs_error_max"] = float(np.abs(ph[:, -1] - p).max())
+                ct = metrics.convergence_time(ph, np.full(sel.sum(), p), dt, p_tol)
+                row["p_convergence_time_max"] = float(ct.max())
+                row["p_convergence_time_mean"] = float(ct.mean())
+            rows.append(row)
+    return rows
+
+
+def tuning_dict(t: Tuning) -> dict:
+    return asdict(t)
