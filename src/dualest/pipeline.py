@@ -23,7 +23,14 @@ from . import metrics
 from .data import TrajectorySet
 from .errors import ConfigError, DataError
 from .filters.unscented import MerweScaledSigmaPoints
-from .rom import LinearROM, PolytopicROM, fit_polytopic_rom, fit_robust_rom, make_weights
+from .rom import (
+    LinearROM,
+    PolytopicROM,
+    fit_polytopic_rom,
+    fit_robust_rom,
+    leave_one_out_residual_cov,
+    make_weights,
+)
 from .sensors import PointSensors
 
 ESTIMATORS = ("rROM-KF", "apROM-jKF", "apROM-mKF", "apROM-KF (true p)")
@@ -34,10 +41,17 @@ class Tuning:
     """Every tuning choice of the filters, with its principled default.
 
     Attributes:
-        q_scale: process noise ``Q = q_scale * C_res``, where ``C_res`` is the
-            covariance of the model's own one-step residuals on the training data
-            (rROM: the robust model on all data; apROM: each local model on its
-            own trajectory, pooled).
+        process_noise: which one-step residual covariance ``C_res`` (reduced
+            coordinates, training data) sets the process noise ``Q = q_scale * C_res``:
+            "robust" (default): the robust model's residuals on all training data,
+            the same Q for every estimator, so they differ only in their dynamics
+            model; "own": each model's own residuals (rROM: robust; apROM: each
+            local model on its own trajectory, pooled; near zero when the local
+            fits are exact, as for Burgers' periodic attractor, which makes the
+            state filters over-confident); "loo": rROM robust, apROM the
+            leave-one-out residuals of the polytopic model (see
+            :func:`dualest.rom.leave_one_out_residual_cov`).
+        q_scale: multiplies ``C_res``.
         p0_scale: initial state covariance ``P0 = p0_scale * E[x x^T]`` over the
             training POD coefficients (the estimate starts at ``x = 0``).
         param_var0: initial variance of p; ``None`` means ``dp^2 / 12``, the
@@ -50,10 +64,11 @@ class Tuning:
             "innovation" (state-filter predicted innovation covariance) or "sensor" (R).
     """
 
+    process_noise: str = "robust"
     q_scale: float = 1.0
     p0_scale: float = 1.0
     param_var0: float | None = None
-    param_walk_std: float = 1e-3
+    param_walk_std: float = 1e-4
     alpha: float = 1.0
     beta: float = 2.0
     kappa: float = 0.0
@@ -67,6 +82,10 @@ class Tuning:
                 raise ConfigError(f"tuning.{name} must be positive, got {v}")
         if self.param_var0 is not None and not self.param_var0 > 0:
             raise ConfigError(f"tuning.param_var0 must be positive, got {self.param_var0}")
+        if self.process_noise not in ("robust", "own", "loo"):
+            raise ConfigError(
+                f"tuning.process_noise must be 'robust', 'own' or 'loo', got {self.process_noise!r}"
+            )
         if self.param_constraint != "clip":
             raise ConfigError(f"tuning.param_constraint must be 'clip', got {self.param_constraint!r}")
         if self.mkf_param_noise not in ("innovation", "sensor"):
@@ -124,6 +143,14 @@ def filter_params(
     lo, hi = models.polytopic.p_range
     dp = hi - lo
     p_var0 = tuning.param_var0 if tuning.param_var0 is not None else dp**2 / 12.0
+    Q_adaptive = {
+        "robust": models.robust.Q,
+        "own": models.polytopic.Q,
+        "loo": None,
+    }[tuning.process_noise]
+    if Q_adaptive is None:
+        order = np.argsort(train.params)
+        Q_adaptive = leave_one_out_residual_cov(models.polytopic, train.snapshots[order])
     robust = est.KFParams(
         A=jnp.asarray(models.robust.A),
         Q=tuning.q_scale * jnp.asarray(models.robust.Q),
@@ -136,7 +163,7 @@ def filter_params(
     adaptive = est.AdaptiveParams(
         operators=jnp.asarray(models.polytopic.operators),
         centers=jnp.asarray(models.polytopic.params),
-        Q=tuning.q_scale * jnp.asarray(models.polytopic.Q),
+        Q=tuning.q_scale * jnp.asarray(Q_adaptive),
         H=H,
         R=R,
         m0=m0,

@@ -203,6 +203,7 @@ class LinearROM:
     U: np.ndarray
     A: np.ndarray
     Q: np.ndarray
+    singular_values: np.ndarray | None = None  # of the POD, when this model computed it
 
     @property
     def rank(self) -> int:
@@ -284,7 +285,7 @@ def fit_robust_rom(trajectories, rank: int, svd_method: str = "auto") -> LinearR
     svd = thin_svd(Xt, rank, svd_method)
     A = (Yt @ svd.U).T @ svd.V / svd.s
     xs = [z @ svd.U for z in Z]
-    return LinearROM(U=svd.U, A=A, Q=_residual_cov(xs, [A] * len(xs)))
+    return LinearROM(U=svd.U, A=A, Q=_residual_cov(xs, [A] * len(xs)), singular_values=svd.s)
 
 
 def fit_polytopic_rom(
@@ -318,3 +319,26 @@ def fit_polytopic_rom(
         Q=_residual_cov(xs, list(ops)),
         weights=weights if weights is not None else SoftmaxWeights(),
     )
+
+
+def leave_one_out_residual_cov(rom: PolytopicROM, trajectories) -> np.ndarray:
+    """Covariance of one-step residuals of the polytopic model at parameters it was not fit on.
+
+    For each interior training parameter ``p_i`` the polytopic operator built
+    from the *other* local operators (same weight function) predicts
+    trajectory ``i`` one step ahead; the residuals are pooled.  This measures
+    the model error between training parameters (at twice the training spacing,
+    so it is conservative).
+    """
+    Z = _check_training(trajectories, rom.params)
+    q = len(rom.params)
+    if q < 3:
+        raise DataError("leave-one-out residuals need at least three training parameters")
+    xs, As = [], []
+    for i in range(1, q - 1):
+        keep = np.array([j for j in range(q) if j != i])
+        lo, hi = rom.params[keep][0], rom.params[keep][-1]
+        w = np.asarray(rom.weights(rom.params[i], jnp.asarray(rom.params[keep]), hi - lo))
+        As.append(np.tensordot(w, rom.operators[keep], axes=1))
+        xs.append(Z[i] @ rom.U)
+    return _residual_cov(xs, As)

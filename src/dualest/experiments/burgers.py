@@ -184,3 +184,169 @@ def split(study: BurgersStudy, data: TrajectorySet) -> tuple[TrajectorySet, np.n
 
 def with_overrides(study: BurgersStudy, **kw) -> BurgersStudy:
     return replace(study, **kw)
+
+
+# ------------------------------------------------------------------ the whole study
+
+WEIGHT_DEMO_EPS = (0.5, 0.1, 0.01)
+WEIGHT_DEMO_CENTERS = (0.2, 0.5, 0.8)
+
+
+def weight_demo():
+    """The paper's Fig. 1 data: softmax weights of the 3-point example for several eps."""
+    import jax.numpy as jnp
+    import xarray as xr
+
+    from ..rom import SoftmaxWeights
+
+    pg = np.linspace(0.0, 1.0, 501)
+    c = jnp.asarray(WEIGHT_DEMO_CENTERS)
+    w = np.stack([np.stack([np.asarray(SoftmaxWeights(e)(p, c, 1.0)) for p in pg]) for e in WEIGHT_DEMO_EPS])
+    return xr.Dataset(
+        {"weights": (("eps", "p_grid", "center"), w)},
+        coords={"eps": list(WEIGHT_DEMO_EPS), "p_grid": pg, "center": list(WEIGHT_DEMO_CENTERS)},
+    )
+
+
+def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, figures=True) -> dict:
+    """Regenerate the whole Burgers study into ``out``; returns the results dict."""
+    import time as _time
+
+    from .. import plots, study as st
+    from ..sensors import equally_spaced
+
+    t_start = _time.perf_counter()
+    out = st.prepare_out_dir(Path(out), overwrite)
+    t0 = _time.perf_counter()
+    data, cached = load_or_generate(study, cache_dir, log)
+    t_data = _time.perf_counter() - t0
+    log(
+        f"data: {data.n_traj} trajectories x {data.n_time} snapshots "
+        + ("(from cache)" if cached else f"simulated in {t_data:.1f} s")
+    )
+    train, z, p, ic = split(study, data)
+    sensors = equally_spaced(study.solver.n, study.n_sensors)
+    res = st.estimate_and_score(
+        train,
+        st.References(z, p, ic),
+        sensors,
+        rank=study.rank,
+        noise_std=study.noise_std,
+        seed=study.seed,
+        tuning=study.tuning,
+        p_tol=study.p_tol,
+        local_rank=study.local_rank,
+        weights=study.weights,
+        weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {},
+        test_params=study.test_params,
+        log=log,
+    )
+    series = res.series.merge(weight_demo())
+    series["grid"] = (("space",), burgers.grid(study.solver))
+    checks = st.claims(res.results["rows"], study.test_params, study.expected_min_error_ratio,
+                       study.expected_max_param_error)
+    results = {
+        "study": study.name,
+        "config": study.to_dict(),
+        "environment": st.environment(),
+        **res.results,
+        "claims": checks,
+        "timings": {**res.results["timings"], "data_s": t_data, "data_cached": cached},
+    }
+    st.write_results(out, results, series, "")  # series first: figures read it
+    if figures:
+        t0 = _time.perf_counter()
+        plots.burgers_figures(out / "series.nc", out / "figures")
+        results["timings"]["figures_s"] = _time.perf_counter() - t0
+    results["timings"]["total_s"] = _time.perf_counter() - t_start
+    st.write_results(out, results, series, summary_markdown(study, results))
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
+
+
+def summary_markdown(study: BurgersStudy, results: dict) -> str:
+    from ..study import ADAPTIVE, fmt
+
+    rows = results["rows"]
+    table = {(r["estimator"], r["p"]): r for r in rows}
+    names = ["rROM-KF", *ADAPTIVE, "apROM-KF (true p)", "lower bound"]
+    L = [f"# Burgers study: `{study.name}`", ""]
+    L.append(
+        f"Forced Burgers, n = {study.solver.n}, dt = {study.solver.dt}; training p = {list(study.train_params)}, "
+        f"test p = {list(study.test_params)}; {study.n_train_snapshots} training snapshots per p after a "
+        f"{study.transient_time:g} time-unit transient; r = {study.rank}; {study.n_sensors} point sensors, "
+        f"noise std {study.noise_std}; {study.n_initial_conditions} initial conditions x {study.n_steps} steps "
+        f"per p. Estimates start at x = 0, p = {np.mean(study.train_params):g}."
+    )
+    L += ["", "## Time-averaged relative error (second half), mean ± std over initial conditions", ""]
+    L.append("| p | set | " + " | ".join(names) + " |")
+    L.append("|---|---|" + "---|" * len(names))
+    for p in study.all_params:
+        kind = "test" if p in study.test_params else "train"
+        cells = [
+            f"{fmt(table[(n, p)]['error_mean_second_half'])} ± {fmt(table[(n, p)]['error_std_second_half'])}"
+            for n in names
+        ]
+        L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
+    L += ["", "## Parameter estimate at the final time (mean ± std) and time to stay within "
+          f"{study.p_tol} of the truth (max over initial conditions)", ""]
+    L.append("| p | set | " + " | ".join(f"{n} p̂ | {n} time" for n in ADAPTIVE) + " |")
+    L.append("|---|---|" + "---|---|" * len(ADAPTIVE))
+    for p in study.all_params:
+        kind = "test" if p in study.test_params else "train"
+        cells = []
+        for n in ADAPTIVE:
+            r = table[(n, p)]
+            cells.append(f"{r['p_final_mean']:.4f} ± {r['p_final_std']:.4f}")
+            t = r["p_convergence_time_max"]
+            cells.append(f"{t:.1f}" if np.isfinite(t) else "not within tol")
+        L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
+    L += ["", "## Targets on the test parameters", ""]
+    L.append(
+        f"Target: adaptive error (second half) at least {study.expected_min_error_ratio:g}x lower than "
+        f"rROM-KF's, and every final p̂ within {study.expected_max_param_error} of the truth."
+    )
+    L += ["", "| estimator | p | error ratio rROM/adaptive | ok | max abs p error | ok |", "|---|---|---|---|---|---|"]
+    for c in results["claims"]:
+        L.append(
+            f"| {c['estimator']} | {c['p']:g} | {c['error_ratio_vs_rrom']:.1f} | {'yes' if c['ratio_ok'] else 'NO'} | "
+            f"{c['p_final_abs_error_max']:.4f} | {'yes' if c['param_ok'] else 'NO'} |"
+        )
+    all_ok = all(c["ratio_ok"] and c["param_ok"] for c in results["claims"])
+    L += ["", f"**All targets met: {'yes' if all_ok else 'no'}.**", ""]
+    L += ["## Where the paper's claims hold", ""] + _observations(study, table)
+    t = results["timings"]
+    L += ["", "## Tuning (every choice, as run)", "", "```", json.dumps(results["config"]["tuning"], indent=1), "```"]
+    L += ["", "## Timings", ""]
+    data_note = "from cache" if t["data_cached"] else "simulated in %.1f s" % t["data_s"]
+    L.append(
+        f"data {data_note}; ROM fit {t['fit_roms_s']:.2f} s; "
+        + "; ".join(f"{k} {v:.2f} s" for k, v in t["estimators_s"].items())
+        + (f"; figures {t['figures_s']:.1f} s" if "figures_s" in t else "")
+        + f"; total {t['total_s']:.1f} s (compile time included)."
+    )
+    return "\n".join(L) + "\n"
+
+
+def _observations(study: BurgersStudy, table) -> list[str]:
+    from ..study import ADAPTIVE
+
+    L = []
+    for p in study.all_params:
+        kind = "test" if p in study.test_params else "train"
+        rob = table[("rROM-KF", p)]["error_mean_second_half"]
+        parts = []
+        for n in ADAPTIVE:
+            r = table[(n, p)]
+            parts.append(
+                f"{n} error {rob / r['error_mean_second_half']:.1f}x lower than rROM-KF, "
+                f"|p̂ - p| ≤ {r['p_final_abs_error_max']:.3f}"
+            )
+        L.append(f"- p = {p:g} ({kind}): " + "; ".join(parts) + ".")
+    L.append(
+        "- At training parameters the softmax weights are flat around each p_i (A_r(p) is nearly piecewise "
+        "constant with eps = 1e-2), so p is only identified up to the plateau around p_i: the state error "
+        "stays low while p̂ may sit anywhere on the plateau. Between training values (the test p are the "
+        "midpoints) the weights switch within about ±0.006 of the midpoint, which pins p̂ there."
+    )
+    return L

@@ -1,0 +1,107 @@
+"""Command-line interface: a thin dispatcher over the experiment registry.
+
+    dualest list
+    dualest reproduce burgers [--out DIR] [--quick] [--overwrite] [--no-cache] [--cache-dir DIR]
+
+Simulated data is cached under the cache folder (``--cache-dir``, else
+``$DUALEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dualest`` or ``~/.cache/dualest``),
+keyed by a hash of the config that produced it, so a rerun does not simulate
+again.  The CLI also points JAX's persistent compilation cache at
+``<cache>/jax`` so compiled filters are reused across runs.  Errors from bad
+input are printed as one line (exit code 2), never as a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from .errors import DualestError
+
+
+def default_cache_dir() -> Path:
+    if os.environ.get("DUALEST_CACHE_DIR"):
+        return Path(os.environ["DUALEST_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "dualest"
+
+
+def _enable_compilation_cache(cache: Path) -> None:
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(cache / "jax"))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def _studies():
+    from .experiments import REGISTRY
+
+    return REGISTRY
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="dualest",
+        description="Dual parametric and state estimation for PDEs (Mowlavi & Benosman).",
+    )
+    sub = ap.add_subparsers(dest="command", required=True)
+    sub.add_parser("list", help="list the studies that can be reproduced")
+    rp = sub.add_parser("reproduce", help="regenerate a paper study: data, ROMs, estimators, figures, tables")
+    rp.add_argument("study", help="study name (see `dualest list`)")
+    rp.add_argument("--out", type=Path, default=None, help="output folder (default: results/<study>)")
+    rp.add_argument("--quick", action="store_true", help="tiny size, for smoke tests")
+    rp.add_argument("--overwrite", action="store_true", help="replace results already in --out")
+    rp.add_argument("--no-cache", action="store_true", help="do not read or write the data cache")
+    rp.add_argument("--cache-dir", type=Path, default=None, help="data cache folder")
+    rp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    return ap
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        if args.command == "list":
+            for name, entry in _studies().items():
+                print(f"{name:12s} {entry.description}")
+            return 0
+        return _reproduce(args, ap)
+    except DualestError as exc:
+        print(f"dualest: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dualest: interrupted", file=sys.stderr)
+        return 130
+
+
+def _reproduce(args, ap) -> int:
+    studies = _studies()
+    if args.study not in studies:
+        ap.error(f"unknown study {args.study!r}; choose from {', '.join(sorted(studies))}")
+    entry = studies[args.study]
+    config = entry.quick() if args.quick else entry.full()
+    out = args.out or Path("results") / config.name
+    cache = None if args.no_cache else (args.cache_dir or default_cache_dir())
+    if cache is not None:
+        cache.mkdir(parents=True, exist_ok=True)
+        _enable_compilation_cache(cache)
+    from rich.console import Console
+
+    console = Console(stderr=True)
+    with console.status(f"reproducing {config.name}") as status:
+
+        def log(msg: str) -> None:
+            console.log(msg)
+            status.update(f"reproducing {config.name}: {msg}")
+
+        results = entry.run(config, out, cache_dir=cache, overwrite=args.overwrite, log=log,
+                            figures=not args.no_figures)
+    ok = all(c["ratio_ok"] and c["param_ok"] for c in results.get("claims", []))
+    console.print(f"[bold]{out / 'summary.md'}[/bold]: targets {'met' if ok else 'NOT all met'}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""Figures of a study, drawn from its ``series.nc`` alone (nothing is computed here).
+
+Each figure is saved as PNG and PDF.  The Burgers set mirrors the paper's
+Figs. 1-5: softmax weights for several eps, error vs time, state at the final
+time, parameter estimate vs time, time-averaged error vs p.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+COLORS = {
+    "rROM-KF": "tab:red",
+    "apROM-jKF": "tab:blue",
+    "apROM-mKF": "tab:green",
+    "apROM-KF (true p)": "tab:purple",
+    "lower bound": "black",
+}
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, folder: Path, name: str) -> list[Path]:
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for ext in ("png", "pdf"):
+        p = folder / f"{name}.{ext}"
+        fig.savefig(p, dpi=130, bbox_inches="tight")
+        paths.append(p)
+    _plt().close(fig)
+    return paths
+
+
+def weights_figure(ds, folder: Path) -> list[Path]:
+    plt = _plt()
+    eps = ds["eps"].values
+    fig, axes = plt.subplots(1, len(eps), figsize=(3.2 * len(eps), 2.8), sharey=True)
+    for ax, e in zip(np.atleast_1d(axes), eps):
+        w = ds["weights"].sel(eps=e)
+        for c in ds["center"].values:
+            ax.plot(ds["p_grid"], w.sel(center=c), label=f"$p^{{(i)}}$ = {c:g}")
+        ax.set_title(rf"$\epsilon$ = {e:g}")
+        ax.set_xlabel("p")
+    np.atleast_1d(axes)[0].set_ylabel(r"$w_i(p)$")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    return _save(fig, folder, "weights")
+
+
+def _test_params(ds):
+    return ds["p"].values[ds["is_test"].values.astype(bool)]
+
+
+def error_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
+    plt = _plt()
+    ps = _test_params(ds)
+    fig, axes = plt.subplots(1, len(ps), figsize=(3.3 * len(ps), 3.0), sharey=True, squeeze=False)
+    t = ds["time"].values
+    for ax, p in zip(axes[0], ps):
+        for name in ds["estimator"].values:
+            m = ds["error_mean"].sel(estimator=name, p=p).values
+            s = ds["error_std"].sel(estimator=name, p=p).values
+            ls = "--" if name == "lower bound" else "-"
+            ax.semilogy(t, m, ls, color=COLORS.get(name), lw=1, label=name)
+            ax.fill_between(t, np.maximum(m - s, m * 1e-3), m + s, color=COLORS.get(name), alpha=0.2, lw=0)
+        ax.set_title(f"{label} = {p:g}")
+        ax.set_xlabel("t")
+    axes[0][0].set_ylabel("relative error")
+    axes[0][0].legend(fontsize=7)
+    return _save(fig, folder, "error_vs_time")
+
+
+def param_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
+    plt = _plt()
+    ps = _test_params(ds)
+    names = ds["adaptive"].values
+    fig, axes = plt.subplots(1, len(names), figsize=(4.5 * len(names), 3.2), sharey=True, squeeze=False)
+    t = ds["time"].values
+    cmap = plt.get_cmap("viridis")
+    for ax, name in zip(axes[0], names):
+        for j, p in enumerate(ps):
+            c = cmap(j / max(1, len(ps) - 1))
+            m = ds["p_hat_mean"].sel(adaptive=name, p=p).values
+            s = ds["p_hat_std"].sel(adaptive=name, p=p).values
+            ax.plot(t, m, color=c, lw=1, label=f"{label} = {p:g}")
+            ax.fill_between(t, m - s, m + s, color=c, alpha=0.25, lw=0)
+            ax.axhline(p, color=c, ls=":", lw=1)
+        ax.set_title(name)
+        ax.set_xlabel("t")
+    axes[0][0].set_ylabel(rf"$\hat{{{label}}}$")
+    axes[0][0].legend(fontsize=7)
+    return _save(fig, folder, "param_vs_time")
+
+
+def error_vs_param(ds, folder: Path, label: str = "p") -> list[Path]:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    p = ds["p"].values
+    train = ds["is_train"].values.astype(bool)
+    test = ds["is_test"].values.astype(bool)
+    for name in ds["estimator"].values:
+        m = ds["tavg_mean_all"].sel(estimator=name).values
+        s = ds["tavg_std_all"].sel(estimator=name).values
+        c = COLORS.get(name)
+        ls = "--" if name == "lower bound" else "-"
+        ax.plot(p, m, ls, color=c, lw=0.8, label=name)
+        ax.errorbar(p[train], m[train], s[train], fmt="o", color=c, ms=4, capsize=2)
+        ax.errorbar(p[test], m[test], s[test], fmt="s", mfc="white", color=c, ms=4, capsize=2)
+    ax.set_yscale("log")
+    ax.set_xlabel(f"{label} (filled: training, open: test)")
+    ax.set_ylabel("time-averaged relative error")
+    ax.legend(fontsize=7)
+    return _save(fig, folder, "error_vs_param")
+
+
+def burgers_state(ds, folder: Path) -> list[Path]:
+    plt = _plt()
+    ps = _test_params(ds)
+    x = ds["grid"].values
+    fig, axes = plt.subplots(1, len(ps), figsize=(3.3 * len(ps), 3.0), sharey=True, squeeze=False)
+    for ax, p in zip(axes[0], ps):
+        ax.plot(x, ds["final_truth"].sel(p=p), "k", lw=2, label="truth")
+        for name in ds["filter"].values:
+            ax.plot(x, ds["final_estimate"].sel(filter=name, p=p), color=COLORS.get(name), lw=1, label=name)
+        idx = ds["sensor_index"].values
+        ax.plot(x[idx], ds["final_truth"].sel(p=p).values[idx], "kx", ms=7, label="sensors")
+        ax.set_title(f"p = {p:g}, t = {float(ds['time'].values[-1]):g}")
+        ax.set_xlabel("x")
+    axes[0][0].set_ylabel(r"$u$, $\hat u$")
+    axes[0][0].legend(fontsize=6)
+    return _save(fig, folder, "state_final")
+
+
+def burgers_figures(series_path: Path, folder: Path) -> list[Path]:
+    import xarray as xr
+
+    with xr.open_dataset(series_path, engine="h5netcdf") as ds:
+        ds = ds.load()
+    folder = Path(folder)
+    paths = []
+    for fn in (weights_figure, error_vs_time, burgers_state, param_vs_time, error_vs_param):
+        paths += fn(ds, folder)
+    return paths

@@ -1,0 +1,226 @@
+"""Running a whole estimation study and writing its results folder.
+
+A study (Burgers, cylinder, ...) supplies training trajectories and reference
+runs; :func:`estimate_and_score` fits the ROMs, simulates the sensors, runs the
+four estimators and computes every metric; :func:`write_results` writes
+
+* ``results.json`` — every number, the config and the tuning;
+* ``series.nc`` — the time series the figures are drawn from (netCDF);
+* ``summary.md`` — the numbers as tables, and which claims hold.
+
+Figures are drawn by :mod:`dualest.plots` from ``series.nc`` alone.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from . import __version__, metrics, pipeline
+from .data import TrajectorySet, atomic_write_text
+from .errors import OutputExistsError
+from .sensors import PointSensors, noisy_measurements
+
+ADAPTIVE = ("apROM-jKF", "apROM-mKF")
+
+
+@dataclass(frozen=True)
+class References:
+    """Reference runs: ``z`` (batch, time, space) with true ``p`` (batch,) and IC index (batch,)."""
+
+    z: np.ndarray
+    p: np.ndarray
+    ic: np.ndarray
+
+
+@dataclass
+class StudyOutput:
+    results: dict
+    series: Any  # xarray.Dataset
+
+
+def measurements(refs: References, sensors: PointSensors, std: float, seed: int) -> np.ndarray:
+    """Noisy sensor readings of every reference run, each seeded by (seed, p index, ic)."""
+    p_vals = np.unique(refs.p)
+    ys = [
+        noisy_measurements(z, sensors, std, np.random.SeedSequence([seed, int(np.searchsorted(p_vals, p)), int(j)]))
+        for z, p, j in zip(refs.z, refs.p, refs.ic)
+    ]
+    return np.stack(ys)
+
+
+def estimate_and_score(
+    train: TrajectorySet,
+    refs: References,
+    sensors: PointSensors,
+    *,
+    rank: int,
+    noise_std: float,
+    seed: int,
+    tuning: pipeline.Tuning,
+    p_tol: float,
+    local_rank: int | None = None,
+    weights: str = "softmax",
+    weight_kwargs: Mapping | None = None,
+    test_params: Sequence[float] = (),
+    log: Callable[[str], None] = lambda s: None,
+) -> StudyOutput:
+    import xarray as xr
+
+    timings = {}
+    t0 = time.perf_counter()
+    models = pipeline.fit_models(train, rank, local_rank, weights, weight_kwargs)
+    timings["fit_roms_s"] = time.perf_counter() - t0
+    log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(train.params)} local models)")
+    fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
+    ys = measurements(refs, sensors, noise_std, seed)
+    t0 = time.perf_counter()
+    run = pipeline.run_estimators(models, fp, tuning, ys, refs.p)
+    timings["estimators_s"] = run.seconds
+    log(
+        "estimators run in "
+        + ", ".join(f"{k} {v:.2f} s" for k, v in run.seconds.items())
+        + f" ({refs.z.shape[0]} runs x {refs.z.shape[1]} steps each)"
+    )
+    U = models.robust.U
+    errs = pipeline.state_errors(refs.z, run.estimates, U)
+    rows = pipeline.summarize(errs, run.estimates, refs.p, train.dt, p_tol)
+
+    # ---- time series for the figures
+    names = list(errs)
+    p_vals = np.unique(refs.p)
+    K = refs.z.shape[1]
+
+    def by_p(a, reduce):
+        return np.stack([reduce(a[refs.p == p], axis=0) for p in p_vals])
+
+    err_mean = np.stack([by_p(errs[n], np.mean) for n in names])
+    err_std = np.stack([by_p(errs[n], np.std) for n in names])
+    ph_mean = np.stack([by_p(run.estimates[n].p, np.mean) for n in ADAPTIVE])
+    ph_std = np.stack([by_p(run.estimates[n].p, np.std) for n in ADAPTIVE])
+    first = [int(np.flatnonzero((refs.p == p) & (refs.ic == refs.ic.min()))[0]) for p in p_vals]
+    final_truth = refs.z[first, -1]
+    final_est = np.stack([run.estimates[n].x[first, -1] @ U.T for n in run.estimates])
+    tavg = {
+        part: (
+            np.stack([by_p(metrics.time_average(errs[n], part), np.mean) for n in names]),
+            np.stack([by_p(metrics.time_average(errs[n], part), np.std) for n in names]),
+        )
+        for part in ("all", "second_half")
+    }
+    series = xr.Dataset(
+        {
+            "error_mean": (("estimator", "p", "time"), err_mean),
+            "error_std": (("estimator", "p", "time"), err_std),
+            "p_hat_mean": (("adaptive", "p", "time"), ph_mean),
+            "p_hat_std": (("adaptive", "p", "time"), ph_std),
+            "final_truth": (("p", "space"), final_truth),
+            "final_estimate": (("filter", "p", "space"), final_est),
+            "tavg_mean_all": (("estimator", "p"), tavg["all"][0]),
+            "tavg_std_all": (("estimator", "p"), tavg["all"][1]),
+            "tavg_mean_second_half": (("estimator", "p"), tavg["second_half"][0]),
+            "tavg_std_second_half": (("estimator", "p"), tavg["second_half"][1]),
+            "is_test": (("p",), np.isin(p_vals, np.asarray(test_params))),
+            "is_train": (("p",), np.isin(p_vals, train.params)),
+            "sensor_index": (("sensor",), np.asarray(sensors.indices)),
+        },
+        coords={
+            "estimator": names,
+            "adaptive": list(ADAPTIVE),
+            "filter": list(run.estimates),
+            "p": p_vals,
+            "time": np.arange(K) * train.dt,
+        },
+        attrs={"dt": train.dt, "n_initial_conditions": int(len(np.unique(refs.ic)))},
+    )
+    results = {
+        "rows": rows,
+        "timings": timings,
+        "rom": {
+            "rank": rank,
+            "local_rank": local_rank if local_rank is not None else rank,
+            "singular_values": models.robust.singular_values.tolist(),
+            "train_params": train.params.tolist(),
+            "Q_trace_robust": float(np.trace(models.robust.Q)),
+            "Q_trace_own_polytopic": float(np.trace(models.polytopic.Q)),
+            "Q_trace_used_adaptive": float(np.trace(np.asarray(fp.adaptive.Q))),
+        },
+        "sensors": list(sensors.indices),
+    }
+    return StudyOutput(results, series)
+
+
+def claims(rows: list[dict], test_params: Sequence[float], min_ratio: float, max_param_error: float) -> list[dict]:
+    """Check, per test parameter and adaptive estimator, the study's two targets."""
+    table = {(r["estimator"], r["p"]): r for r in rows}
+    out = []
+    for p in test_params:
+        rob = table[("rROM-KF", float(p))]["error_mean_second_half"]
+        for name in ADAPTIVE:
+            r = table[(name, float(p))]
+            ratio = rob / r["error_mean_second_half"]
+            out.append(
+                {
+                    "estimator": name,
+                    "p": float(p),
+                    "error_ratio_vs_rrom": ratio,
+                    "ratio_ok": bool(ratio >= min_ratio),
+                    "p_final_abs_error_max": r["p_final_abs_error_max"],
+                    "param_ok": bool(r["p_final_abs_error_max"] <= max_param_error),
+                }
+            )
+    return out
+
+
+def prepare_out_dir(out: Path, overwrite: bool) -> Path:
+    """Refuse to overwrite an existing results folder unless asked to."""
+    out = Path(out)
+    if (out / "results.json").exists() and not overwrite:
+        raise OutputExistsError(
+            f"{out} already holds results (results.json); pass --overwrite to replace them or choose another --out"
+        )
+    (out / "figures").mkdir(parents=True, exist_ok=True)
+    return out
+
+
+def environment() -> dict:
+    import jax
+
+    return {
+        "dualest": __version__,
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+
+
+def write_results(out: Path, results: dict, series, summary_md: str) -> None:
+    import xarray as xr  # noqa: F401  (series is an xarray Dataset)
+
+    out = Path(out)
+    tmp = out / ".series.nc.tmp"
+    series.to_netcdf(tmp, engine="h5netcdf")
+    os.replace(tmp, out / "series.nc")
+    atomic_write_text(out / "results.json", json.dumps(results, indent=2, default=_json_default))
+    atomic_write_text(out / "summary.md", summary_md)
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return str(o)
+
+
+def fmt(x: float) -> str:
+    return f"{x:.2e}" if np.isfinite(x) else str(x)
