@@ -41,12 +41,19 @@ def _studies():
     return REGISTRY
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line (no usage dump), exit code 2."""
+
+    def error(self, message):  # noqa: D102
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog.split()[0]} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(
+    ap = _Parser(
         prog="dualest",
         description="Dual parametric and state estimation for PDEs (Mowlavi & Benosman).",
     )
-    sub = ap.add_subparsers(dest="command", required=True)
+    sub = ap.add_subparsers(dest="command", required=True, parser_class=_Parser)
     sub.add_parser("list", help="list the studies that can be reproduced")
     rp = sub.add_parser("reproduce", help="regenerate a paper study: data, ROMs, estimators, figures, tables")
     rp.add_argument("study", help="study name (see `dualest list`)")

@@ -1,0 +1,71 @@
+"""End to end: `dualest reproduce burgers --quick` as a real subprocess, and CLI error handling."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+
+def dualest(*args, env=None, timeout=600):
+    return subprocess.run(
+        [sys.executable, "-m", "dualest", *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env={**os.environ, **(env or {})},
+    )
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    base = tmp_path_factory.mktemp("quick")
+    out, cache = base / "out", base / "cache"
+    res = dualest("reproduce", "burgers", "--quick", "--out", str(out), "--cache-dir", str(cache))
+    assert res.returncode == 0, res.stderr
+    return base, out, cache
+
+
+def test_quick_reproduction_writes_everything_and_adaptive_beats_robust(quick_run):
+    _, out, _ = quick_run
+    for name in ("results.json", "summary.md", "series.nc"):
+        assert (out / name).stat().st_size > 0
+    for fig in ("weights", "error_vs_time", "state_final", "param_vs_time", "error_vs_param"):
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000
+        assert (out / "figures" / f"{fig}.pdf").exists()
+    results = json.loads((out / "results.json").read_text())
+    assert results["config"]["tuning"]["process_noise"] == "robust"
+    for c in results["claims"]:
+        assert c["error_ratio_vs_rrom"] > 3.0, c
+    jkf = [c for c in results["claims"] if c["estimator"] == "apROM-jKF"]
+    assert all(c["p_final_abs_error_max"] < 0.01 for c in jkf)
+    summary = (out / "summary.md").read_text()
+    assert "apROM-mKF" in summary and "lower bound" in summary
+
+
+def test_rerun_uses_the_cache_and_refuses_to_overwrite(quick_run):
+    base, out, cache = quick_run
+    again = dualest("reproduce", "burgers", "--quick", "--out", str(out), "--cache-dir", str(cache))
+    assert again.returncode == 2
+    assert "already holds results" in again.stderr and "Traceback" not in again.stderr
+    out2 = base / "out2"
+    res = dualest("reproduce", "burgers", "--quick", "--out", str(out2), "--cache-dir", str(cache), "--no-figures")
+    assert res.returncode == 0, res.stderr
+    r1 = json.loads((out / "results.json").read_text())
+    r2 = json.loads((out2 / "results.json").read_text())
+    assert r2["timings"]["data_cached"] is True
+    assert r1["rows"] == r2["rows"]  # same config and seed: identical numbers
+
+
+def test_bad_arguments_give_one_line():
+    for args in (["reproduce", "nosuchstudy"], ["frobnicate"], ["reproduce"]):
+        res = dualest(*args)
+        assert res.returncode == 2
+        lines = [l for l in res.stderr.splitlines() if l.strip()]
+        assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in res.stderr, res.stderr
+
+
+def test_list():
+    res = dualest("list")
+    assert res.returncode == 0 and "burgers" in res.stdout
