@@ -3,8 +3,11 @@
 Data: for every parameter in ``train_params`` and ``test_params`` the forced
 Burgers equation is integrated from ``u0 = 0`` (zero mean; the mean of u is
 conserved, so every run lies on the same zero-mean attractor), the first
-``transient_time`` time units are discarded, and the post-transient trajectory
-is kept.  Training uses its first ``n_train_snapshots`` snapshots for the
+``transient_time`` = 20 time units are discarded, and the post-transient
+trajectory is kept.  Why 20: trajectories started from seven distinct
+zero-mean initial conditions agree to 1e-6 after at most 5 time units and to
+round-off (1e-13) after 9.6 time units, for every training p (measured; see
+:mod:`dualest.systems.burgers`); 20 doubles that.  Training uses its first ``n_train_snapshots`` snapshots for the
 training parameters.  The ``n_initial_conditions`` reference trajectories for
 each parameter start at distinct phases of the forcing period
 ``T = 2 pi / omega(p)`` (offsets ``j T / n_ic``, ``j = 0..n_ic-1``, rounded to
@@ -38,7 +41,7 @@ class BurgersStudy:
     solver: burgers.BurgersConfig = field(default_factory=burgers.BurgersConfig)
     train_params: tuple[float, ...] = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
     test_params: tuple[float, ...] = (0.3, 0.5, 0.7, 0.9)
-    transient_time: float = 60.0
+    transient_time: float = 20.0
     n_train_snapshots: int = 2001
     n_steps: int = 2000
     n_initial_conditions: int = 5
@@ -81,7 +84,6 @@ class BurgersStudy:
         return cls(
             name="burgers-quick",
             test_params=(0.3, 0.7),
-            transient_time=60.0,
             n_train_snapshots=401,
             n_steps=400,
             n_initial_conditions=2,
