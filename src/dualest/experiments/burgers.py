@@ -122,20 +122,23 @@ class BurgersStudy:
             "format": 1,
         }
 
-    def data_key(self) -> str:
-        blob = json.dumps(self.data_config(), sort_keys=True).encode()
-        return hashlib.sha256(blob).hexdigest()[:16]
-
     def to_dict(self) -> dict:
         d = asdict(self)
         d["version"] = __version__
         return d
 
 
-def generate(study: BurgersStudy) -> TrajectorySet:
-    """Simulate all parameters in one batched call and drop the transient."""
+def trajectory_key(study: BurgersStudy, p: float) -> str:
+    """Cache key of the post-transient trajectory at ``p`` (hash of everything it depends on)."""
+    cfg = study.data_config()
+    cfg = {k: v for k, v in cfg.items() if k != "params"} | {"p": float(p)}
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def generate(study: BurgersStudy, params=None) -> TrajectorySet:
+    """Simulate the parameters ``params`` (default: all) in one batched call; drop the transient."""
     cfg = study.solver
-    ps = np.array(study.all_params)
+    ps = np.array(study.all_params if params is None else params, dtype=float)
     u0s = np.zeros((len(ps), cfg.n))
     Z = burgers.simulate_batch(cfg, ps, u0s, study.n_transient + study.n_keep)
     Z = np.asarray(Z)[:, study.n_transient :]
@@ -144,29 +147,61 @@ def generate(study: BurgersStudy) -> TrajectorySet:
         params=ps,
         dt=cfg.dt,
         coords={"x": burgers.grid(cfg)},
-        provenance={**study.data_config(), "t_start": study.transient_time, "dualest": __version__},
+        provenance={**study.data_config(), "params": ps.tolist(), "t_start": study.transient_time,
+                    "dualest": __version__},
     )
 
 
-def load_or_generate(study: BurgersStudy, cache_dir: Path | None, log=print) -> tuple[TrajectorySet, bool]:
-    """Cached data for ``study`` (by the hash of its data config), simulating if absent or corrupt.
+def load_or_generate(
+    study: BurgersStudy, cache_dir: Path | None, log=print, batch: int = 2
+) -> tuple[TrajectorySet, bool]:
+    """Data for every parameter of ``study``, one cache file per trajectory.
 
-    Returns the data and whether it came from the cache.
+    Each trajectory is cached under ``<cache_dir>/burgers/<key>.nc`` (key: hash of
+    its data config, see :func:`trajectory_key`), written atomically as soon as
+    its batch of ``batch`` parameters is simulated.  An interrupted generation
+    therefore resumes: finished trajectories are reused and only the missing
+    ones are simulated.  A cache file that fails to read or fails its checksum
+    is simulated again.  Returns the data and whether all of it came from the cache.
     """
+    ps = list(study.all_params)
     if cache_dir is None:
         return generate(study), False
-    path = Path(cache_dir) / f"burgers-{study.data_key()}.nc"
-    if path.exists():
+    folder = Path(cache_dir) / "burgers"
+    found: dict[float, np.ndarray] = {}
+    for p in ps:
+        path = folder / f"{trajectory_key(study, p)}.nc"
+        if not path.exists():
+            continue
         try:
             ts = load_trajectories(path)
-            if ts.provenance.get("params") == list(study.all_params):
-                return ts, True
-            log(f"cache entry {path} does not match the config; regenerating")
         except CorruptDataError as exc:
-            log(f"cache entry failed verification ({exc}); regenerating")
-    ts = generate(study)
-    save_trajectories(ts, path)
-    return ts, False
+            log(f"cache entry failed verification ({exc}); simulating it again")
+            continue
+        if ts.params.tolist() == [float(p)] and ts.n_time == study.n_keep:
+            found[p] = ts.snapshots[0]
+        else:
+            log(f"cache entry {path} does not match its config; simulating it again")
+    missing = [p for p in ps if p not in found]
+    if found:
+        log(f"data cache: {len(found)} of {len(ps)} trajectories found in {folder}")
+    for i in range(0, len(missing), batch):
+        chunk = missing[i : i + batch]
+        padded = chunk + [chunk[-1]] * (batch - len(chunk))  # same batch shape: one compilation
+        log(f"simulating p = {', '.join(f'{p:g}' for p in chunk)} ({i + len(chunk)}/{len(missing)})")
+        ts = generate(study, padded)
+        for j, p in enumerate(chunk):
+            one = ts.select([j])
+            save_trajectories(one, folder / f"{trajectory_key(study, p)}.nc")
+            found[p] = one.snapshots[0]
+    data = TrajectorySet(
+        snapshots=np.stack([found[p] for p in ps]),
+        params=np.array(ps),
+        dt=study.solver.dt,
+        coords={"x": burgers.grid(study.solver)},
+        provenance={**study.data_config(), "t_start": study.transient_time, "dualest": __version__},
+    )
+    return data, not missing
 
 
 def split(study: BurgersStudy, data: TrajectorySet) -> tuple[TrajectorySet, np.ndarray, np.ndarray, np.ndarray]:
