@@ -51,3 +51,40 @@ def convergence_time(p_hat: np.ndarray, p_true, dt: float, tol: float) -> np.nda
     last_fail = K - 1 - np.argmax(rev_fail, axis=-1)
     first_ok = np.where(any_fail, last_fail + 1, 0)
     return np.where(first_ok >= K, np.inf, first_ok * dt)
+
+
+def nis_health(nis: np.ndarray, dof: np.ndarray, window: int = 100, quantile: float = 0.999) -> dict:
+    r"""Consistency of a filter from its normalised innovations squared (NIS).
+
+    For a consistent filter, NIS at step k is :math:`\chi^2` with ``dof[k]``
+    degrees of freedom (the sensors that reported), so the sum over a window of
+    steps is :math:`\chi^2` with the summed dof.  For ``nis`` of shape
+    ``(..., time)`` this returns per run (``...``):
+
+    * ``nis_per_dof``: mean NIS / dof over the second half (1 when consistent);
+    * ``inconsistent_windows``: fraction of windows whose sum lies outside the
+      two-sided ``quantile`` interval of its :math:`\chi^2` distribution;
+    * ``diverging``: the last window's NIS/dof exceeds the upper ``quantile`` bound
+      of a window 100 times over, or is not finite — the filter has lost track.
+    """
+    from scipy.stats import chi2
+
+    nis = np.asarray(nis, dtype=float)
+    dof = np.broadcast_to(np.asarray(dof, dtype=float), nis.shape)
+    K = nis.shape[-1]
+    half = K // 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        per_dof = nis[..., half:].sum(-1) / dof[..., half:].sum(-1)
+    nw = max(1, K // window)
+    w_nis = nis[..., : nw * window].reshape(nis.shape[:-1] + (nw, window)).sum(-1)
+    w_dof = dof[..., : nw * window].reshape(dof.shape[:-1] + (nw, window)).sum(-1)
+    lo = chi2.ppf(1 - quantile, np.maximum(w_dof, 1))
+    hi = chi2.ppf(quantile, np.maximum(w_dof, 1))
+    outside = ((w_nis < lo) | (w_nis > hi)) & (w_dof > 0)
+    last = w_nis[..., -1] / np.maximum(w_dof[..., -1], 1)
+    diverging = ~np.isfinite(last) | (last > 100 * hi[..., -1] / np.maximum(w_dof[..., -1], 1))
+    return {
+        "nis_per_dof": per_dof,
+        "inconsistent_windows": outside.mean(-1),
+        "diverging": diverging,
+    }

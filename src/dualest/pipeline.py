@@ -60,6 +60,8 @@ class Tuning:
         alpha, beta, kappa: van der Merwe scaled sigma points.
         param_constraint: how p is kept in the training range ("clip": the
             transition uses ``A(clip(p))`` and the mean is clipped after each update).
+        param_prior_mean: prior mean of p; ``None`` means the mean of the training
+            parameters (the paper's choice).  Must lie in the training range.
         mkf_param_noise: observation noise of the mKF parameter filter,
             "innovation" (state-filter predicted innovation covariance) or "sensor" (R).
     """
@@ -68,6 +70,7 @@ class Tuning:
     q_scale: float = 1.0
     p0_scale: float = 1.0
     param_var0: float | None = None
+    param_prior_mean: float | None = None
     param_walk_std: float = 1e-4
     alpha: float = 1.0
     beta: float = 2.0
@@ -143,6 +146,9 @@ def filter_params(
     lo, hi = models.polytopic.p_range
     dp = hi - lo
     p_var0 = tuning.param_var0 if tuning.param_var0 is not None else dp**2 / 12.0
+    p0 = float(np.mean(models.polytopic.params)) if tuning.param_prior_mean is None else tuning.param_prior_mean
+    if not lo <= p0 <= hi:
+        raise ConfigError(f"tuning.param_prior_mean = {p0} is outside the training range [{lo}, {hi}]")
     Q_adaptive = {
         "robust": models.robust.Q,
         "own": models.polytopic.Q,
@@ -168,7 +174,7 @@ def filter_params(
         R=R,
         m0=m0,
         P0=jnp.asarray(P0),
-        p0=jnp.asarray(float(np.mean(models.polytopic.params))),
+        p0=jnp.asarray(p0),
         p_var0=jnp.asarray(p_var0),
         q_p=jnp.asarray((tuning.param_walk_std * dp) ** 2),
     )
@@ -194,12 +200,35 @@ def make_estimators(models: Models, tuning: Tuning) -> dict[str, est.Estimator]:
     }
 
 
-def check_measurements(ys: np.ndarray, n_meas: int) -> np.ndarray:
-    ys = np.asarray(ys, dtype=float)
-    if ys.ndim != 3 or ys.shape[2] != n_meas:
-        raise DataError(f"measurements must be (batch, time, {n_meas}), got shape {ys.shape}")
+def get_estimator(name: str, models: Models, tuning: Tuning) -> est.Estimator:
+    """The estimator called ``name`` (one of :data:`ESTIMATORS`)."""
+    ests = make_estimators(models, tuning)
+    if name not in ests:
+        raise ConfigError(f"unknown estimator {name!r}; expected one of {list(ests)}")
+    return ests[name]
+
+
+def check_measurements(ys, n_meas: int, name: str = "ys") -> np.ndarray:
+    """Validate a batch of measurement sequences before any computation.
+
+    ``ys`` is ``(batch, time, n_meas)`` (or a list of ``(time, n_meas)`` arrays of
+    one length); NaN marks a sensor that did not report, infinities are errors.
+    """
+    if isinstance(ys, (list, tuple)):
+        shapes = {np.shape(y) for y in ys}
+        if len(shapes) > 1:
+            raise DataError(f"{name}: measurement sequences have different shapes {sorted(shapes)}")
+    try:
+        ys = np.asarray(ys, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{name}: measurements must be numeric arrays ({exc})") from None
+    if ys.ndim != 3 or ys.shape[2] != n_meas or ys.shape[1] < 1:
+        raise DataError(
+            f"{name}: measurements must have shape (batch, time, {n_meas}) for {n_meas} sensors, got {ys.shape}"
+        )
     if np.isinf(ys).any():
-        raise DataError("measurements contain infinite values (use NaN to mark a missing sensor value)")
+        k = tuple(np.argwhere(np.isinf(ys))[0])
+        raise DataError(f"{name}: infinite measurement at index {k} (use NaN to mark a missing sensor value)")
     return ys
 
 
@@ -212,7 +241,11 @@ def run_estimators(
     models: Models, fp: FilterParams, tuning: Tuning, ys: np.ndarray, p_true: np.ndarray
 ) -> RunResult:
     """All four estimators over ``ys`` (batch, time, m); ``p_true`` (batch,) for the oracle."""
-    ys = jnp.asarray(check_measurements(ys, fp.robust.H.shape[0]))
+    ys = check_measurements(ys, fp.robust.H.shape[0])
+    p_true = np.asarray(p_true, dtype=float)
+    if p_true.shape != (ys.shape[0],):
+        raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
+    ys = jnp.asarray(ys)
     ests = make_estimators(models, tuning)
     out, secs = {}, {}
     for name, e in ests.items():
@@ -245,8 +278,15 @@ def summarize(
     p_true: np.ndarray,
     dt: float,
     p_tol: float,
+    n_meas: int,
 ) -> list[dict]:
-    """One row per (estimator, true parameter): means and stds over initial conditions."""
+    """One row per (estimator, true parameter): means and stds over initial conditions.
+
+    Filter health per row: mean NIS per degree of freedom (second half), the
+    fraction of 100-step windows outside the 99.9% chi-square interval, the
+    number of runs flagged as diverging, and the number of degraded steps (some
+    sensor missing), see :func:`dualest.metrics.nis_health`.
+    """
     rows = []
     p_true = np.asarray(p_true)
     for name, e in errors.items():
@@ -261,6 +301,13 @@ def summarize(
                 "error_mean_second_half": float(metrics.time_average(e[sel], "second_half").mean()),
                 "error_std_second_half": float(metrics.time_average(e[sel], "second_half").std()),
             }
+            if name in estimates:
+                e_ = estimates[name]
+                health = metrics.nis_health(e_.nis[sel], e_.n_reported[sel])
+                row["nis_per_dof"] = float(np.mean(health["nis_per_dof"]))
+                row["inconsistent_windows"] = float(np.mean(health["inconsistent_windows"]))
+                row["diverging_runs"] = int(np.sum(health["diverging"]))
+                row["degraded_steps"] = int(np.sum(e_.n_reported[sel] < n_meas))
             if name in estimates and name.startswith("apROM-") and "true p" not in name:
                 ph = estimates[name].p[sel]
                 row["p_final_mean"] = float(ph[:, -1].mean())

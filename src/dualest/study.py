@@ -91,7 +91,7 @@ def estimate_and_score(
     )
     U = models.robust.U
     errs = pipeline.state_errors(refs.z, run.estimates, U)
-    rows = pipeline.summarize(errs, run.estimates, refs.p, train.dt, p_tol)
+    rows = pipeline.summarize(errs, run.estimates, refs.p, train.dt, p_tol, sensors.n_meas)
 
     # ---- time series for the figures
     names = list(errs)
