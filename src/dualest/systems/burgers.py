@@ -1,0 +1,350 @@
+r"""Forced viscous Burgers equation, pseudo-spectral in space, Lawson RK5 in time.
+
+The PDE (paper, Sec. "Burgers equation")
+
+.. math::
+
+    u_t + u u_x - \nu u_{xx} = A \sin(\omega t - k x), \qquad
+    x \in [0, L) \text{ periodic}, \quad k = 2\pi / L,
+
+    \nu = \nu_1 + (\nu_2 - \nu_1) p, \qquad
+    \omega = \omega_1 + (\omega_2 - \omega_1) p, \qquad p \in [0, 1],
+
+with the paper's values :math:`L = 1`, :math:`\nu_1 = 0.01`, :math:`\nu_2 = 0.1`,
+:math:`\omega_1 = 0.2\pi`, :math:`\omega_2 = 0.4\pi`, :math:`A = 2`.
+
+Discretisation
+--------------
+* ``n`` collocation points :math:`x_j = j L / n`; the state is carried as the
+  real-FFT coefficients :math:`\hat u_m = \sum_j u_j e^{-2\pi i m j / n}`,
+  :math:`m = 0, \dots, n/2` (``jnp.fft.rfft``), wavenumbers :math:`k_m = 2\pi m / L`.
+* Dealiasing by the 2/3 rule: only modes :math:`m \le \lfloor n/3 \rfloor` are
+  kept (85 for ``n = 256``); every other mode, the Nyquist mode included, is
+  zero in the state and in every right-hand side.  Hence the semi-discrete
+  system is
+
+  .. math::
+
+      \frac{d\hat u_m}{dt} = -\nu k_m^2 \hat u_m
+          + P_m\!\left[-\tfrac{i k_m}{2}\,\mathcal{F}\big((\mathcal{F}^{-1}\hat u)^2\big)_m
+          + \hat f_m(t)\right],
+
+  with :math:`P` the 2/3 mask.  The nonlinear term is in conservative form
+  :math:`-(u^2/2)_x`, so the mean :math:`\hat u_0` is conserved exactly.
+* Forcing: :math:`A\sin(\omega t - kx)` is the single mode :math:`m = 1` with
+  :math:`\hat f_1(t) = \tfrac{i A n}{2} e^{-i\omega t}` (exact; its mean is zero).
+* Time: Lawson integrating-factor Runge-Kutta (:mod:`dualest.timestepping`)
+  with :math:`L_m = -\nu k_m^2` integrated exactly; ``substeps`` RK steps per
+  snapshot interval ``dt``.
+
+:func:`semidiscrete_rhs` is the same semi-discrete system in physical space in
+plain numpy, for independent integrators (``scipy.integrate.solve_ivp``).
+
+Measured numbers (n = 256, dt = 0.05, scheme "rk5", float64, this code)
+----------------------------------------------------------------------
+* **Default ``substeps = 26``** (RK step ``h = dt/26 ~ 1.9e-3``), chosen by
+  measurement: max over 2001 snapshots (t in [0, 100], from u0 = 0 and from
+  u0 = 0.8 sin(2 pi x)) of ``||u_s - u_4s|| / ||u_4s||``:
+
+  ======== ========= ========= ========= ========= ========= =========
+  substeps 10        20        25        26        28        32
+  p = 0    7.9e-07   3.3e-08   1.1e-08   9.2e-09   6.4e-09   3.3e-09
+  p = 0.2  --        --        6.6e-11   --        3.7e-11   1.9e-11
+  p = 1    1.2e-11   3.9e-13   --        --        --        --
+  ======== ========= ========= ========= ========= ========= =========
+
+  26 is the smallest value below 1e-8 at p = 0 (nu = 0.01, steepest fronts;
+  the error falls like substeps^-5 and every larger p is far more accurate).
+  Stability is not the binding constraint: substeps = 1 (h = 0.05) ran stably
+  for 20 time units at p = 0, while dt/substeps = 0.5/3 blows up.
+  For reference, the spatial truncation at p = 0 is ~6e-8 (|u_hat_85| / |u_hat_1|
+  on the attractor), so the temporal error sits below the spatial one.
+* **Transient.**  All zero-mean initial conditions tried (0, 0.8 sin 2 pi x,
+  3 sin 2 pi x, -cos 4 pi x + 0.5 sin 6 pi x, a narrow Gaussian bump minus its
+  mean, random smooth fields of std 1 and 3) converge to one and the same
+  trajectory (the mean is conserved, so only initial conditions with the same
+  mean can synchronise; non-zero means were not studied).  Relative difference between trajectories below 1e-6 after
+  t ~ 5.0 time units at p = 0 and ~3.7 at p = 1 (worst case over the ICs);
+  below 1e-10 after ~7.5 and below 1e-13 (round-off) after ~9.6 time units for
+  every p in {0, 0.2, ..., 1}.  Discarding 10 time units (200 snapshots) is
+  therefore ample.
+* **Cost.**  One ``simulate_batch`` call of 6 parameters x 4001 snapshots
+  (6 x 104,000 RK5 steps, 12 real FFTs of length 256 per step) takes
+  13-14 s warm (first call incl. compile about the same) on the 2-core
+  development machine while it was shared (load average 3-4.5), i.e. ~130 us
+  per batched step; 6 x 2201 snapshots (200 discarded + the paper's 2001)
+  takes ~6.5 s.  About 75% of a step is the FFTs; batching 6 parameters is
+  ~2.5x faster than 6 separate calls.  The cost is linear in ``substeps``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from dualest.timestepping import get_tableau, integrate, lawson_step
+
+__all__ = [
+    "BurgersConfig",
+    "grid",
+    "wavenumbers",
+    "dealias_mask",
+    "coefficients",
+    "semidiscrete_rhs",
+    "project",
+    "simulate",
+    "simulate_batch",
+]
+
+
+@dataclass(frozen=True)
+class BurgersConfig:
+    """Immutable configuration of the forced Burgers full-order model (paper values by default).
+
+    ``dt`` is the snapshot interval and ``substeps`` the number of RK steps per
+    interval (RK step ``h = dt / substeps``).  See the module docstring for how
+    the default ``substeps`` was measured.
+    """
+
+    n: int = 256
+    length: float = 1.0
+    nu1: float = 0.01
+    nu2: float = 0.1
+    omega1: float = 0.2 * math.pi
+    omega2: float = 0.4 * math.pi
+    amplitude: float = 2.0
+    dt: float = 0.05
+    substeps: int = 26
+    scheme: str = "rk5"
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.n, int) and self.n >= 4 and self.n % 2 == 0):
+            raise ValueError(f"n must be an even integer >= 4, got {self.n!r}")
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ValueError(f"substeps must be a positive integer, got {self.substeps!r}")
+        for name in ("length", "dt"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+        for name in ("nu1", "nu2"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        for name in ("omega1", "omega2", "amplitude"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"{name} must be finite, got {getattr(self, name)!r}")
+        get_tableau(self.scheme)  # raises ValueError for an unknown scheme
+
+
+def grid(cfg: BurgersConfig) -> np.ndarray:
+    """Collocation points ``x_j = j L / n``, shape ``(n,)``."""
+    return np.arange(cfg.n) * (cfg.length / cfg.n)
+
+
+def wavenumbers(cfg: BurgersConfig) -> np.ndarray:
+    """Angular wavenumbers ``k_m = 2 pi m / L`` of the rfft modes, shape ``(n//2 + 1,)``."""
+    return 2.0 * np.pi * np.arange(cfg.n // 2 + 1) / cfg.length
+
+
+def dealias_mask(cfg: BurgersConfig) -> np.ndarray:
+    """2/3-rule mask over rfft modes: 1.0 for ``m <= n // 3``, else 0.0 (Nyquist always 0)."""
+    m = np.arange(cfg.n // 2 + 1)
+    return (m <= cfg.n // 3).astype(float)
+
+
+def coefficients(cfg: BurgersConfig, p):
+    """``(nu, omega)`` for parameter ``p`` (linear interpolation between the endpoints).
+
+    Works for Python floats, numpy arrays and traced JAX scalars alike.
+    """
+    nu = cfg.nu1 + (cfg.nu2 - cfg.nu1) * p
+    omega = cfg.omega1 + (cfg.omega2 - cfg.omega1) * p
+    return nu, omega
+
+
+def semidiscrete_rhs(cfg: BurgersConfig, p: float):
+    """The semi-discrete system in physical space, plain numpy: ``rhs(t, u) -> du/dt``.
+
+    ``u`` has shape ``(n,)`` (collocation values).  This is exactly the system
+    :func:`simulate` integrates (same mask, same forcing), written
+    independently of JAX for ``scipy.integrate.solve_ivp``.  Modes outside the
+    2/3 mask have zero time derivative, so a projected initial condition
+    (:func:`project`) stays projected.
+    """
+    p = float(p)
+    nu, omega = coefficients(cfg, p)
+    n = cfg.n
+    k = wavenumbers(cfg)
+    mask = dealias_mask(cfg)
+    x = grid(cfg)
+    lin = -nu * k**2
+    A = cfg.amplitude
+    kk = 2.0 * np.pi / cfg.length
+
+    def rhs(t: float, u: np.ndarray) -> np.ndarray:
+        uh = mask * np.fft.rfft(u)
+        ud = np.fft.irfft(uh, n)
+        nl = -0.5j * k * np.fft.rfft(ud * ud)
+        forcing = np.fft.rfft(A * np.sin(omega * t - kk * x))  # physical forcing, transformed
+        return np.fft.irfft(mask * (lin * uh + nl + forcing), n)
+
+    return rhs
+
+
+def project(cfg: BurgersConfig, u: np.ndarray | jax.Array) -> jax.Array:
+    """Project physical values ``(..., n)`` onto the dealiased Fourier subspace."""
+    return jnp.fft.irfft(jnp.asarray(dealias_mask(cfg)) * jnp.fft.rfft(jnp.asarray(u), axis=-1), cfg.n, axis=-1)
+
+
+def _fourier_system(cfg: BurgersConfig, p):
+    """Return ``(L, N)`` of the Fourier-space system ``d uh/dt = L uh + N(uh, t)``."""
+    nu, omega = coefficients(cfg, p)
+    n = cfg.n
+    k = jnp.asarray(wavenumbers(cfg))
+    mask = jnp.asarray(dealias_mask(cfg))
+    L = -nu * k**2
+    minus_ik_half = mask * (-0.5j * k)  # d/dx of u^2/2, masked, with sign
+    f1 = 0.5j * cfg.amplitude * n  # rfft coefficient of A sin(omega t - k x) at m = 1, times e^{-i omega t}
+    unit1 = jnp.zeros(n // 2 + 1, dtype=complex).at[1].set(1.0)
+
+    def N(uh: jax.Array, t: jax.Array) -> jax.Array:
+        u = jnp.fft.irfft(uh, n)
+        return minus_ik_half * jnp.fft.rfft(u * u) + (f1 * jnp.exp(-1j * omega * t)) * unit1
+
+    return L, N
+
+
+def _simulate_one(cfg: BurgersConfig, p: jax.Array, u0: jax.Array, n_snapshots: int, t0: jax.Array) -> jax.Array:
+    mask = jnp.asarray(dealias_mask(cfg))
+    L, N = _fourier_system(cfg, p)
+    h = cfg.dt / cfg.substeps
+    step = lawson_step(get_tableau(cfg.scheme), L, N, h)
+    uh0 = mask * jnp.fft.rfft(u0)
+    uh = integrate(step, uh0, t0, h, (n_snapshots - 1) * cfg.substeps, cfg.substeps)
+    return jnp.fft.irfft(uh, cfg.n, axis=-1)
+
+
+_simulate_core = jax.jit(_simulate_one, static_argnums=(0, 3))
+_simulate_batch_core = jax.jit(
+    jax.vmap(_simulate_one, in_axes=(None, 0, 0, None, 0)), static_argnums=(0, 3)
+)
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _check_n_snapshots(n_snapshots) -> int:
+    if isinstance(n_snapshots, bool) or not isinstance(n_snapshots, (int, np.integer)) or n_snapshots < 1:
+        raise ValueError(f"n_snapshots must be an integer >= 1, got {n_snapshots!r}")
+    return int(n_snapshots)
+
+
+def _check_p(p, allow_extrapolation: bool, name: str = "p") -> None:
+    if not _is_concrete(p):
+        return
+    pa = np.asarray(p, dtype=float)
+    if not np.all(np.isfinite(pa)):
+        raise ValueError(f"{name} must be finite, got {p!r}")
+    if not allow_extrapolation and (np.any(pa < 0.0) or np.any(pa > 1.0)):
+        raise ValueError(
+            f"{name} must lie in [0, 1] (the paper's parameter range), got {p!r}; "
+            "pass allow_extrapolation=True to simulate outside it"
+        )
+
+
+def _check_u0(cfg: BurgersConfig, u0, shape: tuple[int, ...], name: str) -> None:
+    if tuple(np.shape(u0)) != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {tuple(np.shape(u0))}")
+    if _is_concrete(u0) and not np.all(np.isfinite(np.asarray(u0))):
+        raise ValueError(f"{name} contains non-finite values")
+
+
+def _check_finite_result(cfg: BurgersConfig, out: jax.Array) -> None:
+    if _is_concrete(out) and not bool(jnp.all(jnp.isfinite(out))):
+        raise FloatingPointError(
+            f"Burgers simulation produced non-finite values: the time step dt/substeps = "
+            f"{cfg.dt}/{cfg.substeps} is unstable; increase `substeps`"
+        )
+
+
+def simulate(
+    cfg: BurgersConfig,
+    p,
+    u0,
+    n_snapshots: int,
+    t0=0.0,
+    *,
+    allow_extrapolation: bool = False,
+) -> jax.Array:
+    """Simulate the forced Burgers equation and return snapshots, shape ``(n_snapshots, n)``.
+
+    Row ``j`` is :math:`u(x, t_0 + j\\,dt)` at the collocation points
+    (:func:`grid`); row 0 is ``u0`` projected onto the dealiased subspace
+    (:func:`project`), which is the initial state actually integrated.
+
+    Args:
+        cfg: configuration (static: one compilation per ``(cfg, n_snapshots)``).
+        p: parameter in ``[0, 1]``; may be a traced scalar (``jax.vmap`` /
+            ``jax.jit`` over ``p`` works; range checks then apply only to
+            concrete values).
+        u0: initial condition, shape ``(n,)``, finite.
+        n_snapshots: number of saved snapshots (>= 1).
+        t0: initial time (enters the forcing phase); may be traced.
+        allow_extrapolation: allow ``p`` outside ``[0, 1]``.
+
+    Raises:
+        ValueError: bad ``u0`` (shape / non-finite), ``n_snapshots`` < 1, or
+            ``p`` outside ``[0, 1]`` without ``allow_extrapolation``.
+        FloatingPointError: the result is non-finite (unstable time step; increase ``substeps``).
+    """
+    n_snapshots = _check_n_snapshots(n_snapshots)
+    _check_p(p, allow_extrapolation)
+    _check_u0(cfg, u0, (cfg.n,), "u0")
+    if _is_concrete(t0) and not np.all(np.isfinite(np.asarray(t0, dtype=float))):
+        raise ValueError(f"t0 must be finite, got {t0!r}")
+    out = _simulate_core(cfg, jnp.asarray(p, dtype=float), jnp.asarray(u0, dtype=float), n_snapshots,
+                         jnp.asarray(t0, dtype=float))
+    _check_finite_result(cfg, out)
+    return out
+
+
+def simulate_batch(
+    cfg: BurgersConfig,
+    ps,
+    u0s,
+    n_snapshots: int,
+    t0s=0.0,
+    *,
+    allow_extrapolation: bool = False,
+) -> jax.Array:
+    """Batched :func:`simulate` (one vmapped, jit-compiled call): shape ``(b, n_snapshots, n)``.
+
+    Args:
+        ps: parameters, shape ``(b,)``.
+        u0s: initial conditions, shape ``(b, n)``.
+        t0s: initial times, shape ``(b,)`` or a scalar shared by all.
+
+    Compiled once per ``(cfg, n_snapshots, b)``.  Raises like :func:`simulate`.
+    """
+    n_snapshots = _check_n_snapshots(n_snapshots)
+    ps_arr = jnp.asarray(ps, dtype=float)
+    if ps_arr.ndim != 1:
+        raise ValueError(f"ps must be one-dimensional (b,), got shape {tuple(ps_arr.shape)}")
+    b = ps_arr.shape[0]
+    _check_p(ps, allow_extrapolation, name="ps")
+    _check_u0(cfg, u0s, (b, cfg.n), "u0s")
+    t0_arr = jnp.asarray(t0s, dtype=float)
+    if t0_arr.ndim == 0:
+        t0_arr = jnp.full((b,), t0_arr)
+    if t0_arr.shape != (b,):
+        raise ValueError(f"t0s must be a scalar or have shape ({b},), got {tuple(t0_arr.shape)}")
+    if _is_concrete(t0_arr) and not bool(jnp.all(jnp.isfinite(t0_arr))):
+        raise ValueError("t0s must be finite")
+    out = _simulate_batch_core(cfg, ps_arr, jnp.asarray(u0s, dtype=float), n_snapshots, t0_arr)
+    _check_finite_result(cfg, out)
+    return out
