@@ -227,7 +227,7 @@ def check_measurements(ys, n_meas: int, name: str = "ys") -> np.ndarray:
             f"{name}: measurements must have shape (batch, time, {n_meas}) for {n_meas} sensors, got {ys.shape}"
         )
     if np.isinf(ys).any():
-        k = tuple(np.argwhere(np.isinf(ys))[0])
+        k = tuple(int(i) for i in np.argwhere(np.isinf(ys))[0])
         raise DataError(f"{name}: infinite measurement at index {k} (use NaN to mark a missing sensor value)")
     return ys
 

@@ -168,6 +168,8 @@ def load_or_generate(
     if cache_dir is None:
         return generate(study), False
     folder = Path(cache_dir) / "burgers"
+    for stale in folder.glob(".*.tmp"):  # left by a run killed mid-write
+        stale.unlink(missing_ok=True)
     found: dict[float, np.ndarray] = {}
     for p in ps:
         path = folder / f"{trajectory_key(study, p)}.nc"
