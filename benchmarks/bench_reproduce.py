@@ -44,6 +44,7 @@ def main(argv=None) -> int:
     ap.add_argument("--no-write", action="store_true", help="do not update RESULTS.md")
     args = ap.parse_args(argv)
     cold, cached, stages = [], [], []
+    load_before = os.getloadavg()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for i in range(args.repeats):
@@ -59,6 +60,8 @@ def main(argv=None) -> int:
         "benchmark": "reproduce burgers" + (" --quick" if args.quick else ""),
         "date": time.strftime("%Y-%m-%d %H:%M"),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version()},
+        "load_average_before": load_before,
+        "load_average_after": os.getloadavg(),
         "cold_s": cold,
         "cached_s": cached,
         "cold_median_s": statistics.median(cold),
@@ -96,7 +99,9 @@ def write_section(rec: dict) -> None:
             "",
             f"Measured {rec['date']} by `python benchmarks/bench_reproduce.py` on {rec['machine']['cpus']} CPUs "
             f"({rec['machine']['platform']}, Python {rec['machine']['python']}); {len(rec['cold_s'])} repeats each, "
-            "cold and cached runs interleaved in one invocation.",
+            "cold and cached runs interleaved in one invocation. 1-minute load average before/after: "
+            f"{rec['load_average_before'][0]:.1f} / {rec['load_average_after'][0]:.1f} (other jobs shared the cores "
+            "when it is above ~1).",
             "",
             "| case | median | runs | target |",
             "|---|---|---|---|",

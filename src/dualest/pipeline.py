@@ -234,7 +234,8 @@ def check_measurements(ys, n_meas: int, name: str = "ys") -> np.ndarray:
 
 class RunResult(NamedTuple):
     estimates: dict[str, est.Estimate]  # each field (batch, time, ...)
-    seconds: dict[str, float]  # wall time per estimator (compile + run)
+    seconds: dict[str, float]  # run wall time per estimator (compiled)
+    compile_seconds: dict[str, float]  # compile (or compilation-cache load) time per estimator
 
 
 def run_estimators(
@@ -247,22 +248,22 @@ def run_estimators(
         raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
     ys = jnp.asarray(ys)
     ests = make_estimators(models, tuning)
-    out, secs = {}, {}
+    out, secs, compile_secs = {}, {}, {}
     for name, e in ests.items():
-        t0 = time.perf_counter()
         if name == "rROM-KF":
-            fn = jax.jit(jax.vmap(e.filter, in_axes=(None, 0)))
-            res = fn(fp.robust, ys)
+            args, axes = (fp.robust, ys), (None, 0)
         elif name.startswith("apROM-KF"):
-            fn = jax.jit(jax.vmap(e.filter, in_axes=(0, 0)))
-            res = fn(fp.oracle(np.asarray(p_true)), ys)
+            args, axes = (fp.oracle(p_true), ys), (0, 0)
         else:
-            fn = jax.jit(jax.vmap(e.filter, in_axes=(None, 0)))
-            res = fn(fp.adaptive, ys)
-        res = jax.tree_util.tree_map(np.asarray, jax.block_until_ready(res))
+            args, axes = (fp.adaptive, ys), (None, 0)
+        t0 = time.perf_counter()
+        fn = jax.jit(jax.vmap(e.filter, in_axes=axes)).lower(*args).compile()
+        compile_secs[name] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        res = jax.block_until_ready(fn(*args))
         secs[name] = time.perf_counter() - t0
-        out[name] = res
-    return RunResult(out, secs)
+        out[name] = jax.tree_util.tree_map(np.asarray, res)
+    return RunResult(out, secs, compile_secs)
 
 
 def state_errors(z: np.ndarray, estimates: Mapping[str, est.Estimate], U: np.ndarray) -> dict[str, np.ndarray]:

@@ -70,7 +70,8 @@ def error_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
             s = ds["error_std"].sel(estimator=name, p=p).values
             ls = "--" if name == "lower bound" else "-"
             ax.semilogy(t, m, ls, color=COLORS.get(name), lw=1, label=name)
-            ax.fill_between(t, np.maximum(m - s, m * 1e-3), m + s, color=COLORS.get(name), alpha=0.2, lw=0)
+            # +-1 std band drawn symmetric in log space: [m^2/(m+s), m+s]
+            ax.fill_between(t, m**2 / (m + s), m + s, color=COLORS.get(name), alpha=0.2, lw=0)
         ax.set_title(f"{label} = {p:g}")
         ax.set_xlabel("t")
     axes[0][0].set_ylabel("relative error")

@@ -74,9 +74,14 @@ def estimate_and_score(
 ) -> StudyOutput:
     import xarray as xr
 
+    from threadpoolctl import threadpool_limits
+
     timings = {}
     t0 = time.perf_counter()
-    models = pipeline.fit_models(train, rank, local_rank, weights, weight_kwargs)
+    # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
+    # worker threads competing with XLA's made the fit 5-20x slower (measured).
+    with threadpool_limits(1, user_api="blas"):
+        models = pipeline.fit_models(train, rank, local_rank, weights, weight_kwargs)
     timings["fit_roms_s"] = time.perf_counter() - t0
     log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(train.params)} local models)")
     fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
@@ -84,10 +89,12 @@ def estimate_and_score(
     t0 = time.perf_counter()
     run = pipeline.run_estimators(models, fp, tuning, ys, refs.p)
     timings["estimators_s"] = run.seconds
+    timings["compile_s"] = run.compile_seconds
     log(
         "estimators run in "
         + ", ".join(f"{k} {v:.2f} s" for k, v in run.seconds.items())
-        + f" ({refs.z.shape[0]} runs x {refs.z.shape[1]} steps each)"
+        + f" ({refs.z.shape[0]} runs x {refs.z.shape[1]} steps each; compile "
+        + f"{sum(run.compile_seconds.values()):.1f} s in all)"
     )
     U = models.robust.U
     errs = pipeline.state_errors(refs.z, run.estimates, U)

@@ -360,7 +360,8 @@ def summary_markdown(study: BurgersStudy, results: dict) -> str:
     data_note = "from cache" if t["data_cached"] else "simulated in %.1f s" % t["data_s"]
     L.append(
         f"data {data_note}; ROM fit {t['fit_roms_s']:.2f} s; "
-        + "; ".join(f"{k} {v:.2f} s" for k, v in t["estimators_s"].items())
+        + "; estimators " + ", ".join(f"{k} {v:.2f} s" for k, v in t["estimators_s"].items())
+        + f" (+ compile {sum(t['compile_s'].values()):.1f} s)"
         + (f"; figures {t['figures_s']:.1f} s" if "figures_s" in t else "")
         + f"; total {t['total_s']:.1f} s (compile time included)."
     )
