@@ -92,9 +92,11 @@ __all__ = [
     "CylinderRun",
     "OpenFOAMError",
     "OpenFOAMNotFoundError",
+    "RunTooShortError",
     "block_mesh_dict",
     "cell_centres",
     "config_hash",
+    "extend_case",
     "geometric_expansion",
     "initial_velocity",
     "install_hint",
@@ -147,9 +149,15 @@ class CylinderConfig:
     times in ``D / U``.
 
     Mesh
-        ``n_azimuthal``: cells per quarter of the cylinder circumference (the
-        whole circumference has ``4 * n_azimuthal``); ``n_radial``: cells across
-        the O-ring; ``wall_cell_size``: radial size of the first cell at the
+        ``n_front``, ``n_side``, ``n_rear``: cells along the upstream quarter
+        (135..225 degrees), each lateral quarter and the downstream quarter
+        (-45..45 degrees) of the cylinder circumference, so
+        ``n_front + 2 n_side + n_rear`` around it.  The lateral quarters see the
+        fastest flow and set the largest Courant number (``dt = 0.05`` is
+        fixed, and PISO becomes unstable above a Courant number of about 2.5),
+        so they are the coarsest; the downstream quarter also sets the lateral
+        resolution of the wake band ``|y| < ring_half_width``.
+        ``n_radial``: cells across the O-ring; ``wall_cell_size``: radial size of the first cell at the
         wall (along the axes); ``ring_half_width``: half-width of the square
         that bounds the O-ring; ``n_upstream``, ``n_wake``, ``n_lateral``:
         cells from the ring to the inlet, to the outlet (wake region) and to
@@ -163,7 +171,18 @@ class CylinderConfig:
         ``sample_interval`` (snapshot spacing, a multiple of ``dt``),
         ``end_time``, ``write_start`` (no snapshots are written before it, to
         keep the disk small), ``n_outer_correctors`` / ``n_correctors``
-        (PIMPLE loop; 1 outer corrector = PISO), ``convection_scheme``.
+        (PIMPLE loop; 1 outer corrector = PISO), ``n_non_orthogonal_correctors``,
+        ``convection_scheme``, ``laplacian_scheme`` (its last words also give
+        the ``snGrad`` scheme).
+
+        Measured on the CI mesh at ``Re = 100`` (St error vs Williamson, lift
+        amplitude): PISO (1 outer corrector) at ``dt = 0.05``: -2.1%, 0.40;
+        2 outer correctors: -1.2%, 0.30 (for 1.7x the cost); PISO at
+        ``dt = 0.01``: -1.9%, 0.32.  The defaults therefore use 2 outer
+        correctors, which remove the splitting error of PISO at Courant numbers
+        near 2.  One non-orthogonal corrector is needed for stability at
+        ``Re = 50`` (without it the explicit non-orthogonal correction of the
+        pressure equation diverges within 2 time units).
     Initial perturbation
         ``perturbation_circulation`` (counter-clockwise positive),
         ``perturbation_centre``, ``perturbation_radius``; see
@@ -176,13 +195,15 @@ class CylinderConfig:
     """
 
     # mesh
-    n_azimuthal: int = 40
-    n_radial: int = 44
-    wall_cell_size: float = 0.01
-    ring_half_width: float = 2.0
+    n_front: int = 24
+    n_side: int = 22
+    n_rear: int = 40
+    n_radial: int = 36
+    wall_cell_size: float = 0.02
+    ring_half_width: float = 3.0
     n_upstream: int = 25
-    n_wake: int = 80
-    n_lateral: int = 25
+    n_wake: int = 130
+    n_lateral: int = 24
     # domain
     x_upstream: float = -20.0
     x_downstream: float = 40.0
@@ -194,9 +215,11 @@ class CylinderConfig:
     sample_interval: float = 0.25
     end_time: float = 250.0
     write_start: float = 0.0
-    n_outer_correctors: int = 1
+    n_outer_correctors: int = 2
     n_correctors: int = 2
     convection_scheme: str = "Gauss linearUpwind grad(U)"
+    laplacian_scheme: str = "Gauss linear corrected"
+    n_non_orthogonal_correctors: int = 1
     # initial perturbation
     perturbation_circulation: float = 1.0
     perturbation_centre: tuple[float, float] = (2.0, 0.5)
@@ -220,7 +243,7 @@ class CylinderConfig:
             raise ValueError("need x_upstream < -ring_half_width < ring_half_width < x_downstream")
         if not (0.5 < self.ring_half_width < self.y_half_width):
             raise ValueError("need 0.5 < ring_half_width < y_half_width")
-        for name in ("n_azimuthal", "n_radial", "n_upstream", "n_wake", "n_lateral", "n_snapshots"):
+        for name in ("n_front", "n_side", "n_rear", "n_radial", "n_upstream", "n_wake", "n_lateral", "n_snapshots"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
         if not (0 < self.wall_cell_size < self.ring_half_width - 0.5):
@@ -247,9 +270,10 @@ class CylinderConfig:
 
     @classmethod
     def production(cls) -> CylinderConfig:
-        """The paper-size case: an O-grid of 18,490 cells (paper: 18,840 nodes).
+        """The paper-size case: an O-grid of 18,184 cells (paper: 18,840).
 
-        Snapshot dimension 36,980 (paper: 37,680).
+        Snapshot dimension 36,368 (paper: 37,680); domain ``[-20, 40] x [-20, 20]``;
+        401 post-transient snapshots.
         """
         return cls()
 
@@ -260,9 +284,12 @@ class CylinderConfig:
         Still sheds within 3% of Williamson's Strouhal number at ``Re = 100``.
         """
         return cls(
-            n_azimuthal=24,
+            n_front=20,
+            n_side=20,
+            n_rear=28,
             n_radial=22,
             wall_cell_size=0.02,
+            ring_half_width=2.0,
             n_upstream=14,
             n_wake=42,
             n_lateral=14,
@@ -319,22 +346,19 @@ def geometric_expansion(length: float, n: int, first: float) -> float:
 
 def mesh_cell_count(cfg: CylinderConfig) -> int:
     """Number of cells of the blockMesh O-grid described by ``cfg``."""
-    na, nr = cfg.n_azimuthal, cfg.n_radial
-    nx = cfg.n_upstream + cfg.n_wake
-    ny = cfg.n_lateral
-    return 4 * na * nr + 2 * na * ny + na * nx + 2 * ny * nx
+    nf, ns, nb, nr = cfg.n_front, cfg.n_side, cfg.n_rear, cfg.n_radial
+    nu, nw, nl = cfg.n_upstream, cfg.n_wake, cfg.n_lateral
+    ring = nr * (nf + 2 * ns + nb)
+    return ring + nf * nu + nb * nw + 2 * ns * nl + 2 * nl * (nu + nw)
 
 
 def _gradings(cfg: CylinderConfig) -> dict[str, float]:
     """Expansion ratios of every block direction (continuous cell sizes)."""
     R, a = 0.5, cfg.ring_half_width
     radial = geometric_expansion(a - R, cfg.n_radial, cfg.wall_cell_size)
-    # last radial cell along the axes = first outer cell
+    # first outer cell = last radial cell of the ring along the axes (continuous sizes)
     q = radial ** (1.0 / max(cfg.n_radial - 1, 1))
     h_out = cfg.wall_cell_size * q ** (cfg.n_radial - 1)
-    # the azimuthal spacing on the square side (uniform) is 2a / n_azimuthal;
-    # start the outer blocks from the mean of both so both directions are smooth
-    h_out = 0.5 * (h_out + 2 * a / cfg.n_azimuthal)
     return {
         "radial": radial,
         "upstream": geometric_expansion(-cfg.x_upstream - a, cfg.n_upstream, h_out),
@@ -381,7 +405,9 @@ def block_mesh_dict(cfg: CylinderConfig) -> dict[str, object]:
         return 16 + (k % 4)
 
     grad = _gradings(cfg)
-    na, nr = cfg.n_azimuthal, cfg.n_radial
+    nr = cfg.n_radial
+    # azimuthal cells of ring block k (k = 0: rear, 1: top, 2: front, 3: bottom)
+    n_az = (cfg.n_rear, cfg.n_side, cfg.n_front, cfg.n_side)
     blocks: list[object] = []
     patches: dict[str, list[list[int]]] = {
         "inlet": [], "outlet": [], "top": [], "bottom": [], "cylinder": [], "frontAndBack": [],
@@ -399,11 +425,11 @@ def block_mesh_dict(cfg: CylinderConfig) -> dict[str, object]:
     corner = {0: g(2, 2), 1: g(1, 2), 2: g(1, 1), 3: g(2, 1)}  # square corner at 45+90k deg
     for k in range(4):
         quad = (c(k - 1), corner[(k - 1) % 4], corner[k], c(k))
-        add_block(quad, (nr, na), (grad["radial"], 1.0), {"x-": "cylinder"})
+        add_block(quad, (nr, n_az[k]), (grad["radial"], 1.0), {"x-": "cylinder"})
 
-    # outer 3 x 3 grid without its centre
-    nx = (cfg.n_upstream, na, cfg.n_wake)
-    ny = (cfg.n_lateral, na, cfg.n_lateral)
+    # outer 3 x 3 grid without its centre; the middle row/column match the ring
+    nx = (cfg.n_upstream, cfg.n_side, cfg.n_wake)
+    ny_middle = (cfg.n_front, None, cfg.n_rear)
     gx = (1.0 / grad["upstream"], 1.0, grad["wake"])
     gy = (1.0 / grad["lateral"], 1.0, grad["lateral"])
     for j in range(3):
@@ -420,7 +446,9 @@ def block_mesh_dict(cfg: CylinderConfig) -> dict[str, object]:
             if j == 2:
                 sides["y+"] = "top"
             quad = (g(i, j), g(i + 1, j), g(i + 1, j + 1), g(i, j + 1))
-            add_block(quad, (nx[i], ny[j]), (gx[i], gy[j]), sides)
+            ny = cfg.n_lateral if j != 1 else ny_middle[i]
+            assert ny is not None
+            add_block(quad, (nx[i], ny), (gx[i], gy[j]), sides)
 
     edges: list[object] = []
     for k in range(4):  # arcs c(k-1) -> c(k) through the point at 90 k degrees
@@ -550,9 +578,16 @@ def _control_dict(cfg: CylinderConfig, end_time: float | None = None) -> dict[st
     }
 
 
-def _words(text: str) -> str | tuple[str, ...]:
-    """A multi-word OpenFOAM entry (``Gauss linear``) as foamlib expects it."""
-    parts = tuple(text.split())
+def _words(text: str) -> str | float | tuple[str | float, ...]:
+    """A multi-word OpenFOAM entry (``Gauss linear limited 0.5``) as foamlib expects it."""
+
+    def token(w: str) -> str | float:
+        try:
+            return float(w)
+        except ValueError:
+            return w
+
+    parts = tuple(token(w) for w in text.split())
     return parts[0] if len(parts) == 1 else parts
 
 
@@ -565,9 +600,9 @@ def _fv_schemes(cfg: CylinderConfig) -> dict[str, object]:
             "div(phi,U)": _words(cfg.convection_scheme),
             "div((nuEff*dev2(T(grad(U)))))": _words("Gauss linear"),
         },
-        "laplacianSchemes": {"default": _words("Gauss linear corrected")},
+        "laplacianSchemes": {"default": _words(cfg.laplacian_scheme)},
         "interpolationSchemes": {"default": "linear"},
-        "snGradSchemes": {"default": "corrected"},
+        "snGradSchemes": {"default": _words(cfg.laplacian_scheme.split(maxsplit=2)[2])},
     }
 
 
@@ -578,7 +613,7 @@ def _fv_solution(cfg: CylinderConfig) -> dict[str, object]:
     algo = {
         "nOuterCorrectors": cfg.n_outer_correctors,
         "nCorrectors": cfg.n_correctors,
-        "nNonOrthogonalCorrectors": 0,
+        "nNonOrthogonalCorrectors": cfg.n_non_orthogonal_correctors,
         "pRefCell": 0,
         "pRefValue": 0.0,
     }
@@ -825,15 +860,30 @@ def run_case(
     u_file = foam[0]["U"]
     u_file.internal_field = u0
 
+    _run_solver(case, cfg, cfg.end_time, nice=nice, progress=progress,
+                progress_interval=progress_interval, t0=t0)
+    return _time.perf_counter() - t0
+
+
+def _run_solver(case: Path, cfg: CylinderConfig, end_time: float, *, nice: int | None,
+                progress: bool | Callable[[float | None, float], None],
+                progress_interval: float, t0: float) -> None:
+    """Run the solver with a progress monitor thread (reads the log's last ``Time =``)."""
     reporter: Callable[[float | None, float], None] | None
     if progress is True:
-        reporter = _progress_printer(case.name, cfg.end_time)
+        reporter = _progress_printer(case.name, end_time)
     elif callable(progress):
         reporter = progress
     else:
         reporter = None
     stop = threading.Event()
-    log = case / f"log.{cfg.solver}"
+    log_name = f"log.{cfg.solver}"
+    if (case / log_name).exists():  # a continued run: keep the earlier log
+        k = 1
+        while (case / f"{log_name}.{k}").exists():
+            k += 1
+        (case / log_name).rename(case / f"{log_name}.{k}")
+    log = case / log_name
 
     def monitor() -> None:
         while not stop.wait(progress_interval):
@@ -849,10 +899,45 @@ def run_case(
         stop.set()
         if thread:
             thread.join()
-    wall = _time.perf_counter() - t0
     if reporter:
-        reporter(_latest_log_time(log), wall)
-    return wall
+        reporter(_latest_log_time(log), _time.perf_counter() - t0)
+
+
+def extend_case(
+    case: str | os.PathLike[str],
+    cfg: CylinderConfig,
+    end_time: float,
+    *,
+    nice: int | None = 19,
+    progress: bool | Callable[[float | None, float], None] = True,
+    progress_interval: float = 30.0,
+) -> float:
+    """Continue a finished case from its last full write to ``end_time``; return wall seconds.
+
+    The full fields (``U``, ``p``, ``phi`` and the old-time levels the
+    ``backward`` scheme needs) are written only at the end time of a run, so
+    the continuation is exact.  The function-object tables of the continuation
+    go to ``postProcessing/<name>/<restart time>/`` and are concatenated by the
+    readers.
+    """
+    from foamlib import FoamFile
+
+    require_openfoam()
+    case = Path(case)
+    t0 = _time.perf_counter()
+    dirs = [t for t, p in _time_dirs(case) if (p / "p").is_file() and (p / "phi").is_file()]
+    if not dirs or dirs[-1] <= 0:
+        raise OpenFOAMError(f"{case} has no full restart fields (U, p, phi); run it first")
+    if end_time <= dirs[-1] + 0.5 * cfg.dt:
+        return 0.0
+    cd = FoamFile(case / "system" / "controlDict")
+    with cd:
+        cd["startFrom"] = "latestTime"
+        cd["endTime"] = float(end_time)
+        cd["writeInterval"] = round(end_time / cfg.dt)
+    _run_solver(case, cfg, end_time, nice=nice, progress=progress,
+                progress_interval=progress_interval, t0=t0)
+    return _time.perf_counter() - t0
 
 
 # --------------------------------------------------------------------------
@@ -1118,7 +1203,9 @@ class CylinderRun:
     kept; ``settled_time`` is the measured end of the transient (lift envelope,
     :func:`settled_time`); ``strouhal`` is measured on the lift after
     ``settled_time``, ``strouhal_probe`` on the transverse velocity at the first
-    probe point; ``wall_time_s`` is the wall time of the OpenFOAM run.
+    probe point; ``end_time`` is the time simulated (``cfg.end_time`` or more
+    if the run had to be continued); ``wall_time_s`` is the wall time of the
+    OpenFOAM runs.
     """
 
     Re: float
@@ -1130,6 +1217,7 @@ class CylinderRun:
     strouhal_probe: float
     williamson: float
     snapshot_times: FloatArray = field(repr=False)
+    end_time: float
     wall_time_s: float
     cached: bool = False
 
@@ -1154,16 +1242,35 @@ class CylinderRun:
         return d
 
 
+class RunTooShortError(ValueError):
+    """The run ended before the transient settled or before enough snapshots followed it.
+
+    ``needed_end_time`` is the end time that should suffice.
+    """
+
+    def __init__(self, message: str, needed_end_time: float) -> None:
+        super().__init__(message)
+        self.needed_end_time = needed_end_time
+
+
 def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: float,
                      wall_time_s: float = float("nan")) -> CylinderRun:
     """Measure the transient and the Strouhal number; choose the kept snapshots.
 
-    Raises ``ValueError`` if fewer than ``cfg.n_snapshots`` post-transient
-    snapshots exist (and says how much longer to run).
+    The transient ends at :func:`settled_time` of the lift coefficient; the
+    Strouhal number is measured on the lift after it (and, as a check, on the
+    transverse velocity at the first probe); the kept snapshots are the first
+    ``cfg.n_snapshots`` written at or after it.  Raises
+    :class:`RunTooShortError` (a ``ValueError``, with the end time that should
+    suffice) if the envelope has not settled or too few snapshots follow.
     """
     case = Path(case)
     t, cl = lift_coefficient(case)
-    t_set = settled_time(t, cl, rel_tol=cfg.settle_rel_tol, n_cycles=cfg.settle_cycles)
+    try:
+        t_set = settled_time(t, cl, rel_tol=cfg.settle_rel_tol, n_cycles=cfg.settle_cycles)
+    except ValueError as exc:
+        need = 1.5 * float(t[-1]) + cfg.n_snapshots * cfg.sample_interval
+        raise RunTooShortError(f"{case}: {exc}", need) from None
     m = t >= t_set
     st = strouhal(t[m], cl[m])
     tp, up = probe_velocity(case)
@@ -1172,15 +1279,17 @@ def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: floa
     avail = snapshot_times(case)
     kept = avail[avail >= t_set - 1e-9][: cfg.n_snapshots]
     if len(kept) < cfg.n_snapshots:
-        need = max(t_set, cfg.write_start) + cfg.n_snapshots * cfg.sample_interval
-        raise ValueError(
+        need = max(t_set, cfg.write_start) + (cfg.n_snapshots + 1) * cfg.sample_interval
+        raise RunTooShortError(
             f"{case}: only {len(kept)} snapshots after the transient (settled at t = {t_set:.2f}); "
-            f"need {cfg.n_snapshots}: set end_time >= {need:.0f}"
+            f"need {cfg.n_snapshots}: set end_time >= {need:.0f}",
+            need,
         )
     return CylinderRun(
         Re=float(Re), case=case, config_hash=config_hash(cfg, Re), n_cells=mesh_cell_count(cfg),
         settled_time=t_set, strouhal=st, strouhal_probe=st_probe,
-        williamson=float(williamson_strouhal(Re)), snapshot_times=kept, wall_time_s=wall_time_s,
+        williamson=float(williamson_strouhal(Re)), snapshot_times=kept,
+        end_time=float(t[-1]), wall_time_s=wall_time_s,
     )
 
 
@@ -1235,6 +1344,7 @@ def simulate_cylinder(
     force: bool = False,
     prune: bool = True,
     progress: bool = True,
+    max_end_time: float | None = None,
 ) -> list[CylinderRun]:
     """Run (or load from cache) one case per Reynolds number; return them in order.
 
@@ -1246,7 +1356,10 @@ def simulate_cylinder(
     values run side by side, one serial OpenFOAM process each, at most
     ``n_jobs`` at once (default: ``min(len(Re_values), os.cpu_count())``).
     With ``prune`` the time directories outside the kept snapshot window are
-    deleted after post-processing.  ``force`` reruns cached cases.
+    deleted after post-processing.  ``force`` reruns cached cases.  A run
+    that ends before its transient settles or before ``cfg.n_snapshots``
+    snapshots follow it is continued (:func:`extend_case`) up to
+    ``max_end_time`` (default ``3 * cfg.end_time``).
     """
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
@@ -1265,7 +1378,20 @@ def simulate_cylinder(
                 return cached
         make_case(cfg, Re, path)
         wall = run_case(path, cfg, nice=nice, progress=progress)
-        run = postprocess_case(path, cfg, Re, wall_time_s=wall)
+        limit = max_end_time if max_end_time is not None else 3.0 * cfg.end_time
+        end = cfg.end_time
+        while True:
+            try:
+                run = postprocess_case(path, cfg, Re, wall_time_s=wall)
+                break
+            except RunTooShortError as exc:
+                if end >= limit - 1e-9:
+                    raise
+                end = min(math.ceil(exc.needed_end_time), limit)
+                if progress:
+                    print(f"[{path.name}] {exc}; continuing to t = {end:g}", file=sys.stderr)
+                wall += extend_case(path, cfg, end, nice=nice, progress=progress)
+        run = dataclasses.replace(run, wall_time_s=wall)
         if prune:
             _prune(path, run.snapshot_times)
         _write_marker(run)
