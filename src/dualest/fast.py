@@ -1,0 +1,978 @@
+r"""Compiled (numba) kernels of the paper's estimators: the maths of :mod:`dualest.estimators`, faster.
+
+:mod:`dualest.estimators` is the reference: pure JAX ``init``/``step`` pairs run
+by ``lax.scan``.  This module runs *the same filters* (same equations, same
+:class:`~dualest.estimators.KFParams` / :class:`~dualest.estimators.AdaptiveParams`
+pytrees, same sigma points, clip rule, missing-sensor rule and outputs) as
+explicit compiled loops, for three uses where the JAX path is slow on a CPU:
+
+* one trajectory (a tight loop instead of ``lax.scan``'s per-step overhead);
+* many trajectories (``numba.prange`` threads across trajectories; ``vmap``
+  gains little on a CPU);
+* one step at a time from Python (:mod:`dualest.online`), where a jitted JAX
+  step costs 100+ us of dispatch per call and a numba call a few us.
+
+Equivalence with :mod:`dualest.estimators` is tested to ~1e-9 (means,
+covariances, p) in ``tests/test_fast.py``.  Only the order of floating-point
+operations differs, through the two reformulations below.
+
+Joint UKF (apROM-jKF), transition
+---------------------------------
+State :math:`s = [x; p]`, :math:`n = r + 1`, van der Merwe points
+:math:`\mathcal X_0 = m`, :math:`\mathcal X_{\pm i} = m \pm L_i` with
+:math:`L L^T = (n + \lambda) P` (lower Cholesky), and
+:math:`f(x, p) = [\sum_j w_j(\mathrm{clip}(p)) A_j x;\ p]`.  Instead of forming
+:math:`A(p_i)` for each of the :math:`2n + 1` points and multiplying, the kernel forms
+once per step :math:`b_j = A_j m_x` and :math:`C_j = A_j L_x` (:math:`L_x`: the
+first r rows of L, lower triangular, its last column zero), then
+
+.. math::
+
+    f(\mathcal X_{\pm i})_x = \sum_j w_j(\mathrm{clip}(m_p \pm L_{r,i}))\,(b_j \pm C_{j,:,i}),
+
+which is the same expression, distributed: :math:`q r^2 (r+1)` multiply-adds
+for all :math:`C_j` instead of :math:`(2n+1) q r^2` for the operators.
+
+Measurement update (all filters)
+--------------------------------
+:math:`y = H x + v` is linear, so every state update is the exact Kalman update
+in Joseph form, as in :func:`dualest.filters.kalman.kf_update`; it is computed
+on the reported rows only (NaN = missing), which equals the masked JAX update
+(identity rows of R for the missing sensors) to round-off.  With
+:math:`M = I - K H`, :math:`M P M^T` is evaluated as
+:math:`(P - K (HP)) - ((P - K (HP)) H^T) K^T`: the same product, in
+:math:`O(n^2 m)` instead of :math:`O(n^3)`.
+
+Modular filter (apROM-mKF)
+--------------------------
+As :func:`dualest.estimators.mkf_step`: scalar parameter UKF (3 sigma points,
+random walk, observation :math:`H A(p) \hat x_{k-1}` evaluated as
+:math:`\sum_j w_j(p) (H A_j \hat x_{k-1})`, noise R or the state filter's
+predicted innovation covariance), clip, then the KF with :math:`A(\hat p_k)`.
+
+Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
+:class:`dualest.rom.LinearInterpWeights`; sigma points:
+:class:`dualest.filters.unscented.MerweScaledSigmaPoints` (any alpha, beta,
+kappa, jitter).  Anything else raises :class:`~dualest.errors.ConfigError`
+(use the JAX estimators).
+
+Threads: the batched kernels use numba's thread pool
+(``numba.set_num_threads``, default: all cores).  Kernels are compiled on
+first use and cached on disk (numba ``cache=True``, next to this file or under
+``NUMBA_CACHE_DIR``); :func:`warmup` compiles them all and returns the seconds.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import partial
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from . import estimators as est
+from .errors import ConfigError, DataError
+from .filters.unscented import MerweScaledSigmaPoints
+from .rom import LinearInterpWeights, SoftmaxWeights
+
+__all__ = [
+    "FastEstimator",
+    "rrom_kf",
+    "oracle_kf",
+    "aprom_jkf",
+    "aprom_mkf",
+    "from_estimator",
+    "make_estimators",
+    "run_estimators",
+    "warmup",
+    "WeightSpec",
+    "SigmaSpec",
+]
+
+_KIND_KF, _KIND_JKF, _KIND_MKF = 0, 1, 2
+_W_SOFTMAX, _W_LINEAR = 0, 1
+
+# =========================================================================== small dense kernels
+
+
+@njit(cache=True, inline="always")
+def _weights_into(p, centers, kind, eps, w):
+    """``w = weights(clip(p, c_0, c_{q-1}), centers, c_{q-1} - c_0)`` (softmax or hat functions)."""
+    q = centers.shape[0]
+    lo = centers[0]
+    hi = centers[q - 1]
+    # jnp.clip = minimum(maximum(p, lo), hi); NaN stays NaN.
+    if p < lo:
+        p = lo
+    if p > hi:
+        p = hi
+    if kind == _W_SOFTMAX:
+        rng = hi - lo
+        mx = -np.inf
+        for i in range(q):
+            li = 1.0 / (eps + abs(p - centers[i]) / rng)
+            w[i] = li
+            if li > mx:
+                mx = li
+        s = 0.0
+        for i in range(q):
+            e = np.exp(w[i] - mx)
+            w[i] = e
+            s += e
+        for i in range(q):
+            w[i] = w[i] / s
+    else:
+        # jnp.interp(p, centers, e_i) for every i: i = clip(searchsorted_right, 1, q - 1).
+        j = q - 1
+        for i in range(q):
+            if centers[i] > p:
+                j = i
+                break
+        if j < 1:
+            j = 1
+        for i in range(q):
+            w[i] = 0.0
+        dx = centers[j] - centers[j - 1]
+        t = (p - centers[j - 1]) / dx
+        w[j - 1] = 1.0 - t
+        w[j] = t
+
+
+@njit(cache=True, inline="always")
+def _chol_into(A, L, n):
+    """Lower Cholesky factor of the leading ``n x n`` block of ``A`` into ``L``; NaN if not PD (as JAX)."""
+    for j in range(n):
+        for i in range(j):
+            L[i, j] = 0.0
+        s = A[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        d = np.sqrt(s) if s > 0.0 else np.nan
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / d
+
+
+@njit(cache=True)
+def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
+    """Exact Kalman update (Joseph form) of ``N(mean, P)`` (dimension ``n``) in place.
+
+    ``H`` is ``(m, r)`` with ``r <= n``: it acts on ``mean[:r]`` (the joint state's
+    measurement matrix is ``[H 0]``).  Only the finite entries of ``y`` are used.
+    Returns ``(nis, n_reported)``.
+    """
+    m = H.shape[0]
+    r = H.shape[1]
+    k = 0
+    for s in range(m):
+        if np.isfinite(y[s]):
+            idx[k] = s
+            k += 1
+    if k == 0:
+        return 0.0, 0
+    # HP = H_rep P  (k, n);  v = y_rep - H_rep mean
+    for a in range(k):
+        ha = idx[a]
+        for b in range(n):
+            acc = 0.0
+            for c in range(r):
+                acc += H[ha, c] * P[c, b]
+            HP[a, b] = acc
+        acc = 0.0
+        for c in range(r):
+            acc += H[ha, c] * mean[c]
+        v[a] = y[ha] - acc
+    # S = HP H_rep^T + R_rep, symmetrised
+    for a in range(k):
+        for b in range(k):
+            acc = 0.0
+            hb = idx[b]
+            for c in range(r):
+                acc += HP[a, c] * H[hb, c]
+            S[a, b] = acc + R[idx[a], hb]
+    for a in range(k):
+        for b in range(a + 1, k):
+            s_ = 0.5 * (S[a, b] + S[b, a])
+            S[a, b] = s_
+            S[b, a] = s_
+    _chol_into(S, Ls, k)
+    # Kt = S^{-1} HP by forward then backward substitution (columns of HP)
+    for b in range(n):
+        for a in range(k):
+            acc = HP[a, b]
+            for c in range(a):
+                acc -= Ls[a, c] * Kt[c, b]
+            Kt[a, b] = acc / Ls[a, a]
+        for a in range(k - 1, -1, -1):
+            acc = Kt[a, b]
+            for c in range(a + 1, k):
+                acc -= Ls[c, a] * Kt[c, b]
+            Kt[a, b] = acc / Ls[a, a]
+    # nis = |Ls^{-1} v|^2 (w stored in the unused tail of v's buffer is avoided: reuse S row 0 after use)
+    nis = 0.0
+    for a in range(k):
+        acc = v[a]
+        for c in range(a):
+            acc -= Ls[a, c] * S[0, c]
+        wa = acc / Ls[a, a]
+        S[0, a] = wa  # S is no longer needed
+        nis += wa * wa
+    # mean += K v
+    for b in range(n):
+        acc = 0.0
+        for a in range(k):
+            acc += Kt[a, b] * v[a]
+        mean[b] += acc
+    # MP = P - K (HP)
+    for i in range(n):
+        for j in range(n):
+            acc = P[i, j]
+            for a in range(k):
+                acc -= Kt[a, i] * HP[a, j]
+            MP[i, j] = acc
+    # MPH = MP H_rep^T  (n, k)
+    for i in range(n):
+        for a in range(k):
+            acc = 0.0
+            ha = idx[a]
+            for c in range(r):
+                acc += MP[i, c] * H[ha, c]
+            MPH[i, a] = acc
+    # KR = K R_rep (n, k) stored in HP (no longer needed; HP is (m, n) >= (k, n): store transposed)
+    for a in range(k):
+        for i in range(n):
+            acc = 0.0
+            for b in range(k):
+                acc += Kt[b, i] * R[idx[b], idx[a]]
+            HP[a, i] = acc  # (K R)[i, a]
+    # P = MP - MPH K^T + (K R) K^T, symmetrised
+    for i in range(n):
+        for j in range(i, n):
+            acc1 = MP[i, j]
+            acc2 = MP[j, i]
+            for a in range(k):
+                acc1 += (HP[a, i] - MPH[i, a]) * Kt[a, j]
+                acc2 += (HP[a, j] - MPH[j, a]) * Kt[a, i]
+            s_ = 0.5 * (acc1 + acc2)
+            P[i, j] = s_
+            P[j, i] = s_
+    return nis, k
+
+
+# =========================================================================== one step of each filter
+
+
+@njit(cache=True)
+def _kf_step(A, Q, H, R, mean, P, y, wk):
+    """KF predict (``A, Q``) + exact update, in place on ``mean, P``; returns ``(nis, n_reported)``."""
+    tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH = wk
+    r = mean.shape[0]
+    for i in range(r):
+        acc = 0.0
+        for c in range(r):
+            acc += A[i, c] * mean[c]
+        tmp_m[i] = acc
+    for i in range(r):
+        mean[i] = tmp_m[i]
+    # AP = A P ; P = sym(AP A^T + Q)
+    for i in range(r):
+        for j in range(r):
+            acc = 0.0
+            for c in range(r):
+                acc += A[i, c] * P[c, j]
+            AP[i, j] = acc
+    for i in range(r):
+        for j in range(i, r):
+            a1 = 0.0
+            a2 = 0.0
+            for c in range(r):
+                a1 += AP[i, c] * A[j, c]
+                a2 += AP[j, c] * A[i, c]
+            s_ = 0.5 * ((a1 + Q[i, j]) + (a2 + Q[j, i]))
+            P[i, j] = s_
+            P[j, i] = s_
+    return _linear_update(mean, P, r, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH)
+
+
+def _kf_work(r, m):
+    return (
+        np.empty(r),
+        np.empty((r, r)),
+        np.empty(m, np.int64),
+        np.empty((m, r)),
+        np.empty((m, m)),
+        np.empty((m, m)),
+        np.empty((m, r)),
+        np.empty(m),
+        np.empty((r, r)),
+        np.empty((r, m)),
+    )
+
+
+_kf_work_nb = njit(cache=True)(_kf_work)
+
+
+@njit(cache=True)
+def _jkf_step(ops, centers, wkind, eps, Q, qp, H, R, c_sig, Wm, Wc, jitter, mean, P, y, wk):
+    """Joint UKF step on ``s = [x; p]`` in place (see the module docstring); returns ``(nis, n_reported)``."""
+    (Pj, L, Lt, wts, Bm, C, FX, mp_, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
+    n = mean.shape[0]
+    r = n - 1
+    q = ops.shape[0]
+    N = 2 * n + 1
+    lo = centers[0]
+    hi = centers[q - 1]
+    # Sigma points: L L^T = (n + lambda)(P + jitter I)
+    for i in range(n):
+        for j in range(n):
+            Pj[i, j] = c_sig * (P[i, j] + (jitter if i == j else 0.0))
+    _chol_into(Pj, L, n)
+    for i in range(n):
+        for k in range(n):
+            Lt[i, k] = L[k, i]
+    pm = mean[r]
+    _weights_into(pm, centers, wkind, eps, wts[0])
+    for i in range(n):
+        _weights_into(pm + L[r, i], centers, wkind, eps, wts[1 + i])
+        _weights_into(pm - L[r, i], centers, wkind, eps, wts[1 + n + i])
+    # b_j = A_j m_x ; C_j[:, i] = A_j L_x[:, i] (L_x lower triangular: rows k >= i; column r is zero)
+    for j in range(q):
+        for a in range(r):
+            acc = 0.0
+            for k in range(r):
+                acc += ops[j, a, k] * mean[k]
+            Bm[j, a] = acc
+            for i in range(r):
+                acc = 0.0
+                for k in range(i, r):
+                    acc += ops[j, a, k] * Lt[i, k]
+                C[j, a, i] = acc
+    # Transformed sigma points FX (N, n)
+    for a in range(r):
+        acc = 0.0
+        for j in range(q):
+            acc += wts[0, j] * Bm[j, a]
+        FX[0, a] = acc
+    FX[0, r] = pm
+    for i in range(n):
+        if i < r:
+            for a in range(r):
+                sp = 0.0
+                sm = 0.0
+                for j in range(q):
+                    sp += wts[1 + i, j] * (Bm[j, a] + C[j, a, i])
+                    sm += wts[1 + n + i, j] * (Bm[j, a] - C[j, a, i])
+                FX[1 + i, a] = sp
+                FX[1 + n + i, a] = sm
+        else:
+            for a in range(r):
+                sp = 0.0
+                sm = 0.0
+                for j in range(q):
+                    sp += wts[1 + i, j] * Bm[j, a]
+                    sm += wts[1 + n + i, j] * Bm[j, a]
+                FX[1 + i, a] = sp
+                FX[1 + n + i, a] = sm
+        FX[1 + i, r] = pm + L[r, i]
+        FX[1 + n + i, r] = pm - L[r, i]
+    # Predicted mean and covariance (unscented transform + blkdiag(Q, q_p)), symmetric
+    for a in range(n):
+        acc = 0.0
+        for i in range(N):
+            acc += Wm[i] * FX[i, a]
+        mp_[a] = acc
+    for i in range(N):
+        for a in range(n):
+            FX[i, a] -= mp_[a]
+    for a in range(n):
+        for b in range(a, n):
+            acc = 0.0
+            for i in range(N):
+                acc += Wc[i] * FX[i, a] * FX[i, b]
+            P[a, b] = acc
+            P[b, a] = acc
+    for a in range(r):
+        for b in range(r):
+            P[a, b] += 0.5 * (Q[a, b] + Q[b, a])
+    P[r, r] += qp
+    for a in range(n):
+        mean[a] = mp_[a]
+    nis, k = _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH)
+    # clip rule on the posterior mean of p
+    if mean[r] < lo:
+        mean[r] = lo
+    if mean[r] > hi:
+        mean[r] = hi
+    return nis, k
+
+
+def _jkf_work(r, m, q):
+    n = r + 1
+    N = 2 * n + 1
+    return (
+        np.empty((n, n)),
+        np.empty((n, n)),
+        np.empty((n, n)),
+        np.empty((N, q)),
+        np.empty((q, r)),
+        np.empty((q, r, r)),
+        np.empty((N, n)),
+        np.empty(n),
+        np.empty(m, np.int64),
+        np.empty((m, n)),
+        np.empty((m, m)),
+        np.empty((m, m)),
+        np.empty((m, n)),
+        np.empty(m),
+        np.empty((n, n)),
+        np.empty((n, m)),
+    )
+
+
+_jkf_work_nb = njit(cache=True)(_jkf_work)
+
+
+@njit(cache=True)
+def _mkf_step(ops, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov, x, P, pstate, y, wk):
+    """Modular (dual) step in place on ``x, P`` and ``pstate = [p_mean, p_var]``; returns ``(nis, n_reported)``."""
+    (A, wv, Gz, Z, Rp, HA, HAP, tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
+    r = x.shape[0]
+    m = H.shape[0]
+    q = ops.shape[0]
+    lo = centers[0]
+    hi = centers[q - 1]
+    pm = pstate[0]
+    pv = pstate[1] + qp  # random walk
+    # Observation noise of the parameter filter
+    if innov:
+        _weights_into(pm, centers, wkind, eps, wv)
+        for a in range(r):
+            for b in range(r):
+                acc = 0.0
+                for j in range(q):
+                    acc += wv[j] * ops[j, a, b]
+                A[a, b] = acc
+        # HA = H A_pred ; R_p = R + HA P HA^T + H Q H^T
+        for s in range(m):
+            for b in range(r):
+                acc = 0.0
+                for c in range(r):
+                    acc += H[s, c] * A[c, b]
+                HA[s, b] = acc
+        for s in range(m):
+            for b in range(r):
+                acc1 = 0.0
+                acc2 = 0.0
+                for c in range(r):
+                    acc1 += HA[s, c] * P[c, b]
+                    acc2 += H[s, c] * Q[c, b]
+                HAP[s, b] = acc1
+                AP[s, b] = acc2  # H Q (AP is (r, r) >= (m, r) used as scratch)
+        for s in range(m):
+            for t in range(m):
+                acc = 0.0
+                for c in range(r):
+                    acc += HAP[s, c] * HA[t, c] + AP[s, c] * H[t, c]
+                Rp[s, t] = R[s, t] + acc
+    else:
+        for s in range(m):
+            for t in range(m):
+                Rp[s, t] = R[s, t]
+    # G_j = H A_j x_prev (q, m)
+    for j in range(q):
+        for a in range(r):
+            acc = 0.0
+            for c in range(r):
+                acc += ops[j, a, c] * x[c]
+            tmp_m[a] = acc
+        for s in range(m):
+            acc = 0.0
+            for a in range(r):
+                acc += H[s, a] * tmp_m[a]
+            Gz[j, s] = acc
+    # 3 sigma points of the scalar p and their observations Z_i = sum_j w_j(p_i) G_j
+    sq = np.sqrt(c1 * (pv + jitter)) if c1 * (pv + jitter) > 0.0 else np.nan
+    k = 0
+    for s in range(m):
+        if np.isfinite(y[s]):
+            idx[k] = s
+            k += 1
+    pts0 = pm
+    pts1 = pm + sq
+    pts2 = pm - sq
+    for i in range(3):
+        pi = pts0 if i == 0 else (pts1 if i == 1 else pts2)
+        _weights_into(pi, centers, wkind, eps, wv)
+        for s in range(m):
+            acc = 0.0
+            for j in range(q):
+                acc += wv[j] * Gz[j, s]
+            Z[i, s] = acc
+    p_post = pm
+    pv_post = pv
+    if k > 0:
+        # y_hat, dZ (reported rows), S = sum Wc dZ dZ^T + R_p, Pxz = sum Wc dX dZ
+        dX1 = pts1 - pm
+        dX2 = pts2 - pm
+        for a in range(k):
+            s = idx[a]
+            yh = Wm1[0] * Z[0, s] + Wm1[1] * Z[1, s] + Wm1[2] * Z[2, s]
+            v[a] = y[s] - yh
+            for i in range(3):
+                HP[a, i] = Z[i, s] - yh  # dZ^T (k, 3)
+        for a in range(k):
+            for b in range(k):
+                acc = 0.0
+                for i in range(3):
+                    acc += Wc1[i] * HP[a, i] * HP[b, i]
+                S[a, b] = acc + Rp[idx[a], idx[b]]
+        for a in range(k):
+            for b in range(a + 1, k):
+                s_ = 0.5 * (S[a, b] + S[b, a])
+                S[a, b] = s_
+                S[b, a] = s_
+        _chol_into(S, Ls, k)
+        # Pxz (k,) = sum_i Wc_i dX_i dZ_i ; Kt = S^{-1} Pxz
+        for a in range(k):
+            Kt[a, 0] = Wc1[1] * dX1 * HP[a, 1] + Wc1[2] * dX2 * HP[a, 2]  # dX_0 = 0
+        for a in range(k):
+            acc = Kt[a, 0]
+            for c in range(a):
+                acc -= Ls[a, c] * Kt[c, 0]
+            Kt[a, 0] = acc / Ls[a, a]
+        for a in range(k - 1, -1, -1):
+            acc = Kt[a, 0]
+            for c in range(a + 1, k):
+                acc -= Ls[c, a] * Kt[c, 0]
+            Kt[a, 0] = acc / Ls[a, a]
+        acc = 0.0
+        for a in range(k):
+            acc += Kt[a, 0] * v[a]
+        p_post = pm + acc
+        # P+ = sum_i Wc_i (dX_i - K dZ_i)^2 + K R_p K^T
+        cov = 0.0
+        for i in range(3):
+            dxi = 0.0 if i == 0 else (dX1 if i == 1 else dX2)
+            kd = 0.0
+            for a in range(k):
+                kd += Kt[a, 0] * HP[a, i]
+            cov += Wc1[i] * (dxi - kd) * (dxi - kd)
+        krk = 0.0
+        for a in range(k):
+            for b in range(k):
+                krk += Kt[a, 0] * Rp[idx[a], idx[b]] * Kt[b, 0]
+        pv_post = cov + krk
+    if p_post < lo:
+        p_post = lo
+    if p_post > hi:
+        p_post = hi
+    pstate[0] = p_post
+    pstate[1] = pv_post
+    # State filter with A(p_post)
+    _weights_into(p_post, centers, wkind, eps, wv)
+    for a in range(r):
+        for b in range(r):
+            acc = 0.0
+            for j in range(q):
+                acc += wv[j] * ops[j, a, b]
+            A[a, b] = acc
+    return _kf_step(A, Q, H, R, x, P, y, (tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH))
+
+
+def _mkf_work(r, m, q):
+    return (
+        np.empty((r, r)),
+        np.empty(q),
+        np.empty((q, m)),
+        np.empty((3, m)),
+        np.empty((m, m)),
+        np.empty((m, r)),
+        np.empty((m, r)),
+        np.empty(r),
+        np.empty((max(r, m), r)),
+        np.empty(m, np.int64),
+        np.empty((m, max(r, 3))),
+        np.empty((m, m)),
+        np.empty((m, m)),
+        np.empty((m, r)),
+        np.empty(m),
+        np.empty((r, r)),
+        np.empty((r, m)),
+    )
+
+
+_mkf_work_nb = njit(cache=True)(_mkf_work)
+
+# =========================================================================== whole trajectories
+# Every parameter array has a leading batch axis of size 1 (shared) or B (one per trajectory).
+
+
+@njit(cache=True, inline="always")
+def _bi(arr, b):
+    return b if arr.shape[0] > 1 else 0
+
+
+@njit(cache=True)
+def _kf_traj(b, A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF):
+    r = m0.shape[1]
+    m = H.shape[1]
+    wk = _kf_work_nb(r, m)
+    mean = m0[_bi(m0, b)].copy()
+    P = P0[_bi(P0, b)].copy()
+    Ab, Qb, Hb, Rb = A[_bi(A, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
+    for t in range(ys.shape[1]):
+        nis, k = _kf_step(Ab, Qb, Hb, Rb, mean, P, ys[b, t], wk)
+        for i in range(r):
+            X[b, t, i] = mean[i]
+            XV[b, t, i] = P[i, i]
+        NIS[b, t] = nis
+        NR[b, t] = k
+    XF[b] = mean
+    PF[b] = P
+
+
+@njit(cache=True)
+def _kf_run(A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF):
+    for b in range(ys.shape[0]):
+        _kf_traj(b, A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF)
+
+
+@njit(cache=True, parallel=True)
+def _kf_run_par(A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF):
+    for b in prange(ys.shape[0]):
+        _kf_traj(b, A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF)
+
+
+@njit(cache=True)
+def _jkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
+              ys, X, XV, PP, PV, NIS, NR, XF, PF):
+    r = m0.shape[1]
+    n = r + 1
+    m = H.shape[1]
+    q = ops.shape[1]
+    wk = _jkf_work_nb(r, m, q)
+    mean = np.zeros(n)
+    P = np.zeros((n, n))
+    m0b = m0[_bi(m0, b)]
+    P0b = P0[_bi(P0, b)]
+    for i in range(r):
+        mean[i] = m0b[i]
+        for j in range(r):
+            P[i, j] = P0b[i, j]
+    mean[r] = p0[_bi(p0, b)]
+    P[r, r] = pv0[_bi(pv0, b)]
+    opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
+    qpb = qp[_bi(qp, b)]
+    for t in range(ys.shape[1]):
+        nis, k = _jkf_step(opsb, cb, wkind, eps, Qb, qpb, Hb, Rb, c_sig, Wm, Wc, jitter, mean, P, ys[b, t], wk)
+        for i in range(r):
+            X[b, t, i] = mean[i]
+            XV[b, t, i] = P[i, i]
+        PP[b, t] = mean[r]
+        PV[b, t] = P[r, r]
+        NIS[b, t] = nis
+        NR[b, t] = k
+    XF[b] = mean
+    PF[b] = P
+
+
+@njit(cache=True)
+def _jkf_run(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
+             ys, X, XV, PP, PV, NIS, NR, XF, PF):
+    for b in range(ys.shape[0]):
+        _jkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
+                  ys, X, XV, PP, PV, NIS, NR, XF, PF)
+
+
+@njit(cache=True, parallel=True)
+def _jkf_run_par(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
+                 ys, X, XV, PP, PV, NIS, NR, XF, PF):
+    for b in prange(ys.shape[0]):
+        _jkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
+                  ys, X, XV, PP, PV, NIS, NR, XF, PF)
+
+
+@njit(cache=True)
+def _mkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
+              ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
+    r = m0.shape[1]
+    m = H.shape[1]
+    q = ops.shape[1]
+    wk = _mkf_work_nb(r, m, q)
+    x = m0[_bi(m0, b)].copy()
+    P = P0[_bi(P0, b)].copy()
+    ps = np.empty(2)
+    ps[0] = p0[_bi(p0, b)]
+    ps[1] = pv0[_bi(pv0, b)]
+    opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
+    qpb = qp[_bi(qp, b)]
+    for t in range(ys.shape[1]):
+        nis, k = _mkf_step(opsb, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, x, P, ps,
+                           ys[b, t], wk)
+        for i in range(r):
+            X[b, t, i] = x[i]
+            XV[b, t, i] = P[i, i]
+        PP[b, t] = ps[0]
+        PV[b, t] = ps[1]
+        NIS[b, t] = nis
+        NR[b, t] = k
+    XF[b] = x
+    PF[b] = P
+    SF[b] = ps
+
+
+@njit(cache=True)
+def _mkf_run(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
+             ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
+    for b in range(ys.shape[0]):
+        _mkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
+                  ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
+
+
+@njit(cache=True, parallel=True)
+def _mkf_run_par(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
+                 ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
+    for b in prange(ys.shape[0]):
+        _mkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
+                  ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
+
+
+# =========================================================================== Python-facing API
+
+
+class WeightSpec(NamedTuple):
+    """A supported weight function as kernel arguments: ``kind`` (0 softmax, 1 hat) and softmax ``eps``."""
+
+    kind: int
+    eps: float
+
+
+class SigmaSpec(NamedTuple):
+    """Van der Merwe points for dimension ``n``: ``c = n + lambda``, weights ``Wm, Wc``, diagonal ``jitter``."""
+
+    c: float
+    Wm: np.ndarray
+    Wc: np.ndarray
+    jitter: float
+
+
+def weight_spec(weights) -> WeightSpec:
+    if isinstance(weights, SoftmaxWeights):
+        return WeightSpec(_W_SOFTMAX, float(weights.eps))
+    if isinstance(weights, LinearInterpWeights):
+        return WeightSpec(_W_LINEAR, 0.0)
+    raise ConfigError(
+        f"the compiled estimators support SoftmaxWeights and LinearInterpWeights, not {type(weights).__name__}; "
+        "use dualest.estimators for other weight functions"
+    )
+
+
+def sigma_spec(scheme, n: int) -> SigmaSpec:
+    """The scheme's constants for dimension ``n``, computed as :class:`MerweScaledSigmaPoints` does."""
+    if type(scheme) is not MerweScaledSigmaPoints:
+        raise ConfigError(
+            f"the compiled estimators support MerweScaledSigmaPoints, not {type(scheme).__name__}; "
+            "use dualest.estimators for other sigma-point schemes"
+        )
+    lam = scheme._lambda(n)
+    Wm, Wc = scheme.weights(n)
+    return SigmaSpec(float(n + lam), np.asarray(Wm, dtype=float), np.asarray(Wc, dtype=float), float(scheme.jitter))
+
+
+# Expected number of dimensions of each parameter leaf without a batch axis.
+_KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
+_AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0}
+
+
+def _batched_leaves(params, ndims: dict, B: int) -> dict:
+    """Each leaf as a C-contiguous float64 array with a leading batch axis of size 1 or ``B``."""
+    out = {}
+    for name, nd in ndims.items():
+        a = np.asarray(getattr(params, name), dtype=float)
+        if a.ndim == nd:
+            a = a[None]
+        elif a.ndim == nd + 1:
+            if a.shape[0] not in (1, B):
+                raise DataError(f"params.{name} has a batch axis of {a.shape[0]}, but there are {B} sequences")
+        else:
+            raise DataError(f"params.{name} must have {nd} (or {nd + 1}, batched) dimensions, got shape {a.shape}")
+        out[name] = np.ascontiguousarray(a)
+    return out
+
+
+def _check_ys(ys, m: int) -> np.ndarray:
+    try:
+        ys = np.asarray(ys, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"measurements must be numeric arrays ({exc})") from None
+    if ys.ndim != 3 or ys.shape[2] != m or ys.shape[1] < 1:
+        raise DataError(f"measurements must have shape (batch, time, {m}) for {m} sensors, got {ys.shape}")
+    if np.isinf(ys).any():
+        k = tuple(int(i) for i in np.argwhere(np.isinf(ys))[0])
+        raise DataError(f"infinite measurement at index {k} (use NaN to mark a missing sensor value)")
+    return np.ascontiguousarray(ys)
+
+
+class FastResult(NamedTuple):
+    """Output of a compiled run: per-step estimates and the final filter state.
+
+    ``estimates`` is an :class:`dualest.estimators.Estimate` of NumPy arrays with
+    leading axes ``(batch, time)``; ``final`` holds the last posterior:
+    ``mean (batch, n)``, ``cov (batch, n, n)`` (``n = r + 1`` for the jKF, whose
+    state is ``[x; p]``) and, for the mKF, ``param (batch, 2)`` = ``[p, var p]``.
+    """
+
+    estimates: est.Estimate
+    final_mean: np.ndarray
+    final_cov: np.ndarray
+    final_param: np.ndarray | None
+
+
+class FastEstimator(NamedTuple):
+    """A compiled estimator; mirrors :class:`dualest.estimators.Estimator`.
+
+    ``kind`` is "kf", "jkf" or "mkf"; ``weights``/``scheme``/``param_noise`` as
+    in :func:`dualest.estimators.aprom_jkf` / :func:`~dualest.estimators.aprom_mkf`.
+    """
+
+    name: str
+    kind: str
+    weights: object = None
+    scheme: object = None
+    param_noise: str = "innovation"
+
+    def filter(self, params, ys) -> est.Estimate:
+        """One measurement sequence ``ys (time, m)``; fields have a leading time axis."""
+        ys = np.asarray(ys, dtype=float)
+        if ys.ndim != 2:
+            raise DataError(f"ys must be (time, m), got shape {ys.shape}")
+        res = self.run(params, ys[None], parallel=False)
+        return est.Estimate(*(f[0] for f in res.estimates))
+
+    def filter_batch(self, params, ys, parallel: bool = True) -> est.Estimate:
+        """A batch ``ys (batch, time, m)``; every params leaf shared or with a leading batch axis."""
+        return self.run(params, ys, parallel=parallel).estimates
+
+    def run(self, params, ys, parallel: bool = True) -> FastResult:
+        """Like :meth:`filter_batch`, also returning the final posterior (:class:`FastResult`)."""
+        m = np.shape(params.H)[-2]
+        ys = _check_ys(ys, m)
+        B, T = ys.shape[:2]
+        if self.kind == "kf":
+            lv = _batched_leaves(params, _KF_NDIM, B)
+            r = lv["m0"].shape[1]
+            X, XV = np.empty((B, T, r)), np.empty((B, T, r))
+            NIS, NR = np.empty((B, T)), np.empty((B, T), np.int64)
+            XF, PF = np.empty((B, r)), np.empty((B, r, r))
+            fn = _kf_run_par if parallel and B > 1 else _kf_run
+            fn(lv["A"], lv["Q"], lv["H"], lv["R"], lv["m0"], lv["P0"], ys, X, XV, NIS, NR, XF, PF)
+            p = np.broadcast_to(lv["p"].reshape(-1, 1), (B, T)).copy()
+            return FastResult(est.Estimate(X, XV, p, np.zeros((B, T)), NIS, NR), XF, PF, None)
+        lv = _batched_leaves(params, _AD_NDIM, B)
+        r = lv["m0"].shape[1]
+        w = weight_spec(self.weights)
+        scheme = self.scheme or MerweScaledSigmaPoints()
+        X, XV = np.empty((B, T, r)), np.empty((B, T, r))
+        PP, PV = np.empty((B, T)), np.empty((B, T))
+        NIS, NR = np.empty((B, T)), np.empty((B, T), np.int64)
+        common = (lv["operators"], lv["centers"], w.kind, w.eps, lv["Q"], lv["q_p"], lv["H"], lv["R"],
+                  lv["m0"], lv["P0"], lv["p0"], lv["p_var0"])
+        if self.kind == "jkf":
+            s = sigma_spec(scheme, r + 1)
+            XF, PF = np.empty((B, r + 1)), np.empty((B, r + 1, r + 1))
+            fn = _jkf_run_par if parallel and B > 1 else _jkf_run
+            fn(*common, s.c, s.Wm, s.Wc, s.jitter, ys, X, XV, PP, PV, NIS, NR, XF, PF)
+            return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, None)
+        if self.kind == "mkf":
+            if self.param_noise not in ("innovation", "sensor"):
+                raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {self.param_noise!r}")
+            s = sigma_spec(scheme, 1)
+            XF, PF, SF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2))
+            fn = _mkf_run_par if parallel and B > 1 else _mkf_run
+            fn(*common, s.c, s.Wm, s.Wc, s.jitter, self.param_noise == "innovation",
+               ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
+            return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, SF)
+        raise ConfigError(f"unknown estimator kind {self.kind!r}")
+
+
+def rrom_kf() -> FastEstimator:
+    return FastEstimator("rROM-KF", "kf")
+
+
+def oracle_kf() -> FastEstimator:
+    return FastEstimator("apROM-KF (true p)", "kf")
+
+
+def aprom_jkf(weights, scheme=None) -> FastEstimator:
+    scheme = scheme or MerweScaledSigmaPoints()
+    weight_spec(weights), sigma_spec(scheme, 2)  # fail early on unsupported strategies
+    return FastEstimator("apROM-jKF", "jkf", weights, scheme)
+
+
+def aprom_mkf(weights, scheme=None, param_noise: str = "innovation") -> FastEstimator:
+    scheme = scheme or MerweScaledSigmaPoints()
+    weight_spec(weights), sigma_spec(scheme, 1)
+    if param_noise not in ("innovation", "sensor"):
+        raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
+    return FastEstimator("apROM-mKF", "mkf", weights, scheme, param_noise)
+
+
+def from_estimator(e: est.Estimator) -> FastEstimator:
+    """The compiled twin of a :mod:`dualest.estimators` estimator (same name and options)."""
+    if e.step is est.kf_step:
+        return FastEstimator(e.name, "kf")
+    if isinstance(e.step, partial) and e.step.func in (est.jkf_step, est.mkf_step):
+        kw = e.step.keywords
+        if e.step.func is est.jkf_step:
+            return aprom_jkf(kw["weights"], kw.get("scheme"))._replace(name=e.name)
+        return aprom_mkf(kw["weights"], kw.get("scheme"), kw.get("param_noise", "innovation"))._replace(name=e.name)
+    raise ConfigError(f"no compiled version of estimator {e.name!r}")
+
+
+def make_estimators(models, tuning) -> dict[str, FastEstimator]:
+    """Compiled twins of :func:`dualest.pipeline.make_estimators` (same names, same tuning)."""
+    from . import pipeline
+
+    return {name: from_estimator(e) for name, e in pipeline.make_estimators(models, tuning).items()}
+
+
+def run_estimators(models, fp, tuning, ys, p_true, parallel: bool = True):
+    """Compiled twin of :func:`dualest.pipeline.run_estimators`: same inputs, same ``RunResult``."""
+    from . import pipeline
+
+    ys = pipeline.check_measurements(ys, np.shape(fp.robust.H)[0])
+    p_true = np.asarray(p_true, dtype=float)
+    if p_true.shape != (ys.shape[0],):
+        raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
+    out, secs = {}, {}
+    for name, e in make_estimators(models, tuning).items():
+        t0 = time.perf_counter()
+        if e.kind == "kf" and name.startswith("apROM-KF"):
+            params = fp.oracle(p_true)
+        elif e.kind == "kf":
+            params = fp.robust
+        else:
+            params = fp.adaptive
+        out[name] = e.filter_batch(params, ys, parallel=parallel)
+        secs[name] = time.perf_counter() - t0
+    return pipeline.RunResult(out, secs)
+
+
+def warmup() -> float:
+    """Compile (or load from numba's disk cache) every kernel; returns the seconds it took."""
+    t0 = time.perf_counter()
+    r, m, q, T = 2, 1, 2, 2
+    kp = est.KFParams(np.eye(r), np.eye(r), np.ones((m, r)), np.eye(m), np.zeros(r), np.eye(r), np.asarray(0.0))
+    ap = est.AdaptiveParams(np.stack([np.eye(r)] * q), np.array([0.0, 1.0]), np.eye(r), np.ones((m, r)), np.eye(m),
+                            np.zeros(r), np.eye(r), np.asarray(0.5), np.asarray(0.1), np.asarray(1e-6))
+    ys = np.zeros((2, T, m))
+    for par in (False, True):
+        rrom_kf().run(kp, ys, parallel=par)
+        for w in (SoftmaxWeights(), LinearInterpWeights()):
+            aprom_jkf(w).run(ap, ys, parallel=par)
+            aprom_mkf(w).run(ap, ys, parallel=par)
+    return time.perf_counter() - t0
