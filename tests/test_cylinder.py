@@ -91,9 +91,9 @@ def test_settled_time_logistic_envelope():
     a_next = np.interp(ts + T, t, amp)
     assert a > 0.95
     assert (a_next - a) / a_next < 0.01
-    # ... and not much later than needed: one period earlier it was still growing faster
-    a_prev = np.interp(ts - 2 * T, t, amp)
-    assert (a - a_prev) / a > 0.005
+    # ... and not much later than needed: within a few periods of reaching 99%
+    t99 = t[np.argmax(amp > 0.99)]
+    assert t99 - T < ts < t99 + 4 * T
     assert 20.0 < ts < 80.0
 
 
@@ -108,10 +108,37 @@ def test_settled_time_ignores_slow_linear_phase():
     assert np.interp(ts, t, amp) > 0.95
 
 
+def test_settled_time_near_threshold_waits_for_saturation():
+    # Landau growth with a small rate (as at Re = 50): the per-cycle change drops
+    # below 1% long before the envelope saturates; the extrapolated remaining
+    # change must keep the transient going until it is within 1% of saturation.
+    f, sigma = 0.12, 0.004
+    t = np.arange(0.0, 1500.0, 0.05)
+    s, amp = _growing_then_saturating(t, f=f, sigma=sigma, a0=0.3)
+    per_cycle = np.log(np.interp(t + 1 / f, t, amp) / amp)
+    t_naive = t[np.argmax(per_cycle < 0.01)]  # where the 1%-per-cycle test alone stops
+    assert np.interp(t_naive, t, amp) < 0.9
+    ts = settled_time(t, s)
+    assert ts > t_naive
+    assert np.interp(ts, t, amp) > 0.985
+
+
+def test_settled_time_estimates_when_truncated():
+    f, sigma = 0.12, 0.004
+    t = np.arange(0.0, 1500.0, 0.05)
+    s, amp = _growing_then_saturating(t, f=f, sigma=sigma, a0=0.3)
+    ts = settled_time(t, s)
+    cut = t < ts - 150.0
+    with pytest.raises(cyl.NotSettledError) as info:
+        settled_time(t[cut], s[cut])
+    est = info.value.estimated_time
+    assert est is not None and abs(est - ts) < 150.0
+
+
 def test_settled_time_raises_when_not_settled():
     t = np.arange(0.0, 60.0, 0.05)
     s = np.exp(0.05 * t) * np.sin(2 * np.pi * 0.16 * t)  # growing 5% per cycle
-    with pytest.raises(ValueError, match="never settled"):
+    with pytest.raises(ValueError, match="not settled"):
         settled_time(t, s)
     with pytest.raises(ValueError, match="cycles"):
         settled_time(t[:100], s[:100])

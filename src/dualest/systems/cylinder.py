@@ -7,8 +7,9 @@ kinematic viscosity ``nu = U D / Re``.  The equations
 
     du/dt + (u . grad) u = -grad p + (1/Re) laplacian u,   div u = 0
 
-are solved by OpenFOAM's ``pimpleFoam`` (PISO mode by default) with the
-second-order implicit ``backward`` time scheme and a fixed solver step
+are solved by OpenFOAM's ``pimpleFoam`` (two PIMPLE outer correctors, see
+:class:`CylinderConfig`) with the second-order implicit ``backward`` time
+scheme, second-order ``linearUpwind`` convection and a fixed solver step
 (``dt = 0.05``), on a two-dimensional O-grid built by ``blockMesh``.
 Snapshots of both velocity components in every cell are written every
 ``0.25`` time units.
@@ -20,6 +21,8 @@ Workflow (each step is a plain function)::
     run_case(case, cfg)                          # blockMesh, initial field, solver
     t, cl = lift_coefficient(case)               # every solver step
     t_settled = settled_time(t, cl)              # measured end of the transient
+    times = snapshot_times(case)
+    times = times[times >= t_settled][:cfg.n_snapshots]
     st = strouhal(t[t >= t_settled], cl[t >= t_settled])
     times, Z = read_snapshots(case, times)       # Z: (T, 2 * ncells)
     xy = cell_centres(case)                      # (ncells, 2)
@@ -37,7 +40,10 @@ Mesh (see :func:`block_mesh_dict`): 12 hexahedral blocks, one cell thick in
 
 * an O-ring of four blocks between the cylinder (arc edges, radius ``D/2``)
   and a square of half-width ``ring_half_width``, graded radially from
-  ``wall_cell_size`` at the wall;
+  ``wall_cell_size`` at the wall, with separate azimuthal counts for the
+  upstream, lateral and downstream quarters (the fixed ``dt = 0.05`` limits
+  the near-wall azimuthal resolution through the Courant number, most
+  strongly on the lateral quarters where the flow is fastest);
 * eight outer blocks on a 3 x 3 grid out to the rectangular far field
   ``[x_upstream, x_downstream] x [-y_half_width, y_half_width]``; the block
   downstream of the ring is the wake region (``n_wake`` cells).  The outer
@@ -91,6 +97,7 @@ __all__ = [
     "CylinderConfig",
     "CylinderRun",
     "OpenFOAMError",
+    "NotSettledError",
     "OpenFOAMNotFoundError",
     "RunTooShortError",
     "block_mesh_dict",
@@ -221,8 +228,8 @@ class CylinderConfig:
     laplacian_scheme: str = "Gauss linear corrected"
     n_non_orthogonal_correctors: int = 1
     # initial perturbation
-    perturbation_circulation: float = 1.0
-    perturbation_centre: tuple[float, float] = (2.0, 0.5)
+    perturbation_circulation: float = 3.0
+    perturbation_centre: tuple[float, float] = (1.5, 0.5)
     perturbation_radius: float = 0.5
     # post-processing
     probe_points: tuple[tuple[float, float], ...] = ((3.0, 0.0), (5.0, 0.5), (10.0, 0.0))
@@ -295,7 +302,7 @@ class CylinderConfig:
             n_lateral=14,
             x_upstream=-15.0,
             x_downstream=25.0,
-            end_time=110.0,
+            end_time=90.0,
             n_snapshots=81,
         )
 
@@ -1123,6 +1130,26 @@ def shedding_cycles(t: FloatArray, signal: FloatArray) -> tuple[FloatArray, Floa
     return tc, amps
 
 
+class NotSettledError(ValueError):
+    """The cycle envelope of a signal has not settled within the record.
+
+    ``estimated_time`` extrapolates when it will (``None`` if unknown).
+    """
+
+    def __init__(self, message: str, estimated_time: float | None = None) -> None:
+        super().__init__(message)
+        self.estimated_time = estimated_time
+
+
+def _decay_ratio(g: FloatArray, max_ratio: float) -> float:
+    """Per-cycle ratio of geometrically decaying log-amplitude changes ``g`` (0 if noisy)."""
+    if np.any(g == 0) or not (np.all(g > 0) or np.all(g < 0)):
+        return 0.0  # changes of both signs: fluctuating about the limit cycle
+    a = np.abs(g)
+    rho = (a[-1] / a[0]) ** (1.0 / (len(a) - 1))
+    return float(np.clip(rho, 0.0, max_ratio))
+
+
 def settled_time(
     t: FloatArray,
     signal: FloatArray,
@@ -1130,44 +1157,68 @@ def settled_time(
     rel_tol: float = 0.01,
     n_cycles: int = 3,
     min_relative_amplitude: float = 0.9,
+    max_ratio: float = 0.98,
 ) -> float:
     """End of the transient of an oscillating signal, by its cycle envelope.
 
     The signal (lift coefficient or wake transverse velocity) is cut into
     cycles between upward crossings of its reference level
     (:func:`shedding_cycles`); ``A_i`` is the peak-to-peak amplitude of cycle
-    ``i``.  The flow is settled at the start of the first cycle ``i`` such that,
-    for ``n_cycles`` consecutive pairs of cycles ``j = i .. i + n_cycles - 1``,
+    ``i`` and ``g_i = ln(A_{i+1} / A_i)`` its relative change to the next
+    cycle.  The flow is settled from cycle ``k + 1`` on, for the first ``k``
+    such that over the ``n_cycles`` changes ``g_{k-n_cycles+1} .. g_k``:
 
-        |A_{j+1} - A_j| / A_{j+1} < rel_tol     and     A_j >= min_relative_amplitude * A_last,
+    1. every change is below ``rel_tol`` (the envelope changes by less than
+       1% between consecutive cycles, by default);
+    2. the amplitudes are at least ``min_relative_amplitude`` times that of
+       the last complete cycle (rejects a slowly growing linear phase);
+    3. the change still to come is below ``rel_tol``.  Near the limit cycle
+       the log-amplitude obeys the linearised Landau equation, so successive
+       changes decay geometrically, ``g_{i+1} = rho g_i`` with
+       ``rho = exp(-2 sigma T)``; the remaining change is then
+       ``|g_k| rho / (1 - rho)``, with ``rho`` fitted on the window (clipped
+       to ``max_ratio``; 0 when the changes have both signs, i.e. the
+       envelope only fluctuates).  Near the shedding threshold (``Re = 50``)
+       ``rho`` is close to 1 and condition 1 alone would stop far too early.
 
-    with ``A_last`` the amplitude of the last complete cycle (the second
-    condition rejects a slowly growing linear phase).  The returned time is
-    the end of cycle ``i`` (start of cycle ``i + 1``): a cycle's peak-to-peak
-    amplitude reflects the envelope near its end, so from there on the
-    envelope changes by less than ``rel_tol`` per cycle.
-
-    Raises ``ValueError`` if no such cycle exists (the run is too short or the
-    flow does not shed).
+    Returns the start time of cycle ``k + 1``.  Raises
+    :class:`NotSettledError` (a ``ValueError``, with an extrapolated settling
+    time when possible) if no such cycle exists.
     """
     tc, A = shedding_cycles(t, signal)
     if len(A) < n_cycles + 1:
-        raise ValueError(
+        raise NotSettledError(
             f"only {len(A)} complete cycles in the record (t = {t[0]:g}..{t[-1]:g}); "
             f"need at least {n_cycles + 1} to test for a settled envelope"
         )
+    if np.any(A <= 0):
+        raise NotSettledError("the signal does not oscillate")
+    g = np.diff(np.log(A))
     A_last = A[-1]
-    if A_last <= 0:
-        raise ValueError("the signal does not oscillate")
-    rel = np.abs(np.diff(A)) / A[1:]
-    ok = (rel < rel_tol) & (A[:-1] >= min_relative_amplitude * A_last)
-    for i in range(len(ok) - n_cycles + 1):
-        if ok[i:i + n_cycles].all():
-            return float(tc[i + 1])
-    raise ValueError(
-        f"the cycle envelope never settled to {rel_tol:.1%} over {n_cycles} cycles; "
-        f"last relative changes {np.array2string(rel[-5:], precision=4)}, "
-        f"amplitudes {np.array2string(A[-5:], precision=4)}: run longer"
+    remaining = np.full(len(g), np.inf)
+    for k in range(n_cycles - 1, len(g)):
+        w = g[k - n_cycles + 1: k + 1]
+        rho = _decay_ratio(w, max_ratio)
+        remaining[k] = abs(w[-1]) * rho / (1.0 - rho)
+        amps = A[k - n_cycles + 1: k + 2]
+        if (np.all(np.abs(w) < rel_tol) and np.all(amps >= min_relative_amplitude * A_last)
+                and remaining[k] < rel_tol):
+            return float(tc[k + 1])
+    # extrapolate the geometric decay of the last window
+    w = g[-n_cycles:]
+    rho = _decay_ratio(w, max_ratio)
+    period = float(np.mean(np.diff(tc[-n_cycles - 1:])))
+    estimate = None
+    if 0 < rho < 1 and remaining[-1] > 0:
+        m = max(0.0, math.log(rel_tol / remaining[-1]) / math.log(rho))
+        estimate = float(tc[-1] + (m + 1) * period)
+    raise NotSettledError(
+        f"the cycle envelope has not settled to {rel_tol:.1%}: last per-cycle changes "
+        f"{np.array2string(np.abs(g[-4:]), precision=4)}, extrapolated remaining change "
+        f"{remaining[-1]:.3g}; amplitudes {np.array2string(A[-4:], precision=4)}"
+        + (f"; expected to settle near t = {estimate:.0f}" if estimate is not None else "")
+        + ": run longer",
+        estimate,
     )
 
 
@@ -1268,8 +1319,9 @@ def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: floa
     t, cl = lift_coefficient(case)
     try:
         t_set = settled_time(t, cl, rel_tol=cfg.settle_rel_tol, n_cycles=cfg.settle_cycles)
-    except ValueError as exc:
-        need = 1.5 * float(t[-1]) + cfg.n_snapshots * cfg.sample_interval
+    except NotSettledError as exc:
+        settle = exc.estimated_time if exc.estimated_time is not None else 1.5 * float(t[-1])
+        need = max(settle, float(t[-1]) + 10.0) + (cfg.n_snapshots + 4) * cfg.sample_interval
         raise RunTooShortError(f"{case}: {exc}", need) from None
     m = t >= t_set
     st = strouhal(t[m], cl[m])
