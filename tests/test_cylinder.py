@@ -234,7 +234,7 @@ def test_initial_velocity_divergence_free_and_asymmetric():
     # far field is the free stream
     assert np.allclose(initial_velocity(cfg0, np.array([[1e4, 3e3]])), [[1, 0, 0]], atol=1e-6)
     # the perturbation breaks the up-down symmetry v(x, -y) = -v(x, y)
-    pts = np.array([[1.5, 0.5], [1.5, -0.5]])
+    pts = np.array([[2.0, 0.5], [2.0, -0.5]])
     v = initial_velocity(cfg, pts)[:, 1]
     assert abs(v[0] + v[1]) > 0.05
 
