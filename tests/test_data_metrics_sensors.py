@@ -90,3 +90,15 @@ def test_sensors():
         PointSensors((0, 300), 256)
     with pytest.raises(ConfigError, match="distinct"):
         PointSensors((1, 1), 256)
+
+
+def test_orthonormal_shortcut_equals_the_direct_formula():
+    rng = np.random.default_rng(3)
+    U, _ = np.linalg.qr(rng.standard_normal((64, 5)))
+    z = rng.standard_normal((3, 20, 64))
+    z[0] = (z[0] @ U) @ U.T + 1e-6 * z[0]  # nearly in range(U): tiny errors
+    xs = {"a": z @ U + 1e-3 * rng.standard_normal((3, 20, 5)), "b": rng.standard_normal((3, 20, 5))}
+    fast = metrics.relative_errors_orthonormal(z, xs, U)
+    for name, x in xs.items():
+        np.testing.assert_allclose(fast[name], metrics.relative_error(z, x, U), rtol=1e-7, atol=1e-14)
+    np.testing.assert_allclose(fast["lower bound"], metrics.projection_error(z, U), rtol=1e-6, atol=1e-15)

@@ -22,6 +22,26 @@ def relative_error(z: np.ndarray, x_hat: np.ndarray, U: np.ndarray) -> np.ndarra
     return np.sum(diff**2, axis=-1) / np.sum(z**2, axis=-1)
 
 
+def relative_errors_orthonormal(
+    z: np.ndarray, x_hats: dict[str, np.ndarray], U: np.ndarray
+) -> dict[str, np.ndarray]:
+    r""":func:`relative_error` for several estimates at once, for an orthonormal ``U``.
+
+    Uses :math:`\|z - U\hat x\|^2 = \|z\|^2 - 2\hat x^T (U^T z) + \|\hat x\|^2`, so the
+    full-size reconstruction ``U x_hat`` is never formed and ``U^T z`` is computed
+    once; the key ``"lower bound"`` holds :func:`projection_error`.  Absolute
+    round-off is about ``1e-16 ||z||^2``, far below any error of interest.
+    """
+    zz = np.sum(z**2, axis=-1)
+    zx = z @ U
+    out = {}
+    for name, x in x_hats.items():
+        e = zz - 2.0 * np.sum(x * zx, axis=-1) + np.sum(x**2, axis=-1)
+        out[name] = np.maximum(e, 0.0) / zz
+    out["lower bound"] = np.maximum(zz - np.sum(zx**2, axis=-1), 0.0) / zz
+    return out
+
+
 def projection_error(z: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``||z_k - U U^T z_k||^2 / ||z_k||^2`` per step: the lower bound of ``relative_error``."""
     return relative_error(z, z @ U, U)

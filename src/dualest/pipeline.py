@@ -268,9 +268,7 @@ def run_estimators(
 
 def state_errors(z: np.ndarray, estimates: Mapping[str, est.Estimate], U: np.ndarray) -> dict[str, np.ndarray]:
     """Per-step relative error (batch, time) for each estimator, plus the projection lower bound."""
-    errs = {name: metrics.relative_error(z, e.x, U) for name, e in estimates.items()}
-    errs["lower bound"] = metrics.projection_error(z, U)
-    return errs
+    return metrics.relative_errors_orthonormal(z, {name: e.x for name, e in estimates.items()}, U)
 
 
 def summarize(

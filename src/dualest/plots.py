@@ -69,9 +69,9 @@ def error_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
             m = ds["error_mean"].sel(estimator=name, p=p).values
             s = ds["error_std"].sel(estimator=name, p=p).values
             ls = "--" if name == "lower bound" else "-"
-            ax.semilogy(t, m, ls, color=COLORS.get(name), lw=1, label=name)
+            ax.semilogy(t, m, ls, color=COLORS.get(name), lw=1, label=name, rasterized=True)
             # +-1 std band drawn symmetric in log space: [m^2/(m+s), m+s]
-            ax.fill_between(t, m**2 / (m + s), m + s, color=COLORS.get(name), alpha=0.2, lw=0)
+            ax.fill_between(t, m**2 / (m + s), m + s, color=COLORS.get(name), alpha=0.2, lw=0, rasterized=True)
         ax.set_title(f"{label} = {p:g}")
         ax.set_xlabel("t")
     axes[0][0].set_ylabel("relative error")
@@ -91,8 +91,8 @@ def param_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
             c = cmap(j / max(1, len(ps) - 1))
             m = ds["p_hat_mean"].sel(adaptive=name, p=p).values
             s = ds["p_hat_std"].sel(adaptive=name, p=p).values
-            ax.plot(t, m, color=c, lw=1, label=f"{label} = {p:g}")
-            ax.fill_between(t, m - s, m + s, color=c, alpha=0.25, lw=0)
+            ax.plot(t, m, color=c, lw=1, label=f"{label} = {p:g}", rasterized=True)
+            ax.fill_between(t, m - s, m + s, color=c, alpha=0.25, lw=0, rasterized=True)
             ax.axhline(p, color=c, ls=":", lw=1)
         ax.set_title(name)
         ax.set_xlabel("t")
