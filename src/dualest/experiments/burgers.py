@@ -359,7 +359,7 @@ def summary_markdown(study: BurgersStudy, results: dict) -> str:
     L += ["", "## Timings", ""]
     data_note = "from cache" if t["data_cached"] else "simulated in %.1f s" % t["data_s"]
     L.append(
-        f"data {data_note}; ROM fit {t['fit_roms_s']:.2f} s; "
+        f"data {data_note}; ROM fit {t['fit_roms_s']:.2f} s"
         + "; estimators " + ", ".join(f"{k} {v:.2f} s" for k, v in t["estimators_s"].items())
         + f" (+ compile {sum(t['compile_s'].values()):.1f} s)"
         + (f"; figures {t['figures_s']:.1f} s" if "figures_s" in t else "")
@@ -369,24 +369,57 @@ def summary_markdown(study: BurgersStudy, results: dict) -> str:
 
 
 def _observations(study: BurgersStudy, table) -> list[str]:
+    """Statements about where the claims hold, each derived from the numbers in ``table``."""
     from ..study import ADAPTIVE
 
     L = []
+    ratio = {
+        (n, p): table[("rROM-KF", p)]["error_mean_second_half"] / table[(n, p)]["error_mean_second_half"]
+        for n in ADAPTIVE
+        for p in study.all_params
+    }
     for p in study.all_params:
         kind = "test" if p in study.test_params else "train"
-        rob = table[("rROM-KF", p)]["error_mean_second_half"]
         parts = []
         for n in ADAPTIVE:
             r = table[(n, p)]
+            ok = ratio[(n, p)] >= study.expected_min_error_ratio and r["p_final_abs_error_max"] <= study.p_tol
             parts.append(
-                f"{n} error {rob / r['error_mean_second_half']:.1f}x lower than rROM-KF, "
-                f"|p̂ - p| ≤ {r['p_final_abs_error_max']:.3f}"
+                f"{n} error {ratio[(n, p)]:.1f}x lower than rROM-KF, max |p̂ - p| = "
+                f"{r['p_final_abs_error_max']:.3f} ({'holds' if ok else 'does not hold'})"
             )
         L.append(f"- p = {p:g} ({kind}): " + "; ".join(parts) + ".")
-    L.append(
-        "- At training parameters the softmax weights are flat around each p_i (A_r(p) is nearly piecewise "
-        "constant with eps = 1e-2), so p is only identified up to the plateau around p_i: the state error "
-        "stays low while p̂ may sit anywhere on the plateau. Between training values (the test p are the "
-        "midpoints) the weights switch within about ±0.006 of the midpoint, which pins p̂ there."
-    )
+    for n in ADAPTIVE:
+        bad = [p for p in study.all_params if ratio[(n, p)] < study.expected_min_error_ratio]
+        if bad:
+            bound = ", ".join(
+                f"{table[('rROM-KF', p)]['error_mean_second_half'] / table[('lower bound', p)]['error_mean_second_half']:.1f}x"
+                for p in bad
+            )
+            L.append(
+                f"- {n} does not beat rROM-KF by {study.expected_min_error_ratio:g}x at p = "
+                + ", ".join(f"{p:g}" for p in bad)
+                + f"; there even the projection lower bound of r = {study.rank} POD modes is only {bound} below "
+                "rROM-KF's error (the steepest fronts, nu = 0.01, are poorly captured by the global basis)."
+            )
+        wander = [
+            p
+            for p in study.train_params
+            if table[(n, p)]["p_final_abs_error_max"] > study.p_tol
+            and ratio[(n, p)] >= study.expected_min_error_ratio
+        ]
+        if wander:
+            L.append(
+                f"- {n} at training p = " + ", ".join(f"{p:g}" for p in wander)
+                + f": p̂ ends more than {study.p_tol} from the truth while the state error stays low. "
+                "With eps = 1e-2 the softmax weights are flat on a plateau around each training value "
+                "(A_r(p) is nearly piecewise constant), so p is identified only up to that plateau; between "
+                "training values the weights switch within about 0.01 of the midpoint, which pins p̂ there."
+            )
+        conv = [table[(n, p)]["p_convergence_time_max"] for p in study.test_params]
+        L.append(
+            f"- {n}: time to stay within {study.p_tol} of the test p (max over initial conditions): "
+            + ", ".join(f"{t:.1f}" for t in conv)
+            + "."
+        )
     return L
