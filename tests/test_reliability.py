@@ -27,22 +27,23 @@ from dualest.sensors import PointSensors, equally_spaced
 def burgers_setup(tmp_path_factory):
     study = replace(BurgersStudy.quick(), n_steps=1500, n_initial_conditions=1, test_params=(0.3, 0.7))
     data, _ = load_or_generate(study, tmp_path_factory.mktemp("cache"), log=lambda m: None)
-    train, z, p, ic = split(study, data)
+    train, refs = split(study, data)
     models = pipeline.fit_models(train, study.rank)
     sensors = equally_spaced(study.solver.n, study.n_sensors)
-    return study, train, z, p, ic, models, sensors
+    z = np.stack([refs.z(i) for i in range(refs.n_runs)])
+    return study, train, z, refs.p, refs.ic, models, sensors, refs
 
 
 def _run(setup, ys, tuning=None):
-    study, train, z, p, ic, models, sensors = setup
+    study, train, z, p, ic, models, sensors, refs = setup
     tuning = tuning or study.tuning
     fp = pipeline.filter_params(models, train, sensors, study.noise_std, tuning)
     return pipeline.run_estimators(models, fp, tuning, ys, p).estimates
 
 
 def test_30_percent_missing_sensor_values(burgers_setup):
-    study, train, z, p, ic, models, sensors = burgers_setup
-    ys = st_.measurements(st_.References(z, p, ic), sensors, study.noise_std, study.seed)
+    study, train, z, p, ic, models, sensors, refs = burgers_setup
+    ys = st_.measurements(refs, sensors, study.noise_std, study.seed)
     full = _run(burgers_setup, ys)
     holes = ys.copy()
     rng = np.random.default_rng(42)
@@ -62,8 +63,8 @@ def test_30_percent_missing_sensor_values(burgers_setup):
 
 
 def test_bad_measurements_are_rejected_before_computation(burgers_setup):
-    study, train, z, p, ic, models, sensors = burgers_setup
-    ys = st_.measurements(st_.References(z, p, ic), sensors, study.noise_std, study.seed)
+    study, train, z, p, ic, models, sensors, refs = burgers_setup
+    ys = st_.measurements(refs, sensors, study.noise_std, study.seed)
     bad = ys.copy()
     bad[1, 5, 2] = np.inf
     with pytest.raises(DataError, match=r"infinite measurement at index \(1, 5, 2\)"):
@@ -93,7 +94,7 @@ def test_measurement_shape_validation_property(shape, m):
 
 
 def test_bad_config_and_tuning_are_clear_errors(burgers_setup):
-    study, train, z, p, ic, models, sensors = burgers_setup
+    study, train, z, p, ic, models, sensors, refs = burgers_setup
     with pytest.raises(ConfigError, match="outside the training range"):
         pipeline.filter_params(models, train, sensors, 0.05, pipeline.Tuning(param_prior_mean=1.5))
     with pytest.raises(ConfigError, match="noise_std"):
@@ -117,7 +118,7 @@ def test_bad_config_and_tuning_are_clear_errors(burgers_setup):
 
 def _long_run_case(setup, scenario):
     """Measurements simulated from the ROM itself, for 10^6 steps per estimator (batched)."""
-    study, train, z, p, ic, models, sensors = setup
+    study, train, z, p, ic, models, sensors, refs = setup
     noise = {"tiny_noise": 1e-6, "large_process_noise": 0.05, "one_sensor": 0.05}[scenario]
     tuning = replace(study.tuning, q_scale=1e4 if scenario == "large_process_noise" else 1.0)
     if scenario == "one_sensor":

@@ -266,9 +266,18 @@ def run_estimators(
     return RunResult(out, secs, compile_secs)
 
 
-def state_errors(z: np.ndarray, estimates: Mapping[str, est.Estimate], U: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-step relative error (batch, time) for each estimator, plus the projection lower bound."""
-    return metrics.relative_errors_orthonormal(z, {name: e.x for name, e in estimates.items()}, U)
+def state_errors(refs, estimates: Mapping[str, est.Estimate], U: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-step relative error (batch, time) for each estimator, plus the projection lower bound.
+
+    ``refs`` is a :class:`dualest.study.References` (runs read one at a time, so
+    the full-size reference states are never stacked) or a ``(batch, time, space)`` array.
+    """
+    get = refs.z if hasattr(refs, "z") and callable(refs.z) else (lambda i: refs[i])
+    n = refs.n_runs if hasattr(refs, "n_runs") else len(refs)
+    per_run = [
+        metrics.relative_errors_orthonormal(get(i), {k: e.x[i] for k, e in estimates.items()}, U) for i in range(n)
+    ]
+    return {k: np.stack([r[k] for r in per_run]) for k in per_run[0]}
 
 
 def summarize(

@@ -33,11 +33,36 @@ ADAPTIVE = ("apROM-jKF", "apROM-mKF")
 
 @dataclass(frozen=True)
 class References:
-    """Reference runs: ``z`` (batch, time, space) with true ``p`` (batch,) and IC index (batch,)."""
+    """Reference runs, each a window of a longer trajectory (views, never copies).
 
-    z: np.ndarray
-    p: np.ndarray
-    ic: np.ndarray
+    Run ``i`` is ``trajectories[run_traj[i], start[i] : start[i] + n_steps]``
+    (time, space), at parameter ``traj_params[run_traj[i]]``, and is initial
+    condition number ``ic[i]`` of that parameter.
+    """
+
+    trajectories: np.ndarray  # (n_traj, time, space)
+    traj_params: np.ndarray  # (n_traj,)
+    run_traj: np.ndarray  # (batch,)
+    start: np.ndarray  # (batch,)
+    ic: np.ndarray  # (batch,)
+    n_steps: int
+
+    def __post_init__(self):
+        T = self.trajectories.shape[1]
+        if np.any(np.asarray(self.start) + self.n_steps > T) or np.any(np.asarray(self.start) < 0):
+            raise ValueError(f"reference windows exceed the {T} snapshots of the trajectories")
+
+    @property
+    def n_runs(self) -> int:
+        return len(self.run_traj)
+
+    @property
+    def p(self) -> np.ndarray:
+        return np.asarray(self.traj_params)[np.asarray(self.run_traj)]
+
+    def z(self, i: int) -> np.ndarray:
+        s = int(self.start[i])
+        return self.trajectories[int(self.run_traj[i]), s : s + self.n_steps]
 
 
 @dataclass
@@ -50,8 +75,10 @@ def measurements(refs: References, sensors: PointSensors, std: float, seed: int)
     """Noisy sensor readings of every reference run, each seeded by (seed, p index, ic)."""
     p_vals = np.unique(refs.p)
     ys = [
-        noisy_measurements(z, sensors, std, np.random.SeedSequence([seed, int(np.searchsorted(p_vals, p)), int(j)]))
-        for z, p, j in zip(refs.z, refs.p, refs.ic)
+        noisy_measurements(
+            refs.z(i), sensors, std, np.random.SeedSequence([seed, int(np.searchsorted(p_vals, p)), int(j)])
+        )
+        for i, (p, j) in enumerate(zip(refs.p, refs.ic))
     ]
     return np.stack(ys)
 
@@ -93,17 +120,17 @@ def estimate_and_score(
     log(
         "estimators run in "
         + ", ".join(f"{k} {v:.2f} s" for k, v in run.seconds.items())
-        + f" ({refs.z.shape[0]} runs x {refs.z.shape[1]} steps each; compile "
+        + f" ({refs.n_runs} runs x {refs.n_steps} steps each; compile "
         + f"{sum(run.compile_seconds.values()):.1f} s in all)"
     )
     U = models.robust.U
-    errs = pipeline.state_errors(refs.z, run.estimates, U)
+    errs = pipeline.state_errors(refs, run.estimates, U)
     rows = pipeline.summarize(errs, run.estimates, refs.p, train.dt, p_tol, sensors.n_meas)
 
     # ---- time series for the figures
     names = list(errs)
     p_vals = np.unique(refs.p)
-    K = refs.z.shape[1]
+    K = refs.n_steps
 
     def by_p(a, reduce):
         return np.stack([reduce(a[refs.p == p], axis=0) for p in p_vals])
@@ -113,7 +140,7 @@ def estimate_and_score(
     ph_mean = np.stack([by_p(run.estimates[n].p, np.mean) for n in ADAPTIVE])
     ph_std = np.stack([by_p(run.estimates[n].p, np.std) for n in ADAPTIVE])
     first = [int(np.flatnonzero((refs.p == p) & (refs.ic == refs.ic.min()))[0]) for p in p_vals]
-    final_truth = refs.z[first, -1]
+    final_truth = np.stack([refs.z(i)[-1] for i in first])
     final_est = np.stack([run.estimates[n].x[first, -1] @ U.T for n in run.estimates])
     tavg = {
         part: (

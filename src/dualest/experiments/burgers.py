@@ -206,19 +206,21 @@ def load_or_generate(
     return data, not missing
 
 
-def split(study: BurgersStudy, data: TrajectorySet) -> tuple[TrajectorySet, np.ndarray, np.ndarray, np.ndarray]:
-    """Training set, and reference runs ``z`` (batch, n_steps, n) with their ``p`` and IC index."""
+def split(study: BurgersStudy, data: TrajectorySet):
+    """Training set, and the reference runs (:class:`dualest.study.References`, windows of ``data``)."""
+    from ..study import References
+
     p_index = {float(p): i for i, p in enumerate(data.params)}
     train_idx = [p_index[float(p)] for p in study.train_params]
     train = data.select(train_idx).window(0, study.n_train_snapshots)
-    zs, ps, ics = [], [], []
+    run_traj, starts, ics = [], [], []
     for p in study.all_params:
-        traj = data.snapshots[p_index[float(p)]]
         for j, off in enumerate(study.offsets(p)):
-            zs.append(traj[off : off + study.n_steps])
-            ps.append(p)
+            run_traj.append(p_index[float(p)])
+            starts.append(off)
             ics.append(j)
-    return train, np.stack(zs), np.array(ps), np.array(ics)
+    refs = References(data.snapshots, data.params, np.array(run_traj), np.array(starts), np.array(ics), study.n_steps)
+    return train, refs
 
 
 def with_overrides(study: BurgersStudy, **kw) -> BurgersStudy:
@@ -263,11 +265,11 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
         f"data: {data.n_traj} trajectories x {data.n_time} snapshots "
         + ("(from cache)" if cached else f"simulated in {t_data:.1f} s")
     )
-    train, z, p, ic = split(study, data)
+    train, refs = split(study, data)
     sensors = equally_spaced(study.solver.n, study.n_sensors)
     res = st.estimate_and_score(
         train,
-        st.References(z, p, ic),
+        refs,
         sensors,
         rank=study.rank,
         noise_std=study.noise_std,
