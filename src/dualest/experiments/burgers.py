@@ -306,122 +306,20 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
 
 
 def summary_markdown(study: BurgersStudy, results: dict) -> str:
-    from ..study import ADAPTIVE, fmt
+    from ..study import summary_markdown as generic
 
-    rows = results["rows"]
-    table = {(r["estimator"], r["p"]): r for r in rows}
-    names = ["rROM-KF", *ADAPTIVE, "apROM-KF (true p)", "lower bound"]
-    L = [f"# Burgers study: `{study.name}`", ""]
-    L.append(
+    description = (
         f"Forced Burgers, n = {study.solver.n}, dt = {study.solver.dt}; training p = {list(study.train_params)}, "
         f"test p = {list(study.test_params)}; {study.n_train_snapshots} training snapshots per p after a "
         f"{study.transient_time:g} time-unit transient; r = {study.rank}; {study.n_sensors} point sensors, "
         f"noise std {study.noise_std}; {study.n_initial_conditions} initial conditions x {study.n_steps} steps "
         f"per p. Estimates start at x = 0, p = {np.mean(study.train_params):g}."
     )
-    L += ["", "## Time-averaged relative error (second half), mean ± std over initial conditions", ""]
-    L.append("| p | set | " + " | ".join(names) + " |")
-    L.append("|---|---|" + "---|" * len(names))
-    for p in study.all_params:
-        kind = "test" if p in study.test_params else "train"
-        cells = [
-            f"{fmt(table[(n, p)]['error_mean_second_half'])} ± {fmt(table[(n, p)]['error_std_second_half'])}"
-            for n in names
-        ]
-        L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
-    L += ["", "## Parameter estimate at the final time (mean ± std) and time to stay within "
-          f"{study.p_tol} of the truth (max over initial conditions)", ""]
-    L.append("| p | set | " + " | ".join(f"{n} p̂ | {n} time" for n in ADAPTIVE) + " |")
-    L.append("|---|---|" + "---|---|" * len(ADAPTIVE))
-    for p in study.all_params:
-        kind = "test" if p in study.test_params else "train"
-        cells = []
-        for n in ADAPTIVE:
-            r = table[(n, p)]
-            cells.append(f"{r['p_final_mean']:.4f} ± {r['p_final_std']:.4f}")
-            t = r["p_convergence_time_max"]
-            cells.append(f"{t:.1f}" if np.isfinite(t) else "not within tol")
-        L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
-    L += ["", "## Targets on the test parameters", ""]
-    L.append(
-        f"Target: adaptive error (second half) at least {study.expected_min_error_ratio:g}x lower than "
-        f"rROM-KF's, and every final p̂ within {study.expected_max_param_error} of the truth."
+    return generic(
+        study,
+        results,
+        title=f"Burgers study: `{study.name}`",
+        description=description,
+        label="p",
+        bound_note="the steepest fronts, nu = 0.01, are poorly captured by the global basis",
     )
-    L += ["", "| estimator | p | error ratio rROM/adaptive | ok | max abs p error | ok |", "|---|---|---|---|---|---|"]
-    for c in results["claims"]:
-        L.append(
-            f"| {c['estimator']} | {c['p']:g} | {c['error_ratio_vs_rrom']:.1f} | {'yes' if c['ratio_ok'] else 'NO'} | "
-            f"{c['p_final_abs_error_max']:.4f} | {'yes' if c['param_ok'] else 'NO'} |"
-        )
-    all_ok = all(c["ratio_ok"] and c["param_ok"] for c in results["claims"])
-    L += ["", f"**All targets met: {'yes' if all_ok else 'no'}.**", ""]
-    L += ["## Where the paper's claims hold", ""] + _observations(study, table)
-    t = results["timings"]
-    L += ["", "## Tuning (every choice, as run)", "", "```", json.dumps(results["config"]["tuning"], indent=1), "```"]
-    L += ["", "## Timings", ""]
-    data_note = "from cache" if t["data_cached"] else "simulated in %.1f s" % t["data_s"]
-    L.append(
-        f"data {data_note}; ROM fit {t['fit_roms_s']:.2f} s"
-        + "; estimators " + ", ".join(f"{k} {v:.2f} s" for k, v in t["estimators_s"].items())
-        + f" (+ compile {sum(t['compile_s'].values()):.1f} s)"
-        + (f"; figures {t['figures_s']:.1f} s" if "figures_s" in t else "")
-        + f"; total {t['total_s']:.1f} s (compile time included)."
-    )
-    return "\n".join(L) + "\n"
-
-
-def _observations(study: BurgersStudy, table) -> list[str]:
-    """Statements about where the claims hold, each derived from the numbers in ``table``."""
-    from ..study import ADAPTIVE
-
-    L = []
-    ratio = {
-        (n, p): table[("rROM-KF", p)]["error_mean_second_half"] / table[(n, p)]["error_mean_second_half"]
-        for n in ADAPTIVE
-        for p in study.all_params
-    }
-    for p in study.all_params:
-        kind = "test" if p in study.test_params else "train"
-        parts = []
-        for n in ADAPTIVE:
-            r = table[(n, p)]
-            ok = ratio[(n, p)] >= study.expected_min_error_ratio and r["p_final_abs_error_max"] <= study.p_tol
-            parts.append(
-                f"{n} error {ratio[(n, p)]:.1f}x lower than rROM-KF, max |p̂ - p| = "
-                f"{r['p_final_abs_error_max']:.3f} ({'holds' if ok else 'does not hold'})"
-            )
-        L.append(f"- p = {p:g} ({kind}): " + "; ".join(parts) + ".")
-    for n in ADAPTIVE:
-        bad = [p for p in study.all_params if ratio[(n, p)] < study.expected_min_error_ratio]
-        if bad:
-            bound = ", ".join(
-                f"{table[('rROM-KF', p)]['error_mean_second_half'] / table[('lower bound', p)]['error_mean_second_half']:.1f}x"
-                for p in bad
-            )
-            L.append(
-                f"- {n} does not beat rROM-KF by {study.expected_min_error_ratio:g}x at p = "
-                + ", ".join(f"{p:g}" for p in bad)
-                + f"; there even the projection lower bound of r = {study.rank} POD modes is only {bound} below "
-                "rROM-KF's error (the steepest fronts, nu = 0.01, are poorly captured by the global basis)."
-            )
-        wander = [
-            p
-            for p in study.train_params
-            if table[(n, p)]["p_final_abs_error_max"] > study.p_tol
-            and ratio[(n, p)] >= study.expected_min_error_ratio
-        ]
-        if wander:
-            L.append(
-                f"- {n} at training p = " + ", ".join(f"{p:g}" for p in wander)
-                + f": p̂ ends more than {study.p_tol} from the truth while the state error stays low. "
-                "With eps = 1e-2 the softmax weights are flat on a plateau around each training value "
-                "(A_r(p) is nearly piecewise constant), so p is identified only up to that plateau; between "
-                "training values the weights switch within about 0.01 of the midpoint, which pins p̂ there."
-            )
-        conv = [table[(n, p)]["p_convergence_time_max"] for p in study.test_params]
-        L.append(
-            f"- {n}: time to stay within {study.p_tol} of the test p (max over initial conditions): "
-            + ", ".join(f"{t:.1f}" for t in conv)
-            + "."
-        )
-    return L
