@@ -7,7 +7,7 @@ pytrees, same sigma points, clip rule, missing-sensor rule and outputs) as
 explicit compiled loops, for three uses where the JAX path is slow on a CPU:
 
 * one trajectory (a tight loop instead of ``lax.scan``'s per-step overhead);
-* many trajectories (``numba.prange`` threads across trajectories; ``vmap``
+* many trajectories (threads across trajectories, the kernels release the GIL; ``vmap``
   gains little on a CPU);
 * one step at a time from Python (:mod:`dualest.online`), where a jitted JAX
   step costs 100+ us of dispatch per call and a numba call a few us.
@@ -56,20 +56,22 @@ Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
 kappa, jitter).  Anything else raises :class:`~dualest.errors.ConfigError`
 (use the JAX estimators).
 
-Threads: the batched kernels use numba's thread pool
-(``numba.set_num_threads``, default: all cores).  Kernels are compiled on
+Threads: the kernels release the GIL; a batch is cut into chunks that a
+thread pool (default: one thread per CPU) hands out dynamically.  Kernels are compiled on
 first use and cached on disk (numba ``cache=True``, next to this file or under
 ``NUMBA_CACHE_DIR``); :func:`warmup` compiles them all and returns the seconds.
 """
 
 from __future__ import annotations
 
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from . import estimators as est
 from .errors import ConfigError, DataError
@@ -96,7 +98,7 @@ _W_SOFTMAX, _W_LINEAR = 0, 1
 # =========================================================================== small dense kernels
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _weights_into(p, centers, kind, eps, w):
     """``w = weights(clip(p, c_0, c_{q-1}), centers, c_{q-1} - c_0)`` (softmax or hat functions)."""
     q = centers.shape[0]
@@ -139,7 +141,7 @@ def _weights_into(p, centers, kind, eps, w):
         w[j] = t
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _chol_into(A, L, n):
     """Lower Cholesky factor of the leading ``n x n`` block of ``A`` into ``L``; NaN if not PD (as JAX)."""
     for j in range(n):
@@ -158,12 +160,27 @@ def _chol_into(A, L, n):
 
 
 @njit(cache=True)
+def _mix_into(w, ops, A):
+    """``A = sum_j w_j ops[j]`` (the polytopic operator for weights ``w``)."""
+    q, r = ops.shape[0], ops.shape[1]
+    for a in range(r):
+        for b in range(r):
+            A[a, b] = 0.0
+    for j in range(q):
+        wj = w[j]
+        for a in range(r):
+            for b in range(r):
+                A[a, b] += wj * ops[j, a, b]
+
+
+@njit(cache=True)
 def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
     """Exact Kalman update (Joseph form) of ``N(mean, P)`` (dimension ``n``) in place.
 
     ``H`` is ``(m, r)`` with ``r <= n``: it acts on ``mean[:r]`` (the joint state's
     measurement matrix is ``[H 0]``).  Only the finite entries of ``y`` are used.
-    Returns ``(nis, n_reported)``.
+    Returns ``(nis, n_reported)``.  Inner loops run along contiguous rows (axpy
+    form) so that LLVM vectorises them.
     """
     m = H.shape[0]
     r = H.shape[1]
@@ -178,13 +195,13 @@ def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
     for a in range(k):
         ha = idx[a]
         for b in range(n):
-            acc = 0.0
-            for c in range(r):
-                acc += H[ha, c] * P[c, b]
-            HP[a, b] = acc
+            HP[a, b] = 0.0
         acc = 0.0
         for c in range(r):
-            acc += H[ha, c] * mean[c]
+            h = H[ha, c]
+            acc += h * mean[c]
+            for b in range(n):
+                HP[a, b] += h * P[c, b]
         v[a] = y[ha] - acc
     # S = HP H_rep^T + R_rep, symmetrised
     for a in range(k):
@@ -200,64 +217,69 @@ def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
             S[a, b] = s_
             S[b, a] = s_
     _chol_into(S, Ls, k)
-    # Kt = S^{-1} HP by forward then backward substitution (columns of HP)
-    for b in range(n):
-        for a in range(k):
-            acc = HP[a, b]
-            for c in range(a):
-                acc -= Ls[a, c] * Kt[c, b]
-            Kt[a, b] = acc / Ls[a, a]
-        for a in range(k - 1, -1, -1):
-            acc = Kt[a, b]
-            for c in range(a + 1, k):
-                acc -= Ls[c, a] * Kt[c, b]
-            Kt[a, b] = acc / Ls[a, a]
-    # nis = |Ls^{-1} v|^2 (w stored in the unused tail of v's buffer is avoided: reuse S row 0 after use)
+    # Kt = S^{-1} HP: forward then backward substitution on whole rows
+    for a in range(k):
+        for b in range(n):
+            Kt[a, b] = HP[a, b]
+        for c in range(a):
+            l_ = Ls[a, c]
+            for b in range(n):
+                Kt[a, b] -= l_ * Kt[c, b]
+        d = Ls[a, a]
+        for b in range(n):
+            Kt[a, b] /= d
+    for a in range(k - 1, -1, -1):
+        for c in range(a + 1, k):
+            l_ = Ls[c, a]
+            for b in range(n):
+                Kt[a, b] -= l_ * Kt[c, b]
+        d = Ls[a, a]
+        for b in range(n):
+            Kt[a, b] /= d
+    # nis = |Ls^{-1} v|^2 (the whitened innovation is stored in S's first row, S is no longer needed)
     nis = 0.0
     for a in range(k):
         acc = v[a]
         for c in range(a):
             acc -= Ls[a, c] * S[0, c]
         wa = acc / Ls[a, a]
-        S[0, a] = wa  # S is no longer needed
+        S[0, a] = wa
         nis += wa * wa
     # mean += K v
-    for b in range(n):
-        acc = 0.0
-        for a in range(k):
-            acc += Kt[a, b] * v[a]
-        mean[b] += acc
-    # MP = P - K (HP)
+    for a in range(k):
+        va = v[a]
+        for b in range(n):
+            mean[b] += va * Kt[a, b]
+    # MP = (I - K H) P = P - K (HP)
     for i in range(n):
         for j in range(n):
-            acc = P[i, j]
-            for a in range(k):
-                acc -= Kt[a, i] * HP[a, j]
-            MP[i, j] = acc
-    # MPH = MP H_rep^T  (n, k)
+            MP[i, j] = P[i, j]
+        for a in range(k):
+            kai = Kt[a, i]
+            for j in range(n):
+                MP[i, j] -= kai * HP[a, j]
+    # MPH[i, a] = (MP H_rep^T)[i, a] - (K R_rep)[i, a]
     for i in range(n):
         for a in range(k):
-            acc = 0.0
             ha = idx[a]
+            acc = 0.0
             for c in range(r):
                 acc += MP[i, c] * H[ha, c]
-            MPH[i, a] = acc
-    # KR = K R_rep (n, k) stored in HP (no longer needed; HP is (m, n) >= (k, n): store transposed)
-    for a in range(k):
-        for i in range(n):
-            acc = 0.0
+            kr = 0.0
             for b in range(k):
-                acc += Kt[b, i] * R[idx[b], idx[a]]
-            HP[a, i] = acc  # (K R)[i, a]
-    # P = MP - MPH K^T + (K R) K^T, symmetrised
+                kr += Kt[b, i] * R[idx[b], ha]
+            MPH[i, a] = acc - kr
+    # P = MP (I - K H)^T + K R K^T = MP - (MP H^T - K R) K^T, then symmetrised
     for i in range(n):
-        for j in range(i, n):
-            acc1 = MP[i, j]
-            acc2 = MP[j, i]
-            for a in range(k):
-                acc1 += (HP[a, i] - MPH[i, a]) * Kt[a, j]
-                acc2 += (HP[a, j] - MPH[j, a]) * Kt[a, i]
-            s_ = 0.5 * (acc1 + acc2)
+        for j in range(n):
+            P[i, j] = MP[i, j]
+        for a in range(k):
+            g = MPH[i, a]
+            for j in range(n):
+                P[i, j] -= g * Kt[a, j]
+    for i in range(n):
+        for j in range(i + 1, n):
+            s_ = 0.5 * (P[i, j] + P[j, i])
             P[i, j] = s_
             P[j, i] = s_
     return nis, k
@@ -267,32 +289,36 @@ def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
 
 
 @njit(cache=True)
-def _kf_step(A, Q, H, R, mean, P, y, wk):
-    """KF predict (``A, Q``) + exact update, in place on ``mean, P``; returns ``(nis, n_reported)``."""
+def _kf_step(A, AT, Q, H, R, mean, P, y, wk):
+    """KF predict (``A``, its transpose ``AT``, ``Q``) + exact update, in place; returns ``(nis, n_reported)``."""
     tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH = wk
     r = mean.shape[0]
     for i in range(r):
-        acc = 0.0
-        for c in range(r):
-            acc += A[i, c] * mean[c]
-        tmp_m[i] = acc
+        tmp_m[i] = 0.0
+    for c in range(r):
+        mc = mean[c]
+        for i in range(r):
+            tmp_m[i] += mc * AT[c, i]
     for i in range(r):
         mean[i] = tmp_m[i]
     # AP = A P ; P = sym(AP A^T + Q)
     for i in range(r):
         for j in range(r):
-            acc = 0.0
-            for c in range(r):
-                acc += A[i, c] * P[c, j]
-            AP[i, j] = acc
+            AP[i, j] = 0.0
+        for c in range(r):
+            a_ = A[i, c]
+            for j in range(r):
+                AP[i, j] += a_ * P[c, j]
+    for i in range(r):
+        for j in range(r):
+            P[i, j] = 0.0
+        for c in range(r):
+            a_ = AP[i, c]
+            for j in range(r):
+                P[i, j] += a_ * AT[c, j]
     for i in range(r):
         for j in range(i, r):
-            a1 = 0.0
-            a2 = 0.0
-            for c in range(r):
-                a1 += AP[i, c] * A[j, c]
-                a2 += AP[j, c] * A[i, c]
-            s_ = 0.5 * ((a1 + Q[i, j]) + (a2 + Q[j, i]))
+            s_ = 0.5 * ((P[i, j] + Q[i, j]) + (P[j, i] + Q[j, i]))
             P[i, j] = s_
             P[j, i] = s_
     return _linear_update(mean, P, r, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH)
@@ -317,8 +343,11 @@ _kf_work_nb = njit(cache=True)(_kf_work)
 
 
 @njit(cache=True)
-def _jkf_step(ops, centers, wkind, eps, Q, qp, H, R, c_sig, Wm, Wc, jitter, mean, P, y, wk):
-    """Joint UKF step on ``s = [x; p]`` in place (see the module docstring); returns ``(nis, n_reported)``."""
+def _jkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c_sig, Wm, Wc, jitter, mean, P, y, wk):
+    """Joint UKF step on ``s = [x; p]`` in place (see the module docstring); returns ``(nis, n_reported)``.
+
+    ``opsT[j] = ops[j].T`` (contiguous), so that every inner loop is an axpy along a row.
+    """
     (Pj, L, Lt, wts, Bm, C, FX, mp_, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
     n = mean.shape[0]
     r = n - 1
@@ -339,62 +368,69 @@ def _jkf_step(ops, centers, wkind, eps, Q, qp, H, R, c_sig, Wm, Wc, jitter, mean
     for i in range(n):
         _weights_into(pm + L[r, i], centers, wkind, eps, wts[1 + i])
         _weights_into(pm - L[r, i], centers, wkind, eps, wts[1 + n + i])
-    # b_j = A_j m_x ; C_j[:, i] = A_j L_x[:, i] (L_x lower triangular: rows k >= i; column r is zero)
+    # b_j = A_j m_x ; C[j, i] = A_j L_x[:, i] (L_x lower triangular: rows k >= i; column r is zero)
     for j in range(q):
         for a in range(r):
-            acc = 0.0
-            for k in range(r):
-                acc += ops[j, a, k] * mean[k]
-            Bm[j, a] = acc
-            for i in range(r):
-                acc = 0.0
-                for k in range(i, r):
-                    acc += ops[j, a, k] * Lt[i, k]
-                C[j, a, i] = acc
-    # Transformed sigma points FX (N, n)
-    for a in range(r):
-        acc = 0.0
+            Bm[j, a] = 0.0
+        for k in range(r):
+            mk = mean[k]
+            for a in range(r):
+                Bm[j, a] += mk * opsT[j, k, a]
+        for i in range(r):
+            for a in range(r):
+                C[j, i, a] = 0.0
+            for k in range(i, r):
+                lk = Lt[i, k]
+                for a in range(r):
+                    C[j, i, a] += lk * opsT[j, k, a]
+    # Transformed sigma points FX (N, n): sum_j w_j(p_i) (b_j +- C[j, i])
+    for i in range(N):
+        for a in range(r):
+            FX[i, a] = 0.0
+    for j in range(q):
+        w0 = wts[0, j]
+        for a in range(r):
+            FX[0, a] += w0 * Bm[j, a]
+    for i in range(n):
         for j in range(q):
-            acc += wts[0, j] * Bm[j, a]
-        FX[0, a] = acc
+            wp = wts[1 + i, j]
+            wm = wts[1 + n + i, j]
+            if i < r:
+                for a in range(r):
+                    FX[1 + i, a] += wp * (Bm[j, a] + C[j, i, a])
+                    FX[1 + n + i, a] += wm * (Bm[j, a] - C[j, i, a])
+            else:
+                for a in range(r):
+                    FX[1 + i, a] += wp * Bm[j, a]
+                    FX[1 + n + i, a] += wm * Bm[j, a]
     FX[0, r] = pm
     for i in range(n):
-        if i < r:
-            for a in range(r):
-                sp = 0.0
-                sm = 0.0
-                for j in range(q):
-                    sp += wts[1 + i, j] * (Bm[j, a] + C[j, a, i])
-                    sm += wts[1 + n + i, j] * (Bm[j, a] - C[j, a, i])
-                FX[1 + i, a] = sp
-                FX[1 + n + i, a] = sm
-        else:
-            for a in range(r):
-                sp = 0.0
-                sm = 0.0
-                for j in range(q):
-                    sp += wts[1 + i, j] * Bm[j, a]
-                    sm += wts[1 + n + i, j] * Bm[j, a]
-                FX[1 + i, a] = sp
-                FX[1 + n + i, a] = sm
         FX[1 + i, r] = pm + L[r, i]
         FX[1 + n + i, r] = pm - L[r, i]
-    # Predicted mean and covariance (unscented transform + blkdiag(Q, q_p)), symmetric
+    # Predicted mean and covariance (unscented transform + blkdiag(Q, q_p)), symmetrised
     for a in range(n):
-        acc = 0.0
-        for i in range(N):
-            acc += Wm[i] * FX[i, a]
-        mp_[a] = acc
+        mp_[a] = 0.0
+    for i in range(N):
+        wi = Wm[i]
+        for a in range(n):
+            mp_[a] += wi * FX[i, a]
     for i in range(N):
         for a in range(n):
             FX[i, a] -= mp_[a]
     for a in range(n):
-        for b in range(a, n):
-            acc = 0.0
-            for i in range(N):
-                acc += Wc[i] * FX[i, a] * FX[i, b]
-            P[a, b] = acc
-            P[b, a] = acc
+        for b in range(n):
+            P[a, b] = 0.0
+    for i in range(N):
+        wi = Wc[i]
+        for a in range(n):
+            ca = wi * FX[i, a]
+            for b in range(n):
+                P[a, b] += ca * FX[i, b]
+    for a in range(n):
+        for b in range(a + 1, n):
+            s_ = 0.5 * (P[a, b] + P[b, a])
+            P[a, b] = s_
+            P[b, a] = s_
     for a in range(r):
         for b in range(r):
             P[a, b] += 0.5 * (Q[a, b] + Q[b, a])
@@ -437,9 +473,9 @@ _jkf_work_nb = njit(cache=True)(_jkf_work)
 
 
 @njit(cache=True)
-def _mkf_step(ops, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov, x, P, pstate, y, wk):
+def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov, x, P, pstate, y, wk):
     """Modular (dual) step in place on ``x, P`` and ``pstate = [p_mean, p_var]``; returns ``(nis, n_reported)``."""
-    (A, wv, Gz, Z, Rp, HA, HAP, tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
+    (A, AT, wv, Gz, Z, Rp, HA, HAP, tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
     r = x.shape[0]
     m = H.shape[0]
     q = ops.shape[0]
@@ -450,12 +486,7 @@ def _mkf_step(ops, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov
     # Observation noise of the parameter filter
     if innov:
         _weights_into(pm, centers, wkind, eps, wv)
-        for a in range(r):
-            for b in range(r):
-                acc = 0.0
-                for j in range(q):
-                    acc += wv[j] * ops[j, a, b]
-                A[a, b] = acc
+        _mix_into(wv, ops, A)
         # HA = H A_pred ; R_p = R + HA P HA^T + H Q H^T
         for s in range(m):
             for b in range(r):
@@ -574,17 +605,16 @@ def _mkf_step(ops, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov
     pstate[1] = pv_post
     # State filter with A(p_post)
     _weights_into(p_post, centers, wkind, eps, wv)
+    _mix_into(wv, ops, A)
     for a in range(r):
         for b in range(r):
-            acc = 0.0
-            for j in range(q):
-                acc += wv[j] * ops[j, a, b]
-            A[a, b] = acc
-    return _kf_step(A, Q, H, R, x, P, y, (tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH))
+            AT[a, b] = A[b, a]
+    return _kf_step(A, AT, Q, H, R, x, P, y, (tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH))
 
 
 def _mkf_work(r, m, q):
     return (
+        np.empty((r, r)),
         np.empty((r, r)),
         np.empty(q),
         np.empty((q, m)),
@@ -608,138 +638,102 @@ def _mkf_work(r, m, q):
 _mkf_work_nb = njit(cache=True)(_mkf_work)
 
 # =========================================================================== whole trajectories
-# Every parameter array has a leading batch axis of size 1 (shared) or B (one per trajectory).
-
-
-@njit(cache=True, inline="always")
-def _bi(arr, b):
-    return b if arr.shape[0] > 1 else 0
+# Every parameter array has a leading batch axis of size 1 (shared) or B (one per trajectory);
+# the kernels run trajectories b0..b1-1 and release the GIL, so threads can share a batch.
 
 
 @njit(cache=True)
-def _kf_traj(b, A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF):
-    r = m0.shape[1]
+def _transpose_ops(ops):
+    out = np.empty_like(ops)
+    for j in range(ops.shape[0]):
+        out[j] = ops[j].T
+    return out
+
+
+@njit(cache=True)
+def _bi(arr, b):
+    return np.int64(b) if arr.shape[0] > 1 else np.int64(0)
+
+
+@njit(cache=True, nogil=True)
+def _kf_run(b0, b1, A, Q, H, R, M0, C0, ys, X, XV, NIS, NR, XF, PF):
+    r = M0.shape[1]
     m = H.shape[1]
     wk = _kf_work_nb(r, m)
-    mean = m0[_bi(m0, b)].copy()
-    P = P0[_bi(P0, b)].copy()
-    Ab, Qb, Hb, Rb = A[_bi(A, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
-    for t in range(ys.shape[1]):
-        nis, k = _kf_step(Ab, Qb, Hb, Rb, mean, P, ys[b, t], wk)
-        for i in range(r):
-            X[b, t, i] = mean[i]
-            XV[b, t, i] = P[i, i]
-        NIS[b, t] = nis
-        NR[b, t] = k
-    XF[b] = mean
-    PF[b] = P
+    for b in range(b0, b1):
+        mean = M0[_bi(M0, b)].copy()
+        P = C0[_bi(C0, b)].copy()
+        Ab, Qb, Hb, Rb = A[_bi(A, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
+        ATb = Ab.T.copy()
+        for t in range(ys.shape[1]):
+            nis, k = _kf_step(Ab, ATb, Qb, Hb, Rb, mean, P, ys[b, t], wk)
+            for i in range(r):
+                X[b, t, i] = mean[i]
+                XV[b, t, i] = P[i, i]
+            NIS[b, t] = nis
+            NR[b, t] = k
+        XF[b] = mean
+        PF[b] = P
 
 
-@njit(cache=True)
-def _kf_run(A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF):
-    for b in range(ys.shape[0]):
-        _kf_traj(b, A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF)
-
-
-@njit(cache=True, parallel=True)
-def _kf_run_par(A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF):
-    for b in prange(ys.shape[0]):
-        _kf_traj(b, A, Q, H, R, m0, P0, ys, X, XV, NIS, NR, XF, PF)
-
-
-@njit(cache=True)
-def _jkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
-              ys, X, XV, PP, PV, NIS, NR, XF, PF):
-    r = m0.shape[1]
-    n = r + 1
+@njit(cache=True, nogil=True)
+def _jkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, c_sig, Wm, Wc, jitter,
+             ys, X, XV, PP, PV, NIS, NR, XF, PF):
+    n = M0.shape[1]
+    r = n - 1
     m = H.shape[1]
     q = ops.shape[1]
     wk = _jkf_work_nb(r, m, q)
-    mean = np.zeros(n)
-    P = np.zeros((n, n))
-    m0b = m0[_bi(m0, b)]
-    P0b = P0[_bi(P0, b)]
-    for i in range(r):
-        mean[i] = m0b[i]
-        for j in range(r):
-            P[i, j] = P0b[i, j]
-    mean[r] = p0[_bi(p0, b)]
-    P[r, r] = pv0[_bi(pv0, b)]
-    opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
-    qpb = qp[_bi(qp, b)]
-    for t in range(ys.shape[1]):
-        nis, k = _jkf_step(opsb, cb, wkind, eps, Qb, qpb, Hb, Rb, c_sig, Wm, Wc, jitter, mean, P, ys[b, t], wk)
-        for i in range(r):
-            X[b, t, i] = mean[i]
-            XV[b, t, i] = P[i, i]
-        PP[b, t] = mean[r]
-        PV[b, t] = P[r, r]
-        NIS[b, t] = nis
-        NR[b, t] = k
-    XF[b] = mean
-    PF[b] = P
+    for b in range(b0, b1):
+        mean = M0[_bi(M0, b)].copy()
+        P = C0[_bi(C0, b)].copy()
+        opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
+        qpb = qp[_bi(qp, b)]
+        opsT = _transpose_ops(opsb)
+        for t in range(ys.shape[1]):
+            nis, k = _jkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c_sig, Wm, Wc, jitter, mean, P,
+                               ys[b, t], wk)
+            for i in range(r):
+                X[b, t, i] = mean[i]
+                XV[b, t, i] = P[i, i]
+            PP[b, t] = mean[r]
+            PV[b, t] = P[r, r]
+            NIS[b, t] = nis
+            NR[b, t] = k
+        XF[b] = mean
+        PF[b] = P
 
 
-@njit(cache=True)
-def _jkf_run(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
-             ys, X, XV, PP, PV, NIS, NR, XF, PF):
-    for b in range(ys.shape[0]):
-        _jkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
-                  ys, X, XV, PP, PV, NIS, NR, XF, PF)
-
-
-@njit(cache=True, parallel=True)
-def _jkf_run_par(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
-                 ys, X, XV, PP, PV, NIS, NR, XF, PF):
-    for b in prange(ys.shape[0]):
-        _jkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c_sig, Wm, Wc, jitter,
-                  ys, X, XV, PP, PV, NIS, NR, XF, PF)
-
-
-@njit(cache=True)
-def _mkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
-              ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
-    r = m0.shape[1]
+@njit(cache=True, nogil=True)
+def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, c1, Wm1, Wc1, jitter, innov,
+             ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
+    r = M0.shape[1]
     m = H.shape[1]
     q = ops.shape[1]
     wk = _mkf_work_nb(r, m, q)
-    x = m0[_bi(m0, b)].copy()
-    P = P0[_bi(P0, b)].copy()
-    ps = np.empty(2)
-    ps[0] = p0[_bi(p0, b)]
-    ps[1] = pv0[_bi(pv0, b)]
-    opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
-    qpb = qp[_bi(qp, b)]
-    for t in range(ys.shape[1]):
-        nis, k = _mkf_step(opsb, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, x, P, ps,
-                           ys[b, t], wk)
-        for i in range(r):
-            X[b, t, i] = x[i]
-            XV[b, t, i] = P[i, i]
-        PP[b, t] = ps[0]
-        PV[b, t] = ps[1]
-        NIS[b, t] = nis
-        NR[b, t] = k
-    XF[b] = x
-    PF[b] = P
-    SF[b] = ps
+    for b in range(b0, b1):
+        x = M0[_bi(M0, b)].copy()
+        P = C0[_bi(C0, b)].copy()
+        ps = S0[_bi(S0, b)].copy()
+        opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
+        qpb = qp[_bi(qp, b)]
+        opsT = _transpose_ops(opsb)
+        for t in range(ys.shape[1]):
+            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, x, P, ps,
+                               ys[b, t], wk)
+            for i in range(r):
+                X[b, t, i] = x[i]
+                XV[b, t, i] = P[i, i]
+            PP[b, t] = ps[0]
+            PV[b, t] = ps[1]
+            NIS[b, t] = nis
+            NR[b, t] = k
+        XF[b] = x
+        PF[b] = P
+        SF[b] = ps
 
 
-@njit(cache=True)
-def _mkf_run(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
-             ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
-    for b in range(ys.shape[0]):
-        _mkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
-                  ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
-
-
-@njit(cache=True, parallel=True)
-def _mkf_run_par(ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
-                 ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
-    for b in prange(ys.shape[0]):
-        _mkf_traj(b, ops, centers, wkind, eps, Q, qp, H, R, m0, P0, p0, pv0, c1, Wm1, Wc1, jitter, innov,
-                  ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
-
+_KERNELS = {"kf": _kf_run, "jkf": _jkf_run, "mkf": _mkf_run}
 
 # =========================================================================== Python-facing API
 
@@ -780,7 +774,7 @@ def sigma_spec(scheme, n: int) -> SigmaSpec:
         )
     lam = scheme._lambda(n)
     Wm, Wc = scheme.weights(n)
-    return SigmaSpec(float(n + lam), np.asarray(Wm, dtype=float), np.asarray(Wc, dtype=float), float(scheme.jitter))
+    return SigmaSpec(float(n + lam), np.array(Wm, dtype=float), np.array(Wc, dtype=float), float(scheme.jitter))
 
 
 # Expected number of dimensions of each parameter leaf without a batch axis.
@@ -788,25 +782,45 @@ _KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
 _AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0}
 
 
-def _batched_leaves(params, ndims: dict, B: int) -> dict:
-    """Each leaf as a C-contiguous float64 array with a leading batch axis of size 1 or ``B``."""
+def _batched_leaves(params, ndims: dict, B: int | None) -> dict:
+    """Each leaf as a writable C-contiguous float64 array with a leading batch axis of size 1 or ``B``."""
     out = {}
     for name, nd in ndims.items():
-        a = np.asarray(getattr(params, name), dtype=float)
+        try:
+            a = np.array(getattr(params, name), dtype=float, order="C")  # copy: one compiled signature
+        except AttributeError:
+            raise DataError(f"params has no field {name!r} (expected {sorted(ndims)})") from None
         if a.ndim == nd:
             a = a[None]
         elif a.ndim == nd + 1:
-            if a.shape[0] not in (1, B):
+            if B is not None and a.shape[0] not in (1, B):
                 raise DataError(f"params.{name} has a batch axis of {a.shape[0]}, but there are {B} sequences")
         else:
             raise DataError(f"params.{name} must have {nd} (or {nd + 1}, batched) dimensions, got shape {a.shape}")
-        out[name] = np.ascontiguousarray(a)
+        if not np.isfinite(a).all() and name != "p":
+            raise DataError(f"params.{name} contains non-finite values")
+        out[name] = a
+    r = out["m0"].shape[1]
+    m = out["H"].shape[1]
+    for name, shape in {"Q": (r, r), "H": (m, r), "R": (m, m), "P0": (r, r)}.items():
+        if out[name].shape[1:] != shape:
+            raise DataError(f"params.{name} must be {shape} for r = {r}, m = {m}; got {out[name].shape[1:]}")
+    if "A" in out and out["A"].shape[1:] != (r, r):
+        raise DataError(f"params.A must be {(r, r)}, got {out['A'].shape[1:]}")
+    if "operators" in out:
+        if out["operators"].shape[2:] != (r, r) or out["operators"].shape[1] != out["centers"].shape[1]:
+            raise DataError(
+                f"params.operators must be (q, {r}, {r}) with q = len(centers) = {out['centers'].shape[1]}, "
+                f"got {out['operators'].shape[1:]}"
+            )
+        if out["centers"].shape[1] < 2 or np.any(np.diff(out["centers"], axis=1) <= 0):
+            raise DataError("params.centers must hold at least two strictly increasing training parameters")
     return out
 
 
 def _check_ys(ys, m: int) -> np.ndarray:
     try:
-        ys = np.asarray(ys, dtype=float)
+        ys = np.array(ys, dtype=float, order="C")
     except (TypeError, ValueError) as exc:
         raise DataError(f"measurements must be numeric arrays ({exc})") from None
     if ys.ndim != 3 or ys.shape[2] != m or ys.shape[1] < 1:
@@ -814,22 +828,79 @@ def _check_ys(ys, m: int) -> np.ndarray:
     if np.isinf(ys).any():
         k = tuple(int(i) for i in np.argwhere(np.isinf(ys))[0])
         raise DataError(f"infinite measurement at index {k} (use NaN to mark a missing sensor value)")
-    return np.ascontiguousarray(ys)
+    return ys
 
 
 class FastResult(NamedTuple):
     """Output of a compiled run: per-step estimates and the final filter state.
 
     ``estimates`` is an :class:`dualest.estimators.Estimate` of NumPy arrays with
-    leading axes ``(batch, time)``; ``final`` holds the last posterior:
-    ``mean (batch, n)``, ``cov (batch, n, n)`` (``n = r + 1`` for the jKF, whose
-    state is ``[x; p]``) and, for the mKF, ``param (batch, 2)`` = ``[p, var p]``.
+    leading axes ``(batch, time)``; ``final_mean (batch, n)`` and ``final_cov
+    (batch, n, n)`` are the last posterior (``n = r + 1`` for the jKF, whose state
+    is ``[x; p]``); ``final_param (batch, 2)`` = ``[p, var p]`` for the mKF.
     """
 
     estimates: est.Estimate
     final_mean: np.ndarray
     final_cov: np.ndarray
     final_param: np.ndarray | None
+
+
+class Prepared(NamedTuple):
+    """Kernel-ready parameters of one estimator (from :meth:`FastEstimator.prepare`)."""
+
+    kind: str
+    leaves: dict
+    args: tuple  # kernel arguments between (b0, b1) and the initial carry
+    tail: tuple  # kernel arguments between the initial carry and ys
+    r: int
+    m: int
+
+
+def _init_carry(prep: Prepared):
+    """The prior as batched arrays (``k = -1``), as :func:`dualest.estimators.kf_init` / ``jkf_init`` / ``mkf_init``."""
+    lv = prep.leaves
+    if prep.kind == "kf" or prep.kind == "mkf":
+        carry = (lv["m0"].copy(), lv["P0"].copy())
+        if prep.kind == "mkf":
+            B = max(lv["p0"].shape[0], lv["p_var0"].shape[0])
+            S0 = np.empty((B, 2))
+            S0[:, 0] = lv["p0"]
+            S0[:, 1] = lv["p_var0"]
+            carry = carry + (S0,)
+        return carry
+    r = prep.r
+    B = max(lv["m0"].shape[0], lv["P0"].shape[0], lv["p0"].shape[0], lv["p_var0"].shape[0])
+    M0 = np.zeros((B, r + 1))
+    C0 = np.zeros((B, r + 1, r + 1))
+    M0[:, :r] = lv["m0"]
+    M0[:, r] = lv["p0"]
+    C0[:, :r, :r] = lv["P0"]
+    C0[:, r, r] = lv["p_var0"]
+    return M0, C0
+
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=os.cpu_count() or 1, thread_name_prefix="dualest-fast")
+    return _POOL
+
+
+def _launch(kernel, B: int, args_fn, threads: int) -> None:
+    """Run ``kernel(b0, b1, ...)`` over ``range(B)``: inline, or in chunks handed out to ``threads`` threads."""
+    if threads <= 1 or B <= 1:
+        kernel(0, B, *args_fn())
+        return
+    args = args_fn()
+    n_chunks = min(B, 4 * threads)  # dynamic hand-out: robust to cores shared with other jobs
+    edges = np.linspace(0, B, n_chunks + 1).astype(int)
+    futs = [_pool().submit(kernel, int(b0), int(b1), *args) for b0, b1 in zip(edges[:-1], edges[1:]) if b1 > b0]
+    for f in futs:
+        f.result()
 
 
 class FastEstimator(NamedTuple):
@@ -845,58 +916,75 @@ class FastEstimator(NamedTuple):
     scheme: object = None
     param_noise: str = "innovation"
 
+    def prepare(self, params, batch: int | None = None) -> Prepared:
+        """Validate ``params`` (a ``KFParams`` / ``AdaptiveParams``) and lay it out for the kernels."""
+        if self.kind == "kf":
+            lv = _batched_leaves(params, _KF_NDIM, batch)
+            return Prepared("kf", lv, (lv["A"], lv["Q"], lv["H"], lv["R"]), (), lv["m0"].shape[1], lv["H"].shape[1])
+        lv = _batched_leaves(params, _AD_NDIM, batch)
+        r, m = lv["m0"].shape[1], lv["H"].shape[1]
+        w = weight_spec(self.weights)
+        scheme = self.scheme or MerweScaledSigmaPoints()
+        args = (lv["operators"], lv["centers"], w.kind, w.eps, lv["Q"], lv["q_p"], lv["H"], lv["R"])
+        if self.kind == "jkf":
+            s = sigma_spec(scheme, r + 1)
+            return Prepared("jkf", lv, args, (s.c, s.Wm, s.Wc, s.jitter), r, m)
+        if self.kind == "mkf":
+            if self.param_noise not in ("innovation", "sensor"):
+                raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {self.param_noise!r}")
+            s = sigma_spec(scheme, 1)
+            return Prepared("mkf", lv, args, (s.c, s.Wm, s.Wc, s.jitter, self.param_noise == "innovation"), r, m)
+        raise ConfigError(f"unknown estimator kind {self.kind!r}")
+
+    def init(self, params) -> tuple:
+        """The prior carry ``(mean, cov[, param])`` with a leading batch axis (as the JAX ``init``)."""
+        return _init_carry(self.prepare(params))
+
     def filter(self, params, ys) -> est.Estimate:
         """One measurement sequence ``ys (time, m)``; fields have a leading time axis."""
         ys = np.asarray(ys, dtype=float)
         if ys.ndim != 2:
             raise DataError(f"ys must be (time, m), got shape {ys.shape}")
-        res = self.run(params, ys[None], parallel=False)
+        res = self.run(params, ys[None], threads=1)
         return est.Estimate(*(f[0] for f in res.estimates))
 
-    def filter_batch(self, params, ys, parallel: bool = True) -> est.Estimate:
+    def filter_batch(self, params, ys, threads: int | None = None) -> est.Estimate:
         """A batch ``ys (batch, time, m)``; every params leaf shared or with a leading batch axis."""
-        return self.run(params, ys, parallel=parallel).estimates
+        return self.run(params, ys, threads=threads).estimates
 
-    def run(self, params, ys, parallel: bool = True) -> FastResult:
-        """Like :meth:`filter_batch`, also returning the final posterior (:class:`FastResult`)."""
-        m = np.shape(params.H)[-2]
-        ys = _check_ys(ys, m)
-        B, T = ys.shape[:2]
-        if self.kind == "kf":
-            lv = _batched_leaves(params, _KF_NDIM, B)
-            r = lv["m0"].shape[1]
-            X, XV = np.empty((B, T, r)), np.empty((B, T, r))
-            NIS, NR = np.empty((B, T)), np.empty((B, T), np.int64)
-            XF, PF = np.empty((B, r)), np.empty((B, r, r))
-            fn = _kf_run_par if parallel and B > 1 else _kf_run
-            fn(lv["A"], lv["Q"], lv["H"], lv["R"], lv["m0"], lv["P0"], ys, X, XV, NIS, NR, XF, PF)
-            p = np.broadcast_to(lv["p"].reshape(-1, 1), (B, T)).copy()
-            return FastResult(est.Estimate(X, XV, p, np.zeros((B, T)), NIS, NR), XF, PF, None)
-        lv = _batched_leaves(params, _AD_NDIM, B)
-        r = lv["m0"].shape[1]
-        w = weight_spec(self.weights)
-        scheme = self.scheme or MerweScaledSigmaPoints()
-        X, XV = np.empty((B, T, r)), np.empty((B, T, r))
-        PP, PV = np.empty((B, T)), np.empty((B, T))
-        NIS, NR = np.empty((B, T)), np.empty((B, T), np.int64)
-        common = (lv["operators"], lv["centers"], w.kind, w.eps, lv["Q"], lv["q_p"], lv["H"], lv["R"],
-                  lv["m0"], lv["P0"], lv["p0"], lv["p_var0"])
-        if self.kind == "jkf":
-            s = sigma_spec(scheme, r + 1)
-            XF, PF = np.empty((B, r + 1)), np.empty((B, r + 1, r + 1))
-            fn = _jkf_run_par if parallel and B > 1 else _jkf_run
-            fn(*common, s.c, s.Wm, s.Wc, s.jitter, ys, X, XV, PP, PV, NIS, NR, XF, PF)
-            return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, None)
-        if self.kind == "mkf":
-            if self.param_noise not in ("innovation", "sensor"):
-                raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {self.param_noise!r}")
-            s = sigma_spec(scheme, 1)
-            XF, PF, SF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2))
-            fn = _mkf_run_par if parallel and B > 1 else _mkf_run
-            fn(*common, s.c, s.Wm, s.Wc, s.jitter, self.param_noise == "innovation",
-               ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
-            return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, SF)
-        raise ConfigError(f"unknown estimator kind {self.kind!r}")
+    def run(self, params, ys, threads: int | None = None, carry=None) -> FastResult:
+        """Like :meth:`filter_batch`, also returning the final posterior (:class:`FastResult`).
+
+        ``carry`` (optional) replaces the prior: ``(mean, cov)`` or, for the mKF,
+        ``(mean, cov, [p, var p])``, each with a leading batch axis of 1 or B.
+        ``threads``: worker threads across trajectories (default: all CPUs).
+        """
+        prep = params if isinstance(params, Prepared) else self.prepare(params, np.shape(ys)[0] if np.ndim(ys) == 3 else None)
+        ys = _check_ys(ys, prep.m)
+        return run_prepared(prep, ys, carry, os.cpu_count() or 1 if threads is None else threads)
+
+
+def run_prepared(prep: Prepared, ys: np.ndarray, carry=None, threads: int = 1) -> FastResult:
+    """Run the kernel of ``prep`` over a validated ``(B, T, m)`` float64 C-contiguous ``ys``."""
+    B, T = ys.shape[:2]
+    r = prep.r
+    carry = _init_carry(prep) if carry is None else carry
+    X, XV = np.empty((B, T, r)), np.empty((B, T, r))
+    NIS, NR = np.empty((B, T)), np.empty((B, T), np.int64)
+    kernel = _KERNELS[prep.kind]
+    if prep.kind == "kf":
+        XF, PF = np.empty((B, r)), np.empty((B, r, r))
+        _launch(kernel, B, lambda: (*prep.args, *carry, ys, X, XV, NIS, NR, XF, PF), threads)
+        p = np.broadcast_to(prep.leaves["p"].reshape(-1, 1), (B, T)).copy()
+        return FastResult(est.Estimate(X, XV, p, np.zeros((B, T)), NIS, NR), XF, PF, None)
+    PP, PV = np.empty((B, T)), np.empty((B, T))
+    if prep.kind == "jkf":
+        XF, PF, SF = np.empty((B, r + 1)), np.empty((B, r + 1, r + 1)), None
+        _launch(kernel, B, lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF), threads)
+    else:
+        XF, PF, SF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2))
+        _launch(kernel, B, lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF), threads)
+    return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, SF)
 
 
 def rrom_kf() -> FastEstimator:
@@ -921,8 +1009,10 @@ def aprom_mkf(weights, scheme=None, param_noise: str = "innovation") -> FastEsti
     return FastEstimator("apROM-mKF", "mkf", weights, scheme, param_noise)
 
 
-def from_estimator(e: est.Estimator) -> FastEstimator:
+def from_estimator(e) -> FastEstimator:
     """The compiled twin of a :mod:`dualest.estimators` estimator (same name and options)."""
+    if isinstance(e, FastEstimator):
+        return e
     if e.step is est.kf_step:
         return FastEstimator(e.name, "kf")
     if isinstance(e.step, partial) and e.step.func in (est.jkf_step, est.mkf_step):
@@ -940,7 +1030,7 @@ def make_estimators(models, tuning) -> dict[str, FastEstimator]:
     return {name: from_estimator(e) for name, e in pipeline.make_estimators(models, tuning).items()}
 
 
-def run_estimators(models, fp, tuning, ys, p_true, parallel: bool = True):
+def run_estimators(models, fp, tuning, ys, p_true, threads: int | None = None):
     """Compiled twin of :func:`dualest.pipeline.run_estimators`: same inputs, same ``RunResult``."""
     from . import pipeline
 
@@ -957,7 +1047,7 @@ def run_estimators(models, fp, tuning, ys, p_true, parallel: bool = True):
             params = fp.robust
         else:
             params = fp.adaptive
-        out[name] = e.filter_batch(params, ys, parallel=parallel)
+        out[name] = e.filter_batch(params, ys, threads=threads)
         secs[name] = time.perf_counter() - t0
     return pipeline.RunResult(out, secs)
 
@@ -969,10 +1059,8 @@ def warmup() -> float:
     kp = est.KFParams(np.eye(r), np.eye(r), np.ones((m, r)), np.eye(m), np.zeros(r), np.eye(r), np.asarray(0.0))
     ap = est.AdaptiveParams(np.stack([np.eye(r)] * q), np.array([0.0, 1.0]), np.eye(r), np.ones((m, r)), np.eye(m),
                             np.zeros(r), np.eye(r), np.asarray(0.5), np.asarray(0.1), np.asarray(1e-6))
-    ys = np.zeros((2, T, m))
-    for par in (False, True):
-        rrom_kf().run(kp, ys, parallel=par)
-        for w in (SoftmaxWeights(), LinearInterpWeights()):
-            aprom_jkf(w).run(ap, ys, parallel=par)
-            aprom_mkf(w).run(ap, ys, parallel=par)
+    ys = np.zeros((1, T, m))
+    rrom_kf().run(kp, ys, threads=1)
+    aprom_jkf(SoftmaxWeights()).run(ap, ys, threads=1)
+    aprom_mkf(SoftmaxWeights()).run(ap, ys, threads=1)
     return time.perf_counter() - t0
