@@ -1038,8 +1038,9 @@ def run_estimators(models, fp, tuning, ys, p_true, threads: int | None = None):
     p_true = np.asarray(p_true, dtype=float)
     if p_true.shape != (ys.shape[0],):
         raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
-    out, secs = {}, {}
+    out, secs, comp = {}, {}, {}
     for name, e in make_estimators(models, tuning).items():
+        comp[name] = warmup((e.kind,))
         t0 = time.perf_counter()
         if e.kind == "kf" and name.startswith("apROM-KF"):
             params = fp.oracle(p_true)
@@ -1049,18 +1050,26 @@ def run_estimators(models, fp, tuning, ys, p_true, threads: int | None = None):
             params = fp.adaptive
         out[name] = e.filter_batch(params, ys, threads=threads)
         secs[name] = time.perf_counter() - t0
-    return pipeline.RunResult(out, secs)
+    fields = {"estimates": out, "seconds": secs, "compile_seconds": comp}
+    return pipeline.RunResult(**{k: v for k, v in fields.items() if k in pipeline.RunResult._fields})
 
 
-def warmup() -> float:
-    """Compile (or load from numba's disk cache) every kernel; returns the seconds it took."""
+def warmup(kinds=("kf", "jkf", "mkf")) -> float:
+    """Compile (or load from numba's disk cache) the kernels of ``kinds``; returns the seconds it took.
+
+    Compilation happens once per process (and once per machine with the disk cache);
+    a call for kernels already loaded costs microseconds.
+    """
     t0 = time.perf_counter()
     r, m, q, T = 2, 1, 2, 2
     kp = est.KFParams(np.eye(r), np.eye(r), np.ones((m, r)), np.eye(m), np.zeros(r), np.eye(r), np.asarray(0.0))
     ap = est.AdaptiveParams(np.stack([np.eye(r)] * q), np.array([0.0, 1.0]), np.eye(r), np.ones((m, r)), np.eye(m),
                             np.zeros(r), np.eye(r), np.asarray(0.5), np.asarray(0.1), np.asarray(1e-6))
     ys = np.zeros((1, T, m))
-    rrom_kf().run(kp, ys, threads=1)
-    aprom_jkf(SoftmaxWeights()).run(ap, ys, threads=1)
-    aprom_mkf(SoftmaxWeights()).run(ap, ys, threads=1)
+    if "kf" in kinds:
+        rrom_kf().run(kp, ys, threads=1)
+    if "jkf" in kinds:
+        aprom_jkf(SoftmaxWeights()).run(ap, ys, threads=1)
+    if "mkf" in kinds:
+        aprom_mkf(SoftmaxWeights()).run(ap, ys, threads=1)
     return time.perf_counter() - t0
