@@ -92,6 +92,7 @@ def nis_health(nis: np.ndarray, dof: np.ndarray, window: int = 100, quantile: fl
     nis = np.asarray(nis, dtype=float)
     dof = np.broadcast_to(np.asarray(dof, dtype=float), nis.shape)
     K = nis.shape[-1]
+    window = max(1, min(window, K))
     half = K // 2
     with np.errstate(invalid="ignore", divide="ignore"):
         per_dof = nis[..., half:].sum(-1) / dof[..., half:].sum(-1)

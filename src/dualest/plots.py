@@ -150,3 +150,55 @@ def burgers_figures(series_path: Path, folder: Path) -> list[Path]:
     for fn in (weights_figure, error_vs_time, burgers_state, param_vs_time, error_vs_param):
         paths += fn(ds, folder)
     return paths
+
+
+def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
+    """Velocity magnitude at the final time on the mesh: truth and each estimate, sensors marked."""
+    import matplotlib.tri as mtri
+
+    plt = _plt()
+    ps = _test_params(ds)
+    ps = ps[np.linspace(0, len(ps) - 1, min(n_rows, len(ps))).round().astype(int)]
+    x, y = ds["cell_x"].values, ds["cell_y"].values
+    n = x.size
+    keep = (x > -2) & (x < 16) & (np.abs(y) < 5)
+    tri = mtri.Triangulation(x[keep], y[keep])
+    cx = x[keep][tri.triangles].mean(axis=1)
+    cy = y[keep][tri.triangles].mean(axis=1)
+    tri.set_mask(cx**2 + cy**2 < 0.25)  # no triangles across the cylinder
+    names = [f for f in ds["filter"].values if "true p" not in f]
+    cols = ["truth", *names]
+    fig, axes = plt.subplots(len(ps), len(cols), figsize=(3.4 * len(cols), 1.9 * len(ps)), squeeze=False)
+    sens = ds["sensor_index"].values
+    sens_cells = np.unique(sens % n)
+
+    def speed(v):
+        return np.hypot(v[:n], v[n:])[keep]
+
+    for row, p in zip(axes, ps):
+        fields = [ds["final_truth"].sel(p=p).values] + [ds["final_estimate"].sel(filter=f, p=p).values for f in names]
+        vmax = speed(fields[0]).max()
+        for ax, title, f in zip(row, cols, fields):
+            ax.tripcolor(tri, speed(f), shading="gouraud", vmin=0, vmax=vmax, cmap="viridis", rasterized=True)
+            ax.add_patch(plt.Circle((0, 0), 0.5, color="white"))
+            ax.plot(x[sens_cells], y[sens_cells], "kx", ms=6, mew=1.5)
+            ax.set_aspect("equal")
+            ax.set_xlim(-2, 16)
+            ax.set_ylim(-4, 4)
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{title}, Re = {p:g}", fontsize=8)
+    return _save(fig, folder, "flow_final")
+
+
+def cylinder_figures(series_path: Path, folder: Path) -> list[Path]:
+    import xarray as xr
+
+    with xr.open_dataset(series_path, engine="h5netcdf") as ds:
+        ds = ds.load()
+    folder = Path(folder)
+    paths = cylinder_field(ds, folder)
+    paths += error_vs_time(ds, folder, label="Re")
+    paths += param_vs_time(ds, folder, label="Re")
+    paths += error_vs_param(ds, folder, label="Re")
+    return paths

@@ -30,4 +30,15 @@ def _burgers() -> Entry:
     )
 
 
-REGISTRY: dict[str, Entry] = {"burgers": _burgers()}
+def _cylinder() -> Entry:
+    from . import cylinder
+
+    return Entry(
+        "2D flow past a cylinder with OpenFOAM, Re in [50, 100] (paper Sec. V-B)",
+        cylinder.CylinderStudy,
+        cylinder.CylinderStudy.quick,
+        cylinder.run,
+    )
+
+
+REGISTRY: dict[str, Entry] = {"burgers": _burgers(), "cylinder": _cylinder()}

@@ -1,0 +1,253 @@
+"""The paper's Navier-Stokes study (Sec. V-B): 2D flow past a cylinder, Re in [50, 100].
+
+Data: one OpenFOAM run per Reynolds number (:func:`dualest.systems.cylinder.simulate_cylinder`:
+O-grid, pimpleFoam with the second-order backward scheme, solver step 0.05,
+snapshots of both velocity components in every cell every 0.25 time units,
+the transient discarded by the measured lift-envelope criterion, 401
+post-transient snapshots kept).  The snapshots of each finished case are read
+once and cached as a compressed float32 netCDF file next to the case, keyed by
+the case's config hash.
+
+The ``n_initial_conditions`` reference runs at each Re start at distinct phases
+of the shedding cycle: offsets ``j T / n_ic`` snapshots, ``T = 1 / (St dt)``
+the measured shedding period, so each run has ``n_steps = 401 - max offset``
+measurements.  Sensors: ``sensor_points`` in the wake, each measuring both
+velocity components of the nearest cell (6 measurements), noise std 0.05.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time as _time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__
+from ..data import TrajectorySet, load_trajectories, save_trajectories
+from ..errors import ConfigError, CorruptDataError, MissingDependencyError
+from ..pipeline import Tuning
+from ..sensors import PointSensors
+from ..systems import cylinder as fom
+
+
+@dataclass(frozen=True)
+class CylinderStudy:
+    """Config of the cylinder study; ``expected_*`` are the numbers it must reach."""
+
+    name: str = "cylinder"
+    fom: fom.CylinderConfig = field(default_factory=fom.CylinderConfig.production)
+    train_params: tuple[float, ...] = (50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
+    test_params: tuple[float, ...] = (55.0, 65.0, 75.0, 85.0, 95.0)
+    n_initial_conditions: int = 5
+    rank: int = 20
+    local_rank: int | None = None
+    weights: str = "softmax"
+    eps: float = 1e-2
+    sensor_points: tuple[tuple[float, float], ...] = ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0))
+    noise_std: float = 0.05
+    seed: int = 0
+    p_tol: float = 2.0
+    # Leave-one-out process noise: measured on the CI-size data, the robust-residual Q made even the
+    # known-Re KF 10-20x worse than with the leave-one-out residuals of the polytopic model.
+    tuning: Tuning = field(default_factory=lambda: Tuning(process_noise="loo"))
+    n_jobs: int | None = None
+    expected_min_error_ratio: float = 3.0
+    expected_max_param_error: float = 2.0
+
+    def __post_init__(self):
+        if list(self.train_params) != sorted(set(self.train_params)) or len(self.train_params) < 2:
+            raise ConfigError(f"train_params must be >= 2 sorted distinct values, got {self.train_params}")
+        if set(self.test_params) & set(self.train_params):
+            raise ConfigError("test_params must not repeat training parameters")
+        if any(not self.train_params[0] <= p <= self.train_params[-1] for p in self.test_params):
+            raise ConfigError(f"test Re {self.test_params} must lie in the training range")
+        if self.rank < 1 or self.rank > self.fom.n_snapshots - 1:
+            raise ConfigError(f"rank must be in [1, {self.fom.n_snapshots - 1}], got {self.rank}")
+        if not self.noise_std > 0:
+            raise ConfigError(f"noise_std must be positive, got {self.noise_std}")
+        if len(self.sensor_points) < 1:
+            raise ConfigError("at least one sensor point is needed")
+
+    @classmethod
+    def quick(cls) -> "CylinderStudy":
+        """CI size: the ~5,000-cell mesh, three training and two test Re, short runs."""
+        return cls(
+            name="cylinder-quick",
+            fom=fom.CylinderConfig.ci(),
+            train_params=(60.0, 80.0, 100.0),
+            test_params=(70.0, 90.0),
+            n_initial_conditions=2,
+            rank=10,
+            p_tol=4.0,
+            expected_max_param_error=4.0,
+        )
+
+    @property
+    def all_params(self) -> tuple[float, ...]:
+        return tuple(sorted(self.train_params + self.test_params))
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["version"] = __version__
+        return d
+
+
+def _snapshot_cache(run: fom.CylinderRun) -> Path:
+    key = hashlib.sha256(f"{run.config_hash}-{run.Re}-snapshots-1".encode()).hexdigest()[:16]
+    return Path(run.case) / f"dualest-snapshots-{key}.nc"
+
+
+def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print) -> tuple[TrajectorySet, list, bool]:
+    """Run (or reuse) the OpenFOAM cases and read their snapshots (cached per case)."""
+    if not fom.openfoam_available():
+        raise MissingDependencyError(fom.install_hint())
+    workdir = Path(cache_dir) / "cylinder"
+    t0 = _time.perf_counter()
+    runs = fom.simulate_cylinder(study.fom, study.all_params, workdir, n_jobs=study.n_jobs)
+    all_cached = all(r.cached for r in runs)
+    log(f"OpenFOAM cases ready in {_time.perf_counter() - t0:.1f} s ({'all cached' if all_cached else 'ran'})")
+    Z, xy = [], None
+    for r in runs:
+        path = _snapshot_cache(r)
+        ts = None
+        if path.exists():
+            try:
+                ts = load_trajectories(path)
+            except CorruptDataError as exc:
+                log(f"snapshot cache failed verification ({exc}); reading the case again")
+        if ts is None:
+            times, snaps = r.snapshots(dtype=np.float32)
+            centres = r.cell_centres()
+            ts = TrajectorySet(
+                snaps[None], [r.Re], study.fom.sample_interval, {"cell_centres": centres},
+                {"Re": r.Re, "config_hash": r.config_hash, "times": [float(t) for t in times]},
+            )
+            save_trajectories(ts, path, dtype=np.float32)
+        Z.append(ts.snapshots[0])
+        xy = ts.coords["cell_centres"] if xy is None else xy
+    n = min(z.shape[0] for z in Z)
+    data = TrajectorySet(
+        np.stack([z[:n] for z in Z]).astype(np.float64),
+        np.array(study.all_params),
+        study.fom.sample_interval,
+        {"cell_centres": np.asarray(xy)},
+        {"fom": asdict(study.fom), "params": list(study.all_params)},
+    )
+    return data, runs, all_cached
+
+
+def sensors_for(study: CylinderStudy, xy: np.ndarray) -> PointSensors:
+    """Both velocity components of the cell nearest to each sensor point."""
+    n = xy.shape[0]
+    idx = []
+    for px, py in study.sensor_points:
+        i = int(np.argmin((xy[:, 0] - px) ** 2 + (xy[:, 1] - py) ** 2))
+        idx += [i, n + i]
+    return PointSensors(tuple(idx), 2 * n)
+
+
+def split(study: CylinderStudy, data: TrajectorySet, runs):
+    from ..study import References
+
+    p_index = {float(p): i for i, p in enumerate(data.params)}
+    train = data.select([p_index[float(p)] for p in study.train_params])
+    periods = {float(r.Re): 1.0 / (r.strouhal * study.fom.sample_interval) for r in runs}
+    offsets = {
+        p: [int(round(j * periods[float(p)] / study.n_initial_conditions)) for j in range(study.n_initial_conditions)]
+        for p in study.all_params
+    }
+    max_off = max(max(o) for o in offsets.values())
+    n_steps = data.n_time - max_off
+    run_traj, starts, ics = [], [], []
+    for p in study.all_params:
+        for j, off in enumerate(offsets[p]):
+            run_traj.append(p_index[float(p)])
+            starts.append(off)
+            ics.append(j)
+    return train, References(data.snapshots, data.params, np.array(run_traj), np.array(starts), np.array(ics), n_steps)
+
+
+def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, figures=True) -> dict:
+    """Regenerate the whole cylinder study into ``out``; returns the results dict."""
+    from .. import plots, study as st
+
+    if cache_dir is None:
+        raise ConfigError("the cylinder study needs a cache folder for its OpenFOAM cases (omit --no-cache)")
+    t_start = _time.perf_counter()
+    out = st.prepare_out_dir(Path(out), overwrite)
+    t0 = _time.perf_counter()
+    data, runs, cached = load_or_generate(study, Path(cache_dir), log)
+    t_data = _time.perf_counter() - t0
+    log(f"data: {data.n_traj} Re x {data.n_time} snapshots x {data.n_space} values")
+    train, refs = split(study, data, runs)
+    xy = data.coords["cell_centres"]
+    sensors = sensors_for(study, xy)
+    tuning = study.tuning
+    res = st.estimate_and_score(
+        train,
+        refs,
+        sensors,
+        rank=study.rank,
+        noise_std=study.noise_std,
+        seed=study.seed,
+        tuning=tuning,
+        p_tol=study.p_tol,
+        local_rank=study.local_rank,
+        weights=study.weights,
+        weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {},
+        test_params=study.test_params,
+        log=log,
+    )
+    series = res.series
+    series["cell_x"] = (("cell",), xy[:, 0])
+    series["cell_y"] = (("cell",), xy[:, 1])
+    checks = st.claims(res.results["rows"], study.test_params, study.expected_min_error_ratio,
+                       study.expected_max_param_error)
+    results = {
+        "study": study.name,
+        "config": study.to_dict(),
+        "environment": st.environment(),
+        **res.results,
+        "claims": checks,
+        "full_order_model": [
+            {k: v for k, v in r.to_json().items() if k != "snapshot_times"} | {"strouhal_error": r.strouhal_error}
+            for r in runs
+        ],
+        "timings": {**res.results["timings"], "data_s": t_data, "data_cached": cached},
+    }
+    st.write_results(out, results, series, "")
+    if figures:
+        t0 = _time.perf_counter()
+        plots.cylinder_figures(out / "series.nc", out / "figures")
+        results["timings"]["figures_s"] = _time.perf_counter() - t0
+    results["timings"]["total_s"] = _time.perf_counter() - t_start
+    st.write_results(out, results, series, summary_markdown(study, results, data))
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
+
+
+def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -> str:
+    from ..study import summary_markdown as generic
+
+    f = study.fom
+    description = (
+        f"2D flow past a cylinder (OpenFOAM {f.solver}, backward scheme, dt = {f.dt}), "
+        f"{data.n_space // 2} cells, state = both velocity components ({data.n_space} values); "
+        f"training Re = {list(study.train_params)}, test Re = {list(study.test_params)}; "
+        f"{data.n_time} post-transient snapshots every {f.sample_interval} per Re; r = {study.rank}; "
+        f"{len(study.sensor_points)} wake sensors at {list(study.sensor_points)} measuring both components, "
+        f"noise std {study.noise_std}; {study.n_initial_conditions} initial conditions (phases of the shedding "
+        f"cycle) per Re. Estimates start at x = 0, Re = {np.mean(study.train_params):g}."
+    )
+    text = generic(study, results, title=f"Cylinder study: `{study.name}`", description=description, label="Re")
+    lines = ["", "## Full-order model validation (Strouhal number vs Williamson 1989)", "",
+             "| Re | St (lift) | Williamson | error | settled at t | OpenFOAM wall time |", "|---|---|---|---|---|---|"]
+    for r in results["full_order_model"]:
+        lines.append(
+            f"| {r['Re']:g} | {r['strouhal']:.4f} | {r['williamson']:.4f} | {100 * r['strouhal_error']:+.2f}% | "
+            f"{r['settled_time']:.1f} | {r['wall_time_s']:.0f} s |"
+        )
+    return text + "\n".join(lines) + "\n"

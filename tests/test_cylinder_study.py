@@ -1,0 +1,51 @@
+"""`dualest reproduce cylinder --quick` end to end: OpenFOAM (CI mesh), ROMs on three Re, estimators, figures."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from dualest.systems import cylinder as cyl
+
+
+@pytest.fixture(scope="module")
+def quick_cylinder(tmp_path_factory):
+    if not cyl.openfoam_available():
+        if os.environ.get("CI"):
+            pytest.fail("CI is set but OpenFOAM is missing: " + cyl.install_hint())
+        pytest.skip("OpenFOAM is not installed: " + cyl.install_hint())
+    base = tmp_path_factory.mktemp("cyl")
+    out = base / "out"
+    res = subprocess.run(
+        [sys.executable, "-m", "dualest", "reproduce", "cylinder", "--quick", "--out", str(out),
+         "--cache-dir", str(base / "cache")],
+        capture_output=True, text=True, timeout=3000,
+    )
+    assert res.returncode == 0, res.stderr[-3000:]
+    return out, json.loads((out / "results.json").read_text())
+
+
+def test_outputs_and_full_order_model_validation(quick_cylinder):
+    out, results = quick_cylinder
+    for fig in ("flow_final", "error_vs_time", "param_vs_time", "error_vs_param"):
+        assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000
+    assert "Strouhal" in (out / "summary.md").read_text()
+    fom = {r["Re"]: r for r in results["full_order_model"]}
+    assert sorted(fom) == [60.0, 70.0, 80.0, 90.0, 100.0]
+    assert abs(fom[100.0]["strouhal_error"]) < 0.03  # CI mesh sheds within 3% of Williamson at Re = 100
+    assert all(abs(r["strouhal_error"]) < 0.03 for r in fom.values())
+
+
+def test_estimators_run_and_find_re(quick_cylinder):
+    _, results = quick_cylinder
+    rows = {(r["estimator"], r["p"]): r for r in results["rows"]}
+    for p in (70.0, 90.0):
+        lb = rows[("lower bound", p)]["error_mean_second_half"]
+        for name in ("rROM-KF", "apROM-jKF", "apROM-mKF", "apROM-KF (true p)"):
+            e = rows[(name, p)]["error_mean_second_half"]
+            assert lb <= e < 0.05, (name, p, e)
+        # the joint filter locates the test Re between its neighbours 60/80/100 (measured: 0.8 and 0.3 off)
+        assert abs(rows[("apROM-jKF", p)]["p_final_mean"] - p) < 4.0
+        assert 60.0 <= rows[("apROM-mKF", p)]["p_final_mean"] <= 100.0
