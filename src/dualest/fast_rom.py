@@ -1,0 +1,204 @@
+r"""Fast ROM fitting: the robust ROM and all local DMD operators from one pass over the snapshots.
+
+Produces the same :class:`dualest.pipeline.Models` as :func:`dualest.pipeline.fit_models`
+(robust ROM :math:`A_r = U^T Y V \Sigma^{-1}`, local operators
+:math:`A_r^{(i)} = (U^T Y^{(i)} V_i) \Sigma_i^{-1} (U_i^T U)`, residual covariances),
+for tall snapshot data (space >> time, e.g. CFD), where the cost of
+:mod:`dualest.rom` (a Gram matrix per SVD and a product with the snapshots per
+projection) is dominated by passes over the big matrix.
+
+Method of snapshots (``method="gram"``)
+---------------------------------------
+With all snapshots of all trajectories as rows of :math:`Z` (time x space),
+*one* symmetric rank-k update :math:`G = Z Z^T` (BLAS ``dsyrk``, :math:`n N^2` flops
+for N snapshots of size n) holds every inner product the fit needs:
+
+* global POD: :math:`G_{XX} = V \Sigma^2 V^T` (top r eigenpairs), :math:`U = X^T V \Sigma^{-1}`;
+* reduced coordinates of every snapshot without another pass: :math:`Z U = G_{Z X} V \Sigma^{-1}`;
+* robust operator :math:`A_r = (Y U)^T V \Sigma^{-1}`; residual covariances from :math:`Z U`;
+* local SVDs from the diagonal blocks :math:`G_{X_i X_i} = V_i \Sigma_i^2 V_i^T`, and
+  :math:`U_i^T U = \Sigma_i^{-1} V_i^T (X_i U)`, so :math:`A_r^{(i)} = ((Y_i U)^T V_i \Sigma_i^{-1})(\Sigma_i^{-1} V_i^T (X_i U))`;
+* each local DMD's own operator :math:`\tilde A_i = \Sigma_i^{-1} V_i^T G_{X_i Y_i} V_i \Sigma_i^{-1}`
+  (PyDMD's ``Atilde``; its eigenvalues are the DMD eigenvalues).
+
+Two passes over Z in all (the ``dsyrk`` and :math:`U = X^T V \Sigma^{-1}`).  Accuracy:
+an eigenvalue :math:`\sigma_j^2` of the Gram matrix has absolute error about
+:math:`\epsilon \sigma_1^2`, so :math:`\sigma_j` has relative error about
+:math:`\epsilon \sigma_1^2 / \sigma_j^2` (measured against LAPACK's SVD in
+``benchmarks/bench_rom.py``, see ``benchmarks/RESULTS.md``); modes below
+:math:`\sigma_j / \sigma_1 \approx 10^{-6}` should not be used this way.
+
+Randomized global POD (``method="randomized"``)
+-----------------------------------------------
+The global basis from a randomized range finder (Halko, Martinsson & Tropp 2011,
+Alg. 4.4): :math:`k = r + p` Gaussian probes, ``power_iters`` subspace
+iterations with re-orthonormalisation, then an exact SVD of the small
+:math:`k \times N` projection.  Its error in :math:`\sigma_j` is governed by
+:math:`(\sigma_{k+1} / \sigma_j)^{2 q + 1}`; deterministic (seeded).  Local SVDs
+use each trajectory's own Gram block (one ``dsyrk`` per trajectory, 1/q of the
+full Gram).  About ``2 power_iters + 3`` passes with k columns: far fewer flops
+than the full Gram when :math:`k \ll N`.
+
+``method="auto"`` uses :func:`dualest.pipeline.fit_models` itself when space is
+not larger than time (e.g. Burgers, 256 x 12000: its SVDs are already cheap),
+and ``"gram"`` otherwise.
+"""
+
+from __future__ import annotations
+
+from typing import Mapping, NamedTuple
+
+import numpy as np
+import scipy.linalg
+from scipy.linalg import blas
+
+from .data import TrajectorySet
+from .errors import ConfigError, DataError
+from .rom import LinearROM, PolytopicROM, make_weights
+
+__all__ = ["fit_models", "FitInfo"]
+
+
+class FitInfo(NamedTuple):
+    """Diagnostics of a fast fit: global singular values, local ones, each local DMD's eigenvalues."""
+
+    method: str
+    singular_values: np.ndarray  # (r,)
+    local_singular_values: np.ndarray  # (q, local_rank)
+    local_dmd_eigenvalues: np.ndarray  # (q, local_rank) complex, of each trajectory's own DMD operator
+
+
+def _gram(M: np.ndarray) -> np.ndarray:
+    """``M M^T`` for a C-contiguous ``(N, n)`` ``M`` with one ``dsyrk`` (no copy), symmetric."""
+    G = blas.dsyrk(1.0, M.T, trans=1)  # M.T is Fortran-ordered (n, N): computes (M.T)^T M.T
+    iu = np.triu_indices(G.shape[0], 1)
+    G[(iu[1], iu[0])] = G[iu]
+    return G
+
+
+def _top_eig(G: np.ndarray, rank: int, what: str) -> tuple[np.ndarray, np.ndarray]:
+    n = G.shape[0]
+    if rank > n:
+        raise ConfigError(f"rank {rank} exceeds the {n} snapshots of {what}")
+    evals, evecs = scipy.linalg.eigh(G, subset_by_index=[n - rank, n - 1], check_finite=False)
+    order = np.argsort(evals)[::-1]
+    s = np.sqrt(np.clip(evals[order], 0.0, None))
+    if s[-1] <= s[0] * 1e-13:
+        raise ConfigError(
+            f"rank {rank} exceeds the numerical rank of {what} (singular value {rank} is {s[-1]:.3e}, "
+            f"leading is {s[0]:.3e})"
+        )
+    return s, evecs[:, order]
+
+
+def _residual_cov(xs, As) -> np.ndarray:
+    res = np.concatenate([x[1:] - x[:-1] @ A.T for x, A in zip(xs, As)])
+    Q = res.T @ res / res.shape[0]
+    return 0.5 * (Q + Q.T)
+
+
+def _randomized_pod(Z: np.ndarray, rank: int, oversample: int, power_iters: int, seed: int):
+    """Leading ``rank`` singular triplets of ``X`` (all but each trajectory's last snapshot) by a range finder."""
+    q, T, n = Z.shape
+    k = min(rank + oversample, q * (T - 1))
+    rng = np.random.default_rng(seed)
+    Om = rng.standard_normal((q, T - 1, k))
+
+    def XT_times(W):  # X^T W: (n, k) for W (q, T-1, k)
+        return sum(Z[i, :-1].T @ W[i] for i in range(q))
+
+    def X_times(Qm):  # X Qm: (q, T-1, k)
+        return np.stack([Z[i, :-1] @ Qm for i in range(q)])
+
+    Qm = np.linalg.qr(XT_times(Om))[0]
+    for _ in range(power_iters):
+        W = X_times(Qm)
+        W = np.linalg.qr(W.reshape(-1, k))[0].reshape(q, T - 1, k)
+        Qm = np.linalg.qr(XT_times(W))[0]
+    B = X_times(Qm).reshape(-1, k)  # = (Qm^T X)^T, (N, k)
+    Vb, s, Ubt = scipy.linalg.svd(B, full_matrices=False, lapack_driver="gesdd", check_finite=False)
+    U = Qm @ Ubt[:rank].T
+    return U, s[:rank], Vb[:, :rank]
+
+
+def fit_models(
+    train: TrajectorySet,
+    rank: int,
+    local_rank: int | None = None,
+    weights: str = "softmax",
+    weight_kwargs: Mapping | None = None,
+    method: str = "auto",
+    oversample: int = 10,
+    power_iters: int = 2,
+    seed: int = 0,
+    return_info: bool = False,
+):
+    """Both ROMs of :func:`dualest.pipeline.fit_models` from a training set (see the module docstring).
+
+    Returns ``pipeline.Models`` (and a :class:`FitInfo` when ``return_info``).
+    """
+    from . import pipeline
+
+    if method not in ("auto", "gram", "randomized"):
+        raise ConfigError(f"unknown ROM fit method {method!r}; expected 'auto', 'gram' or 'randomized'")
+    if not isinstance(rank, (int, np.integer)) or rank < 1:
+        raise ConfigError(f"rank must be a positive integer, got {rank!r}")
+    local_rank = rank if local_rank is None else local_rank
+    if method == "auto":
+        if train.n_space <= train.n_time * train.n_traj:
+            models = pipeline.fit_models(train, rank, local_rank, weights, weight_kwargs)
+            if return_info:
+                raise ConfigError("return_info needs method 'gram' or 'randomized'")
+            return models
+        method = "gram"
+    order = np.argsort(train.params)
+    params = np.asarray(train.params, dtype=float)[order]
+    if len(params) < 2 or np.any(np.diff(params) <= 0):
+        raise DataError(f"training parameters must be at least two distinct values, got {train.params}")
+    Z = np.ascontiguousarray(np.asarray(train.snapshots, dtype=float)[order])
+    q, T, n = Z.shape
+    if T < 2:
+        raise DataError("each training trajectory needs at least two snapshots")
+    Zf = Z.reshape(q * T, n)
+    xi = np.concatenate([np.arange(i * T, i * T + T - 1) for i in range(q)])  # rows of X in Zf
+    if method == "gram":
+        G = _gram(Zf)
+        s, V = _top_eig(G[np.ix_(xi, xi)], rank, "the training snapshots")
+        U = np.zeros((n, rank))
+        for i in range(q):
+            U += Z[i, :-1].T @ V[i * (T - 1) : (i + 1) * (T - 1)]
+        U /= s
+        ZU = (G[:, xi] @ V) / s  # reduced coordinates of every snapshot
+        blocks = [G[i * T : (i + 1) * T, i * T : (i + 1) * T] for i in range(q)]
+    else:
+        U, s, V = _randomized_pod(Z, rank, oversample, power_iters, seed)
+        ZU = Zf @ U
+        blocks = [_gram(Z[i]) for i in range(q)]
+    # Sign convention of dualest.rom.thin_svd: largest-magnitude entry of each mode positive.
+    signs = np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(rank)])
+    signs[signs == 0] = 1.0
+    U, V, ZU = U * signs, V * signs, ZU * signs
+    xs = ZU.reshape(q, T, rank)
+    XU = xs[:, :-1].reshape(-1, rank)
+    YU = xs[:, 1:].reshape(-1, rank)
+    A = (YU.T @ V) / s
+    robust = LinearROM(U=U, A=A, Q=_residual_cov(list(xs), [A] * q), singular_values=s)
+    ops, loc_s, loc_eigs = [], [], []
+    for i in range(q):
+        Gi = blocks[i]
+        si, Vi = _top_eig(Gi[:-1, :-1], local_rank, f"trajectory {i}")
+        left = (xs[i, 1:].T @ Vi) / si  # U^T Y_i V_i S_i^-1   (r, lr)
+        right = (Vi.T @ xs[i, :-1]) / si[:, None]  # U_i^T U = S_i^-1 V_i^T X_i U   (lr, r)
+        ops.append(left @ right)
+        Atilde = (Vi.T @ Gi[:-1, 1:] @ Vi) / np.outer(si, si)  # U_i^T Y_i^T V_i S_i^-1
+        loc_s.append(si)
+        loc_eigs.append(np.linalg.eigvals(Atilde))
+    ops = np.stack(ops)
+    poly = PolytopicROM(
+        U=U, operators=ops, params=params, Q=_residual_cov(list(xs), list(ops)),
+        weights=make_weights(weights, **dict(weight_kwargs or {})),
+    )
+    models = pipeline.Models(robust, poly)
+    if return_info:
+        return models, FitInfo(method, s, np.stack(loc_s), np.stack(loc_eigs))
+    return models
