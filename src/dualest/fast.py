@@ -67,7 +67,7 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
-from functools import partial
+from functools import lru_cache, partial
 from typing import NamedTuple
 
 import numpy as np
@@ -772,9 +772,20 @@ def sigma_spec(scheme, n: int) -> SigmaSpec:
             f"the compiled estimators support MerweScaledSigmaPoints, not {type(scheme).__name__}; "
             "use dualest.estimators for other sigma-point schemes"
         )
+    return _sigma_spec_cached(scheme, n)
+
+
+@lru_cache(maxsize=64)
+def _sigma_spec_cached(scheme, n: int) -> SigmaSpec:
+    # The same float64 arithmetic as MerweScaledSigmaPoints.weights, in NumPy (no JAX dispatch per call).
     lam = scheme._lambda(n)
-    Wm, Wc = scheme.weights(n)
-    return SigmaSpec(float(n + lam), np.array(Wm, dtype=float), np.array(Wc, dtype=float), float(scheme.jitter))
+    c = 0.5 / (n + lam)
+    w0 = lam / (n + lam)
+    Wm = np.full(2 * n + 1, c)
+    Wc = np.full(2 * n + 1, c)
+    Wm[0] = w0
+    Wc[0] = w0 + 1.0 - scheme.alpha**2 + scheme.beta
+    return SigmaSpec(float(n + lam), Wm, Wc, float(scheme.jitter))
 
 
 # Expected number of dimensions of each parameter leaf without a batch axis.

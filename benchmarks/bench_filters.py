@@ -1,0 +1,333 @@
+"""Benchmark cases 1 and 2: per-step cost of the estimators, and the joint UKF against filterpy and dynamax.
+
+Case 1: apROM-jKF, apROM-mKF and rROM-KF at r = 10 with 4 sensors and at r = 20
+with 6 sensors, 2000-step trajectories: one trajectory, 100 trajectories, and
+the online step API, for the JAX path (:mod:`dualest.estimators`, ``lax.scan``
+/ ``vmap`` / a jitted step per call) and the compiled path
+(:mod:`dualest.fast`, :mod:`dualest.online`).
+
+Case 2: the same joint UKF problem (apROM-jKF, r = 10) in filterpy's
+``UnscentedKalmanFilter`` and in dynamax's ``unscented_kalman_filter``, side by
+side in the same process, after checking that all of them compute the same
+estimates.
+
+The problem: q = 6 local operators (damped rotations with p-dependent
+frequencies in a random orthonormal basis, like DMD operators of a periodic
+flow) at p = 0, 0.2, ..., 1, the paper's softmax weights (eps = 1e-2), random
+sensor matrix H, measurements simulated from the polytopic model at
+p = 0.3 (between training values).  The cost per step does not depend on the
+data, except through the weights.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from _common import fmt, interleave, stats
+
+R_SIZES = ((10, 4), (20, 6))
+Q_LOCAL = 6
+P_TRUE = 0.3
+
+
+def problem(r: int, m: int, T: int, B: int, seed: int = 0):
+    import dualest  # noqa: F401
+    from dualest import estimators as est
+    from dualest.rom import SoftmaxWeights
+
+    rng = np.random.default_rng(seed)
+    centers = np.linspace(0.0, 1.0, Q_LOCAL)
+    basis = np.linalg.qr(rng.standard_normal((r, r)))[0]
+    base_freq = 0.02 * (1 + np.arange(r // 2))
+    ops = []
+    for p in centers:
+        M = np.zeros((r, r))
+        for j, f in enumerate(base_freq * (1 + 0.5 * p)):
+            c, s = np.cos(f), np.sin(f)
+            M[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = 0.999 * np.array([[c, -s], [s, c]])
+        ops.append(basis @ M @ basis.T)
+    ops = np.array(ops)
+    H = rng.standard_normal((m, r)) / np.sqrt(r)
+    Q = 1e-4 * np.eye(r)
+    R = 0.05**2 * np.eye(m)
+    w = SoftmaxWeights(1e-2)
+    params = est.AdaptiveParams(ops, centers, Q, H, R, np.zeros(r), np.eye(r), np.asarray(0.5),
+                                np.asarray(1 / 12), np.asarray(1e-8))
+    A = np.asarray(est.polytopic_operator(params, w, P_TRUE))
+    ys = np.empty((B, T, m))
+    for b in range(B):
+        x = rng.standard_normal(r)
+        for k in range(T):
+            x = A @ x + 1e-2 * rng.standard_normal(r)
+            ys[b, k] = H @ x + 0.05 * rng.standard_normal(m)
+    kparams = est.KFParams(ops[2], Q, H, R, np.zeros(r), np.eye(r), np.asarray(0.4))
+    return params, kparams, w, ys
+
+
+def flops_jkf(r: int, m: int, q: int) -> dict:
+    """Floating-point operations of one joint UKF step (multiply and add counted separately)."""
+    n, N = r + 1, 2 * r + 3
+    weights = N * q * 6  # |p - c|, /, +, 1/., exp (counted as 1), normalise
+    update = 2 * m * n * r + 2 * m * m * r + 2 * 2 * m * m * n + 2 * n * n * m * 2 + 2 * n * m * m
+    common = n**3 // 3 + 2 * N * n + 2 * N * n * n + weights + update
+    naive = common + N * q * r * r * 2 + N * r * r * 2  # A(p_i) for every sigma point, then A(p_i) x_i
+    ours = common + q * r * r * 2 + q * r * (r * (r + 1) // 2) * 2 + 2 * n * q * r * 2  # b_j, C_j, sums
+    return {"naive": naive, "restructured": ours}
+
+
+def small_matmul_rate(n: int = 10, calls: int = 20000) -> float:
+    """GFlop/s of a compiled n x n matrix product (numba loops, as in the kernels): the practical rate."""
+    from numba import njit
+
+    @njit(cache=False)
+    def mm(K, A, B, C):
+        for _ in range(K):
+            for i in range(n):
+                for j in range(n):
+                    C[i, j] = 0.0
+                for c in range(n):
+                    a = A[i, c]
+                    for j in range(n):
+                        C[i, j] += a * B[c, j]
+            B[0, 0] = C[1, 1] * 1e-3
+        return C[0, 0]
+
+    A, B, C = np.random.rand(n, n), np.random.rand(n, n), np.empty((n, n))
+    mm(10, A, B, C)
+    best = np.inf
+    for _ in range(5):
+        t0 = time.perf_counter()
+        mm(calls, A, B, C)
+        best = min(best, (time.perf_counter() - t0) / calls)
+    return 2 * n**3 / best / 1e9
+
+
+def _online_latency(state, ys, n_calls, block):
+    from dualest import online
+
+    lat = []
+    for k in range(n_calls):
+        y = ys[k % len(ys)]
+        t0 = time.perf_counter()
+        state, e = online.step(state, y)
+        if block:
+            e.x.block_until_ready()
+        lat.append(time.perf_counter() - t0)
+    return lat
+
+
+def case1(T: int, B: int, repeats: int, n_calls: int, sizes=R_SIZES, log=print) -> list[dict]:
+    import jax
+    import jax.numpy as jnp
+
+    from dualest import estimators as est
+    from dualest import fast, online
+
+    rows = []
+    for r, m in sizes:
+        params, kparams, w, ys = problem(r, m, T, B)
+        jys1, jysB = jnp.asarray(ys[0]), jnp.asarray(ys)
+        for name, e, p in (("apROM-jKF", est.aprom_jkf(w), params), ("apROM-mKF", est.aprom_mkf(w), params),
+                           ("rROM-KF", est.rrom_kf(), kparams)):
+            fe = fast.from_estimator(e)
+            jp = jax.tree_util.tree_map(jnp.asarray, p)
+            f1 = jax.jit(e.filter)
+            fB = jax.jit(jax.vmap(e.filter, in_axes=(None, 0)))
+            t0 = time.perf_counter()
+            f1.lower(jp, jys1).compile()
+            fB.lower(jp, jysB).compile()
+            jax_compile = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            fast.warmup((fe.kind,))
+            fast_compile = time.perf_counter() - t0
+            ts = interleave(
+                {
+                    "jax_single": lambda: f1(jp, jys1).x.block_until_ready(),
+                    "fast_single": lambda: fe.filter(p, ys[0]),
+                    "jax_batch": lambda: fB(jp, jysB).x.block_until_ready(),
+                    "fast_batch_2threads": lambda: fe.filter_batch(p, ys, threads=2),
+                    "fast_batch_1thread": lambda: fe.filter_batch(p, ys, threads=1),
+                },
+                repeats,
+            )
+            lat = {"jax_online": [], "fast_online": []}
+            for _ in range(2):  # alternate blocks of calls
+                lat["jax_online"] += _online_latency(online.init(e, jp, engine="jax"), ys[0], n_calls, True)
+                lat["fast_online"] += _online_latency(online.init(e, p, engine="fast"), ys[0], n_calls, False)
+            for blk in lat.values():
+                del blk[: min(5, len(blk) // 4)]  # first calls of a block: dispatch caches warming
+            row = {
+                "estimator": name, "r": r, "m": m, "T": T, "B": B,
+                "compile_s": {"jax_single_and_batch": jax_compile, "fast_numba_load_or_compile": fast_compile},
+                "us_per_step": {
+                    "jax_single": stats(ts["jax_single"], 1e6 / T),
+                    "fast_single": stats(ts["fast_single"], 1e6 / T),
+                },
+                "us_per_trajectory_step": {
+                    k: stats(ts[k], 1e6 / (T * B)) for k in ("jax_batch", "fast_batch_2threads", "fast_batch_1thread")
+                },
+                "us_per_online_call": {k: stats(v, 1e6) for k, v in lat.items()},
+            }
+            rows.append(row)
+            log(f"  {name} r={r}: jax {fmt(row['us_per_step']['jax_single'])} us/step, "
+                f"fast {fmt(row['us_per_step']['fast_single'])}, batch fast "
+                f"{fmt(row['us_per_trajectory_step']['fast_batch_2threads'])}, online fast "
+                f"{fmt(row['us_per_online_call']['fast_online'])} us/call, jax "
+                f"{fmt(row['us_per_online_call']['jax_online'])}")
+    return rows
+
+
+# --------------------------------------------------------------------------- case 2: peers
+
+
+def filterpy_jkf(params, w, ys):
+    """apROM-jKF in filterpy: same f (A(clip p) x; p), same Merwe points, h = [H 0], clip after update."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    ops, centers = np.asarray(params.operators), np.asarray(params.centers)
+    r, m = ops.shape[1], np.shape(params.H)[0]
+    lo, hi, dp = centers[0], centers[-1], centers[-1] - centers[0]
+
+    def weights(p):
+        p = min(max(p, lo), hi)
+        logit = 1.0 / (w.eps + np.abs(p - centers) / dp)
+        e = np.exp(logit - logit.max())
+        return e / e.sum()
+
+    def fx(s, dt):
+        return np.concatenate([np.tensordot(weights(s[r]), ops, 1) @ s[:r], s[r:]])
+
+    Hj = np.hstack([np.asarray(params.H), np.zeros((m, 1))])
+
+    def hx(s):
+        return Hj @ s
+
+    ukf = UnscentedKalmanFilter(r + 1, m, 1.0, hx, fx, MerweScaledSigmaPoints(r + 1, 1.0, 2.0, 0.0))
+    ukf.x = np.r_[np.asarray(params.m0), float(params.p0)]
+    ukf.P = np.zeros((r + 1, r + 1))
+    ukf.P[:r, :r] = params.P0
+    ukf.P[r, r] = float(params.p_var0)
+    ukf.Q = np.zeros((r + 1, r + 1))
+    ukf.Q[:r, :r] = params.Q
+    ukf.Q[r, r] = float(params.q_p)
+    ukf.R = np.asarray(params.R)
+    xs = np.empty((len(ys), r + 1))
+    for k, y in enumerate(ys):
+        ukf.predict()
+        ukf.update(y)
+        ukf.x[r] = min(max(ukf.x[r], lo), hi)  # the clip rule
+        xs[k] = ukf.x
+    return xs
+
+
+def dynamax_jkf(params, w):
+    """apROM-jKF in dynamax: returns a jitted ``ys -> filtered means``.
+
+    dynamax conditions on y_0 first (its initial belief is the *predicted* one at
+    step 0), so it is given our prior pushed through one UKF predict; it cannot
+    clip the posterior mean, so the comparison problem keeps p inside the range.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    prev = jax.config.jax_default_matmul_precision
+    from dynamax.nonlinear_gaussian_ssm import ParamsNLGSSM, UKFHyperParams, unscented_kalman_filter
+
+    # dynamax sets jax_default_matmul_precision = "float32" at import (a process-wide setting);
+    # restore the previous value so the other JAX timings of this process are unaffected.
+    jax.config.update("jax_default_matmul_precision", prev)
+    from dualest import estimators as est
+    from dualest.filters.kalman import Gaussian
+    from dualest.filters.unscented import MerweScaledSigmaPoints, ukf_predict
+
+    jp = jax.tree_util.tree_map(jnp.asarray, params)
+    r = jp.m0.shape[0]
+
+    def f(s):
+        return jnp.concatenate([est.polytopic_operator(jp, w, s[r]) @ s[:r], s[r:]])
+
+    Qj = jnp.zeros((r + 1, r + 1)).at[:r, :r].set(jp.Q).at[r, r].set(jp.q_p)
+    prior = est.jkf_init(jp).belief
+    pred0 = ukf_predict(prior, f, Qj, MerweScaledSigmaPoints())
+    Hj = jnp.concatenate([jp.H, jnp.zeros((jp.H.shape[0], 1))], axis=1)
+    dparams = ParamsNLGSSM(pred0.mean, pred0.cov, f, Qj, lambda s: Hj @ s, jp.R)
+    hyper = UKFHyperParams(alpha=1.0, beta=2.0, kappa=0.0)
+    fn = jax.jit(lambda ys: unscented_kalman_filter(dparams, ys, hyper, output_fields=["filtered_means"]).filtered_means)
+    return fn
+
+
+def case2(T: int, B: int, repeats: int, log=print) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    from dualest import estimators as est
+    from dualest import fast
+
+    r, m = R_SIZES[0]
+    params, _, w, ys = problem(r, m, T, B)
+    e = est.aprom_jkf(w)
+    fe = fast.from_estimator(e)
+    jp = jax.tree_util.tree_map(jnp.asarray, params)
+    f1 = jax.jit(e.filter)
+    t0 = time.perf_counter()
+    dyn = dynamax_jkf(params, w)
+    dyn(jnp.asarray(ys[0])).block_until_ready()
+    dyn_compile = time.perf_counter() - t0
+    f1(jp, jnp.asarray(ys[0])).x.block_until_ready()
+    fast.warmup(("jkf",))
+    # Same estimates?
+    ours = fe.filter(params, ys[0])
+    ref = f1(jp, jnp.asarray(ys[0]))
+    fp_x = filterpy_jkf(params, w, ys[0])
+    dx = np.asarray(dyn(jnp.asarray(ys[0])))
+    lo, hi = float(params.centers[0]), float(params.centers[-1])
+    agree = {
+        "clip_active_in_ours": bool(np.any((ours.p <= lo) | (ours.p >= hi))),
+        "max_abs_x_fast_vs_jax": float(np.abs(ours.x - np.asarray(ref.x)).max()),
+        "max_abs_x_fast_vs_filterpy": float(np.abs(ours.x - fp_x[:, :r]).max()),
+        "max_abs_p_fast_vs_filterpy": float(np.abs(ours.p - fp_x[:, r]).max()),
+        "max_abs_x_fast_vs_dynamax": float(np.abs(ours.x - dx[:, :r]).max()),
+        "max_abs_p_fast_vs_dynamax": float(np.abs(ours.p - dx[:, r]).max()),
+        "x_scale": float(np.abs(ours.x).max()),
+    }
+    log(f"  agreement: {agree}")
+    jy1 = jnp.asarray(ys[0])
+    ts = interleave(
+        {
+            "filterpy": lambda: filterpy_jkf(params, w, ys[0]),
+            "dynamax": lambda: dyn(jy1).block_until_ready(),
+            "dualest_jax": lambda: f1(jp, jy1).x.block_until_ready(),
+            "dualest_fast": lambda: fe.filter(params, ys[0]),
+            "dualest_fast_batch": lambda: fe.filter_batch(params, ys, threads=2),
+        },
+        repeats,
+    )
+    per = {k: stats(v, 1e6 / T) for k, v in ts.items() if k != "dualest_fast_batch"}
+    per["dualest_fast_batch_per_trajectory_step"] = stats(ts["dualest_fast_batch"], 1e6 / (T * B))
+    fp = per["filterpy"]["median"]
+    ratios = {
+        "filterpy / dualest_fast (single)": fp / per["dualest_fast"]["median"],
+        "filterpy / dualest_fast (batched, per trajectory-step)": fp / per["dualest_fast_batch_per_trajectory_step"]["median"],
+        "dynamax / dualest_fast (single)": per["dynamax"]["median"] / per["dualest_fast"]["median"],
+        "filterpy / dualest_jax (single)": fp / per["dualest_jax"]["median"],
+        "dynamax / dualest_jax (single)": per["dynamax"]["median"] / per["dualest_jax"]["median"],
+        "filterpy / dynamax": fp / per["dynamax"]["median"],
+    }
+    log(f"  peers us/step: " + ", ".join(f"{k} {fmt(v)}" for k, v in per.items()))
+    return {"r": r, "m": m, "T": T, "B": B, "us_per_step": per, "ratios": ratios, "agreement": agree,
+            "dynamax_compile_s": dyn_compile}
+
+
+def run(tiny: bool, repeats: int, log=print) -> dict:
+    T, B, n_calls = (60, 4, 30) if tiny else (2000, 100, 1000)
+    log("case 1: per-step cost (JAX path vs compiled path)")
+    c1 = case1(T, B, repeats, n_calls, log=log)
+    log("case 2: joint UKF vs filterpy and dynamax")
+    c2 = case2(T, B, repeats, log=log)
+    r, m = R_SIZES[0]
+    rate = small_matmul_rate(10)
+    rec = {"case1": c1, "case2": c2, "flops_jkf_r10": flops_jkf(r, m, Q_LOCAL),
+           "flops_jkf_r20": flops_jkf(*R_SIZES[1], Q_LOCAL), "small_matmul_gflops_r10": rate}
+    return rec
