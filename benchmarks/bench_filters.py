@@ -323,11 +323,11 @@ def case2(T: int, B: int, repeats: int, log=print) -> dict:
 def run(tiny: bool, repeats: int, log=print) -> dict:
     T, B, n_calls = (60, 4, 30) if tiny else (2000, 100, 1000)
     log("case 1: per-step cost (JAX path vs compiled path)")
-    c1 = case1(T, B, repeats, n_calls, log=log)
+    c1 = case1(T, B, repeats, n_calls, sizes=R_SIZES[:1] if tiny else R_SIZES, log=log)
     log("case 2: joint UKF vs filterpy and dynamax")
     c2 = case2(T, B, repeats, log=log)
     r, m = R_SIZES[0]
     rate = small_matmul_rate(10)
     rec = {"case1": c1, "case2": c2, "flops_jkf_r10": flops_jkf(r, m, Q_LOCAL),
-           "flops_jkf_r20": flops_jkf(*R_SIZES[1], Q_LOCAL), "small_matmul_gflops_r10": rate}
+           "flops_jkf_r20": flops_jkf(R_SIZES[1][0], R_SIZES[1][1], Q_LOCAL), "small_matmul_gflops_r10": rate}
     return rec
