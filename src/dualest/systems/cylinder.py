@@ -67,6 +67,19 @@ force coefficients of the cylinder (``forceCoeffs``: lift ``Cl`` and drag
 ``Cd`` with reference ``U = 1``, ``D = 1``, span ``dz``) and the velocity at
 the wake probe points (``probes``).
 
+Validation (measured with OpenFOAM v1912, Strouhal number of the lift after
+the transient, against Williamson's 1989 fit :func:`williamson_strouhal`):
+
+* production mesh (18,184 cells): ``Re = 100``: St 0.16422 vs 0.16434
+  (-0.07%), lift amplitude 0.32; ``Re = 60``: St 0.13579 vs 0.13576 (+0.02%),
+  lift amplitude 0.12.  Cost 1.9 s of CPU per unit of simulated time (one
+  core); transients settle at t = 50-70 (Re = 100), 113 (Re = 60, with the
+  weaker vortex of an earlier version);
+* CI mesh (5,520 cells): ``Re = 100``: St 0.16236 (-1.2%), settled at
+  t = 51, 48 s of CPU for the whole 90-unit run; ``Re = 50``: St -0.3%, but
+  the envelope relaxes slowly near the shedding threshold (settled at
+  t = 283).
+
 Requirements: OpenFOAM (Debian/Ubuntu: ``apt-get install -y openfoam``, v1912;
 see ``scripts/install_openfoam.sh``) and the Python package ``foamlib`` (with
 ``pandas`` for its table reader).  Every OpenFOAM process is started under
