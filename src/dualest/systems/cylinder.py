@@ -189,7 +189,8 @@ class CylinderConfig:
     Solver
         ``solver`` (``"pimpleFoam"`` or ``"icoFoam"``), ``dt`` (solver step),
         ``sample_interval`` (snapshot spacing, a multiple of ``dt``),
-        ``end_time``, ``write_start`` (no snapshots are written before it, to
+        ``end_time`` (length of the first run; :func:`simulate_cylinder`
+        continues runs whose transient needs longer), ``write_start`` (no snapshots are written before it, to
         keep the disk small), ``n_outer_correctors`` / ``n_correctors``
         (PIMPLE loop; 1 outer corrector = PISO), ``n_non_orthogonal_correctors``,
         ``convection_scheme``, ``laplacian_scheme`` (its last words also give
@@ -233,7 +234,7 @@ class CylinderConfig:
     solver: str = "pimpleFoam"
     dt: float = 0.05
     sample_interval: float = 0.25
-    end_time: float = 250.0
+    end_time: float = 170.0
     write_start: float = 0.0
     n_outer_correctors: int = 2
     n_correctors: int = 2
