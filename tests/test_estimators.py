@@ -137,3 +137,18 @@ def test_filters_vmap_over_measurement_batches():
     out = jax.vmap(e.filter, in_axes=(None, 0))(params, batch)
     single = e.filter(params, batch[1])
     np.testing.assert_allclose(out.x[1], single.x, atol=1e-12)
+
+
+@pytest.mark.parametrize("make", ["kf", "jkf", "mkf"])
+def test_innovations_are_reported_and_match_nis(make):
+    params, w, xs, ys, A = make_problem()
+    if make == "kf":
+        prm = est.KFParams(jnp.asarray(A), params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(0.3))
+        e = est.oracle_kf()
+    else:
+        prm, e = params, (est.aprom_jkf(w) if make == "jkf" else est.aprom_mkf(w))
+    out = e.filter(prm, jnp.asarray(ys[:100]))
+    assert out.innovation.shape == (100, 1)
+    # for a scalar measurement, NIS = v^2 / S with S >= R: so NIS <= v^2 / R
+    assert np.all(np.asarray(out.nis) <= np.asarray(out.innovation[:, 0]) ** 2 / float(params.R[0, 0]) + 1e-12)
+    assert np.mean(np.asarray(out.nis)) > 0.1

@@ -42,8 +42,10 @@ def jax_run(e, params, ys):
 def compare(e_jax, params, ys, tol=TOL):
     final, ref = jax_run(e_jax, params, ys)
     res = fast.from_estimator(e_jax).run(params, ys[None], threads=1)
-    out = fast.FastResult(est.Estimate(*(f[0] for f in res.estimates)), *res[1:])
+    out = fast.FastResult(est.Estimate(*(None if f is None else f[0] for f in res.estimates)), *res[1:])
     for f in est.Estimate._fields:
+        if getattr(out.estimates, f) is None:  # fields the compiled path does not produce (innovation)
+            continue
         assert_close(getattr(out.estimates, f), getattr(ref, f), tol, f"{e_jax.name}.{f}")
     if isinstance(final, est.JointCarry):
         mean, cov = final.belief
@@ -98,6 +100,8 @@ def test_fast_run_estimators_matches_the_pipeline(burgers):
     assert set(out) == set(ref)
     for name in ref:
         for f in est.Estimate._fields:
+            if getattr(out[name], f) is None:  # not produced by the compiled path (innovation)
+                continue
             assert_close(getattr(out[name], f), getattr(ref[name], f), TOL, f"{name}.{f}")
 
 

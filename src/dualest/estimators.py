@@ -60,6 +60,7 @@ class Estimate(NamedTuple):
     p_var: jax.Array  # () its variance (0 for KFs)
     nis: jax.Array  # () normalised innovation squared of the state update
     n_reported: jax.Array  # () number of sensors used at this step
+    innovation: jax.Array | None = None  # (m,) y - H x_pred of the state update (0 where missing)
 
 
 class KFParams(NamedTuple):
@@ -108,7 +109,7 @@ def kf_step(params: KFParams, carry: Gaussian, y) -> tuple[Gaussian, Estimate]:
     y, mask = _mask(y)
     pred = kf_predict(carry, params.A, params.Q)
     post, info = kf_update(pred, y, params.H, params.R, mask)
-    out = Estimate(post.mean, jnp.diag(post.cov), params.p, jnp.zeros(()), info.nis, mask.sum())
+    out = Estimate(post.mean, jnp.diag(post.cov), params.p, jnp.zeros(()), info.nis, mask.sum(), info.innovation)
     return post, out
 
 
@@ -147,7 +148,7 @@ def jkf_step(
     post, info = kf_update(pred, y, Hj, params.R, mask)
     post = Gaussian(post.mean.at[r].set(jnp.clip(post.mean[r], lo, hi)), post.cov)
     out = Estimate(
-        post.mean[:r], jnp.diag(post.cov)[:r], post.mean[r], post.cov[r, r], info.nis, mask.sum()
+        post.mean[:r], jnp.diag(post.cov)[:r], post.mean[r], post.cov[r, r], info.nis, mask.sum(), info.innovation
     )
     return JointCarry(post), out
 
@@ -197,7 +198,9 @@ def mkf_step(
     A = polytopic_operator(params, weights, p_post.mean[0])
     pred = kf_predict(carry.state, A, params.Q)
     post, info = kf_update(pred, y, params.H, params.R, mask)
-    out = Estimate(post.mean, jnp.diag(post.cov), p_post.mean[0], p_post.cov[0, 0], info.nis, mask.sum())
+    out = Estimate(
+        post.mean, jnp.diag(post.cov), p_post.mean[0], p_post.cov[0, 0], info.nis, mask.sum(), info.innovation
+    )
     return DualCarry(post, p_post), out
 
 

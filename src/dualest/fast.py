@@ -957,7 +957,7 @@ class FastEstimator(NamedTuple):
         if ys.ndim != 2:
             raise DataError(f"ys must be (time, m), got shape {ys.shape}")
         res = self.run(params, ys[None], threads=1)
-        return est.Estimate(*(f[0] for f in res.estimates))
+        return est.Estimate(*(None if f is None else f[0] for f in res.estimates))
 
     def filter_batch(self, params, ys, threads: int | None = None) -> est.Estimate:
         """A batch ``ys (batch, time, m)``; every params leaf shared or with a leading batch axis."""
