@@ -60,7 +60,7 @@ def render(rec: dict) -> dict[str, str]:
         + f". Load average at start {m['load_average_at_start']} (the machine is shared with other jobs). "
         "BLAS/OpenMP pools pinned to 1 thread with threadpoolctl; the batched compiled filters run 2 threads of "
         "their own. Every figure is `median (min-max)` over repeated runs; ratios are between medians measured "
-        "interleaved in the same process."
+        "in the same process (the filter cases interleaved run by run; in the ROM case PyDMD's runs follow ours)."
     )
     sections = {}
     lines = ["## Performance: targets of issue 5", "", head, ""]
@@ -88,12 +88,13 @@ def render(rec: dict) -> dict[str, str]:
     if r:
         ns = r["rom_ns"]
         best = max(ns["ratios_pydmd_over"].items(), key=lambda kv: kv[1])
-        gram = ns["ratios_pydmd_over"].get("fast_rom[gram]")
+        py = ns["seconds"]["pydmd (global + local DMDs)"]
+        by_min = py["min"] / ns["seconds"][best[0]]["min"]
         lines.append(
-            f"| ROM fit at the Navier-Stokes size >= 20x PyDMD | {best[0]} {best[1]:.1f}x"
-            + (f", fast_rom[gram] {gram:.1f}x" if gram else "")
-            + f", pipeline.fit_models {ns['ratios_pydmd_over']['pipeline.fit_models']:.1f}x "
-            f"(PyDMD {fmt(ns['seconds']['pydmd (global + local DMDs)'], ' s')}) | {best[1] / TARGETS['rom_ns']:.2f} |"
+            f"| ROM fit at the Navier-Stokes size >= 20x PyDMD | "
+            + ", ".join(f"{k} {v:.1f}x" for k, v in ns["ratios_pydmd_over"].items())
+            + f" (ratio of medians; PyDMD {fmt(py, ' s')}; ratio of the fastest runs {by_min:.1f}x for {best[0]}) | "
+            f"{best[1] / TARGETS['rom_ns']:.2f} (medians), {by_min / TARGETS['rom_ns']:.2f} (fastest runs) |"
         )
     if f:
         fl = f["flops_jkf_r10"]
@@ -113,6 +114,26 @@ def render(rec: dict) -> dict[str, str]:
             "triangular solves, and a core shared with other jobs. filterpy spends its time in Python per sigma point "
             "(interpreter and NumPy call overhead ~100x the arithmetic); dynamax and the JAX scan in XLA's per-op "
             "overhead inside the loop body and the naive per-sigma-point operator.",
+        ]
+    if f and r:
+        c1 = {(x["estimator"], x["r"]): x for x in f["case1"]}
+        j10 = c1[("apROM-jKF", 10)]["us_per_trajectory_step"]
+        lines += [
+            "",
+            "**What is missed and why.** (1) Batched: the compiled kernel runs the 100 trajectories at "
+            f"{fmt(j10['fast_batch_1thread'])} us per trajectory-step on one thread and {fmt(j10['fast_batch_2threads'])} "
+            "on two: the second thread gained nothing because the two cores were already shared with 4-5 runnable "
+            "processes of other jobs (load average above). With two free cores the same kernel would give about half "
+            "the one-thread figure, i.e. about 2x the measured ratio, at the target; this was not measured here. "
+            "JAX's `vmap` over 100 trajectories reaches the compiled kernel's per-trajectory cost at r = 10 (it "
+            "batches the small products into larger ones), so the compiled path's gain is largest for one trajectory "
+            "and for the online call. (2) ROM fit: the method of snapshots costs one `dsyrk` of the 37680 x 2406 "
+            "snapshot matrix (n N^2 = 2.2e11 flop, about 6 s on one unloaded core here) plus small eigenproblems; "
+            "PyDMD's global fit alone costs two SVD-sized passes (`np.linalg.cond` and `np.linalg.svd`, about 65-100 "
+            "s unloaded). So about 10-15x is what the exact method can give against PyDMD on this machine; the 20x "
+            "target needs the randomized POD, whose run here was not faster than the Gram method (its remaining cost "
+            "is the per-trajectory Gram blocks and NumPy copies, not tuned), and the PyDMD runs varied 65-464 s "
+            "with the load, so the ratio is uncertain by a factor of several.",
         ]
     lines += ["", "Whole `dualest reproduce burgers`, cold and cached: see the `reproduce_burgers` section "
               "(written by `benchmarks/bench_reproduce.py`)."]
@@ -184,7 +205,7 @@ def render(rec: dict) -> dict[str, str]:
         lines += ["", "The method of snapshots (`fast_rom` \"gram\", and `dualest.rom.thin_svd(method=\"gram\")` that "
                   "`pipeline.fit_models` uses for tall data) computes singular values with relative error about "
                   "eps * s_1^2 / s_j^2; above, the measured error against LAPACK's SVD at s_r / s_1 as listed. The "
-                  "randomized POD (10 extra probes, 2 power iterations) is exact to the noise level of this data; on "
+                  "randomized POD (10 extra probes, 2 power iterations) has the errors listed above on this data; on "
                   "data without a gap after mode r its error grows as (s_{k+1}/s_j)^5."]
         sections["perf_rom"] = "\n".join(lines)
     return sections
@@ -198,7 +219,18 @@ def main(argv=None) -> int:
                     help="folder for results/*.json and RESULTS.md (default: benchmarks/; with --tiny nothing is "
                          "written unless --out is given)")
     ap.add_argument("--only", choices=["filters", "rom"], default=None)
+    ap.add_argument("--render-only", type=Path, default=None, metavar="JSON",
+                    help="rewrite the RESULTS.md sections from a saved results JSON, measuring nothing")
     args = ap.parse_args(argv)
+    if args.render_only is not None:
+        import json
+
+        rec = json.loads(args.render_only.read_text())
+        out = args.out if args.out is not None else HERE
+        for key, body in render(rec).items():
+            write_section(out / "RESULTS.md", key, body)
+        print(f"rewrote the sections of {out / 'RESULTS.md'} from {args.render_only}")
+        return 0
     repeats = args.repeats or (2 if args.tiny else 3)
     pin_blas(1)
     import dualest  # noqa: F401  (float64 switch)
