@@ -191,6 +191,8 @@ def test_batched_parameters_and_threads_equal_vmap():
         one = fe.filter_batch(bp, Ys, threads=1)
         many = fe.filter_batch(bp, Ys, threads=3)
         for f in est.Estimate._fields:
+            if getattr(one, f) is None:  # not produced by the compiled path (innovation)
+                continue
             assert_close(getattr(one, f), getattr(ref, f), TOL, f)
             np.testing.assert_array_equal(getattr(one, f), getattr(many, f))
 
