@@ -70,15 +70,16 @@ the wake probe points (``probes``).
 Validation (measured with OpenFOAM v1912, Strouhal number of the lift after
 the transient, against Williamson's 1989 fit :func:`williamson_strouhal`):
 
-* production mesh (18,184 cells): ``Re = 100``: St 0.16422 vs 0.16434
-  (-0.07%), lift amplitude 0.32; ``Re = 60``: St 0.13579 vs 0.13576 (+0.02%),
-  lift amplitude 0.12.  Cost 1.9 s of CPU per unit of simulated time (one
-  core); transients settle at t = 50-70 (Re = 100), 113 (Re = 60, with the
-  weaker vortex of an earlier version);
+* production mesh (18,184 cells): ``Re = 100``: St 0.16424 vs 0.16434
+  (-0.06%), lift amplitude 0.32, settled at t = 44; ``Re = 60``: St 0.13579
+  vs 0.13576 (+0.02%), lift amplitude 0.12 (settled at t = 113 with the
+  weaker initial vortex of an earlier version); ``Re = 50``: St 0.12337 vs
+  0.12307 (+0.24%), settled at t = 225 (near the threshold the envelope
+  relaxes slowly), so the run is continued to t = 326.  Cost 1.85 s of CPU
+  per unit of simulated time on one core;
 * CI mesh (5,520 cells): ``Re = 100``: St 0.16236 (-1.2%), settled at
-  t = 51, 48 s of CPU for the whole 90-unit run; ``Re = 50``: St -0.3%, but
-  the envelope relaxes slowly near the shedding threshold (settled at
-  t = 283).
+  t = 51, 48 s of CPU for the whole 90-unit run; ``Re = 80``: -1.0%;
+  ``Re = 50``: -0.3%, settled at t = 283.
 
 Requirements: OpenFOAM (Debian/Ubuntu: ``apt-get install -y openfoam``, v1912;
 see ``scripts/install_openfoam.sh``) and the Python package ``foamlib`` (with
