@@ -115,6 +115,7 @@ __all__ = [
     "OpenFOAMNotFoundError",
     "RunTooShortError",
     "block_mesh_dict",
+    "case_name",
     "cell_centres",
     "config_hash",
     "extend_case",
