@@ -11,7 +11,7 @@ Every tuning choice is a field of :class:`Tuning` and is written into results.
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Callable, Mapping, NamedTuple
 
 import jax
@@ -327,6 +327,3 @@ def summarize(
             rows.append(row)
     return rows
 
-
-def tuning_dict(t: Tuning) -> dict:
-    return asdict(t)

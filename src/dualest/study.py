@@ -17,7 +17,7 @@ import json
 import os
 import platform
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
@@ -238,8 +238,7 @@ def environment() -> dict:
 
 
 def write_results(out: Path, results: dict, series, summary_md: str) -> None:
-    import xarray as xr  # noqa: F401  (series is an xarray Dataset)
-
+    """Write series.nc (an xarray Dataset), results.json and summary.md, each atomically."""
     out = Path(out)
     tmp = out / ".series.nc.tmp"
     series.to_netcdf(tmp, engine="h5netcdf")

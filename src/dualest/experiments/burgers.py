@@ -21,7 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -221,10 +221,6 @@ def split(study: BurgersStudy, data: TrajectorySet):
             ics.append(j)
     refs = References(data.snapshots, data.params, np.array(run_traj), np.array(starts), np.array(ics), study.n_steps)
     return train, refs
-
-
-def with_overrides(study: BurgersStudy, **kw) -> BurgersStudy:
-    return replace(study, **kw)
 
 
 # ------------------------------------------------------------------ the whole study

@@ -18,9 +18,8 @@ velocity components of the nearest cell (6 measurements), noise std 0.05.
 from __future__ import annotations
 
 import hashlib
-import json
 import time as _time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
