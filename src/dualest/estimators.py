@@ -159,11 +159,14 @@ def jkf_step(
 class DualCarry(NamedTuple):
     state: Gaussian  # (r,)
     param: Gaussian  # (1,)
+    sensitivity: jax.Array  # (r,) d x_hat / d p of the state posterior mean (zeros unless "recurrent")
 
 
 def mkf_init(params: AdaptiveParams) -> DualCarry:
     return DualCarry(
-        Gaussian(params.m0, params.P0), Gaussian(params.p0[None], params.p_var0[None, None])
+        Gaussian(params.m0, params.P0),
+        Gaussian(params.p0[None], params.p_var0[None, None]),
+        jnp.zeros_like(params.m0),
     )
 
 
@@ -175,11 +178,26 @@ def mkf_step(
     weights: WeightFunction,
     scheme: SigmaPointScheme,
     param_noise: str = "innovation",
+    sensitivity: str = "none",
 ) -> tuple[DualCarry, Estimate]:
+    r"""One step of the modular dual filter: a parameter UKF, then the state KF given ``p_hat``.
+
+    The parameter filter observes ``y_k = H A(p) x_{k-1}(p) + nu`` (the paper's eq.
+    for the mKF).  ``sensitivity="none"`` (the paper) takes ``x_{k-1}(p) = x_hat_{k-1}``,
+    the state filter's last posterior mean, so ``p`` is seen through one step of
+    the model only.  ``sensitivity="recurrent"`` (the recurrent derivative of the
+    dual extended Kalman filter, Wan & Nelson 1997) also accounts for how that
+    posterior mean itself depends on ``p``: ``x_{k-1}(p) = x_hat_{k-1} + s_{k-1} (p - p_hat_{k-1})``
+    with ``s_k = (I - K_k H) (A(p_hat) s_{k-1} + A'(p_hat) x_hat_{k-1})`` propagated
+    through the state filter (``K_k`` its gain), so the parameter filter sees the
+    accumulated effect of ``p`` on the state estimate.
+    """
     lo, hi = params.centers[0], params.centers[-1]
     y, mask = _mask(y)
     x_prev, P_prev = carry.state
-    # Parameter filter: random walk, then update with y_k = H A(p) x_{k-1} + nu.
+    p_prev = carry.param.mean[0]
+    s_prev = carry.sensitivity
+    # Parameter filter: random walk, then update with y_k = H A(p) x_{k-1}(p) + nu.
     p_pred = Gaussian(carry.param.mean, carry.param.cov + params.q_p)
     if param_noise == "innovation":
         A_pred = polytopic_operator(params, weights, p_pred.mean[0])
@@ -190,18 +208,34 @@ def mkf_step(
         raise ValueError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
 
     def h(p):
-        return params.H @ (polytopic_operator(params, weights, p[0]) @ x_prev)
+        return params.H @ (polytopic_operator(params, weights, p[0]) @ (x_prev + s_prev * (p[0] - p_prev)))
 
     p_post, _ = ukf_update(p_pred, y, h, R_p, scheme, mask)
     p_post = Gaussian(jnp.clip(p_post.mean, lo, hi), p_post.cov)
     # State filter with the current parameter estimate.
-    A = polytopic_operator(params, weights, p_post.mean[0])
-    pred = kf_predict(carry.state, A, params.Q)
+    p_hat = p_post.mean[0]
+    A = polytopic_operator(params, weights, p_hat)
+    if sensitivity == "recurrent":
+        dA = jax.jacfwd(lambda p: polytopic_operator(params, weights, p))(p_hat)
+        g = dA @ x_prev
+        Q = params.Q + p_post.cov[0, 0] * jnp.outer(g, g)
+    else:
+        Q = params.Q
+    pred = kf_predict(carry.state, A, Q)
     post, info = kf_update(pred, y, params.H, params.R, mask)
+    if sensitivity == "recurrent":
+        d = A @ s_prev + g
+        # (I - K H) d: the posterior mean's response to a shift d of the prior mean (y fixed).
+        shifted, _ = kf_update(Gaussian(pred.mean + d, pred.cov), y, params.H, params.R, mask)
+        s_new = shifted.mean - post.mean
+    elif sensitivity == "none":
+        s_new = s_prev
+    else:
+        raise ValueError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
     out = Estimate(
-        post.mean, jnp.diag(post.cov), p_post.mean[0], p_post.cov[0, 0], info.nis, mask.sum(), info.innovation
+        post.mean, jnp.diag(post.cov), p_hat, p_post.cov[0, 0], info.nis, mask.sum(), info.innovation
     )
-    return DualCarry(post, p_post), out
+    return DualCarry(post, p_post, s_new), out
 
 
 # --------------------------------------------------------------------------- assembly
@@ -238,8 +272,11 @@ def aprom_jkf(weights: WeightFunction, scheme: SigmaPointScheme | None = None) -
 
 
 def aprom_mkf(
-    weights: WeightFunction, scheme: SigmaPointScheme | None = None, param_noise: str = "innovation"
+    weights: WeightFunction,
+    scheme: SigmaPointScheme | None = None,
+    param_noise: str = "innovation",
+    sensitivity: str = "none",
 ) -> Estimator:
     scheme = scheme or MerweScaledSigmaPoints()
-    step = partial(mkf_step, weights=weights, scheme=scheme, param_noise=param_noise)
+    step = partial(mkf_step, weights=weights, scheme=scheme, param_noise=param_noise, sensitivity=sensitivity)
     return Estimator("apROM-mKF", mkf_init, step)

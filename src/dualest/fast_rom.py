@@ -54,7 +54,7 @@ from scipy.linalg import blas
 
 from .data import TrajectorySet
 from .errors import ConfigError, DataError
-from .rom import LinearROM, PolytopicROM, make_weights
+from .rom import LOCAL_FITS, LinearROM, PolytopicROM, fit_joint_operators, make_weights
 
 __all__ = ["fit_models", "FitInfo"]
 
@@ -132,6 +132,9 @@ def fit_models(
     power_iters: int = 2,
     seed: int = 0,
     return_info: bool = False,
+    local_fit: str = "dmd",
+    degree: int = 1,
+    ridge: float | str = "loo",
 ):
     """Both ROMs of :func:`dualest.pipeline.fit_models` from a training set (see the module docstring).
 
@@ -146,7 +149,9 @@ def fit_models(
     local_rank = rank if local_rank is None else local_rank
     if method == "auto":
         if train.n_space <= train.n_time * train.n_traj:
-            models = pipeline.fit_models(train, rank, local_rank, weights, weight_kwargs)
+            models = pipeline.fit_models(
+                train, rank, local_rank, weights, weight_kwargs, local_fit=local_fit, degree=degree, ridge=ridge
+            )
             if return_info:
                 raise ConfigError("return_info needs method 'gram' or 'randomized'")
             return models
@@ -194,9 +199,15 @@ def fit_models(
         loc_s.append(si)
         loc_eigs.append(np.linalg.eigvals(Atilde))
     ops = np.stack(ops)
+    fit_info = {"local_fit": "dmd", "local_rank": int(local_rank)}
+    if local_fit == "joint":
+        ops, info = fit_joint_operators(list(xs), params, degree, ridge)
+        fit_info = {"local_fit": "joint", **info}
+    elif local_fit != "dmd":
+        raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
     poly = PolytopicROM(
         U=U, operators=ops, params=params, Q=_residual_cov(list(xs), list(ops)),
-        weights=make_weights(weights, **dict(weight_kwargs or {})),
+        weights=make_weights(weights, **dict(weight_kwargs or {})), fit_info=fit_info,
     )
     models = pipeline.Models(robust, poly)
     if return_info:

@@ -64,6 +64,11 @@ class Tuning:
             parameters (the paper's choice).  Must lie in the training range.
         mkf_param_noise: observation noise of the mKF parameter filter,
             "innovation" (state-filter predicted innovation covariance) or "sensor" (R).
+        mkf_sensitivity: how the mKF's parameter filter sees ``p``: "none" (the
+            paper: through one model step from the last state estimate) or
+            "recurrent" (beyond the paper: also through the state estimate's
+            recurrent derivative ``d x_hat / d p``, and the state filter's process
+            noise gains the parameter's variance; see :func:`dualest.estimators.mkf_step`).
     """
 
     process_noise: str = "robust"
@@ -77,6 +82,7 @@ class Tuning:
     kappa: float = 0.0
     param_constraint: str = "clip"
     mkf_param_noise: str = "innovation"
+    mkf_sensitivity: str = "none"
 
     def __post_init__(self):
         for name in ("q_scale", "p0_scale", "param_walk_std", "alpha"):
@@ -91,6 +97,10 @@ class Tuning:
             )
         if self.param_constraint != "clip":
             raise ConfigError(f"tuning.param_constraint must be 'clip', got {self.param_constraint!r}")
+        if self.mkf_sensitivity not in ("none", "recurrent"):
+            raise ConfigError(
+                f"tuning.mkf_sensitivity must be 'none' or 'recurrent', got {self.mkf_sensitivity!r}"
+            )
         if self.mkf_param_noise not in ("innovation", "sensor"):
             raise ConfigError(
                 f"tuning.mkf_param_noise must be 'innovation' or 'sensor', got {self.mkf_param_noise!r}"
@@ -109,7 +119,11 @@ def fit_models(
     weights: str = "softmax",
     weight_kwargs: Mapping | None = None,
     svd_method: str = "auto",
+    local_fit: str = "dmd",
+    degree: int = 1,
+    ridge: float | str = "loo",
 ) -> Models:
+    """Robust and polytopic ROMs on one POD basis; see :func:`dualest.rom.fit_polytopic_rom`."""
     order = np.argsort(train.params)
     Z = train.snapshots[order]
     robust = fit_robust_rom(Z, rank, svd_method)
@@ -121,6 +135,9 @@ def fit_models(
         weights=make_weights(weights, **dict(weight_kwargs or {})),
         svd_method=svd_method,
         basis=robust.U,
+        local_fit=local_fit,
+        degree=degree,
+        ridge=ridge,
     )
     return Models(robust, poly)
 
@@ -195,7 +212,7 @@ def make_estimators(models: Models, tuning: Tuning) -> dict[str, est.Estimator]:
     return {
         "rROM-KF": est.rrom_kf(),
         "apROM-jKF": est.aprom_jkf(w, scheme),
-        "apROM-mKF": est.aprom_mkf(w, scheme, tuning.mkf_param_noise),
+        "apROM-mKF": est.aprom_mkf(w, scheme, tuning.mkf_param_noise, tuning.mkf_sensitivity),
         "apROM-KF (true p)": est.oracle_kf(),
     }
 

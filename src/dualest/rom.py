@@ -18,6 +18,14 @@ their concatenations over the training parameters.
   again never forming an :math:`n \times n` matrix.
 * Adaptive polytopic ROM (apROM): :math:`\bar A_r(p) = \sum_i w_i(p) A_r^{(i)}`
   with a swappable weight function (the paper's softmax weights by default).
+* Beyond the paper, ``local_fit="joint"``: the node operators come from one
+  ridge-regularised least-squares fit over *all* training trajectories, in the
+  global POD coordinates, of an operator polynomial in p,
+  :math:`A(p) = \sum_{m \le d} c(p)^m B_m`, :math:`c` the parameter scaled to
+  [-1, 1]; :math:`A_r^{(i)} = A(p^{(i)})`.  The ridge on :math:`B_{m \ge 1}` is chosen by
+  leave-one-parameter-out one-step prediction error (:func:`fit_joint_operators`).
+  With ``d = 1`` and piecewise-linear weights the polytopic model equals
+  :math:`A(p)` exactly between the nodes.
 
 Fitting never mutates anything: ``fit_*`` return new frozen objects.
 """
@@ -224,6 +232,7 @@ class PolytopicROM:
     params: np.ndarray
     Q: np.ndarray
     weights: WeightFunction = field(default_factory=SoftmaxWeights)
+    fit_info: dict | None = None  # how the operators were fitted (e.g. the chosen ridge), for the results
 
     @property
     def rank(self) -> int:
@@ -288,6 +297,91 @@ def fit_robust_rom(trajectories, rank: int, svd_method: str = "auto") -> LinearR
     return LinearROM(U=svd.U, A=A, Q=_residual_cov(xs, [A] * len(xs)), singular_values=svd.s)
 
 
+LOCAL_FITS = ("dmd", "joint")
+RIDGE_GRID = tuple(10.0 ** e for e in np.arange(-10.0, -0.9, 0.5))
+
+
+def fit_joint_operators(
+    xs: Sequence[np.ndarray],
+    params,
+    degree: int = 1,
+    ridge: float | str = "loo",
+    ridge_grid: Sequence[float] = RIDGE_GRID,
+) -> tuple[np.ndarray, dict]:
+    r"""Operators :math:`A(p^{(i)})` of one least-squares model polynomial in ``p``.
+
+    Minimises over :math:`B_0..B_d` (each ``(r, r)``)
+
+    .. math::
+
+        \sum_i \sum_k \| x^{(i)}_{k+1} - A(p^{(i)}) x^{(i)}_k \|^2
+        + \lambda s \sum_{m \ge 1} \|B_m\|_F^2, \qquad
+        A(p) = \sum_{m=0}^{d} c(p)^m B_m, \quad c(p) = \frac{2 p - p_1 - p_q}{p_q - p_1},
+
+    with ``xs[i]`` the ``(time, r)`` reduced trajectory at ``params[i]`` and
+    :math:`s = \mathrm{tr}(\sum_i X_i^T X_i) / r` making :math:`\lambda` scale-free.
+    ``ridge="loo"`` picks :math:`\lambda` from ``ridge_grid`` by the mean relative
+    one-step error on each interior training parameter of the model fitted
+    without it (the error a test parameter between the nodes would see).
+    ``d = 0`` is the robust ROM's least-squares operator on every node.
+
+    Returns ``(operators (q, r, r), info)``; ``info`` holds the degree, the
+    ridge used and the leave-one-out error per ridge tried.
+    """
+    params = np.asarray(params, dtype=float)
+    q = len(params)
+    if not isinstance(degree, (int, np.integer)) or not 0 <= degree < q:
+        raise ConfigError(f"joint fit degree must be an integer in [0, {q - 1}] for {q} training parameters, got {degree}")
+    lo, hi = params[0], params[-1]
+    c = (2.0 * params - lo - hi) / (hi - lo)
+    r = xs[0].shape[1]
+    nb = degree + 1
+    # Per-trajectory normal equations with the polynomial features [x, c x, c^2 x, ...].
+    Gs, Cs, scale = [], [], 0.0
+    for ci, x in zip(c, xs):
+        X, Y = x[:-1], x[1:]
+        XX, XY = X.T @ X, X.T @ Y
+        pw = ci ** np.arange(2 * degree + 1)
+        Gs.append(np.block([[pw[m + n] * XX for n in range(nb)] for m in range(nb)]))
+        Cs.append(np.concatenate([pw[m] * XY for m in range(nb)]))
+        scale += np.trace(XX) / r
+
+    def solve(lam, keep):
+        G = sum(Gs[j] for j in keep)
+        C = sum(Cs[j] for j in keep)
+        pen = np.concatenate([np.zeros(r), np.full(degree * r, lam * scale)])
+        B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T  # (r, nb r)
+        return B.reshape(r, nb, r).transpose(1, 0, 2)  # (nb, r, r)
+
+    def at(B, ci):
+        return sum(ci**m * B[m] for m in range(nb))
+
+    info: dict = {"degree": int(degree)}
+    if ridge == "loo":
+        if q < 3:
+            raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
+        if degree == 0:
+            lam = 0.0
+        else:
+            scores = {}
+            for lam_ in ridge_grid:
+                errs = []
+                for i in range(1, q - 1):
+                    A = at(solve(lam_, [j for j in range(q) if j != i]), c[i])
+                    X, Y = xs[i][:-1], xs[i][1:]
+                    errs.append(np.sum((Y - X @ A.T) ** 2) / np.sum(Y**2))
+                scores[float(lam_)] = float(np.mean(errs))
+            lam = min(scores, key=scores.get)
+            info["loo_one_step_error"] = scores
+    else:
+        lam = float(ridge)
+        if not (np.isfinite(lam) and lam >= 0):
+            raise ConfigError(f"ridge must be 'loo' or a number >= 0, got {ridge!r}")
+    B = solve(lam, range(q))
+    info["ridge"] = float(lam)
+    return np.stack([at(B, ci) for ci in c]), info
+
+
 def fit_polytopic_rom(
     trajectories,
     params,
@@ -296,28 +390,42 @@ def fit_polytopic_rom(
     weights: WeightFunction | None = None,
     svd_method: str = "auto",
     basis: np.ndarray | None = None,
+    local_fit: str = "dmd",
+    degree: int = 1,
+    ridge: float | str = "loo",
 ) -> PolytopicROM:
-    """apROM: local DMD operators per training parameter, on the global POD basis.
+    """apROM: local operators per training parameter, on the global POD basis.
 
-    ``local_rank`` is the truncation of each local SVD of ``X^(i)`` (default:
-    ``rank``).  ``basis`` reuses a POD basis already computed (e.g. the rROM's).
+    ``local_fit="dmd"`` (the paper): each operator is the projection of that
+    trajectory's own exact DMD; ``local_rank`` is the truncation of each local
+    SVD of ``X^(i)`` (default: ``rank``).  ``local_fit="joint"``: the operators
+    of :func:`fit_joint_operators` (``degree``, ``ridge``) on all trajectories.
+    ``basis`` reuses a POD basis already computed (e.g. the rROM's).
     """
     Z = _check_training(trajectories, params)
     params = np.asarray(params, dtype=float)
     if len(params) < 2:
         raise DataError("the polytopic ROM needs at least two training parameters")
+    if local_fit not in LOCAL_FITS:
+        raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
     U = fit_pod(Z, rank, svd_method).U if basis is None else np.asarray(basis)
     if U.shape != (Z.shape[2], rank):
         raise DataError(f"basis must be (space, rank) = {(Z.shape[2], rank)}, got {U.shape}")
-    local_rank = rank if local_rank is None else local_rank
-    ops = np.stack([dmd(z, local_rank, svd_method).project(U) for z in Z])
     xs = [z @ U for z in Z]
+    if local_fit == "dmd":
+        local_rank = rank if local_rank is None else local_rank
+        ops = np.stack([dmd(z, local_rank, svd_method).project(U) for z in Z])
+        info = {"local_fit": "dmd", "local_rank": int(local_rank)}
+    else:
+        ops, info = fit_joint_operators(xs, params, degree, ridge)
+        info = {"local_fit": "joint", **info}
     return PolytopicROM(
         U=U,
         operators=ops,
         params=params,
         Q=_residual_cov(xs, list(ops)),
         weights=weights if weights is not None else SoftmaxWeights(),
+        fit_info=info,
     )
 
 

@@ -23,7 +23,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from . import __version__, metrics, pipeline
+from . import __version__, fast_rom, metrics, pipeline
 from .data import TrajectorySet, atomic_write_text
 from .errors import OutputExistsError
 from .sensors import PointSensors, noisy_measurements
@@ -96,6 +96,9 @@ def estimate_and_score(
     local_rank: int | None = None,
     weights: str = "softmax",
     weight_kwargs: Mapping | None = None,
+    local_fit: str = "dmd",
+    degree: int = 1,
+    ridge: float | str = "loo",
     test_params: Sequence[float] = (),
     log: Callable[[str], None] = lambda s: None,
 ) -> StudyOutput:
@@ -108,7 +111,9 @@ def estimate_and_score(
     # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
     # worker threads competing with XLA's made the fit 5-20x slower (measured).
     with threadpool_limits(1, user_api="blas"):
-        models = pipeline.fit_models(train, rank, local_rank, weights, weight_kwargs)
+        models = fast_rom.fit_models(
+            train, rank, local_rank, weights, weight_kwargs, local_fit=local_fit, degree=degree, ridge=ridge
+        )
     timings["fit_roms_s"] = time.perf_counter() - t0
     log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(train.params)} local models)")
     fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
@@ -180,6 +185,7 @@ def estimate_and_score(
         "rom": {
             "rank": rank,
             "local_rank": local_rank if local_rank is not None else rank,
+            "polytopic_fit": models.polytopic.fit_info,
             "singular_values": models.robust.singular_values.tolist(),
             "train_params": train.params.tolist(),
             "Q_trace_robust": float(np.trace(models.robust.Q)),

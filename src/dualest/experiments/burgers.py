@@ -49,6 +49,9 @@ class BurgersStudy:
     local_rank: int | None = None
     weights: str = "softmax"
     eps: float = 1e-2
+    local_fit: str = "dmd"  # the paper's local DMD operators; "joint" see dualest.rom.fit_joint_operators
+    degree: int = 1  # of the joint fit
+    ridge: float | str = "loo"  # of the joint fit
     n_sensors: int = 4
     noise_std: float = 0.05
     seed: int = 0
@@ -275,6 +278,9 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
         local_rank=study.local_rank,
         weights=study.weights,
         weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {},
+        local_fit=study.local_fit,
+        degree=study.degree,
+        ridge=study.ridge,
         test_params=study.test_params,
         log=log,
     )

@@ -43,15 +43,24 @@ class CylinderStudy:
     n_initial_conditions: int = 5
     rank: int = 20
     local_rank: int | None = None
-    weights: str = "softmax"
+    # Beyond the paper (measured on the full-size data, see studies/cylinder/summary.md): the paper's
+    # local DMD operators blended between training Re predict a test-Re trajectory one step ahead
+    # 100x worse than the robust ROM, so even the known-Re KF lost to rROM-KF.  One joint fit of
+    # A(Re) = B0 + c(Re) B1 (ridge by leave-one-Re-out) with piecewise-linear weights predicts 10-30x
+    # better than the robust ROM at the test Re.
+    weights: str = "linear"
     eps: float = 1e-2
+    local_fit: str = "joint"
+    degree: int = 1
+    ridge: float | str = "loo"
     sensor_points: tuple[tuple[float, float], ...] = ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0))
     noise_std: float = 0.05
     seed: int = 0
     p_tol: float = 2.0
-    # Leave-one-out process noise: measured on the CI-size data, the robust-residual Q made even the
-    # known-Re KF 10-20x worse than with the leave-one-out residuals of the polytopic model.
-    tuning: Tuning = field(default_factory=lambda: Tuning(process_noise="loo"))
+    # The same process noise for every filter (the robust ROM's one-step residuals); the mKF's
+    # parameter filter uses the recurrent sensitivity (with the paper's one-step observation its Re
+    # estimate drifted to the ends of the range: off by up to 50).
+    tuning: Tuning = field(default_factory=lambda: Tuning(process_noise="robust", mkf_sensitivity="recurrent"))
     n_jobs: int | None = None
     expected_min_error_ratio: float = 3.0
     expected_max_param_error: float = 2.0
@@ -197,6 +206,9 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
         local_rank=study.local_rank,
         weights=study.weights,
         weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {},
+        local_fit=study.local_fit,
+        degree=study.degree,
+        ridge=study.ridge,
         test_params=study.test_params,
         log=log,
     )
