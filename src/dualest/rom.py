@@ -307,6 +307,7 @@ def fit_joint_operators(
     degree: int = 1,
     ridge: float | str = "loo",
     ridge_grid: Sequence[float] = RIDGE_GRID,
+    at=None,
 ) -> tuple[np.ndarray, dict]:
     r"""Operators :math:`A(p^{(i)})` of one least-squares model polynomial in ``p``.
 
@@ -319,14 +320,16 @@ def fit_joint_operators(
         A(p) = \sum_{m=0}^{d} c(p)^m B_m, \quad c(p) = \frac{2 p - p_1 - p_q}{p_q - p_1},
 
     with ``xs[i]`` the ``(time, r)`` reduced trajectory at ``params[i]`` and
-    :math:`s = \mathrm{tr}(\sum_i X_i^T X_i) / r` making :math:`\lambda` scale-free.
+    :math:`s = \mathrm{tr}(\sum_i X_i^T X_i) / r` (over the trajectories fitted)
+    making :math:`\lambda` scale-free.
     ``ridge="loo"`` picks :math:`\lambda` from ``ridge_grid`` by the mean relative
     one-step error on each interior training parameter of the model fitted
     without it (the error a test parameter between the nodes would see).
     ``d = 0`` is the robust ROM's least-squares operator on every node.
 
     Returns ``(operators (q, r, r), info)``; ``info`` holds the degree, the
-    ridge used and the leave-one-out error per ridge tried.
+    ridge used and the leave-one-out error per ridge tried.  ``at`` (optional)
+    evaluates the fitted model at these parameters instead of ``params``.
     """
     params = np.asarray(params, dtype=float)
     q = len(params)
@@ -337,23 +340,24 @@ def fit_joint_operators(
     r = xs[0].shape[1]
     nb = degree + 1
     # Per-trajectory normal equations with the polynomial features [x, c x, c^2 x, ...].
-    Gs, Cs, scale = [], [], 0.0
+    Gs, Cs, traces = [], [], []
     for ci, x in zip(c, xs):
         X, Y = x[:-1], x[1:]
         XX, XY = X.T @ X, X.T @ Y
         pw = ci ** np.arange(2 * degree + 1)
         Gs.append(np.block([[pw[m + n] * XX for n in range(nb)] for m in range(nb)]))
         Cs.append(np.concatenate([pw[m] * XY for m in range(nb)]))
-        scale += np.trace(XX) / r
+        traces.append(np.trace(XX) / r)
 
     def solve(lam, keep):
+        keep = list(keep)
         G = sum(Gs[j] for j in keep)
         C = sum(Cs[j] for j in keep)
-        pen = np.concatenate([np.zeros(r), np.full(degree * r, lam * scale)])
+        pen = np.concatenate([np.zeros(r), np.full(degree * r, lam * sum(traces[j] for j in keep))])
         B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T  # (r, nb r)
         return B.reshape(r, nb, r).transpose(1, 0, 2)  # (nb, r, r)
 
-    def at(B, ci):
+    def at_(B, ci):
         return sum(ci**m * B[m] for m in range(nb))
 
     info: dict = {"degree": int(degree)}
@@ -367,19 +371,23 @@ def fit_joint_operators(
             for lam_ in ridge_grid:
                 errs = []
                 for i in range(1, q - 1):
-                    A = at(solve(lam_, [j for j in range(q) if j != i]), c[i])
+                    A = at_(solve(lam_, [j for j in range(q) if j != i]), c[i])
                     X, Y = xs[i][:-1], xs[i][1:]
                     errs.append(np.sum((Y - X @ A.T) ** 2) / np.sum(Y**2))
                 scores[float(lam_)] = float(np.mean(errs))
             lam = min(scores, key=scores.get)
             info["loo_one_step_error"] = scores
     else:
-        lam = float(ridge)
+        try:
+            lam = float(ridge)
+        except (TypeError, ValueError):
+            lam = float("nan")
         if not (np.isfinite(lam) and lam >= 0):
             raise ConfigError(f"ridge must be 'loo' or a number >= 0, got {ridge!r}")
     B = solve(lam, range(q))
     info["ridge"] = float(lam)
-    return np.stack([at(B, ci) for ci in c]), info
+    c_out = c if at is None else (2.0 * np.asarray(at, dtype=float).reshape(-1) - lo - hi) / (hi - lo)
+    return np.stack([at_(B, ci) for ci in c_out]), info
 
 
 def fit_polytopic_rom(
@@ -432,21 +440,31 @@ def fit_polytopic_rom(
 def leave_one_out_residual_cov(rom: PolytopicROM, trajectories) -> np.ndarray:
     """Covariance of one-step residuals of the polytopic model at parameters it was not fit on.
 
-    For each interior training parameter ``p_i`` the polytopic operator built
-    from the *other* local operators (same weight function) predicts
-    trajectory ``i`` one step ahead; the residuals are pooled.  This measures
-    the model error between training parameters (at twice the training spacing,
-    so it is conservative).
+    For each interior training parameter ``p_i``, the model fitted without
+    trajectory ``i`` predicts it one step ahead; the residuals are pooled.  For
+    local DMD operators that model blends the *other* local operators (same
+    weight function); for the joint fit it is the joint fit (same degree and
+    ridge) on the other trajectories.  This measures the model error between
+    training parameters (at twice the training spacing, so it is conservative).
     """
     Z = _check_training(trajectories, rom.params)
     q = len(rom.params)
     if q < 3:
         raise DataError("leave-one-out residuals need at least three training parameters")
+    joint = (rom.fit_info or {}).get("local_fit") == "joint"
+    all_xs = [z @ rom.U for z in Z]
     xs, As = [], []
     for i in range(1, q - 1):
         keep = np.array([j for j in range(q) if j != i])
-        lo, hi = rom.params[keep][0], rom.params[keep][-1]
-        w = np.asarray(rom.weights(rom.params[i], jnp.asarray(rom.params[keep]), hi - lo))
-        As.append(np.tensordot(w, rom.operators[keep], axes=1))
-        xs.append(Z[i] @ rom.U)
+        if joint:
+            A, _ = fit_joint_operators(
+                [all_xs[j] for j in keep], rom.params[keep], rom.fit_info["degree"], rom.fit_info["ridge"],
+                at=[rom.params[i]],
+            )
+            As.append(A[0])
+        else:
+            lo, hi = rom.params[keep][0], rom.params[keep][-1]
+            w = np.asarray(rom.weights(rom.params[i], jnp.asarray(rom.params[keep]), hi - lo))
+            As.append(np.tensordot(w, rom.operators[keep], axes=1))
+        xs.append(all_xs[i])
     return _residual_cov(xs, As)

@@ -1,0 +1,251 @@
+"""Joint polytopic fit (A(p) polynomial in p, ridge by leave-one-parameter-out) and the mKF's
+recurrent parameter sensitivity: oracles are data from a known linear-in-p system and finite
+differences of the state filter."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import dualest  # noqa: F401  (float64)
+from dualest import estimators as est
+from dualest import fast_rom, pipeline
+from dualest.data import TrajectorySet
+from dualest.errors import ConfigError, DataError
+from dualest.filters.unscented import MerweScaledSigmaPoints
+from dualest.rom import (
+    RIDGE_GRID,
+    LinearInterpWeights,
+    fit_joint_operators,
+    fit_polytopic_rom,
+    fit_robust_rom,
+    leave_one_out_residual_cov,
+)
+
+PARAMS = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+
+
+def _rotation_blocks(thetas, radius=1.0):
+    r = 2 * len(thetas)
+    A = np.zeros((r, r))
+    for j, th in enumerate(thetas):
+        c, s = np.cos(th), np.sin(th)
+        A[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = radius * np.array([[c, -s], [s, c]])
+    return A
+
+
+def _linear_in_p_system(rng, r=6):
+    """A(p) = B0 + c(p) B1 with c(p) = (2p - p_1 - p_q) / (p_q - p_1), mixed by a random orthogonal map."""
+    M, _ = np.linalg.qr(rng.standard_normal((r, r)))
+    B0 = M @ _rotation_blocks([0.2, 0.45, 0.8], 0.995) @ M.T
+    B1 = 0.01 * M @ rng.standard_normal((r, r)) @ M.T
+    c = lambda p: (2 * p - PARAMS[0] - PARAMS[-1]) / (PARAMS[-1] - PARAMS[0])
+    return (lambda p: B0 + c(p) * B1), B0, B1
+
+
+def _trajectories(rng, A_of_p, n=40, T=120, r=6):
+    basis, _ = np.linalg.qr(rng.standard_normal((n, r)))
+    Z = []
+    for p in PARAMS:
+        x = rng.standard_normal(r)
+        xs = [x]
+        for _ in range(T - 1):
+            xs.append(A_of_p(p) @ xs[-1])
+        Z.append(np.array(xs) @ basis.T)
+    return np.array(Z), basis
+
+
+def test_joint_fit_recovers_a_linear_in_p_system_and_interpolates_it_exactly():
+    rng = np.random.default_rng(0)
+    A_of_p, _, _ = _linear_in_p_system(rng)
+    Z, basis = _trajectories(rng, A_of_p)
+    rom = fit_polytopic_rom(Z, PARAMS, 6, weights=LinearInterpWeights(), local_fit="joint", degree=1, ridge=0.0)
+    U = rom.U
+    to_reduced = lambda A: U.T @ basis @ A @ basis.T @ U  # the true operator in the POD coordinates
+    for i, p in enumerate(PARAMS):
+        np.testing.assert_allclose(rom.operators[i], to_reduced(A_of_p(p)), atol=1e-8)
+    # between the nodes, piecewise-linear weights of a degree-1 fit give A(p) itself
+    for p in (1.3, 2.5, 4.9):
+        np.testing.assert_allclose(np.asarray(rom.operator(p)), to_reduced(A_of_p(p)), atol=1e-8)
+    assert rom.fit_info == {"local_fit": "joint", "degree": 1, "ridge": 0.0}
+    # ... and the model fitted without an interior parameter still predicts it exactly
+    np.testing.assert_allclose(leave_one_out_residual_cov(rom, Z), 0.0, atol=1e-12)
+
+
+def test_degree_zero_is_the_robust_rom_on_every_node():
+    rng = np.random.default_rng(1)
+    A_of_p, _, _ = _linear_in_p_system(rng)
+    Z, _ = _trajectories(rng, A_of_p)
+    robust = fit_robust_rom(Z, 6)
+    rom = fit_polytopic_rom(Z, PARAMS, 6, basis=robust.U, local_fit="joint", degree=0)
+    for A in rom.operators:
+        np.testing.assert_allclose(A, robust.A, atol=1e-10)
+
+
+def test_ridge_by_leave_one_out_picks_the_best_grid_value():
+    rng = np.random.default_rng(2)
+    A_of_p, _, _ = _linear_in_p_system(rng)
+    Z, _ = _trajectories(rng, A_of_p)
+    xs = [z @ fit_robust_rom(Z, 6).U for z in Z]
+    # noisy data: the unregularised fit over-fits, a large ridge under-fits
+    xs = [x + 1e-3 * rng.standard_normal(x.shape) for x in xs]
+    ops, info = fit_joint_operators(xs, PARAMS, degree=2, ridge="loo")
+    scores = info["loo_one_step_error"]
+    assert set(scores) == {float(v) for v in RIDGE_GRID}
+    assert info["ridge"] == min(scores, key=scores.get)
+    # the score really is the held-out one-step error: recompute it for the chosen ridge
+    i = 2
+    keep = [j for j in range(5) if j != i]
+    A_i, _ = fit_joint_operators([xs[j] for j in keep], PARAMS[keep], 2, info["ridge"], at=[PARAMS[i]])
+    x = xs[i]
+    e_i = np.sum((x[1:] - x[:-1] @ A_i[0].T) ** 2) / np.sum(x[1:] ** 2)
+    errs = []
+    for j in range(1, 4):
+        kj = [k for k in range(5) if k != j]
+        A_j, _ = fit_joint_operators([xs[k] for k in kj], PARAMS[kj], 2, info["ridge"], at=[PARAMS[j]])
+        errs.append(np.sum((xs[j][1:] - xs[j][:-1] @ A_j[0].T) ** 2) / np.sum(xs[j][1:] ** 2))
+    assert abs(np.mean(errs) - scores[info["ridge"]]) < 1e-12 * max(1.0, scores[info["ridge"]])
+    assert e_i == errs[1]
+    assert min(RIDGE_GRID) < info["ridge"] < max(RIDGE_GRID)  # an interior optimum on noisy data
+    assert ops.shape == (5, 6, 6)
+
+
+@pytest.mark.parametrize(
+    "kwargs, exc, words",
+    [
+        ({"degree": 5}, ConfigError, "degree"),
+        ({"degree": -1}, ConfigError, "degree"),
+        ({"ridge": -1.0}, ConfigError, "ridge"),
+        ({"ridge": "auto"}, ConfigError, "ridge"),
+    ],
+)
+def test_joint_fit_rejects_bad_options(kwargs, exc, words):
+    rng = np.random.default_rng(3)
+    xs = [rng.standard_normal((20, 4)) for _ in PARAMS]
+    with pytest.raises(exc, match=words):
+        fit_joint_operators(xs, PARAMS, **kwargs)
+
+
+def test_loo_ridge_needs_three_parameters_and_unknown_fit_is_named():
+    rng = np.random.default_rng(4)
+    with pytest.raises(DataError, match="three training parameters"):
+        fit_joint_operators([rng.standard_normal((20, 4)) for _ in range(2)], [1.0, 2.0], ridge="loo")
+    Z = rng.standard_normal((3, 20, 8))
+    with pytest.raises(ConfigError, match="local_fit 'spline'"):
+        fit_polytopic_rom(Z, [1.0, 2.0, 3.0], 4, local_fit="spline")
+
+
+def test_fast_gram_fit_equals_the_pipeline_fit_for_the_joint_fit():
+    rng = np.random.default_rng(5)
+    A_of_p, _, _ = _linear_in_p_system(rng)
+    Z, _ = _trajectories(rng, A_of_p, n=400, T=50)
+    Z = Z + 1e-4 * rng.standard_normal(Z.shape)
+    ts = TrajectorySet(Z, PARAMS, 0.1)
+    ref = pipeline.fit_models(ts, 6, weights="linear", local_fit="joint")
+    got = fast_rom.fit_models(ts, 6, weights="linear", method="gram", local_fit="joint")
+    assert got.polytopic.fit_info["ridge"] == ref.polytopic.fit_info["ridge"]
+    # same model up to the sign convention of the modes (identical here: both use the largest entry)
+    np.testing.assert_allclose(got.polytopic.operators, ref.polytopic.operators, atol=1e-7)
+
+
+# --------------------------------------------------------------------------- mKF recurrent sensitivity
+
+
+def _rotating_problem(T=40, m=2, seed=0):
+    rng = np.random.default_rng(seed)
+    centers = jnp.array([0.0, 1.0])
+    ops = jnp.stack([jnp.asarray(_rotation_blocks([0.2, 0.5])), jnp.asarray(_rotation_blocks([0.3, 0.7]))])
+    H = jnp.asarray(rng.standard_normal((m, 4)))
+    ys = jnp.asarray(rng.standard_normal((T, m)))
+    return centers, ops, H, ys
+
+
+def _params(centers, ops, H, p0, p_var0):
+    r = ops.shape[1]
+    return est.AdaptiveParams(
+        operators=ops, centers=centers, Q=0.01 * jnp.eye(r), H=H, R=0.1 * jnp.eye(H.shape[0]),
+        m0=jnp.ones(r), P0=jnp.eye(r), p0=jnp.asarray(p0), p_var0=jnp.asarray(p_var0), q_p=jnp.asarray(0.0),
+    )
+
+
+def test_recurrent_sensitivity_is_the_frozen_gain_derivative_of_the_state_estimate():
+    """Oracle (numpy, independent): run the KF at a fixed p, record its gains K_k, and
+    differentiate the mean recursion m_k = (I - K_k H) A(p) m_{k-1} + K_k y_k, gains held fixed,
+    by central differences; that is the recurrent derivative by definition."""
+    centers, ops, H, ys = _rotating_problem()
+    w = LinearInterpWeights()
+    p0 = 0.4
+    # dualest: a frozen parameter filter (prior variance ~0), so p_hat stays p0
+    params = _params(centers, ops, H, p0, 1e-30)
+    e = est.aprom_mkf(w, MerweScaledSigmaPoints(), sensitivity="recurrent")
+    carry = e.init(params)
+    sens = []
+    for y in ys:
+        carry, _ = e.step(params, carry, y)
+        sens.append(np.asarray(carry.sensitivity))
+    assert abs(float(carry.param.mean[0]) - p0) < 1e-12
+    # numpy oracle
+    A_of = lambda p: (1 - p) * np.asarray(ops[0]) + p * np.asarray(ops[1])
+    Hn, Q, R = np.asarray(H), 0.01 * np.eye(4), 0.1 * np.eye(2)
+    P, gains = np.eye(4), []
+    for _ in ys:
+        Pm = A_of(p0) @ P @ A_of(p0).T + Q
+        K = Pm @ Hn.T @ np.linalg.inv(Hn @ Pm @ Hn.T + R)
+        gains.append(K)
+        P = (np.eye(4) - K @ Hn) @ Pm
+
+    def means(p):
+        m, out = np.ones(4), []
+        for K, y in zip(gains, np.asarray(ys)):
+            m = (np.eye(4) - K @ Hn) @ A_of(p) @ m + K @ y
+            out.append(m)
+        return np.array(out)
+
+    h = 1e-6
+    fd = (means(p0 + h) - means(p0 - h)) / (2 * h)
+    np.testing.assert_allclose(np.array(sens), fd, rtol=1e-6, atol=1e-8)
+    assert np.abs(fd[-1]).max() > 1e-2  # the derivative is not trivially zero
+
+
+def test_paper_mkf_keeps_zero_sensitivity_and_bad_option_is_named():
+    centers, ops, H, ys = _rotating_problem()
+    params = _params(centers, ops, H, 0.5, 0.05)
+    e = est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints())
+    carry = e.init(params)
+    for y in ys[:5]:
+        carry, _ = e.step(params, carry, y)
+    np.testing.assert_array_equal(np.asarray(carry.sensitivity), 0.0)
+    bad = est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints(), sensitivity="total")
+    with pytest.raises(ValueError, match="sensitivity"):
+        jax.jit(bad.filter)(params, ys)
+    with pytest.raises(ConfigError, match="mkf_sensitivity"):
+        pipeline.Tuning(mkf_sensitivity="total")
+
+
+def test_recurrent_mkf_finds_p_where_the_one_step_mkf_is_slower():
+    """On a rotation whose frequency depends on p, sensors seeing one component: the recurrent
+    parameter filter ends closer to the true p than the paper's one-step filter."""
+    rng = np.random.default_rng(7)
+    centers = jnp.array([0.0, 1.0])
+    ops = jnp.stack([jnp.asarray(_rotation_blocks([0.2])), jnp.asarray(_rotation_blocks([0.3]))])
+    H = jnp.array([[1.0, 0.0]])
+    p_true, T = 0.7, 300
+    A = (1 - p_true) * np.asarray(ops[0]) + p_true * np.asarray(ops[1])
+    x = np.array([1.0, 0.0])
+    ys = []
+    for _ in range(T):
+        x = A @ x
+        ys.append(H @ x + 0.05 * rng.standard_normal(1))
+    ys = jnp.asarray(np.array(ys))
+    params = est.AdaptiveParams(
+        operators=ops, centers=centers, Q=1e-6 * jnp.eye(2), H=H, R=0.05**2 * jnp.eye(1),
+        m0=jnp.zeros(2), P0=jnp.eye(2), p0=jnp.asarray(0.5), p_var0=jnp.asarray(1 / 12), q_p=jnp.asarray(1e-8),
+    )
+    errs = {}
+    for sens in ("none", "recurrent"):
+        out = jax.jit(est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints(), sensitivity=sens).filter)(
+            params, ys
+        )
+        errs[sens] = float(np.mean(np.abs(np.asarray(out.p[-50:]) - p_true)))
+    assert errs["recurrent"] < 0.01, errs
+    assert errs["recurrent"] < errs["none"], errs
