@@ -249,3 +249,21 @@ def test_recurrent_mkf_finds_p_where_the_one_step_mkf_is_slower():
         errs[sens] = float(np.mean(np.abs(np.asarray(out.p[-50:]) - p_true)))
     assert errs["recurrent"] < 0.01, errs
     assert errs["recurrent"] < errs["none"], errs
+
+
+def test_compiled_engine_refuses_the_recurrent_mkf_instead_of_running_the_paper_one():
+    from dualest import fast, online
+
+    e = est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints(), sensitivity="recurrent")
+    with pytest.raises(ConfigError, match="sensitivity 'recurrent'"):
+        fast.from_estimator(e)
+    centers, ops, H, ys = _rotating_problem()
+    params = _params(centers, ops, H, 0.5, 0.05)
+    with pytest.raises(ConfigError, match="engine='jax'"):
+        online.init(e, params)
+    # the JAX engine runs it, step by step equal to the batch filter
+    state = online.init(e, params, engine="jax")
+    for y in ys[:3]:
+        state, out = online.step(state, np.asarray(y))
+    batch = jax.jit(e.filter)(params, ys[:3])
+    np.testing.assert_allclose(out.p, np.asarray(batch.p)[-1], rtol=1e-12)

@@ -1030,6 +1030,11 @@ def from_estimator(e) -> FastEstimator:
         kw = e.step.keywords
         if e.step.func is est.jkf_step:
             return aprom_jkf(kw["weights"], kw.get("scheme"))._replace(name=e.name)
+        if kw.get("sensitivity", "none") != "none":
+            raise ConfigError(
+                f"the compiled engine implements the paper's mKF only (sensitivity 'none'), not "
+                f"sensitivity {kw['sensitivity']!r}; use the JAX estimator (engine='jax')"
+            )
         return aprom_mkf(kw["weights"], kw.get("scheme"), kw.get("param_noise", "innovation"))._replace(name=e.name)
     raise ConfigError(f"no compiled version of estimator {e.name!r}")
 

@@ -28,6 +28,7 @@ before any computation, and the state is unchanged.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -87,10 +88,14 @@ def init(estimator, params, engine: str = "fast") -> OnlineState:
         import jax
 
         je = _as_jax_estimator(estimator)
-        fast.from_estimator(je).prepare(params, batch=1)  # same validation as the fast engine
+        twin = je  # the compiled twin validates params; it has no option the JAX mKF's sensitivity
+        if isinstance(je.step, partial) and je.step.keywords.get("sensitivity", "none") != "none":
+            twin = je._replace(step=partial(je.step.func, **{**je.step.keywords, "sensitivity": "none"}))
+        fe = fast.from_estimator(twin)
+        fe.prepare(params, batch=1)  # same validation as the fast engine
         stepper = jax.jit(lambda carry, y: je.step(params, carry, y))
         m, r = int(np.shape(params.H)[0]), int(np.shape(params.H)[1])
-        kind = fast.from_estimator(je).kind
+        kind = fe.kind
         flt = OnlineFilter(je.name, "jax", kind, m, r, stepper, params)
         return OnlineState(flt, je.init(params), -1)
     raise ConfigError(f"engine must be 'fast' or 'jax', got {engine!r}")

@@ -354,7 +354,13 @@ def _observations(study, table, label: str = "p", bound_note: str = "") -> list[
                 f"- {n} does not beat rROM-KF by {study.expected_min_error_ratio:g}x at {label} = "
                 + ", ".join(f"{p:g}" for p in bad)
                 + f"; there even the projection lower bound of r = {study.rank} POD modes is only {bound} below "
-                "rROM-KF's error" + (f" ({bound_note})." if bound_note else ".")
+                "rROM-KF's error" + (f" ({bound_note})" if bound_note else "")
+                + ", and the known-p KF on the same polytopic model (the best an adaptive filter on it can do) "
+                + ", ".join(
+                    f"{table[('rROM-KF', p)]['error_mean_second_half'] / table[('apROM-KF (true p)', p)]['error_mean_second_half']:.1f}x"
+                    for p in bad
+                )
+                + "."
             )
         wander = [
             p

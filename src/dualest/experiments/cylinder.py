@@ -253,6 +253,15 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
         f"noise std {study.noise_std}; {study.n_initial_conditions} initial conditions (phases of the shedding "
         f"cycle) per Re. Estimates start at x = 0, Re = {np.mean(study.train_params):g}."
     )
+    fit = results["rom"].get("polytopic_fit") or {}
+    if fit.get("local_fit") == "joint":
+        description += (
+            f"\n\nPolytopic model (beyond the paper): node operators from one joint least-squares fit of "
+            f"A(Re) = sum_m c(Re)^m B_m, degree {fit['degree']}, in the global POD coordinates, ridge "
+            f"{fit['ridge']:.2g} chosen by leave-one-Re-out one-step error; {study.weights} weights; mKF parameter "
+            f"sensitivity '{study.tuning.mkf_sensitivity}'. The paper's local DMD operators with softmax weights, "
+            "and the other choices, are compared in [ablation.md](ablation.md)."
+        )
     text = generic(study, results, title=f"Cylinder study: `{study.name}`", description=description, label="Re")
     lines = ["", "## Full-order model validation (Strouhal number vs Williamson 1989)", "",
              "| Re | St (lift) | Williamson | error | settled at t | OpenFOAM wall time |", "|---|---|---|---|---|---|"]

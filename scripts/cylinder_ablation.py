@@ -1,0 +1,130 @@
+"""Beyond the paper: which choices make the cylinder study's adaptive filters work, measured.
+
+Runs the four estimators on the full-size cylinder data (the cached OpenFOAM cases of
+``dualest reproduce cylinder``; generated if absent, ~50 min) for variants of the study config:
+the paper's local DMD operators with softmax weights, the joint fit, weights, process noise, the
+mKF's parameter sensitivity, and the sensor placement; writes ``studies/cylinder/ablation.md``.
+
+    python scripts/cylinder_ablation.py [--cache-dir DIR] [--out FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from dualest import fast_rom
+from dualest import study as st
+from dualest.cli import default_cache_dir
+from dualest.data import atomic_write_text
+from dualest.experiments.cylinder import CylinderStudy, load_or_generate, sensors_for, split
+from dualest.pipeline import Tuning
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def d_optimal_points(study: CylinderStudy, train, xy: np.ndarray, k: int, min_dist: float) -> tuple:
+    """Greedy Bayesian D-optimal wake points: each adds the cell (both velocity components) that most
+    increases log det(P0^-1 + H^T H / sigma^2) over the r POD coefficients; uses training data only."""
+    U = fast_rom.fit_models(train, study.rank).robust.U
+    n = xy.shape[0]
+    x_train = train.snapshots.reshape(-1, train.n_space) @ U
+    info0 = np.linalg.inv(x_train.T @ x_train / x_train.shape[0])
+    cand = np.flatnonzero((xy[:, 0] > 0.8) & (xy[:, 0] < 12.0) & (np.abs(xy[:, 1]) < 2.5))
+    chosen: list[int] = []
+    for _ in range(k):
+        best, best_v = None, -np.inf
+        for j in cand:
+            if any(np.hypot(*(xy[j] - xy[c])) < min_dist for c in chosen):
+                continue
+            H = U[[i for c in chosen + [j] for i in (c, n + c)]]
+            v = np.linalg.slogdet(info0 + H.T @ H / study.noise_std**2)[1]
+            if v > best_v:
+                best, best_v = j, v
+        chosen.append(int(best))
+    return tuple((round(float(xy[c, 0]), 2), round(float(xy[c, 1]), 2)) for c in chosen)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--cache-dir", type=Path, default=default_cache_dir())
+    ap.add_argument("--out", type=Path, default=ROOT / "studies" / "cylinder" / "ablation.md")
+    args = ap.parse_args(argv)
+    base = CylinderStudy()
+    log = lambda m: print(m, file=sys.stderr)
+    data, runs, _ = load_or_generate(base, args.cache_dir, log=log)
+    train, refs = split(base, data, runs)
+    xy = data.coords["cell_centres"]
+    paper_tuning = Tuning(process_noise="robust", mkf_sensitivity="none")
+    d_opt = d_optimal_points(base, train, xy, 3, 2.0)
+    variants = [
+        ("paper: local DMD, softmax", replace(base, local_fit="dmd", weights="softmax", tuning=paper_tuning)),
+        ("paper + leave-one-out Q (previous default)",
+         replace(base, local_fit="dmd", weights="softmax", tuning=Tuning(process_noise="loo"))),
+        ("joint fit, softmax", replace(base, weights="softmax")),
+        ("joint fit, linear weights, paper mKF", replace(base, tuning=replace(base.tuning, mkf_sensitivity="none"))),
+        ("joint fit, linear weights, recurrent mKF (study default)", base),
+        ("study default, leave-one-out Q", replace(base, tuning=replace(base.tuning, process_noise="loo"))),
+        (f"study default, D-optimal sensors {list(d_opt)}", replace(base, sensor_points=d_opt)),
+        ("study default, sensors nearer the cylinder [(1.5, 0.5), (3, -0.5), (4.5, 0.5)]",
+         replace(base, sensor_points=((1.5, 0.5), (3.0, -0.5), (4.5, 0.5)))),
+        ("study default, sensors further downstream [(3, 0.8), (6, -0.8), (9, 0.8)]",
+         replace(base, sensor_points=((3.0, 0.8), (6.0, -0.8), (9.0, 0.8)))),
+    ]
+    tp = list(base.test_params)
+    lines = [
+        "# Cylinder study: what makes the adaptive filters work (beyond the paper)",
+        "",
+        "Full-size cylinder data (the same OpenFOAM runs, reference windows, noise and seed as `summary.md`). "
+        f"For each variant and test Re = {tp}: the ratio rROM-KF error / estimator error (second-half time "
+        "average, mean over the 5 initial conditions; the target is >= 3) and the max over initial conditions "
+        "of |Rê - Re| at the final time (target <= 2). `true p` is the known-Re KF on the same polytopic "
+        "model: the ceiling of what an adaptive filter on that model can reach. Written by "
+        "`python scripts/cylinder_ablation.py`.",
+        "",
+        "| variant | rROM-KF error | estimator | ratio per test Re | max abs Re error per test Re |",
+        "|---|---|---|---|---|",
+    ]
+    for label, study in variants:
+        log(f"== {label}")
+        sensors = sensors_for(study, xy)
+        res = st.estimate_and_score(
+            train, refs, sensors, rank=study.rank, noise_std=study.noise_std, seed=study.seed,
+            tuning=study.tuning, p_tol=study.p_tol, local_rank=study.local_rank, weights=study.weights,
+            weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {}, local_fit=study.local_fit,
+            degree=study.degree, ridge=study.ridge, test_params=study.test_params,
+        )
+        rows = {(r["estimator"], r["p"]): r for r in res.results["rows"]}
+        rob = [rows[("rROM-KF", p)]["error_mean_second_half"] for p in tp]
+        for name in ("apROM-jKF", "apROM-mKF", "apROM-KF (true p)"):
+            ratio = [b / rows[(name, p)]["error_mean_second_half"] for b, p in zip(rob, tp)]
+            pe = [rows[(name, p)].get("p_final_abs_error_max") for p in tp]
+            pe_txt = ", ".join(f"{v:.2f}" for v in pe) if pe[0] is not None else "(known Re)"
+            lines.append(
+                f"| {label} | {min(rob):.1e}..{max(rob):.1e} | {name.replace('apROM-KF (true p)', 'true p')} | "
+                + ", ".join(f"{v:.1f}" for v in ratio) + f" | {pe_txt} |"
+            )
+    lines += [
+        "",
+        "- *local DMD*: the paper's operators, each trajectory's own exact DMD projected on the global POD "
+        "basis; *joint fit*: one least-squares fit of A(Re) = B0 + c(Re) B1 over all training Re in the POD "
+        "coordinates, ridge on B1 by leave-one-Re-out (`dualest.rom.fit_joint_operators`).",
+        "- *paper mKF*: the parameter filter observes y_k = H A(Re) x̂_{k-1}; *recurrent mKF*: also through "
+        "the state estimate's derivative d x̂ / d Re, with the Re variance added to the state filter's process "
+        "noise (`dualest.estimators.mkf_step`).",
+        "- Process noise *robust* (default): the robust ROM's one-step residual covariance for every filter; "
+        "*leave-one-out*: the polytopic model's residuals at training Re it was fitted without.",
+        "- Sensor placements other than the study's were tried after the study's was fixed; they show how much "
+        "the paper's 3x claim depends on where the sensors are, not a placement tuned to pass it.",
+    ]
+    atomic_write_text(args.out, "\n".join(lines) + "\n")
+    print(args.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
