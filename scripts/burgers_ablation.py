@@ -67,9 +67,39 @@ def main(argv=None) -> int:
                 )
     lines += [
         "",
+        "## The mKF's parameter sensitivity (paper weights, robust Q)",
+        "",
+        "| mKF parameter sensitivity | test p | rROM-KF / apROM-mKF | max abs p error | time to stay within 0.01 |",
+        "|---|---|---|---|---|",
+    ]
+    for sens in ("none", "recurrent"):
+        res = st.estimate_and_score(
+            train, refs, sensors, rank=base.rank, noise_std=base.noise_std, seed=base.seed,
+            tuning=replace(base.tuning, mkf_sensitivity=sens), p_tol=base.p_tol, weights=base.weights,
+            weight_kwargs={"eps": base.eps}, test_params=base.test_params,
+        )
+        rows = {(r["estimator"], r["p"]): r for r in res.results["rows"]}
+        label = "none (paper)" if sens == "none" else "recurrent"
+        for p in base.test_params:
+            r = rows[("apROM-mKF", p)]
+            ratio = rows[("rROM-KF", p)]["error_mean_second_half"] / r["error_mean_second_half"]
+            lines.append(
+                f"| {label} | {p:g} | {ratio:.1f}x | {r['p_final_abs_error_max']:.4f} | {r['p_convergence_time_max']:.1f} |"
+            )
+    lines += [
+        "",
         "Process noise \"robust\" is the covariance of the robust model's one-step residuals (the default, the",
         "same Q for every filter); \"loo\" the leave-one-out residuals of the polytopic model. rROM-KF always",
-        "uses the robust Q.",
+        "uses the robust Q. The recurrent sensitivity (`Tuning(mkf_sensitivity=\"recurrent\")`, beyond the",
+        "paper) lets the mKF's parameter filter see p through the state estimate's derivative d x̂/dp as well.",
+        "",
+        "What this shows (measured above when written; rerun the script to check): with the leave-one-out process",
+        "noise the joint filter's test error drops 3.6x (softmax) to 6x (piecewise-linear weights) below the",
+        "paper-default configuration while p̂ stays within 0.002, but the modular filter then misses the 0.01",
+        "target on p (0.039-0.063): its state filter, run at a point estimate of p, needs the larger robust Q to",
+        "keep exploring. The recurrent sensitivity shortens the mKF's convergence at p = 0.3-0.7 (35-69 to 9-21",
+        "time units) but not at 0.9 (83 to 100). The Burgers defaults stay the paper's: softmax weights, robust",
+        "Q, the one-step mKF, which meet every target for both adaptive filters.",
     ]
     atomic_write_text(args.out, "\n".join(lines) + "\n")
     print(args.out)
