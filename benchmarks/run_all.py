@@ -57,7 +57,9 @@ def render(rec: dict) -> dict[str, str]:
         f"Measured {rec['date']} by `python benchmarks/run_all.py{' --tiny' if rec['tiny'] else ''}` "
         f"({rec['wall_s']:.0f} s) on {m['cpus']} CPUs ({m['cpu']}; {m['platform']}), Python {m['python']}; "
         + ", ".join(f"{k} {v}" for k, v in m["versions"].items() if v)
-        + f". Load average at start {m['load_average_at_start']} (the machine is shared with other jobs). "
+        + f". 1-minute load average at start {m['load_average_at_start'][0]:.2f}"
+        + (" (other jobs shared the machine)" if m["load_average_at_start"][0] > 1.5 else " (otherwise idle machine)")
+        + ". "
         "BLAS/OpenMP pools pinned to 1 thread with threadpoolctl; the batched compiled filters run 2 threads of "
         "their own. Every figure is `median (min-max)` over repeated runs; ratios are between medians measured "
         "in the same process (the filter cases interleaved run by run; in the ROM case PyDMD's runs follow ours)."
@@ -110,30 +112,36 @@ def render(rec: dict) -> dict[str, str]:
             f"{fl['restructured'] / rate / 1e3:.1f} us per step at that rate; the compiled filter took {fast_us:.1f} us "
             f"({fl['restructured'] / fast_us / 1e3:.2f} GFlop/s, {fl['restructured'] / rate / 1e3 / fast_us:.0%} of it). "
             "What limits it: vectors of length 10-11 (AVX lanes half used, remainder loops), 138 exp() calls for the "
-            "softmax weights of the 23 sigma points, sequential dependencies in the tiny Cholesky factorisations and "
-            "triangular solves, and a core shared with other jobs. filterpy spends its time in Python per sigma point "
+            "softmax weights of the 23 sigma points, and sequential dependencies in the tiny Cholesky factorisations "
+            "and triangular solves. filterpy spends its time in Python per sigma point "
             "(interpreter and NumPy call overhead ~100x the arithmetic); dynamax and the JAX scan in XLA's per-op "
             "overhead inside the loop body and the naive per-sigma-point operator.",
         ]
     if f and r:
         c1 = {(x["estimator"], x["r"]): x for x in f["case1"]}
         j10 = c1[("apROM-jKF", 10)]["us_per_trajectory_step"]
+        one, two = j10["fast_batch_1thread"]["median"], j10["fast_batch_2threads"]["median"]
+        batched = f["case2"]["ratios"]["filterpy / dualest_fast (batched, per trajectory-step)"]
+        ns = r["rom_ns"]
+        best = max(ns["ratios_pydmd_over"].items(), key=lambda kv: kv[1])
+        loaded = m["load_average_at_start"][0] > 1.5
         lines += [
             "",
-            "**What is missed and why.** (1) Batched: the compiled kernel runs the 100 trajectories at "
-            f"{fmt(j10['fast_batch_1thread'])} us per trajectory-step on one thread and {fmt(j10['fast_batch_2threads'])} "
-            "on two: the second thread gained nothing because the two cores were already shared with 4-5 runnable "
-            "processes of other jobs (load average above). With two free cores the same kernel would give about half "
-            "the one-thread figure, i.e. about 2x the measured ratio, at the target; this was not measured here. "
-            "JAX's `vmap` over 100 trajectories reaches the compiled kernel's per-trajectory cost at r = 10 (it "
-            "batches the small products into larger ones), so the compiled path's gain is largest for one trajectory "
-            "and for the online call. (2) ROM fit: the method of snapshots costs one `dsyrk` of the 37680 x 2406 "
-            "snapshot matrix (n N^2 = 2.2e11 flop, about 6 s on one unloaded core here) plus small eigenproblems; "
-            "PyDMD's global fit alone costs two SVD-sized passes (`np.linalg.cond` and `np.linalg.svd`, about 65-100 "
-            "s unloaded). So about 10-15x is what the exact method can give against PyDMD on this machine; the 20x "
-            "target needs the randomized POD, whose run here was not faster than the Gram method (its remaining cost "
-            "is the per-trajectory Gram blocks and NumPy copies, not tuned), and the PyDMD runs varied 65-464 s "
-            "with the load, so the ratio is uncertain by a factor of several.",
+            f"**Batched** ({'met' if batched >= TARGETS['batched'] else 'missed'}): the compiled kernel runs the 100 "
+            f"trajectories at {fmt(j10['fast_batch_1thread'])} us per trajectory-step on one thread and "
+            f"{fmt(j10['fast_batch_2threads'])} on two ({one / two:.2f}x from the second core"
+            + ("; the cores were shared with other jobs, load average above" if loaded else "")
+            + "). JAX's `vmap` over 100 trajectories comes close to the compiled kernel's per-trajectory cost at "
+            "r = 10 on one core (it batches the small products into larger ones), so the compiled path's gain is "
+            "largest for one trajectory and for the online call.",
+            "",
+            f"**ROM fit** ({'met' if best[1] >= TARGETS['rom_ns'] else 'missed'}, best {best[0]} {best[1]:.1f}x): the "
+            "method of snapshots costs one `dsyrk` of the 37680 x 2406 snapshot matrix (n N^2 = 2.2e11 flop) plus "
+            "small eigenproblems; the randomized POD (30 probes, 2 power iterations) about 5 passes with 30 columns "
+            "plus one Gram block per trajectory (q n T^2 = 3.6e10 flop) for the exact local SVDs, which dominate it. "
+            "PyDMD's global fit alone costs two SVD-sized passes (`np.linalg.cond` and `np.linalg.svd`). The "
+            "randomized POD's singular values and eigenvalues match LAPACK's/PyDMD's to the accuracy listed in the "
+            "ROM section below.",
         ]
     lines += ["", "Whole `dualest reproduce burgers`, cold and cached: see the `reproduce_burgers` section "
               "(written by `benchmarks/bench_reproduce.py`)."]

@@ -50,10 +50,8 @@ def main(argv=None) -> int:
     ]
     for weights in ("softmax", "linear"):
         for noise in ("robust", "loo"):
-            res = st.estimate_and_score(
-                train, refs, sensors, rank=base.rank, noise_std=base.noise_std, seed=base.seed,
-                tuning=replace(base.tuning, process_noise=noise), p_tol=base.p_tol, weights=weights,
-                weight_kwargs={"eps": base.eps} if weights == "softmax" else {}, test_params=base.test_params,
+            res = st.estimate_study(
+                replace(base, weights=weights, tuning=replace(base.tuning, process_noise=noise)), train, refs, sensors
             )
             rows = {(r["estimator"], r["p"]): r for r in res.results["rows"]}
             rob = np.mean([rows[("rROM-KF", p)]["error_mean_second_half"] for p in base.test_params])
@@ -73,11 +71,7 @@ def main(argv=None) -> int:
         "|---|---|---|---|---|",
     ]
     for sens in ("none", "recurrent"):
-        res = st.estimate_and_score(
-            train, refs, sensors, rank=base.rank, noise_std=base.noise_std, seed=base.seed,
-            tuning=replace(base.tuning, mkf_sensitivity=sens), p_tol=base.p_tol, weights=base.weights,
-            weight_kwargs={"eps": base.eps}, test_params=base.test_params,
-        )
+        res = st.estimate_study(replace(base, tuning=replace(base.tuning, mkf_sensitivity=sens)), train, refs, sensors)
         rows = {(r["estimator"], r["p"]): r for r in res.results["rows"]}
         label = "none (paper)" if sens == "none" else "recurrent"
         for p in base.test_params:

@@ -92,12 +92,7 @@ def main(argv=None) -> int:
     for label, study in variants:
         log(f"== {label}")
         sensors = sensors_for(study, xy)
-        res = st.estimate_and_score(
-            train, refs, sensors, rank=study.rank, noise_std=study.noise_std, seed=study.seed,
-            tuning=study.tuning, p_tol=study.p_tol, local_rank=study.local_rank, weights=study.weights,
-            weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {}, local_fit=study.local_fit,
-            degree=study.degree, ridge=study.ridge, test_params=study.test_params,
-        )
+        res = st.estimate_study(study, train, refs, sensors)
         rows = {(r["estimator"], r["p"]): r for r in res.results["rows"]}
         rob = [rows[("rROM-KF", p)]["error_mean_second_half"] for p in tp]
         for name in ("apROM-jKF", "apROM-mKF", "apROM-KF (true p)"):

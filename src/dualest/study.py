@@ -197,6 +197,31 @@ def estimate_and_score(
     return StudyOutput(results, series)
 
 
+def estimate_study(study, train: TrajectorySet, refs: References, sensors: PointSensors,
+                   log: Callable[[str], None] = lambda s: None) -> StudyOutput:
+    """:func:`estimate_and_score` with every model and filter choice taken from a study config
+    (the fields rank, noise_std, seed, tuning, p_tol, local_rank, weights, eps, local_fit,
+    degree, ridge and test_params of e.g. ``BurgersStudy`` / ``CylinderStudy``)."""
+    return estimate_and_score(
+        train,
+        refs,
+        sensors,
+        rank=study.rank,
+        noise_std=study.noise_std,
+        seed=study.seed,
+        tuning=study.tuning,
+        p_tol=study.p_tol,
+        local_rank=study.local_rank,
+        weights=study.weights,
+        weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {},
+        local_fit=study.local_fit,
+        degree=study.degree,
+        ridge=study.ridge,
+        test_params=study.test_params,
+        log=log,
+    )
+
+
 def claims(rows: list[dict], test_params: Sequence[float], min_ratio: float, max_param_error: float) -> list[dict]:
     """Check, per test parameter and adaptive estimator, the study's two targets."""
     table = {(r["estimator"], r["p"]): r for r in rows}

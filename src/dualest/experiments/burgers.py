@@ -266,24 +266,7 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
     )
     train, refs = split(study, data)
     sensors = equally_spaced(study.solver.n, study.n_sensors)
-    res = st.estimate_and_score(
-        train,
-        refs,
-        sensors,
-        rank=study.rank,
-        noise_std=study.noise_std,
-        seed=study.seed,
-        tuning=study.tuning,
-        p_tol=study.p_tol,
-        local_rank=study.local_rank,
-        weights=study.weights,
-        weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {},
-        local_fit=study.local_fit,
-        degree=study.degree,
-        ridge=study.ridge,
-        test_params=study.test_params,
-        log=log,
-    )
+    res = st.estimate_study(study, train, refs, sensors, log=log)
     series = res.series.merge(weight_demo())
     series["grid"] = (("space",), burgers.grid(study.solver))
     checks = st.claims(res.results["rows"], study.test_params, study.expected_min_error_ratio,

@@ -193,25 +193,7 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
     train, refs = split(study, data, runs)
     xy = data.coords["cell_centres"]
     sensors = sensors_for(study, xy)
-    tuning = study.tuning
-    res = st.estimate_and_score(
-        train,
-        refs,
-        sensors,
-        rank=study.rank,
-        noise_std=study.noise_std,
-        seed=study.seed,
-        tuning=tuning,
-        p_tol=study.p_tol,
-        local_rank=study.local_rank,
-        weights=study.weights,
-        weight_kwargs={"eps": study.eps} if study.weights == "softmax" else {},
-        local_fit=study.local_fit,
-        degree=study.degree,
-        ridge=study.ridge,
-        test_params=study.test_params,
-        log=log,
-    )
+    res = st.estimate_study(study, train, refs, sensors, log=log)
     series = res.series
     series["cell_x"] = (("cell",), xy[:, 0])
     series["cell_y"] = (("cell",), xy[:, 1])
