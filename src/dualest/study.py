@@ -222,6 +222,44 @@ def estimate_study(study, train: TrajectorySet, refs: References, sensors: Point
     )
 
 
+def finish_study(
+    study,
+    out: Path,
+    res: StudyOutput,
+    series,
+    *,
+    t_start: float,
+    data_s: float,
+    data_cached: bool,
+    figures_fn: Callable[[Path, Path], object] | None,
+    summary_fn: Callable[[dict], str],
+    extra: Mapping | None = None,
+    log: Callable[[str], None] = print,
+) -> dict:
+    """The common end of every study: check the claims, write ``results.json`` and ``series.nc``,
+    draw the figures from ``series.nc`` (``figures_fn(series_path, figures_dir)``, skipped when
+    ``None``), then write everything again with the timings and ``summary_fn(results)``."""
+    results = {
+        "study": study.name,
+        "config": study.to_dict(),
+        "environment": environment(),
+        **res.results,
+        "claims": claims(res.results["rows"], study.test_params, study.expected_min_error_ratio,
+                         study.expected_max_param_error),
+        **dict(extra or {}),
+        "timings": {**res.results["timings"], "data_s": data_s, "data_cached": data_cached},
+    }
+    write_results(out, results, series, "")  # series first: figures read it
+    if figures_fn is not None:
+        t0 = time.perf_counter()
+        figures_fn(out / "series.nc", out / "figures")
+        results["timings"]["figures_s"] = time.perf_counter() - t0
+    results["timings"]["total_s"] = time.perf_counter() - t_start
+    write_results(out, results, series, summary_fn(results))
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
+
+
 def claims(rows: list[dict], test_params: Sequence[float], min_ratio: float, max_param_error: float) -> list[dict]:
     """Check, per test parameter and adaptive estimator, the study's two targets."""
     table = {(r["estimator"], r["p"]): r for r in rows}

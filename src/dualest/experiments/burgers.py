@@ -28,13 +28,14 @@ import numpy as np
 
 from .. import __version__
 from ..data import TrajectorySet, load_trajectories, save_trajectories
+from ._config import StudyConfig
 from ..errors import ConfigError, CorruptDataError
 from ..pipeline import Tuning
 from ..systems import burgers
 
 
 @dataclass(frozen=True)
-class BurgersStudy:
+class BurgersStudy(StudyConfig):
     """Config of the Burgers study; ``expected`` holds the numbers it must reach."""
 
     name: str = "burgers"
@@ -93,10 +94,6 @@ class BurgersStudy:
         )
 
     # ----------------------------------------------------------------- derived
-    @property
-    def all_params(self) -> tuple[float, ...]:
-        return tuple(sorted(self.train_params + self.test_params))
-
     def offsets(self, p: float) -> list[int]:
         """Snapshot offsets of the reference initial conditions for parameter p."""
         _, omega = burgers.coefficients(self.solver, p)
@@ -125,10 +122,6 @@ class BurgersStudy:
             "format": 1,
         }
 
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["version"] = __version__
-        return d
 
 
 def trajectory_key(study: BurgersStudy, p: float) -> str:
@@ -269,25 +262,11 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
     res = st.estimate_study(study, train, refs, sensors, log=log)
     series = res.series.merge(weight_demo())
     series["grid"] = (("space",), burgers.grid(study.solver))
-    checks = st.claims(res.results["rows"], study.test_params, study.expected_min_error_ratio,
-                       study.expected_max_param_error)
-    results = {
-        "study": study.name,
-        "config": study.to_dict(),
-        "environment": st.environment(),
-        **res.results,
-        "claims": checks,
-        "timings": {**res.results["timings"], "data_s": t_data, "data_cached": cached},
-    }
-    st.write_results(out, results, series, "")  # series first: figures read it
-    if figures:
-        t0 = _time.perf_counter()
-        plots.burgers_figures(out / "series.nc", out / "figures")
-        results["timings"]["figures_s"] = _time.perf_counter() - t0
-    results["timings"]["total_s"] = _time.perf_counter() - t_start
-    st.write_results(out, results, series, summary_markdown(study, results))
-    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
-    return results
+    return st.finish_study(
+        study, out, res, series, t_start=t_start, data_s=t_data, data_cached=cached,
+        figures_fn=plots.burgers_figures if figures else None,
+        summary_fn=lambda results: summary_markdown(study, results), log=log,
+    )
 
 
 def summary_markdown(study: BurgersStudy, results: dict) -> str:

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
 from ..data import TrajectorySet, load_trajectories, save_trajectories
+from ._config import StudyConfig
 from ..errors import ConfigError, CorruptDataError, MissingDependencyError
 from ..pipeline import Tuning
 from ..sensors import PointSensors
@@ -33,7 +33,7 @@ from ..systems import cylinder as fom
 
 
 @dataclass(frozen=True)
-class CylinderStudy:
+class CylinderStudy(StudyConfig):
     """Config of the cylinder study; ``expected_*`` are the numbers it must reach."""
 
     name: str = "cylinder"
@@ -93,14 +93,6 @@ class CylinderStudy:
             expected_max_param_error=4.0,
         )
 
-    @property
-    def all_params(self) -> tuple[float, ...]:
-        return tuple(sorted(self.train_params + self.test_params))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["version"] = __version__
-        return d
 
 
 def _snapshot_cache(run: fom.CylinderRun) -> Path:
@@ -197,29 +189,16 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
     series = res.series
     series["cell_x"] = (("cell",), xy[:, 0])
     series["cell_y"] = (("cell",), xy[:, 1])
-    checks = st.claims(res.results["rows"], study.test_params, study.expected_min_error_ratio,
-                       study.expected_max_param_error)
-    results = {
-        "study": study.name,
-        "config": study.to_dict(),
-        "environment": st.environment(),
-        **res.results,
-        "claims": checks,
-        "full_order_model": [
-            {k: v for k, v in r.to_json().items() if k != "snapshot_times"} | {"strouhal_error": r.strouhal_error}
-            for r in runs
-        ],
-        "timings": {**res.results["timings"], "data_s": t_data, "data_cached": cached},
-    }
-    st.write_results(out, results, series, "")
-    if figures:
-        t0 = _time.perf_counter()
-        plots.cylinder_figures(out / "series.nc", out / "figures")
-        results["timings"]["figures_s"] = _time.perf_counter() - t0
-    results["timings"]["total_s"] = _time.perf_counter() - t_start
-    st.write_results(out, results, series, summary_markdown(study, results, data))
-    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
-    return results
+    fom_rows = [
+        {k: v for k, v in r.to_json().items() if k != "snapshot_times"} | {"strouhal_error": r.strouhal_error}
+        for r in runs
+    ]
+    return st.finish_study(
+        study, out, res, series, t_start=t_start, data_s=t_data, data_cached=cached,
+        figures_fn=plots.cylinder_figures if figures else None,
+        summary_fn=lambda results: summary_markdown(study, results, data),
+        extra={"full_order_model": fom_rows}, log=log,
+    )
 
 
 def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -> str:
