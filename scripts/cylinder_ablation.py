@@ -23,30 +23,20 @@ from dualest.cli import default_cache_dir
 from dualest.data import atomic_write_text
 from dualest.experiments.cylinder import CylinderStudy, load_or_generate, sensors_for, split
 from dualest.pipeline import Tuning
+from dualest.sensors import d_optimal_points
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def d_optimal_points(study: CylinderStudy, train, xy: np.ndarray, k: int, min_dist: float) -> tuple:
-    """Greedy Bayesian D-optimal wake points: each adds the cell (both velocity components) that most
-    increases log det(P0^-1 + H^T H / sigma^2) over the r POD coefficients; uses training data only."""
+def d_optimal_study_points(study: CylinderStudy, train, xy: np.ndarray, k: int, min_dist: float) -> tuple:
+    """Greedy Bayesian D-optimal wake points (`dualest.sensors.d_optimal_points`) from training data only."""
     U = fast_rom.fit_models(train, study.rank).robust.U
     n = xy.shape[0]
     x_train = train.snapshots.reshape(-1, train.n_space) @ U
-    info0 = np.linalg.inv(x_train.T @ x_train / x_train.shape[0])
     cand = np.flatnonzero((xy[:, 0] > 0.8) & (xy[:, 0] < 12.0) & (np.abs(xy[:, 1]) < 2.5))
-    chosen: list[int] = []
-    for _ in range(k):
-        best, best_v = None, -np.inf
-        for j in cand:
-            if any(np.hypot(*(xy[j] - xy[c])) < min_dist for c in chosen):
-                continue
-            H = U[[i for c in chosen + [j] for i in (c, n + c)]]
-            v = np.linalg.slogdet(info0 + H.T @ H / study.noise_std**2)[1]
-            if v > best_v:
-                best, best_v = j, v
-        chosen.append(int(best))
-    return tuple((round(float(xy[c, 0]), 2), round(float(xy[c, 1]), 2)) for c in chosen)
+    chosen = d_optimal_points(U, [(c, n + c) for c in cand], k, study.noise_std,
+                              x_train.T @ x_train / x_train.shape[0], coords=xy[cand], min_dist=min_dist)
+    return tuple((round(float(xy[cand[c], 0]), 2), round(float(xy[cand[c], 1]), 2)) for c in chosen)
 
 
 def main(argv=None) -> int:
@@ -60,7 +50,7 @@ def main(argv=None) -> int:
     train, refs = split(base, data, runs)
     xy = data.coords["cell_centres"]
     paper_tuning = Tuning(process_noise="robust", mkf_sensitivity="none")
-    d_opt = d_optimal_points(base, train, xy, 3, 2.0)
+    d_opt = d_optimal_study_points(base, train, xy, 3, 2.0)
     variants = [
         ("paper: local DMD, softmax", replace(base, local_fit="dmd", weights="softmax", tuning=paper_tuning)),
         ("paper + leave-one-out Q (previous default)",

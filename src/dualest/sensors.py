@@ -72,3 +72,57 @@ def noisy_measurements(
     clean = sensors.observe(z)
     rng = np.random.default_rng(seed)
     return clean + std * rng.standard_normal(clean.shape)
+
+
+def d_optimal_points(
+    U: np.ndarray,
+    candidates,
+    k: int,
+    noise_std: float,
+    prior_cov: np.ndarray,
+    coords: np.ndarray | None = None,
+    min_dist: float = 0.0,
+) -> list[int]:
+    r"""Greedy Bayesian D-optimal choice of ``k`` sensor points for the reduced state.
+
+    Each candidate point ``c`` reads the state entries ``candidates[c]`` (e.g. both velocity
+    components of one cell), adding the rows ``H_c = U[candidates[c]]``; the greedy step adds
+    the point that most increases
+    :math:`\log\det(P_0^{-1} + H^T H / \sigma^2)`, the information about the reduced state
+    ``x ~ N(0, P_0)`` from one noisy reading.  This objective is monotone submodular, so the
+    greedy choice reaches at least :math:`1 - 1/e` of the best possible gain (Nemhauser et al.
+    1978).  ``coords`` ``(n_candidates, d)`` with ``min_dist`` keeps chosen points apart.
+    Returns the chosen candidate indices in the order chosen.  Uses only ``U`` and ``P_0``
+    (training data), never a reference trajectory.
+    """
+    U = np.asarray(U, dtype=float)
+    cands = [np.atleast_1d(np.asarray(c, dtype=int)) for c in candidates]
+    if not 1 <= k <= len(cands):
+        raise ConfigError(f"k must be in [1, {len(cands)}] (the number of candidate points), got {k}")
+    if not (np.isfinite(noise_std) and noise_std > 0):
+        raise ConfigError(f"noise std must be positive, got {noise_std}")
+    r = U.shape[1]
+    P0 = np.asarray(prior_cov, dtype=float)
+    if P0.shape != (r, r):
+        raise ConfigError(f"prior_cov must be ({r}, {r}) for a basis of {r} modes, got {P0.shape}")
+    if coords is not None:
+        coords = np.asarray(coords, dtype=float).reshape(len(cands), -1)
+    info = np.linalg.inv(P0)
+    chosen: list[int] = []
+    for _ in range(k):
+        best, best_v = None, -np.inf
+        for j, rows in enumerate(cands):
+            if j in chosen or (
+                coords is not None and any(np.linalg.norm(coords[j] - coords[c]) < min_dist for c in chosen)
+            ):
+                continue
+            H = U[rows]
+            v = np.linalg.slogdet(info + H.T @ H / noise_std**2)[1]
+            if v > best_v:
+                best, best_v = j, v
+        if best is None:
+            raise ConfigError(f"only {len(chosen)} candidate points are at least {min_dist} apart; asked for {k}")
+        chosen.append(best)
+        H = U[cands[best]]
+        info = info + H.T @ H / noise_std**2
+    return chosen
