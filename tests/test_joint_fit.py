@@ -251,19 +251,21 @@ def test_recurrent_mkf_finds_p_where_the_one_step_mkf_is_slower():
     assert errs["recurrent"] < errs["none"], errs
 
 
-def test_compiled_engine_refuses_the_recurrent_mkf_instead_of_running_the_paper_one():
+def test_compiled_engine_runs_the_recurrent_mkf_and_equals_jax():
     from dualest import fast, online
 
     e = est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints(), sensitivity="recurrent")
-    with pytest.raises(ConfigError, match="sensitivity 'recurrent'"):
-        fast.from_estimator(e)
+    fe = fast.from_estimator(e)
+    assert fe.sensitivity == "recurrent"  # not silently the paper's mKF
     centers, ops, H, ys = _rotating_problem()
     params = _params(centers, ops, H, 0.5, 0.05)
-    with pytest.raises(ConfigError, match="engine='jax'"):
-        online.init(e, params)
-    # the JAX engine runs it, step by step equal to the batch filter
-    state = online.init(e, params, engine="jax")
-    for y in ys[:3]:
-        state, out = online.step(state, np.asarray(y))
-    batch = jax.jit(e.filter)(params, ys[:3])
-    np.testing.assert_allclose(out.p, np.asarray(batch.p)[-1], rtol=1e-12)
+    batch = jax.jit(e.filter)(params, ys)
+    out = fe.filter(params, np.asarray(ys))
+    for f in ("x", "x_var", "p", "p_var", "nis"):
+        np.testing.assert_allclose(getattr(out, f), np.asarray(getattr(batch, f)), rtol=0, atol=1e-9, err_msg=f)
+    # both online engines run it, step by step equal to the batch filter
+    for engine in ("fast", "jax"):
+        state = online.init(e, params, engine=engine)
+        for k, y in enumerate(ys[:5]):
+            state, step_out = online.step(state, np.asarray(y))
+            np.testing.assert_allclose(step_out.p, np.asarray(batch.p)[k], rtol=0, atol=1e-9)

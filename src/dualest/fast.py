@@ -50,6 +50,17 @@ random walk, observation :math:`H A(p) \hat x_{k-1}` evaluated as
 :math:`\sum_j w_j(p) (H A_j \hat x_{k-1})`, noise R or the state filter's
 predicted innovation covariance), clip, then the KF with :math:`A(\hat p_k)`.
 
+``sensitivity="recurrent"`` (a flag of the shared step :func:`_mkf_step`, run by its
+own trajectory kernel :func:`_mkf_rec_run`; the paper's path and kernel
+:func:`_mkf_run` keep their arithmetic and signature): the carry holds also
+:math:`s_{k-1} = \partial \hat x_{k-1} / \partial p`, the parameter filter observes
+:math:`\sum_j w_j(p) (H A_j \hat x_{k-1} + (p - \hat p_{k-1}) H A_j s_{k-1})`,
+then with :math:`g = A'(\hat p_k) \hat x_{k-1}` (:math:`A' = \sum_j w_j' A_j`, the
+derivative ``jax.jacfwd`` takes of the clipped weights, see :func:`_dweights_into`)
+the KF uses :math:`Q + \mathrm{var}(p)\, g g^T`, and
+:math:`s_k = (I - K H)(A(\hat p_k) s_{k-1} + g)` with the update's gain on the
+reported rows, as :func:`dualest.estimators.mkf_step`.
+
 Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
 :class:`dualest.rom.LinearInterpWeights`; sigma points:
 :class:`dualest.filters.unscented.MerweScaledSigmaPoints` (any alpha, beta,
@@ -139,6 +150,57 @@ def _weights_into(p, centers, kind, eps, w):
         t = (p - centers[j - 1]) / dx
         w[j - 1] = 1.0 - t
         w[j] = t
+
+
+@njit(cache=True)
+def _dweights_into(p, centers, kind, eps, w, dw):
+    """``dw = d/dp weights(clip(p, c_0, c_{q-1}))`` as ``jax.jacfwd`` gives it; ``w`` must hold the weights at ``p``.
+
+    JAX's derivative rules, reproduced: ``jnp.clip`` (``minimum(maximum(p, lo), hi)``)
+    has derivative 1 inside, 0 outside and 1/2 at ``p = lo`` or ``p = hi`` (ties of
+    max/min split the derivative); ``d|u|/du = 1`` at ``u = 0`` (``u >= 0``), so at a
+    training node the softmax weights take the right-hand derivative; ``jnp.interp``
+    takes the interval ``[c_{j-1}, c_j]`` with ``j = clip(searchsorted_right(p), 1, q - 1)``,
+    i.e. the right-hand one at an interior node and the end one at ``hi``.
+    """
+    q = centers.shape[0]
+    lo = centers[0]
+    hi = centers[q - 1]
+    if p > lo and p < hi:
+        dc = 1.0
+    elif p == lo or p == hi:
+        dc = 0.5
+    else:
+        dc = 0.0
+    if p < lo:
+        p = lo
+    if p > hi:
+        p = hi
+    if kind == _W_SOFTMAX:
+        # l_i = 1 / (eps + |p - c_i| / rng); softmax jvp: dw = w * (dl - sum_j w_j dl_j)
+        rng = hi - lo
+        acc = 0.0
+        for i in range(q):
+            u = p - centers[i]
+            den = eps + abs(u) / rng
+            dli = -(dc * (1.0 if u >= 0.0 else -1.0) / rng) / (den * den)
+            dw[i] = dli
+            acc += w[i] * dli
+        for i in range(q):
+            dw[i] = w[i] * (dw[i] - acc)
+    else:
+        j = q - 1
+        for i in range(q):
+            if centers[i] > p:
+                j = i
+                break
+        if j < 1:
+            j = 1
+        for i in range(q):
+            dw[i] = 0.0
+        sl = dc / (centers[j] - centers[j - 1])
+        dw[j - 1] = -sl
+        dw[j] = sl
 
 
 @njit(cache=True)
@@ -473,9 +535,16 @@ _jkf_work_nb = njit(cache=True)(_jkf_work)
 
 
 @njit(cache=True)
-def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov, x, P, pstate, y, wk):
-    """Modular (dual) step in place on ``x, P`` and ``pstate = [p_mean, p_var]``; returns ``(nis, n_reported)``."""
+def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov, recur, x, P, pstate, sens,
+              y, wk, wr):
+    """Modular (dual) step in place on ``x, P``, ``pstate = [p_mean, p_var]`` and ``sens``; returns ``(nis, n_reported)``.
+
+    ``recur`` False: the paper's mKF (``sens`` and ``wr`` untouched and unused, any arrays of the right types).
+    ``recur`` True: the recurrent sensitivity of :func:`dualest.estimators.mkf_step`
+    (``wr`` from :func:`_mkf_rwork`).
+    """
     (A, AT, wv, Gz, Z, Rp, HA, HAP, tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
+    (Bx, Gs, dw, gv, dv, Qe) = wr
     r = x.shape[0]
     m = H.shape[0]
     q = ops.shape[0]
@@ -525,6 +594,22 @@ def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter,
             for a in range(r):
                 acc += H[s, a] * tmp_m[a]
             Gz[j, s] = acc
+    if recur:
+        # Bx_j = A_j x_prev (r,), Gs_j = H A_j s_prev (m,): h(p) = sum_j w_j(p) (G_j + (p - p_prev) Gs_j)
+        for j in range(q):
+            for a in range(r):
+                acc = 0.0
+                acc2 = 0.0
+                for c in range(r):
+                    acc += ops[j, a, c] * x[c]
+                    acc2 += ops[j, a, c] * sens[c]
+                Bx[j, a] = acc
+                tmp_m[a] = acc2
+            for s in range(m):
+                acc = 0.0
+                for a in range(r):
+                    acc += H[s, a] * tmp_m[a]
+                Gs[j, s] = acc
     # 3 sigma points of the scalar p and their observations Z_i = sum_j w_j(p_i) G_j
     sq = np.sqrt(c1 * (pv + jitter)) if c1 * (pv + jitter) > 0.0 else np.nan
     k = 0
@@ -538,11 +623,19 @@ def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter,
     for i in range(3):
         pi = pts0 if i == 0 else (pts1 if i == 1 else pts2)
         _weights_into(pi, centers, wkind, eps, wv)
-        for s in range(m):
-            acc = 0.0
-            for j in range(q):
-                acc += wv[j] * Gz[j, s]
-            Z[i, s] = acc
+        if recur:
+            dpi = pi - pm
+            for s in range(m):
+                acc = 0.0
+                for j in range(q):
+                    acc += wv[j] * (Gz[j, s] + dpi * Gs[j, s])
+                Z[i, s] = acc
+        else:
+            for s in range(m):
+                acc = 0.0
+                for j in range(q):
+                    acc += wv[j] * Gz[j, s]
+                Z[i, s] = acc
     p_post = pm
     pv_post = pv
     if k > 0:
@@ -609,7 +702,37 @@ def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter,
     for a in range(r):
         for b in range(r):
             AT[a, b] = A[b, a]
-    return _kf_step(A, AT, Q, H, R, x, P, y, (tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH))
+    if not recur:
+        return _kf_step(A, AT, Q, H, R, x, P, y, (tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH))
+    # g = A'(p_hat) x_prev, Q_eff = Q + var(p) g g^T, d = A(p_hat) s_prev + g (before x is overwritten)
+    _dweights_into(p_post, centers, wkind, eps, wv, dw)
+    for a in range(r):
+        gv[a] = 0.0
+    for j in range(q):
+        dj = dw[j]
+        for a in range(r):
+            gv[a] += dj * Bx[j, a]
+    for a in range(r):
+        acc = 0.0
+        for c in range(r):
+            acc += A[a, c] * sens[c]
+        dv[a] = acc + gv[a]
+    for a in range(r):
+        ga = pv_post * gv[a]
+        for b in range(r):
+            Qe[a, b] = Q[a, b] + ga * gv[b]
+    nis, k = _kf_step(A, AT, Qe, H, R, x, P, y, (tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH))
+    # s = (I - K H) d on the reported rows (K^T in Kt[:k], their indices in idx[:k])
+    for a in range(r):
+        sens[a] = dv[a]
+    for a in range(k):
+        ha = idx[a]
+        acc = 0.0
+        for c in range(r):
+            acc += H[ha, c] * dv[c]
+        for b in range(r):
+            sens[b] -= acc * Kt[a, b]
+    return nis, k
 
 
 def _mkf_work(r, m, q):
@@ -636,6 +759,14 @@ def _mkf_work(r, m, q):
 
 
 _mkf_work_nb = njit(cache=True)(_mkf_work)
+
+
+def _mkf_rwork(r, m, q):
+    """Scratch of the recurrent sensitivity (``Bx, Gs, dw, g, d, Q_eff``)."""
+    return (np.empty((q, r)), np.empty((q, m)), np.empty(q), np.empty(r), np.empty(r), np.empty((r, r)))
+
+
+_mkf_rwork_nb = njit(cache=True)(_mkf_rwork)
 
 # =========================================================================== whole trajectories
 # Every parameter array has a leading batch axis of size 1 (shared) or B (one per trajectory);
@@ -707,10 +838,12 @@ def _jkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, c_sig, Wm, W
 @njit(cache=True, nogil=True)
 def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, c1, Wm1, Wc1, jitter, innov,
              ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
+    """The paper's mKF (sensitivity "none"); :func:`_mkf_rec_run` is the recurrent one."""
     r = M0.shape[1]
     m = H.shape[1]
     q = ops.shape[1]
     wk = _mkf_work_nb(r, m, q)
+    wr = (wk[3], wk[3], wk[2], wk[8], wk[8], wk[0])  # placeholders of the right types: unused without recur
     for b in range(b0, b1):
         x = M0[_bi(M0, b)].copy()
         P = C0[_bi(C0, b)].copy()
@@ -719,8 +852,8 @@ def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, c1, Wm1,
         qpb = qp[_bi(qp, b)]
         opsT = _transpose_ops(opsb)
         for t in range(ys.shape[1]):
-            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, x, P, ps,
-                               ys[b, t], wk)
+            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, False,
+                               x, P, ps, wk[8], ys[b, t], wk, wr)
             for i in range(r):
                 X[b, t, i] = x[i]
                 XV[b, t, i] = P[i, i]
@@ -731,6 +864,39 @@ def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, c1, Wm1,
         XF[b] = x
         PF[b] = P
         SF[b] = ps
+
+
+@njit(cache=True, nogil=True)
+def _mkf_rec_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, D0, c1, Wm1, Wc1, jitter, innov,
+                 ys, X, XV, PP, PV, NIS, NR, XF, PF, SF, DF):
+    """The mKF with the recurrent sensitivity: also carries ``D0 -> DF``, d x_hat / d p (batch, r)."""
+    r = M0.shape[1]
+    m = H.shape[1]
+    q = ops.shape[1]
+    wk = _mkf_work_nb(r, m, q)
+    wr = _mkf_rwork_nb(r, m, q)
+    for b in range(b0, b1):
+        x = M0[_bi(M0, b)].copy()
+        P = C0[_bi(C0, b)].copy()
+        ps = S0[_bi(S0, b)].copy()
+        sv = D0[_bi(D0, b)].copy()
+        opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
+        qpb = qp[_bi(qp, b)]
+        opsT = _transpose_ops(opsb)
+        for t in range(ys.shape[1]):
+            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, True,
+                               x, P, ps, sv, ys[b, t], wk, wr)
+            for i in range(r):
+                X[b, t, i] = x[i]
+                XV[b, t, i] = P[i, i]
+            PP[b, t] = ps[0]
+            PV[b, t] = ps[1]
+            NIS[b, t] = nis
+            NR[b, t] = k
+        XF[b] = x
+        PF[b] = P
+        SF[b] = ps
+        DF[b] = sv
 
 
 _KERNELS = {"kf": _kf_run, "jkf": _jkf_run, "mkf": _mkf_run}
@@ -848,13 +1014,16 @@ class FastResult(NamedTuple):
     ``estimates`` is an :class:`dualest.estimators.Estimate` of NumPy arrays with
     leading axes ``(batch, time)``; ``final_mean (batch, n)`` and ``final_cov
     (batch, n, n)`` are the last posterior (``n = r + 1`` for the jKF, whose state
-    is ``[x; p]``); ``final_param (batch, 2)`` = ``[p, var p]`` for the mKF.
+    is ``[x; p]``); ``final_param (batch, 2)`` = ``[p, var p]`` and
+    ``final_sensitivity (batch, r)`` = ``d x_hat / d p`` (zeros unless the mKF's
+    sensitivity is "recurrent") for the mKF, None otherwise.
     """
 
     estimates: est.Estimate
     final_mean: np.ndarray
     final_cov: np.ndarray
     final_param: np.ndarray | None
+    final_sensitivity: np.ndarray | None = None
 
 
 class Prepared(NamedTuple):
@@ -866,6 +1035,7 @@ class Prepared(NamedTuple):
     tail: tuple  # kernel arguments between the initial carry and ys
     r: int
     m: int
+    recurrent: bool = False  # mKF with the recurrent sensitivity (kernel _mkf_rec_run)
 
 
 def _init_carry(prep: Prepared):
@@ -878,7 +1048,7 @@ def _init_carry(prep: Prepared):
             S0 = np.empty((B, 2))
             S0[:, 0] = lv["p0"]
             S0[:, 1] = lv["p_var0"]
-            carry = carry + (S0,)
+            carry = carry + (S0, np.zeros((1, prep.r)))  # sensitivity d x_hat / d p, as mkf_init
         return carry
     r = prep.r
     B = max(lv["m0"].shape[0], lv["P0"].shape[0], lv["p0"].shape[0], lv["p_var0"].shape[0])
@@ -917,8 +1087,8 @@ def _launch(kernel, B: int, args_fn, threads: int) -> None:
 class FastEstimator(NamedTuple):
     """A compiled estimator; mirrors :class:`dualest.estimators.Estimator`.
 
-    ``kind`` is "kf", "jkf" or "mkf"; ``weights``/``scheme``/``param_noise`` as
-    in :func:`dualest.estimators.aprom_jkf` / :func:`~dualest.estimators.aprom_mkf`.
+    ``kind`` is "kf", "jkf" or "mkf"; ``weights``/``scheme``/``param_noise``/``sensitivity``
+    as in :func:`dualest.estimators.aprom_jkf` / :func:`~dualest.estimators.aprom_mkf`.
     """
 
     name: str
@@ -926,6 +1096,7 @@ class FastEstimator(NamedTuple):
     weights: object = None
     scheme: object = None
     param_noise: str = "innovation"
+    sensitivity: str = "none"
 
     def prepare(self, params, batch: int | None = None) -> Prepared:
         """Validate ``params`` (a ``KFParams`` / ``AdaptiveParams``) and lay it out for the kernels."""
@@ -943,12 +1114,15 @@ class FastEstimator(NamedTuple):
         if self.kind == "mkf":
             if self.param_noise not in ("innovation", "sensor"):
                 raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {self.param_noise!r}")
+            if self.sensitivity not in ("none", "recurrent"):
+                raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {self.sensitivity!r}")
             s = sigma_spec(scheme, 1)
-            return Prepared("mkf", lv, args, (s.c, s.Wm, s.Wc, s.jitter, self.param_noise == "innovation"), r, m)
+            tail = (s.c, s.Wm, s.Wc, s.jitter, self.param_noise == "innovation")
+            return Prepared("mkf", lv, args, tail, r, m, self.sensitivity == "recurrent")
         raise ConfigError(f"unknown estimator kind {self.kind!r}")
 
     def init(self, params) -> tuple:
-        """The prior carry ``(mean, cov[, param])`` with a leading batch axis (as the JAX ``init``)."""
+        """The prior carry ``(mean, cov[, param, sensitivity])`` with a leading batch axis (as the JAX ``init``)."""
         return _init_carry(self.prepare(params))
 
     def filter(self, params, ys) -> est.Estimate:
@@ -967,7 +1141,8 @@ class FastEstimator(NamedTuple):
         """Like :meth:`filter_batch`, also returning the final posterior (:class:`FastResult`).
 
         ``carry`` (optional) replaces the prior: ``(mean, cov)`` or, for the mKF,
-        ``(mean, cov, [p, var p])``, each with a leading batch axis of 1 or B.
+        ``(mean, cov, [p, var p], sensitivity)``, each with a leading batch axis of 1 or B
+        (a 3-tuple without the sensitivity starts it at zero).
         ``threads``: worker threads across trajectories (default: all CPUs).
         """
         prep = params if isinstance(params, Prepared) else self.prepare(params, np.shape(ys)[0] if np.ndim(ys) == 3 else None)
@@ -979,7 +1154,7 @@ def run_prepared(prep: Prepared, ys: np.ndarray, carry=None, threads: int = 1) -
     """Run the kernel of ``prep`` over a validated ``(B, T, m)`` float64 C-contiguous ``ys``."""
     B, T = ys.shape[:2]
     r = prep.r
-    carry = _init_carry(prep) if carry is None else carry
+    carry = _init_carry(prep) if carry is None else _check_carry(prep, carry)
     X, XV = np.empty((B, T, r)), np.empty((B, T, r))
     NIS, NR = np.empty((B, T)), np.empty((B, T), np.int64)
     kernel = _KERNELS[prep.kind]
@@ -992,10 +1167,37 @@ def run_prepared(prep: Prepared, ys: np.ndarray, carry=None, threads: int = 1) -
     if prep.kind == "jkf":
         XF, PF, SF = np.empty((B, r + 1)), np.empty((B, r + 1, r + 1)), None
         _launch(kernel, B, lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF), threads)
+        DF = None
+    elif prep.recurrent:
+        XF, PF, SF, DF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2)), np.empty((B, r))
+        _launch(_mkf_rec_run, B,
+                lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF, DF), threads)
     else:
         XF, PF, SF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2))
-        _launch(kernel, B, lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF), threads)
-    return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, SF)
+        _launch(kernel, B, lambda: (*prep.args, *carry[:3], *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF),
+                threads)
+        DF = np.zeros((B, r))  # sensitivity "none": s stays zero (mkf_step returns s_prev)
+    return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, SF, DF)
+
+
+def _check_carry(prep: Prepared, carry) -> tuple:
+    """A user-given carry for ``prep``'s kernel; the mKF's may omit the sensitivity (then zero)."""
+    if prep.kind != "mkf":
+        return carry
+    if len(carry) not in (3, 4):
+        raise DataError(f"an mKF carry is (mean, cov, [p, var p], sensitivity), got {len(carry)} arrays")
+    if not prep.recurrent:  # the paper's kernel takes the first three; s must be the zero it keeps
+        if len(carry) == 4 and np.asarray(carry[3]).any():
+            raise DataError("a nonzero sensitivity in the carry needs the mKF's sensitivity 'recurrent'")
+        return carry
+    if len(carry) == 3:
+        return (*carry, np.zeros((1, prep.r)))
+    sens = np.asarray(carry[3], dtype=float)
+    if sens.ndim == 1:
+        sens = sens[None]
+    if sens.ndim != 2 or sens.shape[1] != prep.r:
+        raise DataError(f"the mKF sensitivity must be (batch, {prep.r}), got shape {np.shape(carry[3])}")
+    return (*carry[:3], np.ascontiguousarray(sens))
 
 
 def rrom_kf() -> FastEstimator:
@@ -1012,12 +1214,14 @@ def aprom_jkf(weights, scheme=None) -> FastEstimator:
     return FastEstimator("apROM-jKF", "jkf", weights, scheme)
 
 
-def aprom_mkf(weights, scheme=None, param_noise: str = "innovation") -> FastEstimator:
+def aprom_mkf(weights, scheme=None, param_noise: str = "innovation", sensitivity: str = "none") -> FastEstimator:
     scheme = scheme or MerweScaledSigmaPoints()
     weight_spec(weights), sigma_spec(scheme, 1)
     if param_noise not in ("innovation", "sensor"):
         raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
-    return FastEstimator("apROM-mKF", "mkf", weights, scheme, param_noise)
+    if sensitivity not in ("none", "recurrent"):
+        raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
+    return FastEstimator("apROM-mKF", "mkf", weights, scheme, param_noise, sensitivity)
 
 
 def from_estimator(e) -> FastEstimator:
@@ -1030,12 +1234,9 @@ def from_estimator(e) -> FastEstimator:
         kw = e.step.keywords
         if e.step.func is est.jkf_step:
             return aprom_jkf(kw["weights"], kw.get("scheme"))._replace(name=e.name)
-        if kw.get("sensitivity", "none") != "none":
-            raise ConfigError(
-                f"the compiled engine implements the paper's mKF only (sensitivity 'none'), not "
-                f"sensitivity {kw['sensitivity']!r}; use the JAX estimator (engine='jax')"
-            )
-        return aprom_mkf(kw["weights"], kw.get("scheme"), kw.get("param_noise", "innovation"))._replace(name=e.name)
+        return aprom_mkf(
+            kw["weights"], kw.get("scheme"), kw.get("param_noise", "innovation"), kw.get("sensitivity", "none")
+        )._replace(name=e.name)
     raise ConfigError(f"no compiled version of estimator {e.name!r}")
 
 
@@ -1056,7 +1257,7 @@ def run_estimators(models, fp, tuning, ys, p_true, threads: int | None = None):
         raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
     out, secs, comp = {}, {}, {}
     for name, e in make_estimators(models, tuning).items():
-        comp[name] = warmup((e.kind,))
+        comp[name] = warmup(("mkf_recurrent",) if e.kind == "mkf" and e.sensitivity == "recurrent" else (e.kind,))
         t0 = time.perf_counter()
         if e.kind == "kf" and name.startswith("apROM-KF"):
             params = fp.oracle(p_true)
@@ -1070,8 +1271,10 @@ def run_estimators(models, fp, tuning, ys, p_true, threads: int | None = None):
     return pipeline.RunResult(**{k: v for k, v in fields.items() if k in pipeline.RunResult._fields})
 
 
-def warmup(kinds=("kf", "jkf", "mkf")) -> float:
+def warmup(kinds=("kf", "jkf", "mkf", "mkf_recurrent")) -> float:
     """Compile (or load from numba's disk cache) the kernels of ``kinds``; returns the seconds it took.
+
+    ``"mkf"`` is the paper's mKF, ``"mkf_recurrent"`` the mKF with sensitivity "recurrent".
 
     Compilation happens once per process (and once per machine with the disk cache);
     a call for kernels already loaded costs microseconds.
@@ -1088,4 +1291,6 @@ def warmup(kinds=("kf", "jkf", "mkf")) -> float:
         aprom_jkf(SoftmaxWeights()).run(ap, ys, threads=1)
     if "mkf" in kinds:
         aprom_mkf(SoftmaxWeights()).run(ap, ys, threads=1)
+    if "mkf_recurrent" in kinds:
+        aprom_mkf(SoftmaxWeights(), sensitivity="recurrent").run(ap, ys, threads=1)
     return time.perf_counter() - t0

@@ -28,7 +28,6 @@ before any computation, and the state is unchanged.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -56,8 +55,9 @@ class OnlineState(NamedTuple):
     """Filter state after ``k + 1`` measurements (``k = -1``: the prior).
 
     ``carry`` is ``(mean, cov)`` (jKF: over ``[x; p]``) or, for the mKF,
-    ``(mean, cov, [p, var p])`` — NumPy arrays with a leading axis of one for
-    the fast engine, the estimator's JAX carry for the JAX engine.
+    ``(mean, cov, [p, var p], sensitivity)`` (``sensitivity (r,)`` = ``d x_hat / d p``,
+    zero unless the mKF's sensitivity is "recurrent") — NumPy arrays with a
+    leading axis of one for the fast engine, the estimator's JAX carry for the JAX engine.
     """
 
     filter: OnlineFilter
@@ -73,7 +73,7 @@ def _as_jax_estimator(e) -> est.Estimator:
             return est.Estimator(e.name, est.kf_init, est.kf_step)
         if e.kind == "jkf":
             return est.aprom_jkf(e.weights, e.scheme)._replace(name=e.name)
-        return est.aprom_mkf(e.weights, e.scheme, e.param_noise)._replace(name=e.name)
+        return est.aprom_mkf(e.weights, e.scheme, e.param_noise, e.sensitivity)._replace(name=e.name)
     raise ConfigError(f"not an estimator: {type(e).__name__}")
 
 
@@ -88,10 +88,7 @@ def init(estimator, params, engine: str = "fast") -> OnlineState:
         import jax
 
         je = _as_jax_estimator(estimator)
-        twin = je  # the compiled twin validates params; it has no option the JAX mKF's sensitivity
-        if isinstance(je.step, partial) and je.step.keywords.get("sensitivity", "none") != "none":
-            twin = je._replace(step=partial(je.step.func, **{**je.step.keywords, "sensitivity": "none"}))
-        fe = fast.from_estimator(twin)
+        fe = fast.from_estimator(je)
         fe.prepare(params, batch=1)  # same validation as the fast engine
         stepper = jax.jit(lambda carry, y: je.step(params, carry, y))
         m, r = int(np.shape(params.H)[0]), int(np.shape(params.H)[1])
@@ -144,7 +141,15 @@ def step(state: OnlineState, y) -> tuple[OnlineState, est.Estimate]:
         carry = (XF, PF)
     else:
         XF, PF, SF = np.empty((1, r)), np.empty((1, r, r)), np.empty((1, 2))
-        fast._mkf_run(0, 1, *prep.args, *state.carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
-        carry = (XF, PF, SF)
+        c = state.carry
+        if prep.recurrent:
+            DF = np.empty((1, r))
+            D0 = c[3] if len(c) > 3 else np.zeros((1, r))  # a (mean, cov, param) carry: s starts at zero
+            fast._mkf_rec_run(0, 1, *prep.args, c[0], c[1], c[2], D0, *prep.tail, ys, X, XV, PP, PV, NIS, NR,
+                              XF, PF, SF, DF)
+        else:  # the paper's mKF: the sensitivity stays zero (the array is shared, never written)
+            fast._mkf_run(0, 1, *prep.args, c[0], c[1], c[2], *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
+            DF = c[3] if len(c) > 3 else np.zeros((1, r))
+        carry = (XF, PF, SF, DF)
     e = est.Estimate(X[0, 0], XV[0, 0], float(PP[0, 0]), float(PV[0, 0]), float(NIS[0, 0]), int(NR[0, 0]))
     return OnlineState(flt, carry, state.k + 1), e
