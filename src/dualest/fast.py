@@ -110,6 +110,18 @@ _W_SOFTMAX, _W_LINEAR = 0, 1
 
 
 @njit(cache=True)
+def _hat_interval(p, centers):
+    """Index ``j`` of the interval ``[c_{j-1}, c_j]`` that ``jnp.interp`` uses at ``p``: ``clip(searchsorted_right, 1, q - 1)``."""
+    q = centers.shape[0]
+    j = q - 1
+    for i in range(q):
+        if centers[i] > p:
+            j = i
+            break
+    return 1 if j < 1 else j
+
+
+@njit(cache=True)
 def _weights_into(p, centers, kind, eps, w):
     """``w = weights(clip(p, c_0, c_{q-1}), centers, c_{q-1} - c_0)`` (softmax or hat functions)."""
     q = centers.shape[0]
@@ -136,14 +148,8 @@ def _weights_into(p, centers, kind, eps, w):
         for i in range(q):
             w[i] = w[i] / s
     else:
-        # jnp.interp(p, centers, e_i) for every i: i = clip(searchsorted_right, 1, q - 1).
-        j = q - 1
-        for i in range(q):
-            if centers[i] > p:
-                j = i
-                break
-        if j < 1:
-            j = 1
+        # jnp.interp(p, centers, e_i) for every i
+        j = _hat_interval(p, centers)
         for i in range(q):
             w[i] = 0.0
         dx = centers[j] - centers[j - 1]
@@ -189,13 +195,7 @@ def _dweights_into(p, centers, kind, eps, w, dw):
         for i in range(q):
             dw[i] = w[i] * (dw[i] - acc)
     else:
-        j = q - 1
-        for i in range(q):
-            if centers[i] > p:
-                j = i
-                break
-        if j < 1:
-            j = 1
+        j = _hat_interval(p, centers)
         for i in range(q):
             dw[i] = 0.0
         sl = dc / (centers[j] - centers[j - 1])
