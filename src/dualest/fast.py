@@ -50,9 +50,8 @@ random walk, observation :math:`H A(p) \hat x_{k-1}` evaluated as
 :math:`\sum_j w_j(p) (H A_j \hat x_{k-1})`, noise R or the state filter's
 predicted innovation covariance), clip, then the KF with :math:`A(\hat p_k)`.
 
-``sensitivity="recurrent"`` (a flag of the shared step :func:`_mkf_step`, run by its
-own trajectory kernel :func:`_mkf_rec_run`; the paper's path and kernel
-:func:`_mkf_run` keep their arithmetic and signature): the carry holds also
+``sensitivity="recurrent"`` (a runtime flag of the step :func:`_mkf_step` and the
+kernel :func:`_mkf_run`; without it the paper's arithmetic is unchanged): the carry holds also
 :math:`s_{k-1} = \partial \hat x_{k-1} / \partial p`, the parameter filter observes
 :math:`\sum_j w_j(p) (H A_j \hat x_{k-1} + (p - \hat p_{k-1}) H A_j s_{k-1})`,
 then with :math:`g = A'(\hat p_k) \hat x_{k-1}` (:math:`A' = \sum_j w_j' A_j`, the
@@ -836,40 +835,10 @@ def _jkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, c_sig, Wm, W
 
 
 @njit(cache=True, nogil=True)
-def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, c1, Wm1, Wc1, jitter, innov,
-             ys, X, XV, PP, PV, NIS, NR, XF, PF, SF):
-    """The paper's mKF (sensitivity "none"); :func:`_mkf_rec_run` is the recurrent one."""
-    r = M0.shape[1]
-    m = H.shape[1]
-    q = ops.shape[1]
-    wk = _mkf_work_nb(r, m, q)
-    wr = (wk[3], wk[3], wk[2], wk[8], wk[8], wk[0])  # placeholders of the right types: unused without recur
-    for b in range(b0, b1):
-        x = M0[_bi(M0, b)].copy()
-        P = C0[_bi(C0, b)].copy()
-        ps = S0[_bi(S0, b)].copy()
-        opsb, cb, Qb, Hb, Rb = ops[_bi(ops, b)], centers[_bi(centers, b)], Q[_bi(Q, b)], H[_bi(H, b)], R[_bi(R, b)]
-        qpb = qp[_bi(qp, b)]
-        opsT = _transpose_ops(opsb)
-        for t in range(ys.shape[1]):
-            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, False,
-                               x, P, ps, wk[8], ys[b, t], wk, wr)
-            for i in range(r):
-                X[b, t, i] = x[i]
-                XV[b, t, i] = P[i, i]
-            PP[b, t] = ps[0]
-            PV[b, t] = ps[1]
-            NIS[b, t] = nis
-            NR[b, t] = k
-        XF[b] = x
-        PF[b] = P
-        SF[b] = ps
-
-
-@njit(cache=True, nogil=True)
-def _mkf_rec_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, D0, c1, Wm1, Wc1, jitter, innov,
-                 ys, X, XV, PP, PV, NIS, NR, XF, PF, SF, DF):
-    """The mKF with the recurrent sensitivity: also carries ``D0 -> DF``, d x_hat / d p (batch, r)."""
+def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, D0, c1, Wm1, Wc1, jitter, innov, recur,
+             ys, X, XV, PP, PV, NIS, NR, XF, PF, SF, DF):
+    """The mKF; carries ``D0 -> DF``, d x_hat / d p (batch, r), which stays as given unless ``recur``
+    (sensitivity "recurrent")."""
     r = M0.shape[1]
     m = H.shape[1]
     q = ops.shape[1]
@@ -884,7 +853,7 @@ def _mkf_rec_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, D0, 
         qpb = qp[_bi(qp, b)]
         opsT = _transpose_ops(opsb)
         for t in range(ys.shape[1]):
-            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, True,
+            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, recur,
                                x, P, ps, sv, ys[b, t], wk, wr)
             for i in range(r):
                 X[b, t, i] = x[i]
@@ -1035,7 +1004,6 @@ class Prepared(NamedTuple):
     tail: tuple  # kernel arguments between the initial carry and ys
     r: int
     m: int
-    recurrent: bool = False  # mKF with the recurrent sensitivity (kernel _mkf_rec_run)
 
 
 def _init_carry(prep: Prepared):
@@ -1117,8 +1085,8 @@ class FastEstimator(NamedTuple):
             if self.sensitivity not in ("none", "recurrent"):
                 raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {self.sensitivity!r}")
             s = sigma_spec(scheme, 1)
-            tail = (s.c, s.Wm, s.Wc, s.jitter, self.param_noise == "innovation")
-            return Prepared("mkf", lv, args, tail, r, m, self.sensitivity == "recurrent")
+            tail = (s.c, s.Wm, s.Wc, s.jitter, self.param_noise == "innovation", self.sensitivity == "recurrent")
+            return Prepared("mkf", lv, args, tail, r, m)
         raise ConfigError(f"unknown estimator kind {self.kind!r}")
 
     def init(self, params) -> tuple:
@@ -1168,15 +1136,10 @@ def run_prepared(prep: Prepared, ys: np.ndarray, carry=None, threads: int = 1) -
         XF, PF, SF = np.empty((B, r + 1)), np.empty((B, r + 1, r + 1)), None
         _launch(kernel, B, lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF), threads)
         DF = None
-    elif prep.recurrent:
-        XF, PF, SF, DF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2)), np.empty((B, r))
-        _launch(_mkf_rec_run, B,
-                lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF, DF), threads)
     else:
-        XF, PF, SF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2))
-        _launch(kernel, B, lambda: (*prep.args, *carry[:3], *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF),
+        XF, PF, SF, DF = np.empty((B, r)), np.empty((B, r, r)), np.empty((B, 2)), np.empty((B, r))
+        _launch(kernel, B, lambda: (*prep.args, *carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF, DF),
                 threads)
-        DF = np.zeros((B, r))  # sensitivity "none": s stays zero (mkf_step returns s_prev)
     return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, SF, DF)
 
 
@@ -1186,10 +1149,9 @@ def _check_carry(prep: Prepared, carry) -> tuple:
         return carry
     if len(carry) not in (3, 4):
         raise DataError(f"an mKF carry is (mean, cov, [p, var p], sensitivity), got {len(carry)} arrays")
-    if not prep.recurrent:  # the paper's kernel takes the first three; s must be the zero it keeps
-        if len(carry) == 4 and np.asarray(carry[3]).any():
-            raise DataError("a nonzero sensitivity in the carry needs the mKF's sensitivity 'recurrent'")
-        return carry
+    recurrent = prep.tail[-1]  # the kernel's last flag
+    if len(carry) == 4 and not recurrent and np.asarray(carry[3]).any():
+        raise DataError("a nonzero sensitivity in the carry needs the mKF's sensitivity 'recurrent'")
     if len(carry) == 3:
         return (*carry, np.zeros((1, prep.r)))
     sens = np.asarray(carry[3], dtype=float)
@@ -1257,7 +1219,7 @@ def run_estimators(models, fp, tuning, ys, p_true, threads: int | None = None):
         raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
     out, secs, comp = {}, {}, {}
     for name, e in make_estimators(models, tuning).items():
-        comp[name] = warmup(("mkf_recurrent",) if e.kind == "mkf" and e.sensitivity == "recurrent" else (e.kind,))
+        comp[name] = warmup((e.kind,))
         t0 = time.perf_counter()
         if e.kind == "kf" and name.startswith("apROM-KF"):
             params = fp.oracle(p_true)
@@ -1271,10 +1233,10 @@ def run_estimators(models, fp, tuning, ys, p_true, threads: int | None = None):
     return pipeline.RunResult(**{k: v for k, v in fields.items() if k in pipeline.RunResult._fields})
 
 
-def warmup(kinds=("kf", "jkf", "mkf", "mkf_recurrent")) -> float:
+def warmup(kinds=("kf", "jkf", "mkf")) -> float:
     """Compile (or load from numba's disk cache) the kernels of ``kinds``; returns the seconds it took.
 
-    ``"mkf"`` is the paper's mKF, ``"mkf_recurrent"`` the mKF with sensitivity "recurrent".
+    ``"mkf"`` compiles the one mKF kernel (both sensitivities: a runtime flag).
 
     Compilation happens once per process (and once per machine with the disk cache);
     a call for kernels already loaded costs microseconds.
@@ -1291,6 +1253,4 @@ def warmup(kinds=("kf", "jkf", "mkf", "mkf_recurrent")) -> float:
         aprom_jkf(SoftmaxWeights()).run(ap, ys, threads=1)
     if "mkf" in kinds:
         aprom_mkf(SoftmaxWeights()).run(ap, ys, threads=1)
-    if "mkf_recurrent" in kinds:
-        aprom_mkf(SoftmaxWeights(), sensitivity="recurrent").run(ap, ys, threads=1)
     return time.perf_counter() - t0

@@ -147,6 +147,9 @@ def fit_models(
     if not isinstance(rank, (int, np.integer)) or rank < 1:
         raise ConfigError(f"rank must be a positive integer, got {rank!r}")
     local_rank = rank if local_rank is None else local_rank
+    if local_fit not in LOCAL_FITS:
+        raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
+    local_dmd = local_fit == "dmd" or return_info  # the local SVDs: the paper's operators, or diagnostics
     if method == "auto":
         if train.n_space <= train.n_time * train.n_traj:
             models = pipeline.fit_models(
@@ -178,18 +181,17 @@ def fit_models(
     else:
         U, s, V = _randomized_pod(Z, rank, oversample, power_iters, seed)
         ZU = Zf @ U
-        blocks = [_gram(Z[i]) for i in range(q)]
+        blocks = [_gram(Z[i]) for i in range(q)] if local_dmd else []
     # Sign convention of dualest.rom.thin_svd: largest-magnitude entry of each mode positive.
     signs = np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(rank)])
     signs[signs == 0] = 1.0
     U, V, ZU = U * signs, V * signs, ZU * signs
     xs = ZU.reshape(q, T, rank)
-    XU = xs[:, :-1].reshape(-1, rank)
     YU = xs[:, 1:].reshape(-1, rank)
     A = (YU.T @ V) / s
     robust = LinearROM(U=U, A=A, Q=_residual_cov(list(xs), [A] * q), singular_values=s)
     ops, loc_s, loc_eigs = [], [], []
-    for i in range(q):
+    for i in range(q if local_dmd else 0):
         Gi = blocks[i]
         si, Vi = _top_eig(Gi[:-1, :-1], local_rank, f"trajectory {i}")
         left = (xs[i, 1:].T @ Vi) / si  # U^T Y_i V_i S_i^-1   (r, lr)
@@ -198,13 +200,12 @@ def fit_models(
         Atilde = (Vi.T @ Gi[:-1, 1:] @ Vi) / np.outer(si, si)  # U_i^T Y_i^T V_i S_i^-1
         loc_s.append(si)
         loc_eigs.append(np.linalg.eigvals(Atilde))
-    ops = np.stack(ops)
-    fit_info = {"local_fit": "dmd", "local_rank": int(local_rank)}
     if local_fit == "joint":
         ops, info = fit_joint_operators(list(xs), params, degree, ridge)
         fit_info = {"local_fit": "joint", **info}
-    elif local_fit != "dmd":
-        raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
+    else:
+        ops = np.stack(ops)
+        fit_info = {"local_fit": "dmd", "local_rank": int(local_rank)}
     poly = PolytopicROM(
         U=U, operators=ops, params=params, Q=_residual_cov(list(xs), list(ops)),
         weights=make_weights(weights, **dict(weight_kwargs or {})), fit_info=fit_info,

@@ -140,16 +140,11 @@ def step(state: OnlineState, y) -> tuple[OnlineState, est.Estimate]:
         fast._jkf_run(0, 1, *prep.args, *state.carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF)
         carry = (XF, PF)
     else:
-        XF, PF, SF = np.empty((1, r)), np.empty((1, r, r)), np.empty((1, 2))
+        XF, PF, SF, DF = np.empty((1, r)), np.empty((1, r, r)), np.empty((1, 2)), np.empty((1, r))
         c = state.carry
-        if prep.recurrent:
-            DF = np.empty((1, r))
-            D0 = c[3] if len(c) > 3 else np.zeros((1, r))  # a (mean, cov, param) carry: s starts at zero
-            fast._mkf_rec_run(0, 1, *prep.args, c[0], c[1], c[2], D0, *prep.tail, ys, X, XV, PP, PV, NIS, NR,
-                              XF, PF, SF, DF)
-        else:  # the paper's mKF: the sensitivity stays zero (the array is shared, never written)
-            fast._mkf_run(0, 1, *prep.args, c[0], c[1], c[2], *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF, SF)
-            DF = c[3] if len(c) > 3 else np.zeros((1, r))
+        D0 = c[3] if len(c) > 3 else np.zeros((1, r))  # a (mean, cov, param) carry: s starts at zero
+        fast._mkf_run(0, 1, *prep.args, c[0], c[1], c[2], D0, *prep.tail, ys, X, XV, PP, PV, NIS, NR,
+                      XF, PF, SF, DF)
         carry = (XF, PF, SF, DF)
     e = est.Estimate(X[0, 0], XV[0, 0], float(PP[0, 0]), float(PV[0, 0]), float(NIS[0, 0]), int(NR[0, 0]))
     return OnlineState(flt, carry, state.k + 1), e
