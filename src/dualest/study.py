@@ -71,16 +71,95 @@ class StudyOutput:
     series: Any  # xarray.Dataset
 
 
-def measurements(refs: References, sensors: PointSensors, std: float, seed: int) -> np.ndarray:
-    """Noisy sensor readings of every reference run, each seeded by (seed, p index, ic)."""
+def measurements(refs: References, sensors: PointSensors, std: float, seed: int, draw: int = 0) -> np.ndarray:
+    """Noisy sensor readings of every reference run, each seeded by (seed, p index, ic) for
+    ``draw = 0`` (the study's measurements) and by (seed, p index, ic, draw) for the extra
+    noise draws of :func:`noise_draw_robustness`."""
     p_vals = np.unique(refs.p)
     ys = [
         noisy_measurements(
-            refs.z(i), sensors, std, np.random.SeedSequence([seed, int(np.searchsorted(p_vals, p)), int(j)])
+            refs.z(i), sensors, std,
+            np.random.SeedSequence([seed, int(np.searchsorted(p_vals, p)), int(j)] + ([int(draw)] if draw else [])),
         )
         for i, (p, j) in enumerate(zip(refs.p, refs.ic))
     ]
     return np.stack(ys)
+
+
+def noise_draw_robustness(
+    models, fp, tuning, refs: References, sensors: PointSensors, U: np.ndarray, *,
+    noise_std: float, seed: int, n_draws: int, test_params: Sequence[float], min_ratio: float,
+) -> dict:
+    """The study's targets re-evaluated over ``n_draws`` independent draws of the sensor noise.
+
+    Draw 0 is the study's own measurements; draws 1.. use the seeds (seed, p index, ic, draw).
+    The per-draw error ratio rROM-KF / estimator (second-half time average, mean over the initial
+    conditions) is one sample of a random variable: this gives its spread (min, median, max over
+    draws), the fraction of draws that reach ``min_ratio``, and the *pooled* ratio (mean error over
+    all draws and initial conditions), the better estimate of the expected errors' ratio.
+    Reduced projections ``U^T z`` and ``||z||^2`` of every run are formed once for all draws.
+    """
+    K = refs.n_steps
+    zx, zz = [], []
+    for i in range(refs.n_runs):
+        z = refs.z(i)
+        zx.append(z @ U)
+        zz.append(np.sum(z * z, axis=-1))
+    zx, zz = np.stack(zx), np.stack(zz)
+    p_vals = [float(p) for p in test_params]
+    names = ["rROM-KF", *ADAPTIVE, "apROM-KF (true p)"]
+    err = {n: [] for n in names}  # per draw: (n_p,) second-half mean over ICs
+    perr = {n: [] for n in ADAPTIVE}  # per draw: (n_p,) max |p_final - p|
+    for d in range(n_draws):
+        ys = measurements(refs, sensors, noise_std, seed, draw=d)
+        run = pipeline.run_estimators(models, fp, tuning, ys, refs.p)
+        for n in names:
+            x = run.estimates[n].x
+            e = np.maximum(zz - 2.0 * np.sum(x * zx, -1) + np.sum(x * x, -1), 0.0) / zz
+            h = e[:, K // 2 :].mean(-1)
+            err[n].append([h[refs.p == p].mean() for p in p_vals])
+        for n in ADAPTIVE:
+            pf = run.estimates[n].p[:, -1]
+            perr[n].append([np.abs(pf[refs.p == p] - p).max() for p in p_vals])
+    err = {n: np.asarray(v) for n, v in err.items()}
+    rob = err["rROM-KF"]
+    rows = []
+    for n in names[1:]:
+        ratio = rob / err[n]
+        pooled = rob.mean(0) / err[n].mean(0)
+        for j, p in enumerate(p_vals):
+            row = {
+                "estimator": n,
+                "p": p,
+                "ratio_pooled": float(pooled[j]),
+                "ratio_min": float(ratio[:, j].min()),
+                "ratio_median": float(np.median(ratio[:, j])),
+                "ratio_max": float(ratio[:, j].max()),
+                "fraction_ratio_ok": float(np.mean(ratio[:, j] >= min_ratio)),
+            }
+            if n in perr:
+                row["p_final_abs_error_max"] = float(np.max(np.asarray(perr[n])[:, j]))
+            rows.append(row)
+    return {"n_draws": n_draws, "rows": rows,
+            "rrom_error_pooled": {f"{p:g}": float(v) for p, v in zip(p_vals, rob.mean(0))}}
+
+
+def robustness_markdown(rob: dict, min_ratio: float, label: str = "p") -> list[str]:
+    """summary.md section for :func:`noise_draw_robustness`'s result."""
+    L = ["", f"## Robustness to the noise draw ({rob['n_draws']} independent draws of the sensor noise, "
+         "the study's own is draw 0)", "",
+         "The targets above are judged on one draw of the noise; the ratio is a random variable. Per test "
+         f"{label}: the pooled ratio (mean rROM-KF error over all draws and initial conditions / the "
+         "estimator's), its range and median over draws, the fraction of draws reaching "
+         f"{min_ratio:g}x, and the largest final |{label}̂ - {label}| over all draws. `apROM-KF (true p)` is the "
+         "known-parameter ceiling.", "",
+         f"| estimator | {label} | pooled ratio | min / median / max over draws | draws >= {min_ratio:g}x | "
+         f"max abs {label} error |", "|---|---|---|---|---|---|"]
+    for r in rob["rows"]:
+        pe = f"{r['p_final_abs_error_max']:.2f}" if "p_final_abs_error_max" in r else "(known)"
+        L.append(f"| {r['estimator']} | {r['p']:g} | {r['ratio_pooled']:.1f} | {r['ratio_min']:.1f} / "
+                 f"{r['ratio_median']:.1f} / {r['ratio_max']:.1f} | {r['fraction_ratio_ok']:.0%} | {pe} |")
+    return L
 
 
 def estimate_and_score(
@@ -100,6 +179,8 @@ def estimate_and_score(
     degree: int = 1,
     ridge: float | str = "loo",
     test_params: Sequence[float] = (),
+    noise_draws: int = 1,
+    min_ratio: float = 3.0,
     log: Callable[[str], None] = lambda s: None,
 ) -> StudyOutput:
     import xarray as xr
@@ -194,13 +275,21 @@ def estimate_and_score(
         },
         "sensors": list(sensors.indices),
     }
+    if noise_draws > 1:
+        t0 = time.perf_counter()
+        results["noise_draws"] = noise_draw_robustness(
+            models, fp, tuning, refs, sensors, U, noise_std=noise_std, seed=seed, n_draws=noise_draws,
+            test_params=test_params, min_ratio=min_ratio,
+        )
+        timings["noise_draws_s"] = time.perf_counter() - t0
+        log(f"{noise_draws} noise draws re-run in {timings['noise_draws_s']:.1f} s")
     return StudyOutput(results, series)
 
 
 def estimate_study(study, train: TrajectorySet, refs: References, sensors: PointSensors,
                    log: Callable[[str], None] = lambda s: None) -> StudyOutput:
     """:func:`estimate_and_score` with every model and filter choice taken from a study config
-    (the fields rank, noise_std, seed, tuning, p_tol, local_rank, weights, eps, local_fit,
+    (the fields rank, noise_std, seed, noise_draws, tuning, p_tol, local_rank, weights, eps, local_fit,
     degree, ridge and test_params of e.g. ``BurgersStudy`` / ``CylinderStudy``)."""
     return estimate_and_score(
         train,
@@ -218,6 +307,8 @@ def estimate_study(study, train: TrajectorySet, refs: References, sensors: Point
         degree=study.degree,
         ridge=study.ridge,
         test_params=study.test_params,
+        noise_draws=study.noise_draws,
+        min_ratio=study.expected_min_error_ratio,
         log=log,
     )
 
@@ -372,6 +463,8 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
         )
     all_ok = all(c["ratio_ok"] and c["param_ok"] for c in results["claims"])
     L += ["", f"**All targets met: {'yes' if all_ok else 'no'}.**", ""]
+    if "noise_draws" in results:
+        L += robustness_markdown(results["noise_draws"], study.expected_min_error_ratio, label) + [""]
     L += ["## Where the paper's claims hold", ""] + _observations(study, table, label, bound_note)
     t = results["timings"]
     L += ["", "## Tuning (every choice, as run)", "", "```", json.dumps(results["config"]["tuning"], indent=1), "```"]

@@ -56,6 +56,7 @@ class BurgersStudy(StudyConfig):
     n_sensors: int = 4
     noise_std: float = 0.05
     seed: int = 0
+    noise_draws: int = 1  # > 1: also report the targets over that many sensor-noise draws
     p_tol: float = 0.01
     tuning: Tuning = field(default_factory=Tuning)
     # Targets (issue 2 / the paper's claims) checked on the test parameters.
@@ -72,7 +73,7 @@ class BurgersStudy(StudyConfig):
             raise ConfigError(f"Burgers parameters must lie in [0, 1], got {all_p}")
         if set(self.test_params) & set(self.train_params):
             raise ConfigError("test_params must not repeat training parameters")
-        for name in ("n_train_snapshots", "n_steps", "n_initial_conditions", "rank", "n_sensors"):
+        for name in ("n_train_snapshots", "n_steps", "n_initial_conditions", "rank", "n_sensors", "noise_draws"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.rank > self.n_train_snapshots - 1:

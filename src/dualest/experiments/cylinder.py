@@ -56,6 +56,9 @@ class CylinderStudy(StudyConfig):
     sensor_points: tuple[tuple[float, float], ...] = ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0))
     noise_std: float = 0.05
     seed: int = 0
+    # The targets are judged on draw 0 of the sensor noise; the summary also re-runs the estimators
+    # on this many independent draws (the per-draw error ratio at Re 65 ranged 1.2-6.3 over draws).
+    noise_draws: int = 10
     p_tol: float = 2.0
     # The same process noise for every filter (the robust ROM's one-step residuals); the mKF's
     # parameter filter uses the recurrent sensitivity (with the paper's one-step observation its Re
@@ -78,6 +81,8 @@ class CylinderStudy(StudyConfig):
             raise ConfigError(f"noise_std must be positive, got {self.noise_std}")
         if len(self.sensor_points) < 1:
             raise ConfigError("at least one sensor point is needed")
+        if self.noise_draws < 1:
+            raise ConfigError(f"noise_draws must be >= 1, got {self.noise_draws}")
 
     @classmethod
     def quick(cls) -> "CylinderStudy":
@@ -88,6 +93,7 @@ class CylinderStudy(StudyConfig):
             train_params=(60.0, 80.0, 100.0),
             test_params=(70.0, 90.0),
             n_initial_conditions=2,
+            noise_draws=2,
             rank=10,
             p_tol=4.0,
             expected_max_param_error=4.0,
