@@ -152,3 +152,85 @@ def test_innovations_are_reported_and_match_nis(make):
     # for a scalar measurement, NIS = v^2 / S with S >= R: so NIS <= v^2 / R
     assert np.all(np.asarray(out.nis) <= np.asarray(out.innovation[:, 0]) ** 2 / float(params.R[0, 0]) + 1e-12)
     assert np.mean(np.asarray(out.nis)) > 0.1
+
+
+# --------------------------------------------------------------------------- joint UKF: state order [p; x]
+
+
+def test_jkf_carry_is_ordered_parameter_first():
+    params, w, xs, ys, _ = make_problem()
+    carry = est.jkf_init(params)
+    mean, cov = (np.asarray(a) for a in carry.belief)
+    np.testing.assert_array_equal(mean, np.r_[float(params.p0), np.asarray(params.m0)])
+    want = np.zeros((3, 3))
+    want[0, 0] = float(params.p_var0)
+    want[1:, 1:] = params.P0
+    np.testing.assert_array_equal(cov, want)
+    carry, out = est.aprom_jkf(w).step(params, carry, jnp.asarray(ys[0]))
+    mean, cov = (np.asarray(a) for a in carry.belief)
+    assert float(out.p) == mean[0] and float(out.p_var) == cov[0, 0]
+    np.testing.assert_array_equal(out.x, mean[1:])
+    np.testing.assert_array_equal(out.x_var, np.diag(cov)[1:])
+
+
+def _explicit_jkf_step(params, w, mean, cov, y, order):
+    """One joint UKF step written out in NumPy, on a belief stored as [p; x].
+
+    The van der Merwe points (alpha 1, beta 2, kappa 0) come from the lower Cholesky
+    factor of the covariance taken in the state order ``order``: "px" (p first, the
+    estimator's choice) or "xp" (p last).  Returns the posterior (mean, cov) as [p; x],
+    and the sigma points.
+    """
+    n = mean.shape[0]
+    r = n - 1
+    perm = np.arange(n) if order == "px" else np.r_[np.arange(1, n), 0]
+    L = np.linalg.cholesky(n * cov[np.ix_(perm, perm)])  # lambda = 0: (n + lambda) P = n P
+    Lpx = np.empty_like(L)
+    Lpx[perm] = L  # the factor's columns expressed in the [p; x] layout
+    X = np.vstack([mean, mean + Lpx.T, mean - Lpx.T])
+    Wm = np.full(2 * n + 1, 0.5 / n)
+    Wm[0] = 0.0
+    Wc = Wm.copy()
+    Wc[0] = 2.0
+    ops = np.asarray(params.operators)
+    FX = np.empty_like(X)
+    for i, s in enumerate(X):
+        A = np.asarray(est.polytopic_operator(params, w, s[0]))
+        FX[i] = np.r_[s[0], A @ s[1:]]
+    mp = Wm @ FX
+    D = FX - mp
+    P = (D * Wc[:, None]).T @ D
+    P[0, 0] += float(params.q_p)
+    P[1:, 1:] += np.asarray(params.Q)
+    H = np.hstack([np.zeros((np.shape(params.H)[0], 1)), np.asarray(params.H)])
+    S = H @ P @ H.T + np.asarray(params.R)
+    K = P @ H.T @ np.linalg.inv(S)
+    post_m = mp + K @ (y - H @ mp)
+    post_P = P - K @ S @ K.T
+    post_m[0] = np.clip(post_m[0], params.centers[0], params.centers[-1])
+    return post_m, post_P, X
+
+
+def test_jkf_sigma_points_come_from_the_parameter_first_cholesky_factor():
+    """The JAX jKF equals the UKF written out with the [p; x] factor, and differs from the [x; p] one.
+
+    With p first, the factor's first row is (L_00, 0, ..., 0): all sigma points but two have p = m_p.
+    """
+    params, w, xs, ys, _ = make_problem(p_true=0.35)
+    params = params._replace(p_var0=jnp.asarray(0.05))
+    e = est.aprom_jkf(w)
+    step = jax.jit(lambda c, y: e.step(params, c, y))
+    carry = e.init(params)
+    diff_xp = 0.0
+    for k in range(30):
+        mean, cov = (np.asarray(a) for a in carry.belief)
+        ref_m, ref_P, X = _explicit_jkf_step(params, w, mean, cov, ys[k], "px")
+        xp_m, _, X_xp = _explicit_jkf_step(params, w, mean, cov, ys[k], "xp")
+        assert np.sum(X[:, 0] != mean[0]) == 2  # only the two points +-L_0 move p
+        if k >= 2:  # once p and x are correlated (from step 2 on), the [x; p] factor's p row is full
+            assert np.sum(X_xp[:, 0] != mean[0]) == 2 * 3
+        carry, out = step(carry, jnp.asarray(ys[k]))
+        np.testing.assert_allclose(carry.belief.mean, ref_m, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(carry.belief.cov, ref_P, rtol=0, atol=1e-12)
+        diff_xp = max(diff_xp, float(np.abs(xp_m - ref_m).max()))
+    assert diff_xp > 1e-4  # the square root matters: the test tells the two orders apart

@@ -223,3 +223,36 @@ def test_unsupported_strategies_and_bad_input_are_clear_errors():
 
 def test_warmup_compiles_every_kernel():
     assert fast.warmup() >= 0.0
+
+
+def test_jkf_carry_is_parameter_first_and_continues_a_run():
+    """The compiled jKF's final state is [p; x] like the JAX carry; a run continued from it equals the whole run."""
+    params, ys = random_problem(5, T=80)
+    e = fast.aprom_jkf(SoftmaxWeights(1e-2))
+    head = e.run(params, ys[None, :40], threads=1)
+    est_ = head.estimates
+    assert head.final_mean[0, 0] == est_.p[0, -1] and head.final_cov[0, 0, 0] == est_.p_var[0, -1]
+    np.testing.assert_array_equal(head.final_mean[0, 1:], est_.x[0, -1])
+    np.testing.assert_array_equal(np.diag(head.final_cov[0])[1:], est_.x_var[0, -1])
+    prior = e.init(params)
+    assert prior[0][0, 0] == float(params.p0) and prior[1][0, 0, 0] == float(params.p_var0)
+    np.testing.assert_array_equal(prior[0][0, 1:], np.asarray(params.m0))
+    full = e.filter(params, ys)
+    tail = e.run(params, ys[None, 40:], threads=1, carry=(head.final_mean, head.final_cov))
+    np.testing.assert_array_equal(tail.estimates.x[0], full.x[40:])
+    np.testing.assert_array_equal(tail.estimates.p[0], full.p[40:])
+
+
+def test_a_carry_of_the_wrong_shape_is_a_clear_error():
+    params, ys = random_problem(6, T=10)
+    r = params.m0.shape[0]
+    e = fast.aprom_jkf(SoftmaxWeights())
+    with pytest.raises(DataError, match=rf"\(batch, {r + 1}\)"):
+        e.run(params, ys[None], carry=(np.zeros((1, r)), np.zeros((1, r, r))))  # the state alone, no p
+    with pytest.raises(DataError, match="batch axis of 2"):
+        e.run(params, np.stack([ys] * 3), carry=(np.zeros((2, r + 1)), np.eye(r + 1)[None]))
+    with pytest.raises(DataError, match=r"\(mean, cov\)"):
+        e.run(params, ys[None], carry=(np.zeros((1, r + 1)),))
+    m = fast.aprom_mkf(SoftmaxWeights())
+    with pytest.raises(DataError, match=r"\[p, var p\]"):
+        m.run(params, ys[None], carry=(np.zeros((1, r)), np.eye(r)[None], np.zeros((1, 3))))

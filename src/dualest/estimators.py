@@ -15,10 +15,21 @@ Estimators (Mowlavi & Benosman, Sec. IV):
 
 * ``rrom-kf`` — robust ROM :math:`x_{k+1} = A_r x_k + w_k`, linear KF.
 * ``kf`` (oracle ``aprom-kf``) — the same KF with :math:`\bar A_r(p)` at a known p.
-* ``aprom-jkf`` — one UKF on :math:`[x; p]` with
-  :math:`f(x, p) = [\bar A_r(\mathrm{clip}(p)) x;\ p]`, process noise
-  :math:`\mathrm{blkdiag}(Q, q_p)`.  The measurement :math:`y = H x + v` is
-  linear, so the update is the exact Kalman update.
+* ``aprom-jkf`` — one UKF on the joint state :math:`s = [p; x]` (parameter
+  first, see below) with :math:`f(p, x) = [p;\ \bar A_r(\mathrm{clip}(p)) x]`,
+  process noise :math:`\mathrm{blkdiag}(q_p, Q)`.  The measurement
+  :math:`y = H x + v` is linear, so the update is the exact Kalman update.
+
+  Why p first: the sigma points of a UKF depend on the square root of the
+  covariance it uses, and every choice gives an equally valid UKF (the points
+  have the same mean and covariance; only their higher moments differ).  Here
+  the square root is the lower Cholesky factor in state order, and with p
+  first its first column is the only one with a nonzero p entry, so all
+  sigma points but the two :math:`m \pm L_0` share :math:`p = m_p`: the
+  transition needs :math:`\bar A_r` at three parameter values instead of
+  :math:`2n + 1`, which the compiled kernel (:mod:`dualest.fast`) exploits.
+  (With :math:`[x; p]` the factor's p row is full and every point has its
+  own p.)  The outputs (:class:`Estimate`) do not depend on the order.
 * ``aprom-mkf`` — modular (dual) estimation.  At step k a parameter UKF
   (random walk :math:`p_k = p_{k-1} + \eta`, observation
   :math:`y_k = H \bar A_r(p_k) \hat x_{k-1} + \nu`) updates :math:`\hat p_k`,
@@ -117,13 +128,13 @@ def kf_step(params: KFParams, carry: Gaussian, y) -> tuple[Gaussian, Estimate]:
 
 
 class JointCarry(NamedTuple):
-    belief: Gaussian  # over [x; p], (r+1,)
+    belief: Gaussian  # over s = [p; x], (r+1,): index 0 is the parameter, 1..r the reduced state
 
 
 def jkf_init(params: AdaptiveParams) -> JointCarry:
     r = params.m0.shape[0]
-    mean = jnp.concatenate([params.m0, params.p0[None]])
-    cov = jnp.zeros((r + 1, r + 1)).at[:r, :r].set(params.P0).at[r, r].set(params.p_var0)
+    mean = jnp.concatenate([params.p0[None], params.m0])
+    cov = jnp.zeros((r + 1, r + 1)).at[0, 0].set(params.p_var0).at[1:, 1:].set(params.P0)
     return JointCarry(Gaussian(mean, cov))
 
 
@@ -135,20 +146,21 @@ def jkf_step(
     weights: WeightFunction,
     scheme: SigmaPointScheme,
 ) -> tuple[JointCarry, Estimate]:
+    """One joint UKF step on ``s = [p; x]`` (parameter first: see the module docstring)."""
     r = params.m0.shape[0]
     lo, hi = params.centers[0], params.centers[-1]
     y, mask = _mask(y)
 
     def f(s):
-        return jnp.concatenate([polytopic_operator(params, weights, s[r]) @ s[:r], s[r:]])
+        return jnp.concatenate([s[:1], polytopic_operator(params, weights, s[0]) @ s[1:]])
 
-    Qj = jnp.zeros((r + 1, r + 1)).at[:r, :r].set(params.Q).at[r, r].set(params.q_p)
+    Qj = jnp.zeros((r + 1, r + 1)).at[0, 0].set(params.q_p).at[1:, 1:].set(params.Q)
     pred = ukf_predict(carry.belief, f, Qj, scheme)
-    Hj = jnp.concatenate([params.H, jnp.zeros((params.H.shape[0], 1))], axis=1)
+    Hj = jnp.concatenate([jnp.zeros((params.H.shape[0], 1)), params.H], axis=1)
     post, info = kf_update(pred, y, Hj, params.R, mask)
-    post = Gaussian(post.mean.at[r].set(jnp.clip(post.mean[r], lo, hi)), post.cov)
+    post = Gaussian(post.mean.at[0].set(jnp.clip(post.mean[0], lo, hi)), post.cov)
     out = Estimate(
-        post.mean[:r], jnp.diag(post.cov)[:r], post.mean[r], post.cov[r, r], info.nis, mask.sum(), info.innovation
+        post.mean[1:], jnp.diag(post.cov)[1:], post.mean[0], post.cov[0, 0], info.nis, mask.sum(), info.innovation
     )
     return JointCarry(post), out
 

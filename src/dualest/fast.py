@@ -14,24 +14,45 @@ explicit compiled loops, for three uses where the JAX path is slow on a CPU:
 
 Equivalence with :mod:`dualest.estimators` is tested to ~1e-9 (means,
 covariances, p) in ``tests/test_fast.py``.  Only the order of floating-point
-operations differs, through the two reformulations below.
+operations differs, through the reformulations below.
 
 Joint UKF (apROM-jKF), transition
 ---------------------------------
-State :math:`s = [x; p]`, :math:`n = r + 1`, van der Merwe points
-:math:`\mathcal X_0 = m`, :math:`\mathcal X_{\pm i} = m \pm L_i` with
-:math:`L L^T = (n + \lambda) P` (lower Cholesky), and
-:math:`f(x, p) = [\sum_j w_j(\mathrm{clip}(p)) A_j x;\ p]`.  Instead of forming
-:math:`A(p_i)` for each of the :math:`2n + 1` points and multiplying, the kernel forms
-once per step :math:`b_j = A_j m_x` and :math:`C_j = A_j L_x` (:math:`L_x`: the
-first r rows of L, lower triangular, its last column zero), then
+State :math:`s = [p; x]` (parameter first, as :func:`dualest.estimators.jkf_step`),
+:math:`n = r + 1`, van der Merwe points :math:`\mathcal X_0 = m`,
+:math:`\mathcal X_{\pm i} = m \pm L_i` (:math:`i = 0..r`) with
+:math:`L L^T = (n + \lambda) P` (lower Cholesky, in state order), and
+:math:`f(p, x) = [p;\ \sum_j w_j(\mathrm{clip}(p)) A_j x]`.  Because p comes first,
+the factor's first row is :math:`(L_{00}, 0, \dots, 0)`: every sigma point but
+:math:`\mathcal X_{\pm 0}` has :math:`p = m_p`.  With :math:`l_0 = L_{1:,0}` and
+:math:`A_0 = A(m_p)` the kernel evaluates the weights at three parameters only
+(:math:`m_p, m_p \pm L_{00}`: :math:`3q` ``exp`` for the softmax instead of
+:math:`(2n+1) q`), forms :math:`b_j = A_j m_x`, :math:`c_j = A_j l_0`,
+:math:`A_0 = \sum_j w_j(m_p) A_j` and :math:`G = A_0 L_{1:,1:}` (lower-triangular
+factor), and then
 
 .. math::
 
-    f(\mathcal X_{\pm i})_x = \sum_j w_j(\mathrm{clip}(m_p \pm L_{r,i}))\,(b_j \pm C_{j,:,i}),
+    f(\mathcal X_0)_x = \sum_j w_j(m_p)\, b_j, \quad
+    f(\mathcal X_{\pm 0})_x = \sum_j w_j(m_p \pm L_{00})\,(b_j \pm c_j), \quad
+    f(\mathcal X_{\pm i}) = f(\mathcal X_0) \pm [0; G_{:,i}] \ (i \ge 1),
 
-which is the same expression, distributed: :math:`q r^2 (r+1)` multiply-adds
-for all :math:`C_j` instead of :math:`(2n+1) q r^2` for the operators.
+the same sigma points transformed by the same map, distributed.  The unscented
+transform sums each pair :math:`f(\mathcal X_0) \pm D_i` in closed form (the
+weights :math:`W_i, i \ge 1` are equal): with :math:`W' = W_0 + 2 r W_1` and
+:math:`d_\bullet = f(\cdot) - \bar m`,
+
+.. math::
+
+    \bar m = W'^m f(\mathcal X_0) + W^m_1 (f(\mathcal X_{+0}) + f(\mathcal X_{-0})), \quad
+    P^- = W'^c d_0 d_0^T + W^c_1 (d_{+0} d_{+0}^T + d_{-0} d_{-0}^T)
+          + 2 W^c_1 \,\mathrm{blkdiag}(0, G G^T) + \mathrm{blkdiag}(q_p, Q).
+
+Per step that is :math:`3 q r^2 + r^3 / 2` multiply-adds for the transition and
+:math:`r^3 + 3 n^2` for the covariance, against :math:`q r^2 (r+3)/2 + 2 n q r`
+and :math:`(2n+1) n^2` with the :math:`[x; p]` order (whose factor has a full p row,
+so that every point has its own p).  Only the order of floating-point operations
+differs from the JAX reference.
 
 Measurement update (all filters)
 --------------------------------
@@ -235,11 +256,12 @@ def _mix_into(w, ops, A):
 
 
 @njit(cache=True)
-def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
+def _linear_update(mean, P, n, off, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
     """Exact Kalman update (Joseph form) of ``N(mean, P)`` (dimension ``n``) in place.
 
-    ``H`` is ``(m, r)`` with ``r <= n``: it acts on ``mean[:r]`` (the joint state's
-    measurement matrix is ``[H 0]``).  Only the finite entries of ``y`` are used.
+    ``H`` is ``(m, r)`` with ``off + r <= n``: it acts on ``mean[off:off + r]`` (the
+    joint state ``[p; x]`` has ``off = 1``: measurement matrix ``[0 H]``; the KFs
+    ``off = 0``).  Only the finite entries of ``y`` are used.
     Returns ``(nis, n_reported)``.  Inner loops run along contiguous rows (axpy
     form) so that LLVM vectorises them.
     """
@@ -260,9 +282,9 @@ def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
         acc = 0.0
         for c in range(r):
             h = H[ha, c]
-            acc += h * mean[c]
+            acc += h * mean[off + c]
             for b in range(n):
-                HP[a, b] += h * P[c, b]
+                HP[a, b] += h * P[off + c, b]
         v[a] = y[ha] - acc
     # S = HP H_rep^T + R_rep, symmetrised
     for a in range(k):
@@ -270,7 +292,7 @@ def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
             acc = 0.0
             hb = idx[b]
             for c in range(r):
-                acc += HP[a, c] * H[hb, c]
+                acc += HP[a, off + c] * H[hb, c]
             S[a, b] = acc + R[idx[a], hb]
     for a in range(k):
         for b in range(a + 1, k):
@@ -325,7 +347,7 @@ def _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
             ha = idx[a]
             acc = 0.0
             for c in range(r):
-                acc += MP[i, c] * H[ha, c]
+                acc += MP[i, off + c] * H[ha, c]
             kr = 0.0
             for b in range(k):
                 kr += Kt[b, i] * R[idx[b], ha]
@@ -382,7 +404,7 @@ def _kf_step(A, AT, Q, H, R, mean, P, y, wk):
             s_ = 0.5 * ((P[i, j] + Q[i, j]) + (P[j, i] + Q[j, i]))
             P[i, j] = s_
             P[j, i] = s_
-    return _linear_update(mean, P, r, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH)
+    return _linear_update(mean, P, r, 0, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH)
 
 
 def _kf_work(r, m):
@@ -405,119 +427,124 @@ _kf_work_nb = njit(cache=True)(_kf_work)
 
 @njit(cache=True)
 def _jkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c_sig, Wm, Wc, jitter, mean, P, y, wk):
-    """Joint UKF step on ``s = [x; p]`` in place (see the module docstring); returns ``(nis, n_reported)``.
+    """Joint UKF step on ``s = [p; x]`` in place (see the module docstring); returns ``(nis, n_reported)``.
 
     ``opsT[j] = ops[j].T`` (contiguous), so that every inner loop is an axpy along a row.
+    ``Wm, Wc``: van der Merwe weights (``W_i = W_1`` for every ``i >= 1``, used as such).
     """
-    (Pj, L, Lt, wts, Bm, C, FX, mp_, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
+    (Pj, L, wts, A0T, Bm, Cm, GT, FX, mp_, idx, HP, S, Ls, Kt, v, MP, MPH) = wk
     n = mean.shape[0]
     r = n - 1
     q = ops.shape[0]
-    N = 2 * n + 1
     lo = centers[0]
     hi = centers[q - 1]
-    # Sigma points: L L^T = (n + lambda)(P + jitter I)
+    # Square root: L L^T = (n + lambda)(P + jitter I), lower; L[0, i] = 0 for i >= 1.
     for i in range(n):
         for j in range(n):
             Pj[i, j] = c_sig * (P[i, j] + (jitter if i == j else 0.0))
     _chol_into(Pj, L, n)
-    for i in range(n):
-        for k in range(n):
-            Lt[i, k] = L[k, i]
-    pm = mean[r]
+    pm = mean[0]
+    l00 = L[0, 0]
+    # The three parameter values of the sigma points: m_p (all but two points), m_p +- L_00.
     _weights_into(pm, centers, wkind, eps, wts[0])
-    for i in range(n):
-        _weights_into(pm + L[r, i], centers, wkind, eps, wts[1 + i])
-        _weights_into(pm - L[r, i], centers, wkind, eps, wts[1 + n + i])
-    # b_j = A_j m_x ; C[j, i] = A_j L_x[:, i] (L_x lower triangular: rows k >= i; column r is zero)
+    _weights_into(pm + l00, centers, wkind, eps, wts[1])
+    _weights_into(pm - l00, centers, wkind, eps, wts[2])
+    # b_j = A_j m_x, c_j = A_j l_0 (l_0 = L[1:, 0]); A0T = A(m_p)^T = sum_j w_j(m_p) A_j^T
+    for a in range(r):
+        for b in range(r):
+            A0T[a, b] = 0.0
     for j in range(q):
         for a in range(r):
             Bm[j, a] = 0.0
+            Cm[j, a] = 0.0
+        w0 = wts[0, j]
         for k in range(r):
-            mk = mean[k]
+            mk = mean[1 + k]
+            lk = L[1 + k, 0]
             for a in range(r):
-                Bm[j, a] += mk * opsT[j, k, a]
-        for i in range(r):
-            for a in range(r):
-                C[j, i, a] = 0.0
-            for k in range(i, r):
-                lk = Lt[i, k]
-                for a in range(r):
-                    C[j, i, a] += lk * opsT[j, k, a]
-    # Transformed sigma points FX (N, n): sum_j w_j(p_i) (b_j +- C[j, i])
-    for i in range(N):
+                o = opsT[j, k, a]
+                Bm[j, a] += mk * o
+                Cm[j, a] += lk * o
+                A0T[k, a] += w0 * o
+    # GT[i] = A(m_p) L[1:, 1 + i]: the x part of f(m +- L_{1+i}) - f(m) (L[1:, 1:] lower triangular)
+    for i in range(r):
         for a in range(r):
-            FX[i, a] = 0.0
+            GT[i, a] = 0.0
+        for k in range(i, r):
+            lk = L[1 + k, 1 + i]
+            for a in range(r):
+                GT[i, a] += lk * A0T[k, a]
+    # FX: f(m), f(m + L_0), f(m - L_0); f(m +- L_{1+i}) = f(m) +- [0; GT[i]]
+    FX[0, 0] = pm
+    FX[1, 0] = pm + l00
+    FX[2, 0] = pm - l00
+    for i in range(3):
+        for a in range(r):
+            FX[i, 1 + a] = 0.0
     for j in range(q):
         w0 = wts[0, j]
+        wp = wts[1, j]
+        wm = wts[2, j]
         for a in range(r):
-            FX[0, a] += w0 * Bm[j, a]
-    for i in range(n):
-        for j in range(q):
-            wp = wts[1 + i, j]
-            wm = wts[1 + n + i, j]
-            if i < r:
-                for a in range(r):
-                    FX[1 + i, a] += wp * (Bm[j, a] + C[j, i, a])
-                    FX[1 + n + i, a] += wm * (Bm[j, a] - C[j, i, a])
-            else:
-                for a in range(r):
-                    FX[1 + i, a] += wp * Bm[j, a]
-                    FX[1 + n + i, a] += wm * Bm[j, a]
-    FX[0, r] = pm
-    for i in range(n):
-        FX[1 + i, r] = pm + L[r, i]
-        FX[1 + n + i, r] = pm - L[r, i]
-    # Predicted mean and covariance (unscented transform + blkdiag(Q, q_p)), symmetrised
+            bj = Bm[j, a]
+            cj = Cm[j, a]
+            FX[0, 1 + a] += w0 * bj
+            FX[1, 1 + a] += wp * (bj + cj)
+            FX[2, 1 + a] += wm * (bj - cj)
+    # Unscented transform.  The pairs f(m) +- D_i (i >= 1) sum to 2 f(m) and add 2 W D_i D_i^T.
+    wm0 = Wm[0] + 2 * r * Wm[1]
+    wc0 = Wc[0] + 2 * r * Wc[1]
+    wm1 = Wm[1]
+    wc1 = Wc[1]
     for a in range(n):
-        mp_[a] = 0.0
-    for i in range(N):
-        wi = Wm[i]
-        for a in range(n):
-            mp_[a] += wi * FX[i, a]
-    for i in range(N):
+        mp_[a] = wm0 * FX[0, a] + wm1 * (FX[1, a] + FX[2, a])
+    for i in range(3):
         for a in range(n):
             FX[i, a] -= mp_[a]
+    # (full loops, symmetrised after: triangular ones do not vectorise)
     for a in range(n):
+        g0 = wc0 * FX[0, a]
+        g1 = wc1 * FX[1, a]
+        g2 = wc1 * FX[2, a]
         for b in range(n):
-            P[a, b] = 0.0
-    for i in range(N):
-        wi = Wc[i]
-        for a in range(n):
-            ca = wi * FX[i, a]
-            for b in range(n):
-                P[a, b] += ca * FX[i, b]
+            P[a, b] = g0 * FX[0, b] + g1 * FX[1, b] + g2 * FX[2, b]
+    for i in range(r):
+        for a in range(r):
+            g = 2.0 * wc1 * GT[i, a]
+            for b in range(r):
+                P[1 + a, 1 + b] += g * GT[i, b]
     for a in range(n):
         for b in range(a + 1, n):
             s_ = 0.5 * (P[a, b] + P[b, a])
             P[a, b] = s_
             P[b, a] = s_
+    # + blkdiag(q_p, Q) (Q symmetrised)
+    P[0, 0] += qp
     for a in range(r):
         for b in range(r):
-            P[a, b] += 0.5 * (Q[a, b] + Q[b, a])
-    P[r, r] += qp
+            P[1 + a, 1 + b] += 0.5 * (Q[a, b] + Q[b, a])
     for a in range(n):
         mean[a] = mp_[a]
-    nis, k = _linear_update(mean, P, n, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH)
+    nis, k = _linear_update(mean, P, n, 1, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH)
     # clip rule on the posterior mean of p
-    if mean[r] < lo:
-        mean[r] = lo
-    if mean[r] > hi:
-        mean[r] = hi
+    if mean[0] < lo:
+        mean[0] = lo
+    if mean[0] > hi:
+        mean[0] = hi
     return nis, k
 
 
 def _jkf_work(r, m, q):
     n = r + 1
-    N = 2 * n + 1
     return (
         np.empty((n, n)),
         np.empty((n, n)),
-        np.empty((n, n)),
-        np.empty((N, q)),
+        np.empty((3, q)),
+        np.empty((r, r)),
         np.empty((q, r)),
-        np.empty((q, r, r)),
-        np.empty((N, n)),
+        np.empty((q, r)),
+        np.empty((r, r)),
+        np.empty((3, n)),
         np.empty(n),
         np.empty(m, np.int64),
         np.empty((m, n)),
@@ -824,10 +851,10 @@ def _jkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, c_sig, Wm, W
             nis, k = _jkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c_sig, Wm, Wc, jitter, mean, P,
                                ys[b, t], wk)
             for i in range(r):
-                X[b, t, i] = mean[i]
-                XV[b, t, i] = P[i, i]
-            PP[b, t] = mean[r]
-            PV[b, t] = P[r, r]
+                X[b, t, i] = mean[1 + i]
+                XV[b, t, i] = P[1 + i, 1 + i]
+            PP[b, t] = mean[0]
+            PV[b, t] = P[0, 0]
             NIS[b, t] = nis
             NR[b, t] = k
         XF[b] = mean
@@ -983,9 +1010,10 @@ class FastResult(NamedTuple):
     ``estimates`` is an :class:`dualest.estimators.Estimate` of NumPy arrays with
     leading axes ``(batch, time)``; ``final_mean (batch, n)`` and ``final_cov
     (batch, n, n)`` are the last posterior (``n = r + 1`` for the jKF, whose state
-    is ``[x; p]``); ``final_param (batch, 2)`` = ``[p, var p]`` and
-    ``final_sensitivity (batch, r)`` = ``d x_hat / d p`` (zeros unless the mKF's
-    sensitivity is "recurrent") for the mKF, None otherwise.
+    is ``[p; x]``: index 0 is the parameter, as in :class:`dualest.estimators.JointCarry`);
+    ``final_param (batch, 2)`` = ``[p, var p]`` and ``final_sensitivity (batch, r)`` =
+    ``d x_hat / d p`` (zeros unless the mKF's sensitivity is "recurrent") for the mKF,
+    None otherwise.
     """
 
     estimates: est.Estimate
@@ -1022,10 +1050,10 @@ def _init_carry(prep: Prepared):
     B = max(lv["m0"].shape[0], lv["P0"].shape[0], lv["p0"].shape[0], lv["p_var0"].shape[0])
     M0 = np.zeros((B, r + 1))
     C0 = np.zeros((B, r + 1, r + 1))
-    M0[:, :r] = lv["m0"]
-    M0[:, r] = lv["p0"]
-    C0[:, :r, :r] = lv["P0"]
-    C0[:, r, r] = lv["p_var0"]
+    M0[:, 0] = lv["p0"]
+    M0[:, 1:] = lv["m0"]
+    C0[:, 0, 0] = lv["p_var0"]
+    C0[:, 1:, 1:] = lv["P0"]
     return M0, C0
 
 
@@ -1108,7 +1136,8 @@ class FastEstimator(NamedTuple):
     def run(self, params, ys, threads: int | None = None, carry=None) -> FastResult:
         """Like :meth:`filter_batch`, also returning the final posterior (:class:`FastResult`).
 
-        ``carry`` (optional) replaces the prior: ``(mean, cov)`` or, for the mKF,
+        ``carry`` (optional) replaces the prior: ``(mean, cov)`` (the jKF's over ``[p; x]``,
+        as ``final_mean``/``final_cov`` of a previous run) or, for the mKF,
         ``(mean, cov, [p, var p], sensitivity)``, each with a leading batch axis of 1 or B
         (a 3-tuple without the sensitivity starts it at zero).
         ``threads``: worker threads across trajectories (default: all CPUs).
@@ -1122,7 +1151,7 @@ def run_prepared(prep: Prepared, ys: np.ndarray, carry=None, threads: int = 1) -
     """Run the kernel of ``prep`` over a validated ``(B, T, m)`` float64 C-contiguous ``ys``."""
     B, T = ys.shape[:2]
     r = prep.r
-    carry = _init_carry(prep) if carry is None else _check_carry(prep, carry)
+    carry = _init_carry(prep) if carry is None else _check_carry(prep, carry, B)
     X, XV = np.empty((B, T, r)), np.empty((B, T, r))
     NIS, NR = np.empty((B, T)), np.empty((B, T), np.int64)
     kernel = _KERNELS[prep.kind]
@@ -1143,23 +1172,49 @@ def run_prepared(prep: Prepared, ys: np.ndarray, carry=None, threads: int = 1) -
     return FastResult(est.Estimate(X, XV, PP, PV, NIS, NR), XF, PF, SF, DF)
 
 
-def _check_carry(prep: Prepared, carry) -> tuple:
-    """A user-given carry for ``prep``'s kernel; the mKF's may omit the sensitivity (then zero)."""
-    if prep.kind != "mkf":
-        return carry
-    if len(carry) not in (3, 4):
+def _check_carry(prep: Prepared, carry, B: int) -> tuple:
+    """A user-given carry for ``prep``'s kernel, checked for shape; the mKF's may omit the sensitivity (then zero).
+
+    ``(mean, cov)`` must be ``(1 or B, n)``, ``(1 or B, n, n)`` with ``n = r + 1`` for the
+    jKF (state ``[p; x]``) and ``n = r`` otherwise.
+    """
+    n = prep.r + 1 if prep.kind == "jkf" else prep.r
+    if prep.kind != "mkf" and len(carry) != 2:
+        raise DataError(f"a {prep.kind} carry is (mean, cov), got {len(carry)} arrays")
+    if prep.kind == "mkf" and len(carry) not in (3, 4):
         raise DataError(f"an mKF carry is (mean, cov, [p, var p], sensitivity), got {len(carry)} arrays")
+    mean = np.array(carry[0], dtype=float, order="C")
+    cov = np.array(carry[1], dtype=float, order="C")
+    if mean.ndim == 1:
+        mean = mean[None]
+    if cov.ndim == 2:
+        cov = cov[None]
+    if mean.ndim != 2 or mean.shape[1] != n or cov.shape[1:] != (n, n) or cov.ndim != 3:
+        raise DataError(f"the carry's mean and cov must be (batch, {n}) and (batch, {n}, {n}), "
+                        f"got shapes {np.shape(carry[0])} and {np.shape(carry[1])}")
+    for name, a in (("mean", mean), ("cov", cov)):
+        if a.shape[0] not in (1, B):
+            raise DataError(f"the carry's {name} has a batch axis of {a.shape[0]}, but there are {B} sequences")
+    if prep.kind != "mkf":
+        return mean, cov
+    param = np.array(carry[2], dtype=float, order="C")
+    if param.ndim == 1:
+        param = param[None]
+    if param.ndim != 2 or param.shape[1] != 2 or param.shape[0] not in (1, B):
+        raise DataError(f"the mKF carry's [p, var p] must be (1 or {B}, 2), got shape {np.shape(carry[2])}")
     recurrent = prep.tail[-1]  # the kernel's last flag
     if len(carry) == 4 and not recurrent and np.asarray(carry[3]).any():
         raise DataError("a nonzero sensitivity in the carry needs the mKF's sensitivity 'recurrent'")
     if len(carry) == 3:
-        return (*carry, np.zeros((1, prep.r)))
+        return (mean, cov, param, np.zeros((1, prep.r)))
     sens = np.asarray(carry[3], dtype=float)
     if sens.ndim == 1:
         sens = sens[None]
     if sens.ndim != 2 or sens.shape[1] != prep.r:
         raise DataError(f"the mKF sensitivity must be (batch, {prep.r}), got shape {np.shape(carry[3])}")
-    return (*carry[:3], np.ascontiguousarray(sens))
+    if sens.shape[0] not in (1, B):
+        raise DataError(f"the mKF sensitivity has a batch axis of {sens.shape[0]}, but there are {B} sequences")
+    return (mean, cov, param, np.ascontiguousarray(sens))
 
 
 def rrom_kf() -> FastEstimator:

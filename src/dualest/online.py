@@ -54,7 +54,8 @@ class OnlineFilter(NamedTuple):
 class OnlineState(NamedTuple):
     """Filter state after ``k + 1`` measurements (``k = -1``: the prior).
 
-    ``carry`` is ``(mean, cov)`` (jKF: over ``[x; p]``) or, for the mKF,
+    ``carry`` is ``(mean, cov)`` (jKF: over ``[p; x]``, the parameter first, as
+    :class:`dualest.estimators.JointCarry`) or, for the mKF,
     ``(mean, cov, [p, var p], sensitivity)`` (``sensitivity (r,)`` = ``d x_hat / d p``,
     zero unless the mKF's sensitivity is "recurrent") — NumPy arrays with a
     leading axis of one for the fast engine, the estimator's JAX carry for the JAX engine.
