@@ -205,8 +205,10 @@ def _joint_f(z, xp):
 H_JOINT = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0]])
 
 
+@pytest.mark.parametrize("order", ["xp", "px"])
 @pytest.mark.parametrize("alpha,beta,kappa", [(1.0, 2.0, 0.0), (0.5, 2.0, 3.0 - 4), (0.8, 0.0, 1.0)])
-def test_ukf_matches_filterpy_on_nonlinear_joint_estimation(alpha, beta, kappa):
+def test_ukf_matches_filterpy_on_nonlinear_joint_estimation(alpha, beta, kappa, order):
+    """Both state orders: [x; p] and [p; x] (the apROM-jKF's), whose sigma points differ."""
     from filterpy.kalman import MerweScaledSigmaPoints as FPPoints
     from filterpy.kalman import UnscentedKalmanFilter
 
@@ -223,10 +225,18 @@ def test_ukf_matches_filterpy_on_nonlinear_joint_estimation(alpha, beta, kappa):
     P0 = np.diag([1.0, 1.0, 1.0, 0.5])
     Q = np.diag([sx**2] * 3 + [1e-6])
     R = sy**2 * np.eye(2)
+    # state order: s = z[perm] (z = [x; p] as simulated); "px" puts p first
+    perm = np.array([0, 1, 2, 3]) if order == "xp" else np.array([3, 0, 1, 2])
+    inv = np.argsort(perm)
+    m0, P0, Q, Hs = m0[perm], P0[np.ix_(perm, perm)], Q[np.ix_(perm, perm)], H_JOINT[:, perm]
+    ip = int(inv[3])  # index of p in the state
+
+    def f(s, xp):
+        return _joint_f(s[inv], xp)[perm]
 
     # filterpy reference (fx(x, dt), hx(x); mutates its attributes each call)
     ref = UnscentedKalmanFilter(dim_x=4, dim_z=2, dt=1.0,
-                                hx=lambda z: H_JOINT @ z, fx=lambda z, dt: _joint_f(z, np),
+                                hx=lambda z: Hs @ z, fx=lambda z, dt: f(z, np),
                                 points=FPPoints(4, alpha, beta, kappa))
     ref.x, ref.P, ref.Q, ref.R = m0.copy(), P0.copy(), Q.copy(), R.copy()
     ref_prior, ref_post = [], []
@@ -237,10 +247,10 @@ def test_ukf_matches_filterpy_on_nonlinear_joint_estimation(alpha, beta, kappa):
         ref_post.append((ref.x.copy(), ref.P.copy()))
 
     scheme = MerweScaledSigmaPoints(alpha, beta, kappa)
-    Hj, Qj, Rj = jnp.asarray(H_JOINT), jnp.asarray(Q), jnp.asarray(R)
+    Hj, Qj, Rj = jnp.asarray(Hs), jnp.asarray(Q), jnp.asarray(R)
 
     def step(b, y):
-        prior = ukf_predict(b, lambda z: _joint_f(z, jnp), Qj, scheme)
+        prior = ukf_predict(b, lambda z: f(z, jnp), Qj, scheme)
         post, _ = ukf_update(prior, y, lambda z: Hj @ z, Rj, scheme)
         return post, (prior, post)
 
@@ -250,8 +260,8 @@ def test_ukf_matches_filterpy_on_nonlinear_joint_estimation(alpha, beta, kappa):
         assert_gaussians_close(prior.mean[k], prior.cov[k], *ref_prior[k], rtol=1e-8)
         assert_gaussians_close(post.mean[k], post.cov[k], *ref_post[k], rtol=1e-8)
     # the problem is genuinely nonlinear in p and informative about it
-    p_hat, p_std = float(post.mean[-1, 3]), float(np.sqrt(post.cov[-1, 3, 3]))
-    assert p_std < 0.5 * np.sqrt(P0[3, 3])
+    p_hat, p_std = float(post.mean[-1, ip]), float(np.sqrt(post.cov[-1, ip, ip]))
+    assert p_std < 0.5 * np.sqrt(P0[ip, ip])
     assert abs(p_hat - p_true) < 4 * p_std
 
 
