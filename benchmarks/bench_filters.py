@@ -9,7 +9,9 @@ the online step API, for the JAX path (:mod:`dualest.estimators`, ``lax.scan``
 Case 2: the same joint UKF problem (apROM-jKF, r = 10) in filterpy's
 ``UnscentedKalmanFilter`` and in dynamax's ``unscented_kalman_filter``, side by
 side in the same process, after checking that all of them compute the same
-estimates.
+estimates.  All three hold the joint state in dualest's order ``[p; x]``
+(parameter first), so that their Cholesky factors, hence their sigma points,
+are the same.
 
 The problem: q = 6 local operators (damped rotations with p-dependent
 frequencies in a random orthonormal basis, like DMD operators of a periodic
@@ -67,13 +69,22 @@ def problem(r: int, m: int, T: int, B: int, seed: int = 0):
 
 
 def flops_jkf(r: int, m: int, q: int) -> dict:
-    """Floating-point operations of one joint UKF step (multiply and add counted separately)."""
+    """Floating-point operations of one joint UKF step (multiply and add counted separately).
+
+    "naive": the JAX/filterpy form, a polytopic operator and softmax weights for each of
+    the 2n + 1 sigma points, then the unscented transform over all of them.
+    "restructured": the compiled kernel (:mod:`dualest.fast`, state ``[p; x]``): weights
+    at 3 parameters, ``b_j = A_j m_x``, ``c_j = A_j l_0``, ``A(m_p)``, ``G = A(m_p) L_x``
+    (triangular), and the unscented transform with the pairs summed in closed form.
+    """
     n, N = r + 1, 2 * r + 3
-    weights = N * q * 6  # |p - c|, /, +, 1/., exp (counted as 1), normalise
+    weights = q * 6  # |p - c|, /, +, 1/., exp (counted as 1), normalise: per parameter value
     update = 2 * m * n * r + 2 * m * m * r + 2 * 2 * m * m * n + 2 * n * n * m * 2 + 2 * n * m * m
-    common = n**3 // 3 + 2 * N * n + 2 * N * n * n + weights + update
-    naive = common + N * q * r * r * 2 + N * r * r * 2  # A(p_i) for every sigma point, then A(p_i) x_i
-    ours = common + q * r * r * 2 + q * r * (r * (r + 1) // 2) * 2 + 2 * n * q * r * 2  # b_j, C_j, sums
+    common = n**3 // 3 + n * n + update  # Cholesky of (n + lambda) P, the scaling, the Joseph update
+    naive = common + N * weights + N * q * r * r * 2 + N * r * r * 2 + 2 * N * n + 2 * N * n * n
+    ours = (common + 3 * weights + 3 * q * r * r * 2  # b_j, c_j, A(m_p)
+            + (r * (r + 1) // 2) * r * 2 + 3 * q * r * 2  # G, the three transformed points
+            + 2 * r * r * r + 2 * 3 * n * n + 6 * n)  # G G^T (full loops), 3 outer products, mean
     return {"naive": naive, "restructured": ours}
 
 
@@ -183,7 +194,7 @@ def case1(T: int, B: int, repeats: int, n_calls: int, sizes=R_SIZES, log=print) 
 
 
 def filterpy_jkf(params, w, ys):
-    """apROM-jKF in filterpy: same f (A(clip p) x; p), same Merwe points, h = [H 0], clip after update."""
+    """apROM-jKF in filterpy: state [p; x], same f (p; A(clip p) x), same Merwe points, h = [0 H], clip after update."""
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     ops, centers = np.asarray(params.operators), np.asarray(params.centers)
@@ -197,33 +208,33 @@ def filterpy_jkf(params, w, ys):
         return e / e.sum()
 
     def fx(s, dt):
-        return np.concatenate([np.tensordot(weights(s[r]), ops, 1) @ s[:r], s[r:]])
+        return np.concatenate([s[:1], np.tensordot(weights(s[0]), ops, 1) @ s[1:]])
 
-    Hj = np.hstack([np.asarray(params.H), np.zeros((m, 1))])
+    Hj = np.hstack([np.zeros((m, 1)), np.asarray(params.H)])
 
     def hx(s):
         return Hj @ s
 
     ukf = UnscentedKalmanFilter(r + 1, m, 1.0, hx, fx, MerweScaledSigmaPoints(r + 1, 1.0, 2.0, 0.0))
-    ukf.x = np.r_[np.asarray(params.m0), float(params.p0)]
+    ukf.x = np.r_[float(params.p0), np.asarray(params.m0)]
     ukf.P = np.zeros((r + 1, r + 1))
-    ukf.P[:r, :r] = params.P0
-    ukf.P[r, r] = float(params.p_var0)
+    ukf.P[0, 0] = float(params.p_var0)
+    ukf.P[1:, 1:] = params.P0
     ukf.Q = np.zeros((r + 1, r + 1))
-    ukf.Q[:r, :r] = params.Q
-    ukf.Q[r, r] = float(params.q_p)
+    ukf.Q[0, 0] = float(params.q_p)
+    ukf.Q[1:, 1:] = params.Q
     ukf.R = np.asarray(params.R)
     xs = np.empty((len(ys), r + 1))
     for k, y in enumerate(ys):
         ukf.predict()
         ukf.update(y)
-        ukf.x[r] = min(max(ukf.x[r], lo), hi)  # the clip rule
+        ukf.x[0] = min(max(ukf.x[0], lo), hi)  # the clip rule
         xs[k] = ukf.x
-    return xs
+    return xs  # (time, r + 1): [p, x]
 
 
 def dynamax_jkf(params, w):
-    """apROM-jKF in dynamax: returns a jitted ``ys -> filtered means``.
+    """apROM-jKF in dynamax (state [p; x]): returns a jitted ``ys -> filtered means``.
 
     dynamax conditions on y_0 first (its initial belief is the *predicted* one at
     step 0), so it is given our prior pushed through one UKF predict; it cannot
@@ -246,12 +257,12 @@ def dynamax_jkf(params, w):
     r = jp.m0.shape[0]
 
     def f(s):
-        return jnp.concatenate([est.polytopic_operator(jp, w, s[r]) @ s[:r], s[r:]])
+        return jnp.concatenate([s[:1], est.polytopic_operator(jp, w, s[0]) @ s[1:]])
 
-    Qj = jnp.zeros((r + 1, r + 1)).at[:r, :r].set(jp.Q).at[r, r].set(jp.q_p)
-    prior = est.jkf_init(jp).belief
+    Qj = jnp.zeros((r + 1, r + 1)).at[0, 0].set(jp.q_p).at[1:, 1:].set(jp.Q)
+    prior = est.jkf_init(jp).belief  # [p; x]
     pred0 = ukf_predict(prior, f, Qj, MerweScaledSigmaPoints())
-    Hj = jnp.concatenate([jp.H, jnp.zeros((jp.H.shape[0], 1))], axis=1)
+    Hj = jnp.concatenate([jnp.zeros((jp.H.shape[0], 1)), jp.H], axis=1)
     dparams = ParamsNLGSSM(pred0.mean, pred0.cov, f, Qj, lambda s: Hj @ s, jp.R)
     hyper = UKFHyperParams(alpha=1.0, beta=2.0, kappa=0.0)
     fn = jax.jit(lambda ys: unscented_kalman_filter(dparams, ys, hyper, output_fields=["filtered_means"]).filtered_means)
@@ -286,10 +297,10 @@ def case2(T: int, B: int, repeats: int, log=print) -> dict:
     agree = {
         "clip_active_in_ours": bool(np.any((ours.p <= lo) | (ours.p >= hi))),
         "max_abs_x_fast_vs_jax": float(np.abs(ours.x - np.asarray(ref.x)).max()),
-        "max_abs_x_fast_vs_filterpy": float(np.abs(ours.x - fp_x[:, :r]).max()),
-        "max_abs_p_fast_vs_filterpy": float(np.abs(ours.p - fp_x[:, r]).max()),
-        "max_abs_x_fast_vs_dynamax": float(np.abs(ours.x - dx[:, :r]).max()),
-        "max_abs_p_fast_vs_dynamax": float(np.abs(ours.p - dx[:, r]).max()),
+        "max_abs_x_fast_vs_filterpy": float(np.abs(ours.x - fp_x[:, 1:]).max()),
+        "max_abs_p_fast_vs_filterpy": float(np.abs(ours.p - fp_x[:, 0]).max()),
+        "max_abs_x_fast_vs_dynamax": float(np.abs(ours.x - dx[:, 1:]).max()),
+        "max_abs_p_fast_vs_dynamax": float(np.abs(ours.p - dx[:, 0]).max()),
         "x_scale": float(np.abs(ours.x).max()),
     }
     log(f"  agreement: {agree}")
