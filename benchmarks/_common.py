@@ -122,6 +122,21 @@ def write_section(results_md: Path, key: str, body: str) -> None:
     os.replace(tmp, results_md)
 
 
+def run_reproduce(study: str, out: Path, cache: Path, *extra: str) -> tuple[float, dict]:
+    """Wall seconds of one ``python -m dualest reproduce STUDY --out OUT --cache-dir CACHE [EXTRA]``
+    in a subprocess, and the results.json it wrote; a failed run stops the benchmark with its stderr."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "dualest", "reproduce", study, "--out", str(out), "--cache-dir", str(cache), *extra]
+    t0 = time.perf_counter()
+    res = subprocess.run(cmd, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if res.returncode != 0:
+        raise SystemExit(f"benchmark run failed ({' '.join(cmd)}):\n{res.stderr[-3000:]}")
+    return wall, json.loads((Path(out) / "results.json").read_text())
+
+
 def pin_blas(threads: int = 1):
     """Limit BLAS/OpenMP thread pools for the rest of the process (returns the limiter)."""
     from threadpoolctl import threadpool_limits

@@ -17,7 +17,6 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -26,17 +25,11 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 RECORD = HERE / "results" / "reproduce_cylinder.json"
 sys.path.insert(0, str(HERE))
-from _common import write_section  # noqa: E402
+from _common import run_reproduce, write_section  # noqa: E402
 
 
 def run_once(out: Path, cache: Path) -> tuple[float, dict]:
-    cmd = [sys.executable, "-m", "dualest", "reproduce", "cylinder", "--out", str(out), "--cache-dir", str(cache)]
-    t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if res.returncode != 0:
-        raise SystemExit(f"benchmark run failed:\n{res.stderr[-3000:]}")
-    return wall, json.loads((out / "results.json").read_text())
+    return run_reproduce("cylinder", out, cache)
 
 
 def main(argv=None) -> int:

@@ -16,25 +16,18 @@ import json
 import os
 import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+import _common  # noqa: E402
 
 
 def run_once(out: Path, cache: Path, quick: bool) -> tuple[float, dict]:
-    cmd = [sys.executable, "-m", "dualest", "reproduce", "burgers", "--out", str(out), "--cache-dir", str(cache)]
-    if quick:
-        cmd.append("--quick")
-    t0 = time.perf_counter()
-    res = subprocess.run(cmd, capture_output=True, text=True)
-    wall = time.perf_counter() - t0
-    if res.returncode != 0:
-        raise SystemExit(f"benchmark run failed:\n{res.stderr}")
-    return wall, json.loads((out / "results.json").read_text())
+    return _common.run_reproduce("burgers", out, cache, *(["--quick"] if quick else []))
 
 
 def main(argv=None) -> int:
@@ -74,14 +67,11 @@ def main(argv=None) -> int:
         name = "reproduce_burgers_quick.json" if args.quick else "reproduce_burgers.json"
         (HERE / "results" / name).write_text(json.dumps(rec, indent=1))
         if not args.quick:
-            write_section(rec)
+            _common.write_section(HERE / "RESULTS.md", "reproduce_burgers", render(rec))
     return 0
 
 
-def write_section(rec: dict) -> None:
-    path = HERE / "RESULTS.md"
-    text = path.read_text() if path.exists() else "# Benchmark results\n"
-    start, end = "<!-- reproduce_burgers:start -->", "<!-- reproduce_burgers:end -->"
+def render(rec: dict) -> str:
     cold_stage = next(s for k, s in rec["stages"] if k == "cold")
     warm_stage = next(s for k, s in rec["stages"] if k == "cached")
 
@@ -92,9 +82,8 @@ def write_section(rec: dict) -> None:
             f"figures {s.get('figures_s', float('nan')):.1f} s"
         )
 
-    body = "\n".join(
+    return "\n".join(
         [
-            start,
             "## `dualest reproduce burgers` (full size), wall time of the CLI",
             "",
             f"Measured {rec['date']} by `python benchmarks/bench_reproduce.py` on {rec['machine']['cpus']} CPUs "
@@ -114,16 +103,8 @@ def write_section(rec: dict) -> None:
             "",
             f"Stages of the first cold run: {stage_line(cold_stage)}.",
             f"Stages of the first cached run: {stage_line(warm_stage)}.",
-            end,
         ]
     )
-    if start in text:
-        pre, rest = text.split(start, 1)
-        post = rest.split(end, 1)[1]
-        text = pre + body + post
-    else:
-        text = text.rstrip() + "\n\n" + body + "\n"
-    path.write_text(text)
 
 
 if __name__ == "__main__":
