@@ -60,9 +60,10 @@ Measurement update (all filters)
 in Joseph form, as in :func:`dualest.filters.kalman.kf_update`; it is computed
 on the reported rows only (NaN = missing), which equals the masked JAX update
 (identity rows of R for the missing sensors) to round-off.  With
-:math:`M = I - K H`, :math:`M P M^T` is evaluated as
-:math:`(P - K (HP)) - ((P - K (HP)) H^T) K^T`: the same product, in
-:math:`O(n^2 m)` instead of :math:`O(n^3)`.
+:math:`M = I - K H`, :math:`M P M^T + K R K^T` is evaluated as
+:math:`MP - (MP\, H^T - K R) K^T` with :math:`MP = P - K (HP)`: the same product, in
+:math:`O(n^2 m)` instead of :math:`O(n^3)`, formed on the transposes (P is
+symmetric) so that every inner loop is an axpy along a row.
 
 Modular filter (apROM-mKF)
 --------------------------
@@ -261,7 +262,8 @@ def _linear_update(mean, P, n, off, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
 
     ``H`` is ``(m, r)`` with ``off + r <= n``: it acts on ``mean[off:off + r]`` (the
     joint state ``[p; x]`` has ``off = 1``: measurement matrix ``[0 H]``; the KFs
-    ``off = 0``).  Only the finite entries of ``y`` are used.
+    ``off = 0``).  Only the finite entries of ``y`` are used.  ``P`` must be symmetric
+    (every caller symmetrises its predicted covariance exactly).
     Returns ``(nis, n_reported)``.  Inner loops run along contiguous rows (axpy
     form) so that LLVM vectorises them.
     """
@@ -333,33 +335,37 @@ def _linear_update(mean, P, n, off, H, R, y, idx, HP, S, Ls, Kt, v, MP, MPH):
         va = v[a]
         for b in range(n):
             mean[b] += va * Kt[a, b]
-    # MP = (I - K H) P = P - K (HP)
-    for i in range(n):
-        for j in range(n):
-            MP[i, j] = P[i, j]
+    # Everything below on transposes, so that every inner loop is an axpy along a row (P is
+    # symmetric): MPt = ((I - K H) P)^T = P - HP^T K^T, row j = P[j] - sum_a HP[a, j] Kt[a]
+    for j in range(n):
+        for i in range(n):
+            MP[j, i] = P[j, i]
         for a in range(k):
-            kai = Kt[a, i]
-            for j in range(n):
-                MP[i, j] -= kai * HP[a, j]
-    # MPH[i, a] = (MP H_rep^T)[i, a] - (K R_rep)[i, a]
-    for i in range(n):
-        for a in range(k):
-            ha = idx[a]
-            acc = 0.0
-            for c in range(r):
-                acc += MP[i, off + c] * H[ha, c]
-            kr = 0.0
-            for b in range(k):
-                kr += Kt[b, i] * R[idx[b], ha]
-            MPH[i, a] = acc - kr
-    # P = MP (I - K H)^T + K R K^T = MP - (MP H^T - K R) K^T, then symmetrised
+            hj = HP[a, j]
+            for i in range(n):
+                MP[j, i] -= hj * Kt[a, i]
+    # MPH[a] = ((I - K H) P H_rep^T - K R_rep)^T[a] = H_a MPt[off:off + r] - sum_b R[b, a] Kt[b]   (k, n)
+    for a in range(k):
+        ha = idx[a]
+        for i in range(n):
+            MPH[a, i] = 0.0
+        for c in range(r):
+            h = H[ha, c]
+            for i in range(n):
+                MPH[a, i] += h * MP[off + c, i]
+        for b in range(k):
+            rb = R[idx[b], ha]
+            for i in range(n):
+                MPH[a, i] -= rb * Kt[b, i]
+    # P+ = (I - K H) P (I - K H)^T + K R K^T = MP - (MP H^T - K R) K^T, evaluated transposed
+    # (row i = MPt[i] - sum_a Kt[a, i] MPH[a]), then symmetrised
     for i in range(n):
         for j in range(n):
             P[i, j] = MP[i, j]
         for a in range(k):
-            g = MPH[i, a]
+            g = Kt[a, i]
             for j in range(n):
-                P[i, j] -= g * Kt[a, j]
+                P[i, j] -= g * MPH[a, j]
     for i in range(n):
         for j in range(i + 1, n):
             s_ = 0.5 * (P[i, j] + P[j, i])
@@ -418,7 +424,7 @@ def _kf_work(r, m):
         np.empty((m, r)),
         np.empty(m),
         np.empty((r, r)),
-        np.empty((r, m)),
+        np.empty((m, r)),
     )
 
 
@@ -553,7 +559,7 @@ def _jkf_work(r, m, q):
         np.empty((m, n)),
         np.empty(m),
         np.empty((n, n)),
-        np.empty((n, m)),
+        np.empty((m, n)),
     )
 
 
@@ -780,7 +786,7 @@ def _mkf_work(r, m, q):
         np.empty((m, r)),
         np.empty(m),
         np.empty((r, r)),
-        np.empty((r, m)),
+        np.empty((m, r)),
     )
 
 
