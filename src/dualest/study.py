@@ -165,7 +165,7 @@ def robustness_markdown(rob: dict, min_ratio: float, label: str = "p") -> list[s
 def estimate_and_score(
     train: TrajectorySet,
     refs: References,
-    sensors: PointSensors,
+    sensors: PointSensors | Callable[[Any], PointSensors],
     *,
     rank: int,
     noise_std: float,
@@ -197,6 +197,10 @@ def estimate_and_score(
         )
     timings["fit_roms_s"] = time.perf_counter() - t0
     log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(train.params)} local models)")
+    if callable(sensors):  # designed from the fitted models (e.g. D-optimal on the POD basis)
+        t0 = time.perf_counter()
+        sensors = sensors(models)
+        timings["sensor_design_s"] = time.perf_counter() - t0
     fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
     ys = measurements(refs, sensors, noise_std, seed)
     t0 = time.perf_counter()
@@ -286,7 +290,7 @@ def estimate_and_score(
     return StudyOutput(results, series)
 
 
-def estimate_study(study, train: TrajectorySet, refs: References, sensors: PointSensors,
+def estimate_study(study, train: TrajectorySet, refs: References, sensors,
                    log: Callable[[str], None] = lambda s: None) -> StudyOutput:
     """:func:`estimate_and_score` with every model and filter choice taken from a study config
     (the fields rank, noise_std, seed, noise_draws, tuning, p_tol, local_rank, weights, eps, local_fit,

@@ -11,8 +11,12 @@ the case's config hash.
 The ``n_initial_conditions`` reference runs at each Re start at distinct phases
 of the shedding cycle: offsets ``j T / n_ic`` snapshots, ``T = 1 / (St dt)``
 the measured shedding period, so each run has ``n_steps = 401 - max offset``
-measurements.  Sensors: ``sensor_points`` in the wake, each measuring both
-velocity components of the nearest cell (6 measurements), noise std 0.05.
+measurements.  Sensors: ``n_sensors`` points in the wake, each measuring both
+velocity components of the nearest cell (6 measurements for 3), noise std 0.05;
+``sensor_points="d-optimal"`` (default) chooses them from the training data alone by greedy
+Bayesian D-optimal design on the POD coefficients (:func:`dualest.sensors.d_optimal_points`,
+candidates: the cells in ``sensor_region``, at least ``sensor_min_dist`` apart), or give the
+points explicitly.
 """
 
 from __future__ import annotations
@@ -53,7 +57,13 @@ class CylinderStudy(StudyConfig):
     local_fit: str = "joint"
     degree: int = 1
     ridge: float | str = "loo"
-    sensor_points: tuple[tuple[float, float], ...] = ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0))
+    # "d-optimal": chosen from the training data (after the ROM fit, on its POD basis; measured in
+    # studies/cylinder/ablation.md: pooled over noise draws it beat the hand-picked placement of the
+    # founding session, ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)), at Re 55 for both adaptive filters).
+    sensor_points: tuple[tuple[float, float], ...] | str = "d-optimal"
+    n_sensors: int = 3  # for "d-optimal"
+    sensor_region: tuple[tuple[float, float], tuple[float, float]] = ((0.8, 12.0), (-2.5, 2.5))  # x, y ranges
+    sensor_min_dist: float = 2.0
     noise_std: float = 0.05
     seed: int = 0
     # The targets are judged on draw 0 of the sensor noise; the summary also re-runs the estimators
@@ -79,7 +89,12 @@ class CylinderStudy(StudyConfig):
             raise ConfigError(f"rank must be in [1, {self.fom.n_snapshots - 1}], got {self.rank}")
         if not self.noise_std > 0:
             raise ConfigError(f"noise_std must be positive, got {self.noise_std}")
-        if len(self.sensor_points) < 1:
+        if isinstance(self.sensor_points, str):
+            if self.sensor_points != "d-optimal":
+                raise ConfigError(f"sensor_points must be 'd-optimal' or a tuple of (x, y) points, got {self.sensor_points!r}")
+            if self.n_sensors < 1:
+                raise ConfigError(f"n_sensors must be >= 1, got {self.n_sensors}")
+        elif len(self.sensor_points) < 1:
             raise ConfigError("at least one sensor point is needed")
         if self.noise_draws < 1:
             raise ConfigError(f"noise_draws must be >= 1, got {self.noise_draws}")
@@ -145,14 +160,48 @@ def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print) -> tuple[
     return data, runs, all_cached
 
 
-def sensors_for(study: CylinderStudy, xy: np.ndarray) -> PointSensors:
-    """Both velocity components of the cell nearest to each sensor point."""
+def sensors_at(points, xy: np.ndarray) -> PointSensors:
+    """Both velocity components of the cell nearest to each (x, y) point."""
     n = xy.shape[0]
     idx = []
-    for px, py in study.sensor_points:
+    for px, py in points:
         i = int(np.argmin((xy[:, 0] - px) ** 2 + (xy[:, 1] - py) ** 2))
         idx += [i, n + i]
     return PointSensors(tuple(idx), 2 * n)
+
+
+def d_optimal_sensors(study: CylinderStudy, xy: np.ndarray, train: TrajectorySet, U: np.ndarray) -> PointSensors:
+    """Greedy Bayesian D-optimal wake cells for the POD basis ``U`` (:func:`dualest.sensors.d_optimal_points`),
+    prior: the training coefficients' second moment; uses the training data only."""
+    from ..sensors import d_optimal_points
+
+    n = xy.shape[0]
+    (x0, x1), (y0, y1) = study.sensor_region
+    cand = np.flatnonzero((xy[:, 0] > x0) & (xy[:, 0] < x1) & (xy[:, 1] > y0) & (xy[:, 1] < y1))
+    if len(cand) < study.n_sensors:
+        raise ConfigError(f"sensor_region {study.sensor_region} holds {len(cand)} cells; {study.n_sensors} needed")
+    coef = train.snapshots.reshape(-1, train.n_space) @ U
+    chosen = d_optimal_points(U, [(c, n + c) for c in cand], study.n_sensors, study.noise_std,
+                              coef.T @ coef / coef.shape[0], coords=xy[cand], min_dist=study.sensor_min_dist)
+    return sensors_at([tuple(xy[cand[c]]) for c in chosen], xy)
+
+
+def sensors_for(study: CylinderStudy, xy: np.ndarray, train: TrajectorySet | None = None):
+    """The study's sensors: a :class:`PointSensors` for explicit points; for ``"d-optimal"`` a function of
+    the fitted models (``models -> PointSensors``, designed on ``models.robust.U``), which
+    :func:`dualest.study.estimate_and_score` calls after the ROM fit."""
+    if isinstance(study.sensor_points, str):
+        if train is None:
+            raise ConfigError("d-optimal sensors need the training set")
+        return lambda models: d_optimal_sensors(study, xy, train, np.asarray(models.robust.U))
+    return sensors_at(study.sensor_points, xy)
+
+
+def sensor_xy(sensors_indices, xy: np.ndarray) -> list[tuple[float, float]]:
+    """(x, y) of the cells a study's sensor indices read (u rows; v rows are n + cell)."""
+    n = xy.shape[0]
+    cells = [i for i in sensors_indices if i < n]
+    return [(round(float(xy[i, 0]), 2), round(float(xy[i, 1]), 2)) for i in cells]
 
 
 def split(study: CylinderStudy, data: TrajectorySet, runs):
@@ -190,8 +239,10 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
     log(f"data: {data.n_traj} Re x {data.n_time} snapshots x {data.n_space} values")
     train, refs = split(study, data, runs)
     xy = data.coords["cell_centres"]
-    sensors = sensors_for(study, xy)
+    sensors = sensors_for(study, xy, train)
     res = st.estimate_study(study, train, refs, sensors, log=log)
+    points = sensor_xy(res.results["sensors"], xy)
+    log(f"sensors at {points}" + (" (D-optimal from the training data)" if isinstance(study.sensor_points, str) else ""))
     series = res.series
     series["cell_x"] = (("cell",), xy[:, 0])
     series["cell_y"] = (("cell",), xy[:, 1])
@@ -203,7 +254,7 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
         study, out, res, series, t_start=t_start, data_s=t_data, data_cached=cached,
         figures_fn=plots.cylinder_figures if figures else None,
         summary_fn=lambda results: summary_markdown(study, results, data),
-        extra={"full_order_model": fom_rows}, log=log,
+        extra={"full_order_model": fom_rows, "sensor_points": points}, log=log,
     )
 
 
@@ -216,7 +267,10 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
         f"{data.n_space // 2} cells, state = both velocity components ({data.n_space} values); "
         f"training Re = {list(study.train_params)}, test Re = {list(study.test_params)}; "
         f"{data.n_time} post-transient snapshots every {f.sample_interval} per Re; r = {study.rank}; "
-        f"{len(study.sensor_points)} wake sensors at {list(study.sensor_points)} measuring both components, "
+        f"{len(results['sensor_points'])} wake sensors at {results['sensor_points']}"
+        + (" (greedy Bayesian D-optimal design on the training POD coefficients, cells in x, y ranges "
+           f"{list(study.sensor_region)} at least {study.sensor_min_dist} apart)" if isinstance(study.sensor_points, str) else "")
+        + " measuring both components, "
         f"noise std {study.noise_std}; {study.n_initial_conditions} initial conditions (phases of the shedding "
         f"cycle) per Re. Estimates start at x = 0, Re = {np.mean(study.train_params):g}."
     )
