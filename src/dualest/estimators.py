@@ -29,7 +29,9 @@ Estimators (Mowlavi & Benosman, Sec. IV):
   transition needs :math:`\bar A_r` at three parameter values instead of
   :math:`2n + 1`, which the compiled kernel (:mod:`dualest.fast`) exploits.
   (With :math:`[x; p]` the factor's p row is full and every point has its
-  own p.)  The outputs (:class:`Estimate`) do not depend on the order.
+  own p.)  The :class:`Estimate` fields keep their meaning; the estimates
+  themselves differ from those of the :math:`[x; p]` UKF (other sigma points),
+  mostly while p is still uncertain.
 * ``aprom-mkf`` — modular (dual) estimation.  At step k a parameter UKF
   (random walk :math:`p_k = p_{k-1} + \eta`, observation
   :math:`y_k = H \bar A_r(p_k) \hat x_{k-1} + \nu`) updates :math:`\hat p_k`,
