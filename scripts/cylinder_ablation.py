@@ -99,7 +99,8 @@ def main(argv=None) -> int:
         "- Sensors: the study's default is the greedy Bayesian D-optimal placement computed from the training "
         "data alone (`CylinderStudy(sensor_points=\"d-optimal\")`, `dualest.sensors.d_optimal_points`). It replaced "
         "the founding session's hand-picked points after this table (pooled over the noise draws) showed it "
-        "better at Re 55 for both adaptive filters; the other placements show how much the paper's 3x claim "
+        "better at Re 55 for both adaptive filters and worse at Re 65 for the jKF (neither reaches 3x there); "
+        "the other placements show how much the paper's 3x claim "
         "depends on where the sensors are. None was tuned on the test Re.",
     ]
     atomic_write_text(args.out, "\n".join(lines) + "\n")
