@@ -106,13 +106,14 @@ def render(rec: dict) -> dict[str, str]:
             "",
             "**Arithmetic floor.** One apROM-jKF step at r = 10, m = 4, q = 6 (n = 11, 23 sigma points) costs "
             f"{fl['naive'] / 1e3:.1f} kflop as written in the JAX/filterpy form (a polytopic operator per sigma point) and "
-            f"{fl['restructured'] / 1e3:.1f} kflop in the compiled form (b_j = A_j m_x and C_j = A_j L once per step; "
-            "Joseph update in O(n^2 m)); counts in `bench_filters.flops_jkf`. A compiled 10 x 10 matrix product, the "
+            f"{fl['restructured'] / 1e3:.1f} kflop in the compiled form (state [p; x], so all but two sigma points share "
+            "p = m_p: weights at 3 parameter values, A(m_p) once and applied to the factor's x rows, the +- pairs summed in "
+            "closed form; Joseph update in O(n^2 m)); counts in `bench_filters.flops_jkf`. A compiled 10 x 10 matrix product, the "
             f"best case for loops of this length, ran at {rate:.1f} GFlop/s in the same run, so the floor is "
             f"{fl['restructured'] / rate / 1e3:.1f} us per step at that rate; the compiled filter took {fast_us:.1f} us "
             f"({fl['restructured'] / fast_us / 1e3:.2f} GFlop/s, {fl['restructured'] / rate / 1e3 / fast_us:.0%} of it). "
-            "What limits it: vectors of length 10-11 (AVX lanes half used, remainder loops), 138 exp() calls for the "
-            "softmax weights of the 23 sigma points, and sequential dependencies in the tiny Cholesky factorisations "
+            "What limits it: vectors of length 10-11 (AVX lanes half used, remainder loops), 18 exp() calls for the "
+            "softmax weights at the 3 parameter values, and sequential dependencies in the tiny Cholesky factorisations "
             "and triangular solves. filterpy spends its time in Python per sigma point "
             "(interpreter and NumPy call overhead ~100x the arithmetic); dynamax and the JAX scan in XLA's per-op "
             "overhead inside the loop body and the naive per-sigma-point operator.",
