@@ -101,7 +101,11 @@ def render(rec: dict) -> str:
         + ", ".join(f"{x:.1f}" for x in rec["cached_s"]) + " | < 2 min |",
         "",
         f"Stages of the first cached run: reading the cached snapshots {s['data_s']:.1f} s, ROM fit "
-        f"{s['fit_roms_s']:.1f} s, estimators ({est}) s, figures {s.get('figures_s', float('nan')):.1f} s, "
+        f"{s['fit_roms_s']:.1f} s, "
+        + (f"sensor design {s['sensor_design_s']:.1f} s, " if "sensor_design_s" in s else "")
+        + f"estimators ({est}) s, "
+        + (f"the estimators again on the extra noise draws {s['noise_draws_s']:.1f} s, " if "noise_draws_s" in s else "")
+        + f"figures {s.get('figures_s', float('nan')):.1f} s, "
         f"total {s['total_s']:.1f} s in the process (the rest of the wall time is interpreter start and imports).",
     ])
 

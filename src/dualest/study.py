@@ -97,8 +97,12 @@ def noise_draw_robustness(
     conditions) is one sample of a random variable: this gives its spread (min, median, max over
     draws), the fraction of draws that reach ``min_ratio``, and the *pooled* ratio (mean error over
     all draws and initial conditions), the better estimate of the expected errors' ratio.
-    Reduced projections ``U^T z`` and ``||z||^2`` of every run are formed once for all draws.
+    Reduced projections ``U^T z`` and ``||z||^2`` of every run are formed once for all draws; the
+    draws run on the compiled engine (:func:`dualest.fast.run_estimators`, equal to the JAX
+    estimators to ~1e-9, ``tests/test_fast.py``), several times faster than ``vmap`` here.
     """
+    from . import fast
+
     K = refs.n_steps
     zx, zz = [], []
     for i in range(refs.n_runs):
@@ -112,7 +116,7 @@ def noise_draw_robustness(
     perr = {n: [] for n in ADAPTIVE}  # per draw: (n_p,) max |p_final - p|
     for d in range(n_draws):
         ys = measurements(refs, sensors, noise_std, seed, draw=d)
-        run = pipeline.run_estimators(models, fp, tuning, ys, refs.p)
+        run = fast.run_estimators(models, fp, tuning, ys, refs.p)
         for n in names:
             x = run.estimates[n].x
             e = np.maximum(zz - 2.0 * np.sum(x * zx, -1) + np.sum(x * x, -1), 0.0) / zz
