@@ -34,12 +34,16 @@ def relative_errors_orthonormal(
     """
     zz = np.sum(z**2, axis=-1)
     zx = z @ U
-    out = {}
-    for name, x in x_hats.items():
-        e = zz - 2.0 * np.sum(x * zx, axis=-1) + np.sum(x**2, axis=-1)
-        out[name] = np.maximum(e, 0.0) / zz
+    out = {name: relative_error_projected(zz, zx, x) for name, x in x_hats.items()}
     out["lower bound"] = np.maximum(zz - np.sum(zx**2, axis=-1), 0.0) / zz
     return out
+
+
+def relative_error_projected(zz: np.ndarray, zx: np.ndarray, x_hat: np.ndarray) -> np.ndarray:
+    """:func:`relative_error` for an orthonormal ``U`` from ``zz = ||z||^2`` and ``zx = U^T z``
+    (formed once, reused for many estimates): ``(zz - 2 x^T zx + ||x||^2) / zz``."""
+    e = zz - 2.0 * np.sum(x_hat * zx, axis=-1) + np.sum(x_hat**2, axis=-1)
+    return np.maximum(e, 0.0) / zz
 
 
 def projection_error(z: np.ndarray, U: np.ndarray) -> np.ndarray:

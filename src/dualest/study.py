@@ -103,7 +103,6 @@ def noise_draw_robustness(
     """
     from . import fast
 
-    K = refs.n_steps
     zx, zz = [], []
     for i in range(refs.n_runs):
         z = refs.z(i)
@@ -118,9 +117,7 @@ def noise_draw_robustness(
         ys = measurements(refs, sensors, noise_std, seed, draw=d)
         run = fast.run_estimators(models, fp, tuning, ys, refs.p)
         for n in names:
-            x = run.estimates[n].x
-            e = np.maximum(zz - 2.0 * np.sum(x * zx, -1) + np.sum(x * x, -1), 0.0) / zz
-            h = e[:, K // 2 :].mean(-1)
+            h = metrics.time_average(metrics.relative_error_projected(zz, zx, run.estimates[n].x), "second_half")
             err[n].append([h[refs.p == p].mean() for p in p_vals])
         for n in ADAPTIVE:
             pf = run.estimates[n].p[:, -1]

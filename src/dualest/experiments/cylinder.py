@@ -67,7 +67,8 @@ class CylinderStudy(StudyConfig):
     noise_std: float = 0.05
     seed: int = 0
     # The targets are judged on draw 0 of the sensor noise; the summary also re-runs the estimators
-    # on this many independent draws (the per-draw error ratio at Re 65 ranged 1.2-6.3 over draws).
+    # on this many independent draws (with the founding session's sensors and the [x; p] jKF, the
+    # jKF's per-draw error ratio at Re 65 ranged 1.4-3.7 over 10 draws).
     noise_draws: int = 10
     p_tol: float = 2.0
     # The same process noise for every filter (the robust ROM's one-step residuals); the mKF's
