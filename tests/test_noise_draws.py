@@ -60,7 +60,8 @@ def test_one_draw_reproduces_the_study_claims_and_more_draws_spread(small):
 
     models = fast_rom.fit_models(train, s1.rank, None, s1.weights, {"eps": s1.eps})
     fp = pipeline.filter_params(models, train, sensors, s1.noise_std, s1.tuning)
-    r1 = st.noise_draw_robustness(models, fp, s1.tuning, refs, sensors, models.robust.U, noise_std=s1.noise_std,
+    stats = pipeline.reference_stats(refs, models.robust.U, pipeline.fit_lifts(models, train, fp, s1.tuning))
+    r1 = st.noise_draw_robustness(models, fp, s1.tuning, refs, sensors, stats, noise_std=s1.noise_std,
                                   seed=s1.seed, n_draws=1, test_params=s1.test_params, min_ratio=5.0)
     for row in r1["rows"]:
         if row["estimator"] in st.ADAPTIVE:

@@ -46,6 +46,22 @@ def relative_error_projected(zz: np.ndarray, zx: np.ndarray, x_hat: np.ndarray) 
     return np.maximum(e, 0.0) / zz
 
 
+def relative_error_lifted(
+    zz: np.ndarray, zx: np.ndarray, zb: np.ndarray, x_hat: np.ndarray, f: np.ndarray, BB: np.ndarray, BU: np.ndarray
+) -> np.ndarray:
+    r""":func:`relative_error` of the lifted reconstruction :math:`\hat z = U \hat x + B^T f`
+    (:class:`dualest.rom.Lift`, features ``f``) from ``zz = ||z||^2``, ``zx = U^T z``, ``zb = B z``,
+    ``BB = B B^T`` and ``BU = B U`` (each formed once): the full-size :math:`\hat z` is never formed.
+    """
+    e = (
+        zz - 2.0 * np.sum(x_hat * zx, axis=-1) + np.sum(x_hat**2, axis=-1)
+        - 2.0 * np.sum(f * zb, axis=-1)
+        + np.einsum("...i,ij,...j->...", f, BB, f)
+        + 2.0 * np.einsum("...i,ij,...j->...", f, BU, x_hat)
+    )
+    return np.maximum(e, 0.0) / zz
+
+
 def projection_error(z: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``||z_k - U U^T z_k||^2 / ||z_k||^2`` per step: the lower bound of ``relative_error``."""
     return relative_error(z, z @ U, U)

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Callable, Mapping, NamedTuple
+from typing import Any, Callable, Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from . import estimators as est
 from . import metrics
@@ -26,6 +27,7 @@ from .filters.unscented import MerweScaledSigmaPoints
 from .rom import (
     LinearROM,
     PolytopicROM,
+    fit_lift,
     fit_polytopic_rom,
     fit_robust_rom,
     leave_one_out_residual_cov,
@@ -52,8 +54,19 @@ class Tuning:
             leave-one-out residuals of the polytopic model (see
             :func:`dualest.rom.leave_one_out_residual_cov`).
         q_scale: multiplies ``C_res``.
-        p0_scale: initial state covariance ``P0 = p0_scale * E[x x^T]`` over the
-            training POD coefficients (the estimate starts at ``x = 0``).
+        p0_scale: multiplies the initial state covariance ``P0`` (see ``state_prior``).
+        state_prior: the initial state estimate, for every estimator alike: "zero"
+            (the paper: ``x = 0`` with ``P0 = p0_scale * E[x x^T]``, the second moment of
+            the training POD coefficients) or "mean" (beyond the paper: their mean, with
+            their covariance).  With the cylinder's uncentred POD the paper's prior puts
+            variance ~1e4 on the mean-flow mode; its early, badly modelled updates then
+            leave an error there that the closed loop removes with a time constant of
+            thousands of steps (measured in studies/cylinder/ablation.md).
+        reconstruction: how an estimate becomes a full state: "pod" (the paper,
+            ``U x``) or "lifted" (beyond the paper, ``U x + L(p) [x; 1]``, a linear map
+            to the truncated POD modes' span fitted on the training snapshots, polynomial
+            in p for the estimators that know or estimate p and p-independent for rROM-KF;
+            see :func:`dualest.rom.fit_lift`).
         param_var0: initial variance of p; ``None`` means ``dp^2 / 12``, the
             variance of a uniform prior on the training range ``dp``.
         param_walk_std: std of the random walk of p per step, as a fraction of ``dp``.
@@ -74,6 +87,8 @@ class Tuning:
     process_noise: str = "robust"
     q_scale: float = 1.0
     p0_scale: float = 1.0
+    state_prior: str = "zero"
+    reconstruction: str = "pod"
     param_var0: float | None = None
     param_prior_mean: float | None = None
     param_walk_std: float = 1e-4
@@ -95,6 +110,10 @@ class Tuning:
             raise ConfigError(
                 f"tuning.process_noise must be 'robust', 'own' or 'loo', got {self.process_noise!r}"
             )
+        if self.state_prior not in ("zero", "mean"):
+            raise ConfigError(f"tuning.state_prior must be 'zero' or 'mean', got {self.state_prior!r}")
+        if self.reconstruction not in ("pod", "lifted"):
+            raise ConfigError(f"tuning.reconstruction must be 'pod' or 'lifted', got {self.reconstruction!r}")
         if self.param_constraint != "clip":
             raise ConfigError(f"tuning.param_constraint must be 'clip', got {self.param_constraint!r}")
         if self.mkf_sensitivity not in ("none", "recurrent"):
@@ -158,8 +177,14 @@ def filter_params(
     H = jnp.asarray(sensors.reduced(U))
     R = noise_std**2 * jnp.eye(sensors.n_meas)
     x_train = train.snapshots.reshape(-1, train.n_space) @ U
-    P0 = tuning.p0_scale * (x_train.T @ x_train) / x_train.shape[0]
-    m0 = jnp.zeros(r)
+    if tuning.state_prior == "mean":
+        mean = x_train.mean(axis=0)
+        m0 = jnp.asarray(mean)
+        d = x_train - mean
+        P0 = tuning.p0_scale * (d.T @ d) / x_train.shape[0]
+    else:
+        m0 = jnp.zeros(r)
+        P0 = tuning.p0_scale * (x_train.T @ x_train) / x_train.shape[0]
     lo, hi = models.polytopic.p_range
     dp = hi - lo
     p_var0 = tuning.param_var0 if tuning.param_var0 is not None else dp**2 / 12.0
@@ -283,18 +308,110 @@ def run_estimators(
     return RunResult(out, secs, compile_secs)
 
 
-def state_errors(refs, estimates: Mapping[str, est.Estimate], U: np.ndarray) -> dict[str, np.ndarray]:
-    """Per-step relative error (batch, time) for each estimator, plus the projection lower bound.
+class ReferenceStats(NamedTuple):
+    """What the errors of any estimate of the reference runs need, formed in one pass over them:
+    ``zz = ||z||^2`` and ``zx = U^T z`` per run and step, ``zb[name] = B z`` for each estimator's
+    :class:`dualest.rom.Lift` (none when the reconstruction is the POD one), and the true p."""
 
-    ``refs`` is a :class:`dualest.study.References` (runs read one at a time, so
-    the full-size reference states are never stacked) or a ``(batch, time, space)`` array.
-    """
+    zz: np.ndarray  # (runs, time)
+    zx: np.ndarray  # (runs, time, r)
+    zb: dict  # estimator name -> (runs, time, n_features)
+    p: np.ndarray  # (runs,)
+    U: np.ndarray
+    lifts: dict  # estimator name -> Lift
+
+
+def reference_stats(refs, U: np.ndarray, lifts: Mapping[str, Any] | None = None) -> ReferenceStats:
+    """:class:`ReferenceStats` of ``refs`` (a :class:`dualest.study.References`, runs read one at a
+    time so the full-size reference states are never stacked, or a ``(batch, time, space)`` array
+    with ``p`` unknown)."""
     get = refs.z if hasattr(refs, "z") and callable(refs.z) else (lambda i: refs[i])
     n = refs.n_runs if hasattr(refs, "n_runs") else len(refs)
-    per_run = [
-        metrics.relative_errors_orthonormal(get(i), {k: e.x[i] for k, e in estimates.items()}, U) for i in range(n)
-    ]
-    return {k: np.stack([r[k] for r in per_run]) for k in per_run[0]}
+    lifts = dict(lifts or {})
+    zz, zx, zb = [], [], {k: [] for k in lifts}
+    for i in range(n):
+        z = get(i)
+        zz.append(np.sum(z * z, axis=-1))
+        zx.append(z @ U)
+        for k, lift in lifts.items():
+            zb[k].append(z @ lift.B.T)
+    p = np.asarray(refs.p, dtype=float) if hasattr(refs, "p") else np.full(n, np.nan)
+    return ReferenceStats(np.stack(zz), np.stack(zx), {k: np.stack(v) for k, v in zb.items()}, p, U, lifts)
+
+
+def estimate_errors(stats: ReferenceStats, estimates: Mapping[str, est.Estimate]) -> dict[str, np.ndarray]:
+    """Per-step relative error (runs, time) of each estimate's reconstruction (``U x``, plus its
+    lift ``L(p_hat) [x; 1]`` where ``stats.lifts`` has one), the POD projection's ("lower bound")
+    and, with lifts, the lifted projection's at the true p ("lifted bound", the apROM lift on
+    ``U^T z``: the analogue of the lower bound for a lifted estimator)."""
+    out = {}
+    grams = {k: (lift.B @ lift.B.T, lift.B @ stats.U) for k, lift in stats.lifts.items()}
+    for name, e in estimates.items():
+        x = np.asarray(e.x)
+        if name in stats.lifts:
+            lift = stats.lifts[name]
+            f = lift.features(x, np.asarray(e.p))
+            out[name] = metrics.relative_error_lifted(stats.zz, stats.zx, stats.zb[name], x, f, *grams[name])
+        else:
+            out[name] = metrics.relative_error_projected(stats.zz, stats.zx, x)
+    out["lower bound"] = np.maximum(stats.zz - np.sum(stats.zx**2, axis=-1), 0.0) / stats.zz
+    bound = next((k for k in ("apROM-KF (true p)", *ESTIMATORS) if k in stats.lifts and stats.lifts[k].degree > 0), None)
+    if bound is not None and np.isfinite(stats.p).all():
+        lift = stats.lifts[bound]
+        f = lift.features(stats.zx, stats.p[:, None])
+        out["lifted bound"] = metrics.relative_error_lifted(stats.zz, stats.zx, stats.zb[bound], stats.zx, f, *grams[bound])
+    return out
+
+
+def state_errors(refs, estimates: Mapping[str, est.Estimate], U: np.ndarray, lifts: Mapping[str, Any] | None = None
+                 ) -> dict[str, np.ndarray]:
+    """Per-step relative error (batch, time) for each estimator, plus the projection lower bound
+    (:func:`estimate_errors` on :func:`reference_stats`)."""
+    return estimate_errors(reference_stats(refs, U, lifts), estimates)
+
+
+def steady_state_cov(A, Q, H, R) -> np.ndarray:
+    """Posterior covariance of the Kalman filter on ``x' = A x + w, y = H x + v`` in steady state
+    (discrete algebraic Riccati equation; iterated from ``Q`` where scipy's solver fails)."""
+    A, Q, H, R = (np.asarray(a, dtype=float) for a in (A, Q, H, R))
+    try:
+        Pp = scipy.linalg.solve_discrete_are(A.T, H.T, Q, R)
+    except (np.linalg.LinAlgError, ValueError):
+        Pp = Q.copy()
+        for _ in range(5000):
+            S = H @ Pp @ H.T + R
+            P = Pp - Pp @ H.T @ np.linalg.solve(S, H @ Pp)
+            Pn = A @ P @ A.T + Q
+            if np.allclose(Pn, Pp, rtol=1e-10, atol=0.0):
+                break
+            Pp = Pn
+    S = H @ Pp @ H.T + R
+    P = Pp - Pp @ H.T @ np.linalg.solve(S, H @ Pp)
+    return 0.5 * (P + P.T)
+
+
+def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, tuning: Tuning) -> dict:
+    """The reconstruction lifts of ``tuning.reconstruction = "lifted"`` (empty for "pod"), per estimator.
+
+    apROM-jKF, apROM-mKF and the known-p KF share one lift polynomial in p of the polytopic model's
+    degree (1 for local DMD operators); rROM-KF, which has no p, gets the best p-independent one
+    (``degree = 0``).  Each is fitted (:func:`dualest.rom.fit_lift`) with its filter's steady-state
+    posterior covariance as the feature-error covariance: the robust model's for rROM-KF, the mean
+    over the training p of the known-p filter's on ``A(p)`` for the others.
+    """
+    if tuning.reconstruction == "pod":
+        return {}
+    order = np.argsort(train.params)
+    Z, params = train.snapshots[order], np.asarray(train.params, dtype=float)[order]
+    U = models.robust.U
+    rob = fp.robust
+    S_rob = steady_state_cov(rob.A, rob.Q, rob.H, rob.R)
+    kp = fp.oracle(params)
+    S_ad = np.mean([steady_state_cov(kp.A[i], kp.Q[i], kp.H[i], kp.R[i]) for i in range(len(params))], axis=0)
+    degree = int((models.polytopic.fit_info or {}).get("degree", 1))
+    lift_rob = fit_lift(Z, params, U, 0, S_rob)
+    lift_ad = fit_lift(Z, params, U, max(degree, 1), S_ad)
+    return {"rROM-KF": lift_rob, "apROM-jKF": lift_ad, "apROM-mKF": lift_ad, "apROM-KF (true p)": lift_ad}
 
 
 def summarize(

@@ -17,7 +17,9 @@ COLORS = {
     "apROM-mKF": "tab:green",
     "apROM-KF (true p)": "tab:purple",
     "lower bound": "black",
+    "lifted bound": "gray",
 }
+BOUNDS = ("lower bound", "lifted bound")  # drawn dashed
 
 
 def _plt():
@@ -68,7 +70,7 @@ def error_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
         for name in ds["estimator"].values:
             m = ds["error_mean"].sel(estimator=name, p=p).values
             s = ds["error_std"].sel(estimator=name, p=p).values
-            ls = "--" if name == "lower bound" else "-"
+            ls = "--" if name in BOUNDS else "-"
             ax.semilogy(t, m, ls, color=COLORS.get(name), lw=1, label=name, rasterized=True)
             # +-1 std band drawn symmetric in log space: [m^2/(m+s), m+s]
             ax.fill_between(t, m**2 / (m + s), m + s, color=COLORS.get(name), alpha=0.2, lw=0, rasterized=True)
@@ -111,7 +113,7 @@ def error_vs_param(ds, folder: Path, label: str = "p") -> list[Path]:
         m = ds["tavg_mean_all"].sel(estimator=name).values
         s = ds["tavg_std_all"].sel(estimator=name).values
         c = COLORS.get(name)
-        ls = "--" if name == "lower bound" else "-"
+        ls = "--" if name in BOUNDS else "-"
         ax.plot(p, m, ls, color=c, lw=0.8, label=name)
         ax.errorbar(p[train], m[train], s[train], fmt="o", color=c, ms=4, capsize=2)
         ax.errorbar(p[test], m[test], s[test], fmt="s", mfc="white", color=c, ms=4, capsize=2)

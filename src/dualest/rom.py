@@ -468,3 +468,86 @@ def leave_one_out_residual_cov(rom: PolytopicROM, trajectories) -> np.ndarray:
             As.append(np.tensordot(w, rom.operators[keep], axes=1))
         xs.append(all_xs[i])
     return _residual_cov(xs, As)
+
+
+# --------------------------------------------------------------------------- reconstruction lift
+
+
+@dataclass(frozen=True)
+class Lift:
+    r"""A linear map from a reduced estimate to the truncated POD modes' span.
+
+    The full state of an estimate ``x`` at parameter ``p`` is reconstructed as
+    :math:`U x + B^T f(x, p)`, features :math:`f = [c^m x;\ c^m]_{m = 0..d}` with
+    :math:`c(p) = (2 p - p_1 - p_q) / (p_q - p_1)` (``d = 0``: no dependence on p).
+    ``B`` is ``(n_features, space)``; its rows are orthogonal to ``U`` when fitted on
+    POD residuals (:func:`fit_lift`).
+    """
+
+    B: np.ndarray
+    p_lo: float
+    p_hi: float
+    degree: int
+
+    def features(self, x, p) -> np.ndarray:
+        """``f(x, p)`` for ``x (..., r)`` and ``p`` broadcastable to ``x.shape[:-1]``."""
+        x = np.asarray(x, dtype=float)
+        xt = np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)
+        if self.degree == 0:  # p is not used (it may be NaN, e.g. rROM-KF's)
+            return xt
+        c = (2.0 * np.asarray(p, dtype=float) - self.p_lo - self.p_hi) / (self.p_hi - self.p_lo)
+        c = np.broadcast_to(c, x.shape[:-1])[..., None]
+        return np.concatenate([c**m * xt for m in range(self.degree + 1)], axis=-1)
+
+    def residual(self, x, p) -> np.ndarray:
+        """The lift's part of the reconstruction, ``(..., space)``."""
+        return self.features(x, p) @ self.B
+
+
+def fit_lift(trajectories, params, U: np.ndarray, degree: int, feature_cov: np.ndarray | None = None,
+             ridge: float = 1e-9) -> Lift:
+    r"""Fit the :class:`Lift` of the POD residuals :math:`z - U U^T z` on the training trajectories.
+
+    Minimises :math:`\sum_{i,k} \| (I - U U^T) z^{(i)}_k - B^T f(x^{(i)}_k, p^{(i)}) \|^2 + N\,\mathrm{tr}(B^T W B)`
+    with :math:`x = U^T z` and :math:`N` snapshots, where :math:`W` is the block-diagonal
+    covariance of the *feature errors* when the exact coordinates are replaced by an estimate
+    whose error has covariance ``feature_cov`` (``(r, r)``, e.g. a Kalman filter's steady-state
+    posterior covariance): the expected squared error of the lifted reconstruction from such an
+    estimate, so the map does not amplify the estimation error more than it removes residual
+    (the errors-in-variables form of ridge regression).  ``ridge`` adds :math:`\lambda s I`
+    (:math:`s` the mean diagonal of the normal matrix) for conditioning.
+
+    For ``degree = 0`` and ``feature_cov = 0`` every row of ``B`` is a multiple of the mean POD
+    residual (:math:`U^T Z^T (I - U U^T) Z = 0` for the POD basis of the same snapshots): a
+    p-independent linear map can only add a multiple of that one field; a p-dependent one can do more.
+    """
+    Z = _check_training(trajectories, params)
+    params = np.asarray(params, dtype=float)
+    U = np.asarray(U, dtype=float)
+    r = U.shape[1]
+    if not isinstance(degree, (int, np.integer)) or not 0 <= degree < max(len(params), 1):
+        raise ConfigError(f"lift degree must be an integer in [0, {len(params) - 1}], got {degree}")
+    lo, hi = (float(params[0]), float(params[-1])) if len(params) > 1 else (float(params[0]) - 1.0, float(params[0]) + 1.0)
+    shell = Lift(np.zeros((0, Z.shape[2])), lo, hi, int(degree))
+    nf = (r + 1) * (degree + 1)
+    G = np.zeros((nf, nf))
+    FtR = np.zeros((nf, Z.shape[2]))
+    n_rows = 0
+    for z, p in zip(Z, params):
+        x = z @ U
+        F = shell.features(x, p)
+        G += F.T @ F
+        FtR += F.T @ z - (F.T @ x) @ U.T
+        n_rows += len(z)
+    W = np.zeros((nf, nf))
+    if feature_cov is not None:
+        S = np.asarray(feature_cov, dtype=float)
+        if S.shape != (r, r):
+            raise DataError(f"feature_cov must be ({r}, {r}), got {S.shape}")
+        c = (2.0 * params - lo - hi) / (hi - lo)
+        for m in range(degree + 1):
+            b = m * (r + 1)
+            W[b:b + r, b:b + r] = np.mean(c ** (2 * m)) * S
+    s = np.trace(G) / nf
+    B = scipy.linalg.solve(G + n_rows * W + ridge * s * np.eye(nf), FtR, assume_a="pos")
+    return Lift(B, lo, hi, int(degree))

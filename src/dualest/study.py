@@ -87,7 +87,7 @@ def measurements(refs: References, sensors: PointSensors, std: float, seed: int,
 
 
 def noise_draw_robustness(
-    models, fp, tuning, refs: References, sensors: PointSensors, U: np.ndarray, *,
+    models, fp, tuning, refs: References, sensors: PointSensors, stats: "pipeline.ReferenceStats", *,
     noise_std: float, seed: int, n_draws: int, test_params: Sequence[float], min_ratio: float,
 ) -> dict:
     """The study's targets re-evaluated over ``n_draws`` independent draws of the sensor noise.
@@ -97,18 +97,12 @@ def noise_draw_robustness(
     conditions) is one sample of a random variable: this gives its spread (min, median, max over
     draws), the fraction of draws that reach ``min_ratio``, and the *pooled* ratio (mean error over
     all draws and initial conditions), the better estimate of the expected errors' ratio.
-    Reduced projections ``U^T z`` and ``||z||^2`` of every run are formed once for all draws; the
-    draws run on the compiled engine (:func:`dualest.fast.run_estimators`, equal to the JAX
+    The errors come from ``stats`` (:func:`dualest.pipeline.reference_stats` of ``refs``: formed once
+    for all draws, with the reconstruction lifts if any); the draws run on the compiled engine (:func:`dualest.fast.run_estimators`, equal to the JAX
     estimators to ~1e-9, ``tests/test_fast.py``), several times faster than ``vmap`` here.
     """
     from . import fast
 
-    zx, zz = [], []
-    for i in range(refs.n_runs):
-        z = refs.z(i)
-        zx.append(z @ U)
-        zz.append(np.sum(z * z, axis=-1))
-    zx, zz = np.stack(zx), np.stack(zz)
     p_vals = [float(p) for p in test_params]
     names = ["rROM-KF", *ADAPTIVE, "apROM-KF (true p)"]
     err = {n: [] for n in names}  # per draw: (n_p,) second-half mean over ICs
@@ -116,8 +110,9 @@ def noise_draw_robustness(
     for d in range(n_draws):
         ys = measurements(refs, sensors, noise_std, seed, draw=d)
         run = fast.run_estimators(models, fp, tuning, ys, refs.p)
+        errs = pipeline.estimate_errors(stats, run.estimates)
         for n in names:
-            h = metrics.time_average(metrics.relative_error_projected(zz, zx, run.estimates[n].x), "second_half")
+            h = metrics.time_average(errs[n], "second_half")
             err[n].append([h[refs.p == p].mean() for p in p_vals])
         for n in ADAPTIVE:
             pf = run.estimates[n].p[:, -1]
@@ -203,6 +198,11 @@ def estimate_and_score(
         sensors = sensors(models)
         timings["sensor_design_s"] = time.perf_counter() - t0
     fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
+    t0 = time.perf_counter()
+    lifts = pipeline.fit_lifts(models, train, fp, tuning)
+    if lifts:
+        timings["fit_lifts_s"] = time.perf_counter() - t0
+        log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")
     ys = measurements(refs, sensors, noise_std, seed)
     t0 = time.perf_counter()
     run = pipeline.run_estimators(models, fp, tuning, ys, refs.p)
@@ -215,7 +215,8 @@ def estimate_and_score(
         + f"{sum(run.compile_seconds.values()):.1f} s in all)"
     )
     U = models.robust.U
-    errs = pipeline.state_errors(refs, run.estimates, U)
+    stats = pipeline.reference_stats(refs, U, lifts)
+    errs = pipeline.estimate_errors(stats, run.estimates)
     rows = pipeline.summarize(errs, run.estimates, refs.p, train.dt, p_tol, sensors.n_meas)
 
     # ---- time series for the figures
@@ -232,7 +233,10 @@ def estimate_and_score(
     ph_std = np.stack([by_p(run.estimates[n].p, np.std) for n in ADAPTIVE])
     first = [int(np.flatnonzero((refs.p == p) & (refs.ic == refs.ic.min()))[0]) for p in p_vals]
     final_truth = np.stack([refs.z(i)[-1] for i in first])
-    final_est = np.stack([run.estimates[n].x[first, -1] @ U.T for n in run.estimates])
+    final_est = np.stack([
+        e.x[first, -1] @ U.T + (lifts[n].residual(e.x[first, -1], e.p[first, -1]) if n in lifts else 0.0)
+        for n, e in run.estimates.items()
+    ])
     tavg = {
         part: (
             np.stack([by_p(metrics.time_average(errs[n], part), np.mean) for n in names]),
@@ -283,7 +287,7 @@ def estimate_and_score(
     if noise_draws > 1:
         t0 = time.perf_counter()
         results["noise_draws"] = noise_draw_robustness(
-            models, fp, tuning, refs, sensors, U, noise_std=noise_std, seed=seed, n_draws=noise_draws,
+            models, fp, tuning, refs, sensors, stats, noise_std=noise_std, seed=seed, n_draws=noise_draws,
             test_params=test_params, min_ratio=min_ratio,
         )
         timings["noise_draws_s"] = time.perf_counter() - t0
@@ -431,6 +435,8 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
     rows = results["rows"]
     table = {(r["estimator"], r["p"]): r for r in rows}
     names = ["rROM-KF", *ADAPTIVE, "apROM-KF (true p)", "lower bound"]
+    if any(k[0] == "lifted bound" for k in table):
+        names.append("lifted bound")
     L = [f"# {title}", "", description]
     L += ["", "## Time-averaged relative error (second half), mean ± std over initial conditions", ""]
     L.append(f"| {label} | set | " + " | ".join(names) + " |")

@@ -74,7 +74,11 @@ class CylinderStudy(StudyConfig):
     # The same process noise for every filter (the robust ROM's one-step residuals); the mKF's
     # parameter filter uses the recurrent sensitivity (with the paper's one-step observation its Re
     # estimate drifted to the ends of the range: off by up to 50).
-    tuning: Tuning = field(default_factory=lambda: Tuning(process_noise="robust", mkf_sensitivity="recurrent"))
+    # Beyond the paper as well (studies/cylinder/ablation.md): the estimates start at the training
+    # mean of the POD coordinates, not at zero, and the full state is reconstructed with the lift
+    # U x + L(Re) [x; 1] (rROM-KF: the best Re-independent lift).
+    tuning: Tuning = field(default_factory=lambda: Tuning(
+        process_noise="robust", mkf_sensitivity="recurrent", state_prior="mean", reconstruction="lifted"))
     n_jobs: int | None = None
     expected_min_error_ratio: float = 3.0
     expected_max_param_error: float = 2.0

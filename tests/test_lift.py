@@ -1,0 +1,171 @@
+"""The reconstruction lift (`dualest.rom.fit_lift`, `Tuning.reconstruction="lifted"`) and the
+training-mean state prior (`Tuning.state_prior="mean"`)."""
+
+import numpy as np
+import pytest
+
+from dualest import metrics, pipeline
+from dualest.errors import ConfigError, DataError
+from dualest.rom import Lift, fit_lift, fit_pod
+
+
+def _synthetic(params, n=60, r=4, T=80, seed=0, basis=False):
+    """z = U0 x + V (M0 + c(p) M1) [x; 1]: the part outside span(U0) is exactly a lift of degree 1."""
+    rng = np.random.default_rng(seed)
+    Qm, _ = np.linalg.qr(rng.standard_normal((n, r + 3)))
+    U0, V = Qm[:, :r], Qm[:, r:]
+    M0, M1 = 0.05 * rng.standard_normal((3, r + 1)), 0.05 * rng.standard_normal((3, r + 1))
+    lo, hi = params[0], params[-1]
+    Z = []
+    for p in params:
+        t = np.arange(T) * 0.3
+        w = 1.0 + 0.02 * p
+        x = np.stack([np.full(T, 10.0), np.cos(w * t), np.sin(w * t), 0.5 * np.cos(2 * w * t)], 1) * (1 + 0.01 * p)
+        c = (2 * p - lo - hi) / (hi - lo)
+        xt = np.c_[x, np.ones(T)]
+        Z.append(x @ U0.T + xt @ (M0 + c * M1).T @ V.T)
+    return (np.stack(Z), U0) if basis else np.stack(Z)
+
+
+def test_degree0_lift_only_adds_the_mean_residual():
+    params = np.array([1.0, 2.0, 3.0, 4.0])
+    Z = _synthetic(params)
+    Zf = Z.reshape(-1, Z.shape[2])
+    U = np.linalg.svd(Zf, full_matrices=False)[2][:4].T  # POD of exactly the snapshots fitted
+    lift = fit_lift(Z, params, U, 0, ridge=1e-12)
+    # U^T Z^T (I - U U^T) Z = 0, so B = G^-1 F^T R has every row a multiple of the mean POD
+    # residual: a p-independent linear lift can only add a multiple of that one field
+    rbar = (Zf - Zf @ U @ U.T).mean(0)
+    out = lift.residual(Zf @ U, np.nan)
+    along = np.outer(out @ rbar, rbar) / (rbar @ rbar)
+    np.testing.assert_allclose(out, along, atol=1e-8 * np.abs(out).max())
+    np.testing.assert_allclose(lift.B @ U, 0.0, atol=1e-10 * np.abs(lift.B).max() + 1e-14)
+
+
+def test_degree1_lift_recovers_a_parametric_residual_between_the_nodes():
+    params = np.array([1.0, 2.0, 3.0, 4.0])
+    Z, U = _synthetic(params, basis=True)  # the lift works on any orthonormal basis
+    lift = fit_lift(Z, params, U, 1, ridge=1e-14)
+    # a parameter between the nodes, never seen in the fit
+    zt = _synthetic(np.array([1.0, 1.6, 4.0]))[1]
+    x = zt @ U
+    pod = metrics.relative_error(zt, x, U)
+    lifted = np.sum((zt - x @ U.T - lift.residual(x, 1.6)) ** 2, -1) / np.sum(zt**2, -1)
+    assert pod.mean() > 1e-6
+    assert lifted.mean() < 1e-10 * pod.mean()
+    # the p-independent lift cannot do this
+    lift0 = fit_lift(Z, params, U, 0, ridge=1e-12)
+    lifted0 = np.sum((zt - x @ U.T - lift0.residual(x, np.nan)) ** 2, -1) / np.sum(zt**2, -1)
+    assert lifted0.mean() > 1e4 * lifted.mean()
+
+
+def test_feature_error_covariance_shrinks_the_map_and_is_the_expected_error():
+    params = np.array([1.0, 2.0, 3.0, 4.0])
+    Z = _synthetic(params)
+    U = fit_pod(Z, 4).U
+    norms = [np.linalg.norm(fit_lift(Z, params, U, 1, s * np.eye(4)).B[:4]) for s in (0.0, 1e-3, 1e-1, 10.0)]
+    assert all(a > b for a, b in zip(norms, norms[1:]))
+    # errors-in-variables: the fit minimises the expected error of the lift of x + noise, so on
+    # noisy coordinates it beats the noise-free least-squares map
+    rng = np.random.default_rng(1)
+    S = 0.3**2 * np.eye(4)
+    zt = _synthetic(np.array([1.0, 2.5, 4.0]))[1]
+    x = zt @ U
+    xn = x + rng.standard_normal((200,) + x.shape) * 0.3
+    def err(lift):
+        r = zt - x @ U.T
+        return np.mean(np.sum((r - lift.residual(xn, 2.5)) ** 2, -1))
+    assert err(fit_lift(Z, params, U, 1, S)) < err(fit_lift(Z, params, U, 1, None, ridge=1e-12))
+
+
+def test_lifted_error_formula_equals_the_full_reconstruction():
+    rng = np.random.default_rng(2)
+    n, r, k, T = 50, 5, 12, 7
+    U, _ = np.linalg.qr(rng.standard_normal((n, r)))
+    B = rng.standard_normal((k, n))
+    z, x, f = rng.standard_normal((T, n)), rng.standard_normal((T, r)), rng.standard_normal((T, k))
+    direct = np.sum((z - x @ U.T - f @ B) ** 2, -1) / np.sum(z**2, -1)
+    e = metrics.relative_error_lifted(np.sum(z**2, -1), z @ U, z @ B.T, x, f, B @ B.T, B @ U)
+    np.testing.assert_allclose(e, direct, rtol=1e-10)
+
+
+def test_lift_input_errors():
+    params = np.array([1.0, 2.0, 3.0])
+    Z = _synthetic(params)
+    U = fit_pod(Z, 4).U
+    with pytest.raises(ConfigError, match="lift degree"):
+        fit_lift(Z, params, U, 3)
+    with pytest.raises(DataError, match="feature_cov"):
+        fit_lift(Z, params, U, 1, np.eye(3))
+    with pytest.raises(DataError, match="strictly increasing"):
+        fit_lift(Z, params[::-1], U, 1)
+
+
+def test_tuning_rejects_unknown_prior_and_reconstruction():
+    with pytest.raises(ConfigError, match="state_prior"):
+        pipeline.Tuning(state_prior="previous")
+    with pytest.raises(ConfigError, match="reconstruction"):
+        pipeline.Tuning(reconstruction="nonlinear")
+
+
+@pytest.fixture(scope="module")
+def small_study():
+    from dualest.data import TrajectorySet
+    from dualest.sensors import PointSensors
+
+    params = np.array([1.0, 2.0, 3.0, 4.0])
+    Z = _synthetic(params, T=120)
+    train = TrajectorySet(Z, params, 0.3)
+    models = pipeline.fit_models(train, 4, local_fit="joint", weights="linear", ridge=1e-6)
+    sensors = PointSensors((3, 17, 41), Z.shape[2])
+    return train, models, sensors
+
+
+def test_mean_prior_is_the_training_mean_and_covariance(small_study):
+    train, models, sensors = small_study
+    x = train.snapshots.reshape(-1, train.n_space) @ models.robust.U
+    fp = pipeline.filter_params(models, train, sensors, 0.01, pipeline.Tuning(state_prior="mean"))
+    np.testing.assert_allclose(np.asarray(fp.robust.m0), x.mean(0), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(fp.adaptive.P0), np.cov(x.T, bias=True), rtol=1e-9, atol=1e-12)
+    fz = pipeline.filter_params(models, train, sensors, 0.01, pipeline.Tuning())
+    np.testing.assert_array_equal(np.asarray(fz.robust.m0), 0.0)
+    np.testing.assert_allclose(np.asarray(fz.robust.P0), x.T @ x / len(x), rtol=1e-12)
+
+
+def test_lifted_estimate_errors_equal_the_reconstructed_fields(small_study):
+    train, models, sensors = small_study
+    tuning = pipeline.Tuning(reconstruction="lifted", state_prior="mean")
+    fp = pipeline.filter_params(models, train, sensors, 0.01, tuning)
+    lifts = pipeline.fit_lifts(models, train, fp, tuning)
+    assert lifts["rROM-KF"].degree == 0 and lifts["apROM-jKF"].degree == 1
+    assert pipeline.fit_lifts(models, train, fp, pipeline.Tuning()) == {}
+    ref = _synthetic(np.array([1.0, 2.5, 4.0]), T=120)[1:2]
+    rng = np.random.default_rng(3)
+    ys = sensors.observe(ref) + 0.01 * rng.standard_normal((1, 120, 3))
+    run = pipeline.run_estimators(models, fp, tuning, ys, np.array([2.5]))
+    U = models.robust.U
+    errs = pipeline.state_errors(ref, run.estimates, U, lifts)
+    for name, e in run.estimates.items():
+        z_hat = e.x[0] @ U.T + lifts[name].residual(e.x[0], e.p[0])
+        direct = np.sum((ref[0] - z_hat) ** 2, -1) / np.sum(ref[0] ** 2, -1)
+        np.testing.assert_allclose(errs[name][0], direct, rtol=1e-7, atol=1e-14)
+    assert "lifted bound" not in errs  # no true p for a bare array
+    from dualest.study import References
+
+    refs = References(ref, np.array([2.5]), np.array([0]), np.array([0]), np.array([0]), 120)
+    with_p = pipeline.state_errors(refs, run.estimates, U, lifts)
+    np.testing.assert_allclose(with_p["apROM-jKF"], errs["apROM-jKF"], rtol=1e-12)
+    # the lifted projection at the true p is below the POD projection's error (not far below: on the
+    # POD basis the residual is a rational function of p, and the fit is regularised by the filter's
+    # covariance; the exact recovery on the generating basis is tested above)
+    assert with_p["lifted bound"].mean() < 0.7 * with_p["lower bound"].mean()
+
+
+def test_steady_state_cov_is_the_riccati_fixed_point():
+    rng = np.random.default_rng(4)
+    A = 0.9 * np.linalg.qr(rng.standard_normal((4, 4)))[0]
+    Q, H, R = 0.01 * np.eye(4), rng.standard_normal((2, 4)), 0.1 * np.eye(2)
+    P = pipeline.steady_state_cov(A, Q, H, R)
+    Pp = A @ P @ A.T + Q
+    P2 = Pp - Pp @ H.T @ np.linalg.solve(H @ Pp @ H.T + R, H @ Pp)
+    np.testing.assert_allclose(P2, P, rtol=1e-9, atol=1e-14)
