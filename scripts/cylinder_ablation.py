@@ -41,7 +41,15 @@ def main(argv=None) -> int:
          replace(base, local_fit="dmd", weights="softmax", tuning=Tuning(process_noise="loo"))),
         ("joint fit, softmax", replace(base, weights="softmax")),
         ("joint fit, linear weights, paper mKF", replace(base, tuning=replace(base.tuning, mkf_sensitivity="none"))),
-        ("joint fit, linear weights, recurrent mKF (study default)", base),
+        ("joint fit, linear weights, recurrent mKF, the paper's x = 0 prior and POD reconstruction (previous default)",
+         replace(base, tuning=replace(base.tuning, state_prior="zero", reconstruction="pod"))),
+        ("previous default + training-mean prior",
+         replace(base, tuning=replace(base.tuning, reconstruction="pod"))),
+        ("previous default + lifted reconstruction",
+         replace(base, tuning=replace(base.tuning, state_prior="zero"))),
+        ("joint fit, linear weights, recurrent mKF, mean prior, lifted (study default)", base),
+        ("study default, lift degree 2 (leave-one-Re-out prefers 1)", replace(base, tuning=replace(base.tuning, lift_degree=2))),
+        ("study default, lift degree 3", replace(base, tuning=replace(base.tuning, lift_degree=3))),
         ("study default, leave-one-out Q", replace(base, tuning=replace(base.tuning, process_noise="loo"))),
         ("study default, the founding session's hand-picked sensors [(2, 0.6), (4, -0.6), (6, 0)]",
          replace(base, sensor_points=((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)))),
@@ -96,10 +104,18 @@ def main(argv=None) -> int:
         "noise (`dualest.estimators.mkf_step`).",
         "- Process noise *robust* (default): the robust ROM's one-step residual covariance for every filter; "
         "*leave-one-out*: the polytopic model's residuals at training Re it was fitted without.",
+        "- *x = 0 prior* (the paper): the estimates start at zero with P0 the second moment of the training "
+        "POD coordinates; *mean prior*: at their mean, with their covariance (`Tuning.state_prior`).",
+        "- *POD reconstruction* (the paper): z = U x; *lifted*: z = U x + L(Re) [x; 1], a linear map to the "
+        "truncated modes' span, polynomial in Re (degree by leave-one-Re-out unless given), fitted on the "
+        "training snapshots with the filter's steady-state covariance as errors-in-variables ridge; rROM-KF gets "
+        "the best Re-independent lift (`Tuning.reconstruction`, `dualest.rom.fit_lift`). The *lifted bound* "
+        "column of summary.md is the lifted projection of the truth at the true Re.",
         "- Sensors: the study's default is the greedy Bayesian D-optimal placement computed from the training "
         "data alone (`CylinderStudy(sensor_points=\"d-optimal\")`, `dualest.sensors.d_optimal_points`). It replaced "
         "the founding session's hand-picked points after this table (pooled over the noise draws) showed it "
-        "better at Re 55 for both adaptive filters and worse at Re 65 for the jKF (neither reaches 3x there); "
+        "better at Re 55 for both adaptive filters and worse at Re 65 for the jKF (with the previous defaults: x = 0 "
+        "prior, POD reconstruction); with the current defaults it is better at every test Re; "
         "the other placements show how much the paper's 3x claim "
         "depends on where the sensors are. None was tuned on the test Re.",
     ]

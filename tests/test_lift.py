@@ -9,7 +9,7 @@ from dualest.errors import ConfigError, DataError
 from dualest.rom import Lift, fit_lift, fit_pod
 
 
-def _synthetic(params, n=60, r=4, T=80, seed=0, basis=False):
+def _synthetic(params, n=60, r=4, T=80, seed=0, basis=False, quadratic=0.0):
     """z = U0 x + V (M0 + c(p) M1) [x; 1]: the part outside span(U0) is exactly a lift of degree 1."""
     rng = np.random.default_rng(seed)
     Qm, _ = np.linalg.qr(rng.standard_normal((n, r + 3)))
@@ -23,7 +23,7 @@ def _synthetic(params, n=60, r=4, T=80, seed=0, basis=False):
         x = np.stack([np.full(T, 10.0), np.cos(w * t), np.sin(w * t), 0.5 * np.cos(2 * w * t)], 1) * (1 + 0.01 * p)
         c = (2 * p - lo - hi) / (hi - lo)
         xt = np.c_[x, np.ones(T)]
-        Z.append(x @ U0.T + xt @ (M0 + c * M1).T @ V.T)
+        Z.append(x @ U0.T + xt @ (M0 + c * M1 + quadratic * c**2 * M1[::-1]).T @ V.T)
     return (np.stack(Z), U0) if basis else np.stack(Z)
 
 
@@ -57,6 +57,20 @@ def test_degree1_lift_recovers_a_parametric_residual_between_the_nodes():
     lift0 = fit_lift(Z, params, U, 0, ridge=1e-12)
     lifted0 = np.sum((zt - x @ U.T - lift0.residual(x, np.nan)) ** 2, -1) / np.sum(zt**2, -1)
     assert lifted0.mean() > 1e4 * lifted.mean()
+
+
+def test_leave_one_out_picks_the_degree_of_the_data():
+    params = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    Z, U = _synthetic(params, basis=True, quadratic=1.0)
+    lift = fit_lift(Z, params, U, "loo", ridge=1e-14)
+    assert set(lift.loo_errors) == {1, 2, 3}
+    assert lift.degree in (2, 3) and lift.loo_errors[1] > 100 * lift.loo_errors[2]
+    Z1, _ = _synthetic(params, basis=True)
+    assert fit_lift(Z1, params, U, "loo", ridge=1e-14).loo_errors[1] < 1e-12
+    # three parameters: one interior point leaves two nodes, so only degree 1 can be cross-validated
+    assert set(fit_lift(Z[:3], params[:3], U, "loo").loo_errors) == {1}
+    with pytest.raises(ConfigError, match="'loo'"):
+        fit_lift(Z, params, U, "best")
 
 
 def test_feature_error_covariance_shrinks_the_map_and_is_the_expected_error():
@@ -106,6 +120,8 @@ def test_tuning_rejects_unknown_prior_and_reconstruction():
         pipeline.Tuning(state_prior="previous")
     with pytest.raises(ConfigError, match="reconstruction"):
         pipeline.Tuning(reconstruction="nonlinear")
+    with pytest.raises(ConfigError, match="lift_degree"):
+        pipeline.Tuning(lift_degree=0)
 
 
 @pytest.fixture(scope="module")

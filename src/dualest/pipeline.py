@@ -67,6 +67,8 @@ class Tuning:
             to the truncated POD modes' span fitted on the training snapshots, polynomial
             in p for the estimators that know or estimate p and p-independent for rROM-KF;
             see :func:`dualest.rom.fit_lift`).
+        lift_degree: the degree in p of the apROM lift, or "loo" (default): chosen from 1-3
+            by leave-one-p-out on the training trajectories.
         param_var0: initial variance of p; ``None`` means ``dp^2 / 12``, the
             variance of a uniform prior on the training range ``dp``.
         param_walk_std: std of the random walk of p per step, as a fraction of ``dp``.
@@ -89,6 +91,7 @@ class Tuning:
     p0_scale: float = 1.0
     state_prior: str = "zero"
     reconstruction: str = "pod"
+    lift_degree: int | str = "loo"
     param_var0: float | None = None
     param_prior_mean: float | None = None
     param_walk_std: float = 1e-4
@@ -114,6 +117,8 @@ class Tuning:
             raise ConfigError(f"tuning.state_prior must be 'zero' or 'mean', got {self.state_prior!r}")
         if self.reconstruction not in ("pod", "lifted"):
             raise ConfigError(f"tuning.reconstruction must be 'pod' or 'lifted', got {self.reconstruction!r}")
+        if not (self.lift_degree == "loo" or (isinstance(self.lift_degree, int) and 1 <= self.lift_degree <= 3)):
+            raise ConfigError(f"tuning.lift_degree must be 'loo' or an integer in [1, 3], got {self.lift_degree!r}")
         if self.param_constraint != "clip":
             raise ConfigError(f"tuning.param_constraint must be 'clip', got {self.param_constraint!r}")
         if self.mkf_sensitivity not in ("none", "recurrent"):
@@ -393,8 +398,9 @@ def steady_state_cov(A, Q, H, R) -> np.ndarray:
 def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, tuning: Tuning) -> dict:
     """The reconstruction lifts of ``tuning.reconstruction = "lifted"`` (empty for "pod"), per estimator.
 
-    apROM-jKF, apROM-mKF and the known-p KF share one lift polynomial in p of the polytopic model's
-    degree (1 for local DMD operators); rROM-KF, which has no p, gets the best p-independent one
+    apROM-jKF, apROM-mKF and the known-p KF share one lift polynomial in p (degree
+    ``tuning.lift_degree``, by default chosen from 1-3 by leave-one-p-out on the training
+    trajectories); rROM-KF, which has no p, gets the best p-independent one
     (``degree = 0``).  Each is fitted (:func:`dualest.rom.fit_lift`) with its filter's steady-state
     posterior covariance as the feature-error covariance: the robust model's for rROM-KF, the mean
     over the training p of the known-p filter's on ``A(p)`` for the others.
@@ -408,9 +414,8 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, tuning: Tu
     S_rob = steady_state_cov(rob.A, rob.Q, rob.H, rob.R)
     kp = fp.oracle(params)
     S_ad = np.mean([steady_state_cov(kp.A[i], kp.Q[i], kp.H[i], kp.R[i]) for i in range(len(params))], axis=0)
-    degree = int((models.polytopic.fit_info or {}).get("degree", 1))
     lift_rob = fit_lift(Z, params, U, 0, S_rob)
-    lift_ad = fit_lift(Z, params, U, max(degree, 1), S_ad)
+    lift_ad = fit_lift(Z, params, U, tuning.lift_degree, S_ad)
     return {"rROM-KF": lift_rob, "apROM-jKF": lift_ad, "apROM-mKF": lift_ad, "apROM-KF (true p)": lift_ad}
 
 

@@ -488,6 +488,7 @@ class Lift:
     p_lo: float
     p_hi: float
     degree: int
+    loo_errors: dict = field(default_factory=dict)  # degree -> leave-one-p-out error (degree="loo")
 
     def features(self, x, p) -> np.ndarray:
         """``f(x, p)`` for ``x (..., r)`` and ``p`` broadcastable to ``x.shape[:-1]``."""
@@ -504,8 +505,42 @@ class Lift:
         return self.features(x, p) @ self.B
 
 
-def fit_lift(trajectories, params, U: np.ndarray, degree: int, feature_cov: np.ndarray | None = None,
-             ridge: float = 1e-9) -> Lift:
+def _lift_normal_equations(Z, params, U, degree, lo, hi):
+    """Per-trajectory ``(G_i, F_i^T R_i, ||R_i||^2, N_i, ||Z_i||^2)`` of the lift fit (``R_i`` the POD residuals)."""
+    shell = Lift(np.zeros((0, Z.shape[2])), lo, hi, int(degree))
+    parts = []
+    for z, p in zip(Z, params):
+        x = z @ U
+        F = shell.features(x, p)
+        res = z - x @ U.T
+        parts.append((F.T @ F, F.T @ res, float(np.sum(res * res)), len(z), float(np.sum(z * z))))
+    return parts
+
+
+def _lift_w(params, degree, r, feature_cov, lo, hi) -> np.ndarray:
+    nf = (r + 1) * (degree + 1)
+    W = np.zeros((nf, nf))
+    if feature_cov is not None:
+        c = (2.0 * np.asarray(params) - lo - hi) / (hi - lo)
+        for m in range(degree + 1):
+            b = m * (r + 1)
+            W[b:b + r, b:b + r] = np.mean(c ** (2 * m)) * feature_cov
+    return W
+
+
+def _lift_solve(parts, idx, W, ridge):
+    G = sum(parts[i][0] for i in idx)
+    FtR = sum(parts[i][1] for i in idx)
+    n_rows = sum(parts[i][3] for i in idx)
+    s = np.trace(G) / len(G)
+    return scipy.linalg.solve(G + n_rows * W + ridge * s * np.eye(len(G)), FtR, assume_a="pos")
+
+
+LIFT_DEGREES = (1, 2, 3)
+
+
+def fit_lift(trajectories, params, U: np.ndarray, degree: int | str, feature_cov: np.ndarray | None = None,
+             ridge: float = 1e-9, degrees: Sequence[int] = LIFT_DEGREES) -> Lift:
     r"""Fit the :class:`Lift` of the POD residuals :math:`z - U U^T z` on the training trajectories.
 
     Minimises :math:`\sum_{i,k} \| (I - U U^T) z^{(i)}_k - B^T f(x^{(i)}_k, p^{(i)}) \|^2 + N\,\mathrm{tr}(B^T W B)`
@@ -517,6 +552,12 @@ def fit_lift(trajectories, params, U: np.ndarray, degree: int, feature_cov: np.n
     (the errors-in-variables form of ridge regression).  ``ridge`` adds :math:`\lambda s I`
     (:math:`s` the mean diagonal of the normal matrix) for conditioning.
 
+    ``degree="loo"`` picks the degree from ``degrees`` by leave-one-parameter-out: for each
+    interior training parameter, the lift fitted without its trajectory reconstructs it, and the
+    expected relative error (residual misfit plus the feature-error term) is averaged; degrees that
+    leave fewer than ``degree + 1`` parameters in such a fit are skipped.  The errors per degree are
+    in ``Lift.loo_errors``.
+
     For ``degree = 0`` and ``feature_cov = 0`` every row of ``B`` is a multiple of the mean POD
     residual (:math:`U^T Z^T (I - U U^T) Z = 0` for the POD basis of the same snapshots): a
     p-independent linear map can only add a multiple of that one field; a p-dependent one can do more.
@@ -525,29 +566,38 @@ def fit_lift(trajectories, params, U: np.ndarray, degree: int, feature_cov: np.n
     params = np.asarray(params, dtype=float)
     U = np.asarray(U, dtype=float)
     r = U.shape[1]
-    if not isinstance(degree, (int, np.integer)) or not 0 <= degree < max(len(params), 1):
-        raise ConfigError(f"lift degree must be an integer in [0, {len(params) - 1}], got {degree}")
-    lo, hi = (float(params[0]), float(params[-1])) if len(params) > 1 else (float(params[0]) - 1.0, float(params[0]) + 1.0)
-    shell = Lift(np.zeros((0, Z.shape[2])), lo, hi, int(degree))
-    nf = (r + 1) * (degree + 1)
-    G = np.zeros((nf, nf))
-    FtR = np.zeros((nf, Z.shape[2]))
-    n_rows = 0
-    for z, p in zip(Z, params):
-        x = z @ U
-        F = shell.features(x, p)
-        G += F.T @ F
-        FtR += F.T @ z - (F.T @ x) @ U.T
-        n_rows += len(z)
-    W = np.zeros((nf, nf))
+    q = len(params)
+    if q < 2:
+        raise DataError("the lift needs at least two training parameters")
+    lo, hi = float(params[0]), float(params[-1])
+    S = None
     if feature_cov is not None:
         S = np.asarray(feature_cov, dtype=float)
         if S.shape != (r, r):
             raise DataError(f"feature_cov must be ({r}, {r}), got {S.shape}")
-        c = (2.0 * params - lo - hi) / (hi - lo)
-        for m in range(degree + 1):
-            b = m * (r + 1)
-            W[b:b + r, b:b + r] = np.mean(c ** (2 * m)) * S
-    s = np.trace(G) / nf
-    B = scipy.linalg.solve(G + n_rows * W + ridge * s * np.eye(nf), FtR, assume_a="pos")
-    return Lift(B, lo, hi, int(degree))
+    loo = {}
+    if isinstance(degree, str):
+        if degree != "loo":
+            raise ConfigError(f"lift degree must be an integer or 'loo', got {degree!r}")
+        cands = [d for d in degrees if d + 1 <= q - 1]
+        if q < 3 or not cands:
+            degree = 1
+        else:
+            for d in cands:
+                parts = _lift_normal_equations(Z, params, U, d, lo, hi)
+                W = _lift_w(params, d, r, S, lo, hi)
+                errs = []
+                for i in range(1, q - 1):
+                    keep = [j for j in range(q) if j != i]
+                    B = _lift_solve(parts, keep, W, ridge)
+                    G_i, FtR_i, rr_i, n_i, zz_i = parts[i]
+                    # ||R_i - F_i B||^2 + N_i tr(B^T W B), over ||Z_i||^2
+                    e = rr_i - 2.0 * np.sum(FtR_i * B) + np.sum((G_i + n_i * W) * (B @ B.T))
+                    errs.append(e / zz_i)
+                loo[int(d)] = float(np.mean(errs))
+            degree = min(loo, key=loo.get)
+    if not isinstance(degree, (int, np.integer)) or not 0 <= degree < q:
+        raise ConfigError(f"lift degree must be an integer in [0, {q - 1}], got {degree}")
+    parts = _lift_normal_equations(Z, params, U, degree, lo, hi)
+    B = _lift_solve(parts, range(q), _lift_w(params, degree, r, S, lo, hi), ridge)
+    return Lift(B, lo, hi, int(degree), loo)

@@ -281,6 +281,8 @@ def estimate_and_score(
             "Q_trace_robust": float(np.trace(models.robust.Q)),
             "Q_trace_own_polytopic": float(np.trace(models.polytopic.Q)),
             "Q_trace_used_adaptive": float(np.trace(np.asarray(fp.adaptive.Q))),
+            "lift": {n: {"degree": lift.degree, "loo_errors": {str(k): v for k, v in lift.loo_errors.items()}}
+                     for n, lift in lifts.items()},
         },
         "sensors": list(sensors.indices),
     }
@@ -522,6 +524,9 @@ def _observations(study, table, label: str = "p", bound_note: str = "") -> list[
                 + ", ".join(f"{p:g}" for p in bad)
                 + f"; there even the projection lower bound of r = {study.rank} POD modes is only {bound} below "
                 "rROM-KF's error" + (f" ({bound_note})" if bound_note else "")
+                + (", the lifted projection at the true p " + ", ".join(
+                    f"{table[('rROM-KF', p)]['error_mean_second_half'] / table[('lifted bound', p)]['error_mean_second_half']:.1f}x"
+                    for p in bad) if all(("lifted bound", p) in table for p in bad) else "")
                 + ", and the known-p KF on the same polytopic model (the best an adaptive filter on it can do) "
                 + ", ".join(
                     f"{table[('rROM-KF', p)]['error_mean_second_half'] / table[('apROM-KF (true p)', p)]['error_mean_second_half']:.1f}x"

@@ -288,6 +288,19 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
             f"sensitivity '{study.tuning.mkf_sensitivity}'. The paper's local DMD operators with softmax weights, "
             "and the other choices, are compared in [ablation.md](ablation.md)."
         )
+    tu = study.tuning
+    if tu.state_prior == "mean" or tu.reconstruction == "lifted":
+        lift = (results["rom"].get("lift") or {}).get("apROM-jKF")
+        description += (
+            " Also beyond the paper: "
+            + ("the estimates start at the training mean of the POD coordinates (the paper: at zero)" if tu.state_prior == "mean" else "")
+            + ("; " if tu.state_prior == "mean" and lift else "")
+            + (f"full states are reconstructed as U x + L(Re) [x; 1], a lift to the truncated modes' span of degree "
+               f"{lift['degree']} in Re ({'chosen by leave-one-Re-out' if tu.lift_degree == 'loo' else 'given'}), "
+               "for rROM-KF the best Re-independent one; `lifted bound` is the lifted projection of the truth at the "
+               "true Re" if lift else "")
+            + "."
+        )
     text = generic(study, results, title=f"Cylinder study: `{study.name}`", description=description, label="Re")
     lines = ["", "## Full-order model validation (Strouhal number vs Williamson 1989)", "",
              "| Re | St (lift) | Williamson | error | settled at t | OpenFOAM wall time |", "|---|---|---|---|---|---|"]
