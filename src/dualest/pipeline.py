@@ -327,21 +327,32 @@ class ReferenceStats(NamedTuple):
 
 
 def reference_stats(refs, U: np.ndarray, lifts: Mapping[str, Any] | None = None) -> ReferenceStats:
-    """:class:`ReferenceStats` of ``refs`` (a :class:`dualest.study.References`, runs read one at a
-    time so the full-size reference states are never stacked, or a ``(batch, time, space)`` array
-    with ``p`` unknown)."""
-    get = refs.z if hasattr(refs, "z") and callable(refs.z) else (lambda i: refs[i])
-    n = refs.n_runs if hasattr(refs, "n_runs") else len(refs)
+    """:class:`ReferenceStats` of ``refs``: a :class:`dualest.study.References` (windows of longer
+    trajectories: each trajectory is projected once, in one product with ``U`` and every lift's
+    ``B``, and the windows are sliced from it, so overlapping initial conditions cost nothing extra
+    and the full-size states are never stacked) or a ``(batch, time, space)`` array (p unknown)."""
     lifts = dict(lifts or {})
-    zz, zx, zb = [], [], {k: [] for k in lifts}
-    for i in range(n):
-        z = get(i)
-        zz.append(np.sum(z * z, axis=-1))
-        zx.append(z @ U)
-        for k, lift in lifts.items():
-            zb[k].append(z @ lift.B.T)
-    p = np.asarray(refs.p, dtype=float) if hasattr(refs, "p") else np.full(n, np.nan)
-    return ReferenceStats(np.stack(zz), np.stack(zx), {k: np.stack(v) for k, v in zb.items()}, p, U, lifts)
+    distinct = list({id(v): v for v in lifts.values()}.values())  # estimators may share a lift
+    M = np.concatenate([np.asarray(U)] + [lift.B.T for lift in distinct], axis=1)
+    cuts = np.cumsum([U.shape[1]] + [lift.B.shape[0] for lift in distinct])
+
+    def project(z):
+        return np.sum(z * z, axis=-1), z @ M
+
+    if hasattr(refs, "trajectories"):
+        used = np.unique(np.asarray(refs.run_traj))
+        per = {int(j): project(refs.trajectories[int(j)]) for j in used}
+        win = [(per[int(j)][0][s : s + refs.n_steps], per[int(j)][1][s : s + refs.n_steps])
+               for j, s in zip(refs.run_traj, refs.start)]
+        p = np.asarray(refs.p, dtype=float)
+    else:
+        win = [project(z) for z in refs]
+        p = np.full(len(win), np.nan)
+    zz = np.stack([w[0] for w in win])
+    proj = np.stack([w[1] for w in win])
+    parts = np.split(proj, cuts[:-1], axis=-1)
+    zb = {k: parts[1 + next(i for i, d in enumerate(distinct) if d is v)] for k, v in lifts.items()}
+    return ReferenceStats(zz, parts[0], zb, p, U, lifts)
 
 
 def estimate_errors(stats: ReferenceStats, estimates: Mapping[str, est.Estimate]) -> dict[str, np.ndarray]:
