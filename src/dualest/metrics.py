@@ -35,8 +35,13 @@ def relative_errors_orthonormal(
     zz = np.sum(z**2, axis=-1)
     zx = z @ U
     out = {name: relative_error_projected(zz, zx, x) for name, x in x_hats.items()}
-    out["lower bound"] = np.maximum(zz - np.sum(zx**2, axis=-1), 0.0) / zz
+    out["lower bound"] = projection_error_projected(zz, zx)
     return out
+
+
+def projection_error_projected(zz: np.ndarray, zx: np.ndarray) -> np.ndarray:
+    """:func:`projection_error` for an orthonormal ``U`` from ``zz = ||z||^2`` and ``zx = U^T z``."""
+    return np.maximum(zz - np.sum(zx**2, axis=-1), 0.0) / zz
 
 
 def relative_error_projected(zz: np.ndarray, zx: np.ndarray, x_hat: np.ndarray) -> np.ndarray:

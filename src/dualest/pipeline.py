@@ -315,8 +315,9 @@ def run_estimators(
 
 class ReferenceStats(NamedTuple):
     """What the errors of any estimate of the reference runs need, formed in one pass over them:
-    ``zz = ||z||^2`` and ``zx = U^T z`` per run and step, ``zb[name] = B z`` for each estimator's
-    :class:`dualest.rom.Lift` (none when the reconstruction is the POD one), and the true p."""
+    ``zz = ||z||^2`` and ``zx = U^T z`` per run and step, ``zb[name] = B z`` and the Gram blocks
+    ``(B B^T, B U)`` for each estimator's :class:`dualest.rom.Lift` (none when the reconstruction is
+    the POD one), and the true p."""
 
     zz: np.ndarray  # (runs, time)
     zx: np.ndarray  # (runs, time, r)
@@ -324,6 +325,7 @@ class ReferenceStats(NamedTuple):
     p: np.ndarray  # (runs,)
     U: np.ndarray
     lifts: dict  # estimator name -> Lift
+    grams: dict  # estimator name -> (B B^T, B U) of its lift
 
 
 def reference_stats(refs, U: np.ndarray, lifts: Mapping[str, Any] | None = None) -> ReferenceStats:
@@ -351,8 +353,11 @@ def reference_stats(refs, U: np.ndarray, lifts: Mapping[str, Any] | None = None)
     zz = np.stack([w[0] for w in win])
     proj = np.stack([w[1] for w in win])
     parts = np.split(proj, cuts[:-1], axis=-1)
-    zb = {k: parts[1 + next(i for i, d in enumerate(distinct) if d is v)] for k, v in lifts.items()}
-    return ReferenceStats(zz, parts[0], zb, p, U, lifts)
+    slot = {id(d): i for i, d in enumerate(distinct)}
+    gram = [(d.B @ d.B.T, d.B @ U) for d in distinct]
+    zb = {k: parts[1 + slot[id(v)]] for k, v in lifts.items()}
+    grams = {k: gram[slot[id(v)]] for k, v in lifts.items()}
+    return ReferenceStats(zz, parts[0], zb, p, U, lifts, grams)
 
 
 def estimate_errors(stats: ReferenceStats, estimates: Mapping[str, est.Estimate]) -> dict[str, np.ndarray]:
@@ -361,7 +366,7 @@ def estimate_errors(stats: ReferenceStats, estimates: Mapping[str, est.Estimate]
     and, with lifts, the lifted projection's at the true p ("lifted bound", the apROM lift on
     ``U^T z``: the analogue of the lower bound for a lifted estimator)."""
     out = {}
-    grams = {k: (lift.B @ lift.B.T, lift.B @ stats.U) for k, lift in stats.lifts.items()}
+    grams = stats.grams
     for name, e in estimates.items():
         x = np.asarray(e.x)
         if name in stats.lifts:
@@ -370,7 +375,7 @@ def estimate_errors(stats: ReferenceStats, estimates: Mapping[str, est.Estimate]
             out[name] = metrics.relative_error_lifted(stats.zz, stats.zx, stats.zb[name], x, f, *grams[name])
         else:
             out[name] = metrics.relative_error_projected(stats.zz, stats.zx, x)
-    out["lower bound"] = np.maximum(stats.zz - np.sum(stats.zx**2, axis=-1), 0.0) / stats.zz
+    out["lower bound"] = metrics.projection_error_projected(stats.zz, stats.zx)
     bound = next((k for k in ("apROM-KF (true p)", *ESTIMATORS) if k in stats.lifts and stats.lifts[k].degree > 0), None)
     if bound is not None and np.isfinite(stats.p).all():
         lift = stats.lifts[bound]
