@@ -163,6 +163,7 @@ def test_lifted_estimate_errors_equal_the_reconstructed_fields(small_study):
     errs = pipeline.state_errors(ref, run.estimates, U, lifts)
     for name, e in run.estimates.items():
         z_hat = e.x[0] @ U.T + lifts[name].residual(e.x[0], e.p[0])
+        np.testing.assert_allclose(pipeline.reconstruct(U, e.x[0], e.p[0], lifts[name]), z_hat, rtol=1e-12)
         direct = np.sum((ref[0] - z_hat) ** 2, -1) / np.sum(ref[0] ** 2, -1)
         np.testing.assert_allclose(errs[name][0], direct, rtol=1e-7, atol=1e-14)
     assert "lifted bound" not in errs  # no true p for a bare array

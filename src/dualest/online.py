@@ -16,6 +16,10 @@ new state and never modifies the one it is given, so a state can be kept,
 copied or replayed.  The sequence of ``step`` calls equals the batch filter
 ``estimator.filter(params, ys)`` step by step (tested).
 
+The estimate is reduced (``e.x``, r values); its full state is
+``dualest.pipeline.reconstruct(U, e.x, e.p, lift)`` (``lift=None`` for the paper's ``U x``, or one
+of ``pipeline.fit_lifts`` for a study with ``Tuning(reconstruction="lifted")``).
+
 Engines: ``"fast"`` (default) runs the compiled kernel of :mod:`dualest.fast`
 for one step (a few microseconds of work plus Python call overhead);
 ``"jax"`` calls ``jax.jit(estimator.step)`` once per measurement (the

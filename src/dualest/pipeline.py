@@ -384,6 +384,14 @@ def estimate_errors(stats: ReferenceStats, estimates: Mapping[str, est.Estimate]
     return out
 
 
+def reconstruct(U: np.ndarray, x, p=None, lift=None) -> np.ndarray:
+    """Full states ``(..., space)`` of reduced estimates ``x (..., r)``: ``U x``, plus
+    ``lift.residual(x, p)`` for a :class:`dualest.rom.Lift` (one of :func:`fit_lifts`, with the
+    estimate's parameter ``p``) - e.g. for the ``e.x``, ``e.p`` of an online step."""
+    z = np.asarray(x) @ np.asarray(U).T
+    return z if lift is None else z + lift.residual(x, p)
+
+
 def state_errors(refs, estimates: Mapping[str, est.Estimate], U: np.ndarray, lifts: Mapping[str, Any] | None = None
                  ) -> dict[str, np.ndarray]:
     """Per-step relative error (batch, time) for each estimator, plus the projection lower bound

@@ -233,10 +233,8 @@ def estimate_and_score(
     ph_std = np.stack([by_p(run.estimates[n].p, np.std) for n in ADAPTIVE])
     first = [int(np.flatnonzero((refs.p == p) & (refs.ic == refs.ic.min()))[0]) for p in p_vals]
     final_truth = np.stack([refs.z(i)[-1] for i in first])
-    final_est = np.stack([
-        e.x[first, -1] @ U.T + (lifts[n].residual(e.x[first, -1], e.p[first, -1]) if n in lifts else 0.0)
-        for n, e in run.estimates.items()
-    ])
+    final_est = np.stack([pipeline.reconstruct(U, e.x[first, -1], e.p[first, -1], lifts.get(n))
+                          for n, e in run.estimates.items()])
     tavg = {
         part: (
             np.stack([by_p(metrics.time_average(errs[n], part), np.mean) for n in names]),
