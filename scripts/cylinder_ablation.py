@@ -35,19 +35,22 @@ def main(argv=None) -> int:
     train, refs = split(base, data, runs)
     xy = data.coords["cell_centres"]
     paper_tuning = Tuning(process_noise="robust", mkf_sensitivity="none")
+    lin = replace(base, param_power=1.0)  # the coordinate linear in Re (every default up to session 5)
     variants = [
-        ("paper: local DMD, softmax", replace(base, local_fit="dmd", weights="softmax", tuning=paper_tuning)),
+        ("paper: local DMD, softmax", replace(lin, local_fit="dmd", weights="softmax", tuning=paper_tuning)),
         ("paper + leave-one-out Q (previous default)",
-         replace(base, local_fit="dmd", weights="softmax", tuning=Tuning(process_noise="loo"))),
-        ("joint fit, softmax", replace(base, weights="softmax")),
-        ("joint fit, linear weights, paper mKF", replace(base, tuning=replace(base.tuning, mkf_sensitivity="none"))),
+         replace(lin, local_fit="dmd", weights="softmax", tuning=Tuning(process_noise="loo"))),
+        ("joint fit, softmax", replace(lin, weights="softmax")),
+        ("joint fit, linear weights, paper mKF", replace(lin, tuning=replace(base.tuning, mkf_sensitivity="none"))),
         ("joint fit, linear weights, recurrent mKF, the paper's x = 0 prior and POD reconstruction (previous default)",
-         replace(base, tuning=replace(base.tuning, state_prior="zero", reconstruction="pod"))),
+         replace(lin, tuning=replace(base.tuning, state_prior="zero", reconstruction="pod"))),
         ("previous default + training-mean prior",
-         replace(base, tuning=replace(base.tuning, reconstruction="pod"))),
+         replace(lin, tuning=replace(base.tuning, reconstruction="pod"))),
         ("previous default + lifted reconstruction",
-         replace(base, tuning=replace(base.tuning, state_prior="zero"))),
-        ("joint fit, linear weights, recurrent mKF, mean prior, lifted (study default)", base),
+         replace(lin, tuning=replace(base.tuning, state_prior="zero"))),
+        ("joint fit, linear weights, recurrent mKF, mean prior, lifted, linear in Re (session 5 default)", lin),
+        ("the same in the coordinate chosen by leave-one-Re-out filter error, log Re (study default)", base),
+        ("study default in the coordinate 1/Re (a Galerkin model's)", replace(base, param_power=-1.0)),
         ("study default with a linear lift (no quadratic features)",
          replace(base, tuning=replace(base.tuning, lift_quadratic=False))),
         ("study default, denoised reconstruction with the quadratic features (leave-one-Re-out would choose "
@@ -83,7 +86,8 @@ def main(argv=None) -> int:
     late = TrajectorySet(train.snapshots[:, 10:], train.params, train.dt, train.coords, train.provenance)
     variants += [  # the same study on training windows that start 10 snapshots (2.5 time units) later
         ("study default, training windows from snapshot 10 (2.5 time units later)", base, late),
-        ("the same later training windows, ridge by one-step error", replace(base, ridge="loo"), late),
+        ("the same later training windows, log Re, ridge by one-step error", replace(base, ridge="loo", param_power=0.0), late),
+        ("the same later training windows, linear in Re (session 5 default)", lin, late),
     ]
     for label, study, *data_ in variants:
         log(f"== {label}")

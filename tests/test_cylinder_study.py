@@ -58,6 +58,17 @@ def test_estimators_run_and_find_re(quick_cylinder):
         assert 60.0 <= rows[("apROM-mKF", p)]["p_final_mean"] <= 100.0
 
 
+def test_parameter_coordinate_is_chosen_by_filter_error_and_reported(quick_cylinder):
+    from dualest.rom import POWER_GRID
+
+    out, results = quick_cylinder
+    fit = results["rom"]["polytopic_fit"]
+    scores = fit["loo_filter_error_by_power"]
+    assert set(scores) == {f"{a:g}" for a in POWER_GRID} and fit["power_criterion"] == "loo-filter"
+    assert scores[f"{fit['power']:g}"] == min(scores.values()) == min(fit["loo_filter_error"].values())
+    assert cyl_study.coordinate_text(fit).split(" (")[0] in (out / "summary.md").read_text()
+
+
 def test_model_frequencies_are_reported_against_the_shedding(quick_cylinder):
     out, results = quick_cylinder
     ang = results["rom"]["eigen_angles"]

@@ -60,18 +60,18 @@ def paper_p(weights, params, ys, scheme=None, param_noise="innovation"):
 def test_weight_derivative_is_what_jax_jacfwd_gives(weights):
     """Inside, outside, at both bounds (clip: 1/2) and at every training node (one-sided)."""
     centers = np.array([-1.0, 0.2, 0.9, 2.0])
-    kind, eps = fast.weight_spec(weights)
+    kind, eps, power = fast.weight_spec(weights)
     jw = jax.jit(jax.jacfwd(lambda p: weights(jnp.clip(p, centers[0], centers[-1]), jnp.asarray(centers), 3.0)))
     points = [-1.5, -1.0, -1.0 + 1e-12, -0.5, 0.2, 0.2 - 1e-12, 0.55, 0.9, 1.5, 2.0 - 1e-12, 2.0, 2.5]
     w, dw = np.empty(4), np.empty(4)
     for p in points:
-        fast._weights_into(p, centers, kind, eps, w)
-        fast._dweights_into(p, centers, kind, eps, w, dw)
+        fast._weights_into(p, centers, kind, eps, power, w)
+        fast._dweights_into(p, centers, kind, eps, power, w, dw)
         ref = np.asarray(jw(jnp.float64(p)))
         np.testing.assert_allclose(dw, ref, rtol=1e-12, atol=1e-14, err_msg=f"p = {p}")
     if isinstance(weights, LinearInterpWeights):  # the hat weights are linear up to hi: the clip halves it there
-        fast._weights_into(2.0, centers, kind, eps, w)
-        fast._dweights_into(2.0, centers, kind, eps, w, dw)
+        fast._weights_into(2.0, centers, kind, eps, power, w)
+        fast._dweights_into(2.0, centers, kind, eps, power, w, dw)
         np.testing.assert_allclose(dw, [0.0, 0.0, -0.5 / 1.1, 0.5 / 1.1], rtol=1e-14)
 
 

@@ -34,12 +34,14 @@ def _rotation_blocks(thetas, radius=1.0):
     return A
 
 
-def _linear_in_p_system(rng, r=6):
-    """A(p) = B0 + c(p) B1 with c(p) = (2p - p_1 - p_q) / (p_q - p_1), mixed by a random orthogonal map."""
+def _linear_in_p_system(rng, r=6, h=lambda p: p):
+    """A(p) = B0 + c(p) B1 with c(p) = (2 h(p) - h(p_1) - h(p_q)) / (h(p_q) - h(p_1)), mixed by a random
+    orthogonal map (``h`` the identity: linear in p; ``np.log``: linear in log p, ...)."""
     M, _ = np.linalg.qr(rng.standard_normal((r, r)))
     B0 = M @ _rotation_blocks([0.2, 0.45, 0.8], 0.995) @ M.T
     B1 = 0.01 * M @ rng.standard_normal((r, r)) @ M.T
-    c = lambda p: (2 * p - PARAMS[0] - PARAMS[-1]) / (PARAMS[-1] - PARAMS[0])
+    lo, hi = h(PARAMS[0]), h(PARAMS[-1])
+    c = lambda p: (2 * h(p) - lo - hi) / (hi - lo)
     return (lambda p: B0 + c(p) * B1), B0, B1
 
 
@@ -55,11 +57,17 @@ def _trajectories(rng, A_of_p, n=40, T=120, r=6):
     return np.array(Z), basis
 
 
-def test_joint_fit_recovers_a_linear_in_p_system_and_interpolates_it_exactly():
+COORDINATES = {1.0: lambda p: p, 0.0: np.log, -1.0: lambda p: 1.0 / p, 0.5: np.sqrt}
+
+
+@pytest.mark.parametrize("power", list(COORDINATES), ids=["p", "log p", "1/p", "sqrt p"])
+def test_joint_fit_recovers_a_linear_in_p_system_and_interpolates_it_exactly(power):
+    """A system affine in the coordinate h(p) (p, log p, 1/p, sqrt p) is recovered exactly by the joint fit in
+    that coordinate, and the hat weights in the same coordinate give A(p) between the nodes."""
     rng = np.random.default_rng(0)
-    A_of_p, _, _ = _linear_in_p_system(rng)
+    A_of_p, _, _ = _linear_in_p_system(rng, h=COORDINATES[power])
     Z, basis = _trajectories(rng, A_of_p)
-    rom = fit_polytopic_rom(Z, PARAMS, 6, weights=LinearInterpWeights(), local_fit="joint", degree=1, ridge=0.0)
+    rom = fit_polytopic_rom(Z, PARAMS, 6, weights=LinearInterpWeights(power), local_fit="joint", degree=1, ridge=0.0)
     U = rom.U
     to_reduced = lambda A: U.T @ basis @ A @ basis.T @ U  # the true operator in the POD coordinates
     for i, p in enumerate(PARAMS):
@@ -67,9 +75,13 @@ def test_joint_fit_recovers_a_linear_in_p_system_and_interpolates_it_exactly():
     # between the nodes, piecewise-linear weights of a degree-1 fit give A(p) itself
     for p in (1.3, 2.5, 4.9):
         np.testing.assert_allclose(np.asarray(rom.operator(p)), to_reduced(A_of_p(p)), atol=1e-8)
-    assert rom.fit_info == {"local_fit": "joint", "degree": 1, "ridge": 0.0}
+    assert rom.fit_info == {"local_fit": "joint", "degree": 1, "ridge": 0.0, "power": power}
     # ... and the model fitted without an interior parameter still predicts it exactly
     np.testing.assert_allclose(leave_one_out_residual_cov(rom, Z), 0.0, atol=1e-12)
+    if power != 1.0:  # the coordinate matters: the fit linear in p misses A(p) between the nodes
+        lin = fit_polytopic_rom(Z, PARAMS, 6, weights=LinearInterpWeights(), local_fit="joint", degree=1, ridge=0.0)
+        assert np.max(np.abs(np.asarray(lin.operator(2.5)) - to_reduced(A_of_p(2.5)))) > 1e-4
+        assert np.max(np.abs(leave_one_out_residual_cov(lin, Z))) > 1e-10
 
 
 def test_degree_zero_is_the_robust_rom_on_every_node():
@@ -272,7 +284,7 @@ def test_compiled_engine_runs_the_recurrent_mkf_and_equals_jax():
 
 
 def test_ridge_by_leave_one_out_filter_error_scores_the_known_p_kalman_filter():
-    """pipeline.refit_ridge_by_filter: the score of a ridge is the held-out known-p KF's
+    """pipeline.refit_by_filter: the score of a ridge is the held-out known-p KF's
     second-half error (checked against the package's JAX Kalman filter on the same readings),
     the chosen ridge is the best-scoring one, and the models are refitted with it."""
     from dualest.sensors import PointSensors
@@ -286,7 +298,7 @@ def test_ridge_by_leave_one_out_filter_error_scores_the_known_p_kalman_filter():
     tuning = pipeline.Tuning(state_prior="mean")
     fp = pipeline.filter_params(models, train, sensors, 0.01, tuning)
     grid = (1e-8, 1e-4, 1e-1)
-    refit = pipeline.refit_ridge_by_filter(models, train, sensors, fp, 0.01, seed=5, ridge_grid=grid)
+    refit = pipeline.refit_by_filter(models, train, sensors, fp, 0.01, seed=5, ridge_grid=grid)
     info = refit.polytopic.fit_info
     scores = info["loo_filter_error"]
     assert set(scores) == set(grid) and info["ridge"] == min(scores, key=scores.get)
@@ -310,4 +322,32 @@ def test_ridge_by_leave_one_out_filter_error_scores_the_known_p_kalman_filter():
     np.testing.assert_allclose(scores[lam], np.mean(errs), rtol=1e-8)
     with pytest.raises(ConfigError, match="local_fit='joint'"):
         dmd = pipeline.fit_models(train, 6, local_fit="dmd")
-        pipeline.refit_ridge_by_filter(dmd, train, sensors, fp, 0.01)
+        pipeline.refit_by_filter(dmd, train, sensors, fp, 0.01)
+
+
+def test_filter_criterion_picks_the_coordinate_the_system_is_affine_in():
+    """refit_by_filter(powers=...): data from a system affine in 1/p; the leave-one-p-out filter error
+    is lowest for the coordinate 1/p (power -1), the models are refitted in it (operators and weights),
+    and the per-power scores are reported."""
+    from dualest.sensors import PointSensors
+
+    rng = np.random.default_rng(4)
+    A_of_p, _, _ = _linear_in_p_system(rng, h=lambda p: 1.0 / p)
+    Z, _ = _trajectories(rng, A_of_p)
+    train = TrajectorySet(Z, PARAMS, 1.0)
+    models = pipeline.fit_models(train, 6, weights="linear", local_fit="joint", ridge="loo")
+    sensors = PointSensors((1, 7, 19, 33), Z.shape[2])
+    fp = pipeline.filter_params(models, train, sensors, 0.01, pipeline.Tuning(state_prior="mean"))
+    refit = pipeline.refit_by_filter(models, train, sensors, fp, 0.01, seed=5, ridge_grid=(1e-8, 1e-4),
+                                     powers=(1.0, 0.0, -1.0))
+    info = refit.polytopic.fit_info
+    by_power = info["loo_filter_error_by_power"]
+    assert set(by_power) == {"1", "0", "-1"} and info["power_criterion"] == "loo-filter"
+    assert refit.polytopic.power == -1.0 and info["power"] == -1.0 and isinstance(refit.polytopic.weights, LinearInterpWeights)
+    assert by_power["-1"] < by_power["0"] < by_power["1"]  # log p is nearer 1/p than p is
+    ops, _ = fit_joint_operators([z @ models.robust.U for z in Z], PARAMS, 1, info["ridge"], power=-1.0)
+    np.testing.assert_allclose(refit.polytopic.operators, ops, rtol=1e-12)
+    with pytest.raises(ConfigError, match="positive training parameters"):
+        shifted = TrajectorySet(Z, PARAMS - 3.0, 1.0)
+        m2 = pipeline.fit_models(shifted, 6, weights="linear", local_fit="joint", ridge="loo")
+        pipeline.refit_by_filter(m2, shifted, sensors, fp, 0.01, powers=(1.0, 0.0))

@@ -143,8 +143,28 @@ def _hat_interval(p, centers):
 
 
 @njit(cache=True)
-def _weights_into(p, centers, kind, eps, w):
-    """``w = weights(clip(p, c_0, c_{q-1}), centers, c_{q-1} - c_0)`` (softmax or hat functions)."""
+def _rising(v, power):
+    """:func:`dualest.rom._rising_power`: ``log v`` or ``sign(a) v^a`` (``v`` for a = 1)."""
+    if power == 1.0:
+        return v
+    if power == 0.0:
+        return np.log(v)
+    return v**power if power > 0.0 else -(v**power)
+
+
+@njit(cache=True)
+def _drising(v, power):
+    if power == 1.0:
+        return 1.0
+    if power == 0.0:
+        return 1.0 / v
+    return abs(power) * v ** (power - 1.0)
+
+
+@njit(cache=True)
+def _weights_into(p, centers, kind, eps, power, w):
+    """``w = weights(clip(p, c_0, c_{q-1}), centers, c_{q-1} - c_0)`` (softmax or hat functions, in the
+    coordinate of ``power``, :func:`_rising`: increasing, so the clip and the interval are the same in p)."""
     q = centers.shape[0]
     lo = centers[0]
     hi = centers[q - 1]
@@ -153,11 +173,12 @@ def _weights_into(p, centers, kind, eps, w):
         p = lo
     if p > hi:
         p = hi
+    gp = _rising(p, power)
     if kind == _W_SOFTMAX:
-        rng = hi - lo
+        rng = hi - lo if power == 1.0 else _rising(hi, power) - _rising(lo, power)
         mx = -np.inf
         for i in range(q):
-            li = 1.0 / (eps + abs(p - centers[i]) / rng)
+            li = 1.0 / (eps + abs(gp - _rising(centers[i], power)) / rng)
             w[i] = li
             if li > mx:
                 mx = li
@@ -169,18 +190,18 @@ def _weights_into(p, centers, kind, eps, w):
         for i in range(q):
             w[i] = w[i] / s
     else:
-        # jnp.interp(p, centers, e_i) for every i
+        # jnp.interp(g(p), g(centers), e_i) for every i
         j = _hat_interval(p, centers)
         for i in range(q):
             w[i] = 0.0
-        dx = centers[j] - centers[j - 1]
-        t = (p - centers[j - 1]) / dx
+        ga = _rising(centers[j - 1], power)
+        t = (gp - ga) / (_rising(centers[j], power) - ga)
         w[j - 1] = 1.0 - t
         w[j] = t
 
 
 @njit(cache=True)
-def _dweights_into(p, centers, kind, eps, w, dw):
+def _dweights_into(p, centers, kind, eps, power, w, dw):
     """``dw = d/dp weights(clip(p, c_0, c_{q-1}))`` as ``jax.jacfwd`` gives it; ``w`` must hold the weights at ``p``.
 
     JAX's derivative rules, reproduced: ``jnp.clip`` (``minimum(maximum(p, lo), hi)``)
@@ -188,7 +209,8 @@ def _dweights_into(p, centers, kind, eps, w, dw):
     max/min split the derivative); ``d|u|/du = 1`` at ``u = 0`` (``u >= 0``), so at a
     training node the softmax weights take the right-hand derivative; ``jnp.interp``
     takes the interval ``[c_{j-1}, c_j]`` with ``j = clip(searchsorted_right(p), 1, q - 1)``,
-    i.e. the right-hand one at an interior node and the end one at ``hi``.
+    i.e. the right-hand one at an interior node and the end one at ``hi``; the coordinate
+    ``g`` adds the factor ``g'(p)``.
     """
     q = centers.shape[0]
     lo = centers[0]
@@ -203,12 +225,14 @@ def _dweights_into(p, centers, kind, eps, w, dw):
         p = lo
     if p > hi:
         p = hi
+    dc = dc * _drising(p, power)
+    gp = _rising(p, power)
     if kind == _W_SOFTMAX:
-        # l_i = 1 / (eps + |p - c_i| / rng); softmax jvp: dw = w * (dl - sum_j w_j dl_j)
-        rng = hi - lo
+        # l_i = 1 / (eps + |g - g_i| / rng); softmax jvp: dw = w * (dl - sum_j w_j dl_j)
+        rng = hi - lo if power == 1.0 else _rising(hi, power) - _rising(lo, power)
         acc = 0.0
         for i in range(q):
-            u = p - centers[i]
+            u = gp - _rising(centers[i], power)
             den = eps + abs(u) / rng
             dli = -(dc * (1.0 if u >= 0.0 else -1.0) / rng) / (den * den)
             dw[i] = dli
@@ -219,7 +243,7 @@ def _dweights_into(p, centers, kind, eps, w, dw):
         j = _hat_interval(p, centers)
         for i in range(q):
             dw[i] = 0.0
-        sl = dc / (centers[j] - centers[j - 1])
+        sl = dc / (_rising(centers[j], power) - _rising(centers[j - 1], power))
         dw[j - 1] = -sl
         dw[j] = sl
 
@@ -432,7 +456,7 @@ _kf_work_nb = njit(cache=True)(_kf_work)
 
 
 @njit(cache=True)
-def _jkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c_sig, Wm, Wc, jitter, mean, P, y, wk):
+def _jkf_step(ops, opsT, centers, wkind, eps, power, Q, qp, H, R, c_sig, Wm, Wc, jitter, mean, P, y, wk):
     """Joint UKF step on ``s = [p; x]`` in place (see the module docstring); returns ``(nis, n_reported)``.
 
     ``opsT[j] = ops[j].T`` (contiguous), so that every inner loop is an axpy along a row.
@@ -452,9 +476,9 @@ def _jkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c_sig, Wm, Wc, jitter
     pm = mean[0]
     l00 = L[0, 0]
     # The three parameter values of the sigma points: m_p (all but two points), m_p +- L_00.
-    _weights_into(pm, centers, wkind, eps, wts[0])
-    _weights_into(pm + l00, centers, wkind, eps, wts[1])
-    _weights_into(pm - l00, centers, wkind, eps, wts[2])
+    _weights_into(pm, centers, wkind, eps, power, wts[0])
+    _weights_into(pm + l00, centers, wkind, eps, power, wts[1])
+    _weights_into(pm - l00, centers, wkind, eps, power, wts[2])
     # b_j = A_j m_x, c_j = A_j l_0 (l_0 = L[1:, 0]); A0T = A(m_p)^T = sum_j w_j(m_p) A_j^T
     for a in range(r):
         for b in range(r):
@@ -567,7 +591,7 @@ _jkf_work_nb = njit(cache=True)(_jkf_work)
 
 
 @njit(cache=True)
-def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov, recur, x, P, pstate, sens,
+def _mkf_step(ops, opsT, centers, wkind, eps, power, Q, qp, H, R, c1, Wm1, Wc1, jitter, innov, recur, x, P, pstate, sens,
               y, wk, wr):
     """Modular (dual) step in place on ``x, P``, ``pstate = [p_mean, p_var]`` and ``sens``; returns ``(nis, n_reported)``.
 
@@ -586,7 +610,7 @@ def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter,
     pv = pstate[1] + qp  # random walk
     # Observation noise of the parameter filter
     if innov:
-        _weights_into(pm, centers, wkind, eps, wv)
+        _weights_into(pm, centers, wkind, eps, power, wv)
         _mix_into(wv, ops, A)
         # HA = H A_pred ; R_p = R + HA P HA^T + H Q H^T
         for s in range(m):
@@ -654,7 +678,7 @@ def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter,
     pts2 = pm - sq
     for i in range(3):
         pi = pts0 if i == 0 else (pts1 if i == 1 else pts2)
-        _weights_into(pi, centers, wkind, eps, wv)
+        _weights_into(pi, centers, wkind, eps, power, wv)
         if recur:
             dpi = pi - pm
             for s in range(m):
@@ -729,7 +753,7 @@ def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter,
     pstate[0] = p_post
     pstate[1] = pv_post
     # State filter with A(p_post)
-    _weights_into(p_post, centers, wkind, eps, wv)
+    _weights_into(p_post, centers, wkind, eps, power, wv)
     _mix_into(wv, ops, A)
     for a in range(r):
         for b in range(r):
@@ -737,7 +761,7 @@ def _mkf_step(ops, opsT, centers, wkind, eps, Q, qp, H, R, c1, Wm1, Wc1, jitter,
     if not recur:
         return _kf_step(A, AT, Q, H, R, x, P, y, (tmp_m, AP, idx, HP, S, Ls, Kt, v, MP, MPH))
     # g = A'(p_hat) x_prev, Q_eff = Q + var(p) g g^T, d = A(p_hat) s_prev + g (before x is overwritten)
-    _dweights_into(p_post, centers, wkind, eps, wv, dw)
+    _dweights_into(p_post, centers, wkind, eps, power, wv, dw)
     for a in range(r):
         gv[a] = 0.0
     for j in range(q):
@@ -840,7 +864,7 @@ def _kf_run(b0, b1, A, Q, H, R, M0, C0, ys, X, XV, NIS, NR, XF, PF):
 
 
 @njit(cache=True, nogil=True)
-def _jkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, c_sig, Wm, Wc, jitter,
+def _jkf_run(b0, b1, ops, centers, wkind, eps, power, Q, qp, H, R, M0, C0, c_sig, Wm, Wc, jitter,
              ys, X, XV, PP, PV, NIS, NR, XF, PF):
     n = M0.shape[1]
     r = n - 1
@@ -854,7 +878,7 @@ def _jkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, c_sig, Wm, W
         qpb = qp[_bi(qp, b)]
         opsT = _transpose_ops(opsb)
         for t in range(ys.shape[1]):
-            nis, k = _jkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c_sig, Wm, Wc, jitter, mean, P,
+            nis, k = _jkf_step(opsb, opsT, cb, wkind, eps, power, Qb, qpb, Hb, Rb, c_sig, Wm, Wc, jitter, mean, P,
                                ys[b, t], wk)
             for i in range(r):
                 X[b, t, i] = mean[1 + i]
@@ -868,7 +892,7 @@ def _jkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, c_sig, Wm, W
 
 
 @njit(cache=True, nogil=True)
-def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, D0, c1, Wm1, Wc1, jitter, innov, recur,
+def _mkf_run(b0, b1, ops, centers, wkind, eps, power, Q, qp, H, R, M0, C0, S0, D0, c1, Wm1, Wc1, jitter, innov, recur,
              ys, X, XV, PP, PV, NIS, NR, XF, PF, SF, DF):
     """The mKF; carries ``D0 -> DF``, d x_hat / d p (batch, r), which stays as given unless ``recur``
     (sensitivity "recurrent")."""
@@ -886,7 +910,7 @@ def _mkf_run(b0, b1, ops, centers, wkind, eps, Q, qp, H, R, M0, C0, S0, D0, c1, 
         qpb = qp[_bi(qp, b)]
         opsT = _transpose_ops(opsb)
         for t in range(ys.shape[1]):
-            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, recur,
+            nis, k = _mkf_step(opsb, opsT, cb, wkind, eps, power, Qb, qpb, Hb, Rb, c1, Wm1, Wc1, jitter, innov, recur,
                                x, P, ps, sv, ys[b, t], wk, wr)
             for i in range(r):
                 X[b, t, i] = x[i]
@@ -907,10 +931,12 @@ _KERNELS = {"kf": _kf_run, "jkf": _jkf_run, "mkf": _mkf_run}
 
 
 class WeightSpec(NamedTuple):
-    """A supported weight function as kernel arguments: ``kind`` (0 softmax, 1 hat) and softmax ``eps``."""
+    """A supported weight function as kernel arguments: ``kind`` (0 softmax, 1 hat), softmax ``eps`` and the
+    parameter coordinate's ``power`` (:func:`dualest.rom.param_coordinate`)."""
 
     kind: int
     eps: float
+    power: float
 
 
 class SigmaSpec(NamedTuple):
@@ -924,9 +950,9 @@ class SigmaSpec(NamedTuple):
 
 def weight_spec(weights) -> WeightSpec:
     if isinstance(weights, SoftmaxWeights):
-        return WeightSpec(_W_SOFTMAX, float(weights.eps))
+        return WeightSpec(_W_SOFTMAX, float(weights.eps), float(weights.power))
     if isinstance(weights, LinearInterpWeights):
-        return WeightSpec(_W_LINEAR, 0.0)
+        return WeightSpec(_W_LINEAR, 0.0, float(weights.power))
     raise ConfigError(
         f"the compiled estimators support SoftmaxWeights and LinearInterpWeights, not {type(weights).__name__}; "
         "use dualest.estimators for other weight functions"
@@ -1108,8 +1134,10 @@ class FastEstimator(NamedTuple):
         lv = _batched_leaves(params, _AD_NDIM, batch)
         r, m = lv["m0"].shape[1], lv["H"].shape[1]
         w = weight_spec(self.weights)
+        if w.power != 1.0 and not np.all(lv["centers"][:, 0] > 0):
+            raise ConfigError(f"a parameter coordinate p^a with a = {w.power} != 1 needs positive training parameters (centers)")
         scheme = self.scheme or MerweScaledSigmaPoints()
-        args = (lv["operators"], lv["centers"], w.kind, w.eps, lv["Q"], lv["q_p"], lv["H"], lv["R"])
+        args = (lv["operators"], lv["centers"], w.kind, w.eps, w.power, lv["Q"], lv["q_p"], lv["H"], lv["R"])
         if self.kind == "jkf":
             s = sigma_spec(scheme, r + 1)
             return Prepared("jkf", lv, args, (s.c, s.Wm, s.Wc, s.jitter), r, m)

@@ -200,15 +200,15 @@ def fit_models(
         Atilde = (Vi.T @ Gi[:-1, 1:] @ Vi) / np.outer(si, si)  # U_i^T Y_i^T V_i S_i^-1
         loc_s.append(si)
         loc_eigs.append(np.linalg.eigvals(Atilde))
+    wf = make_weights(weights, **dict(weight_kwargs or {}))
     if local_fit == "joint":
-        ops, info = fit_joint_operators(list(xs), params, degree, ridge)
+        ops, info = fit_joint_operators(list(xs), params, degree, ridge, power=wf.power)
         fit_info = {"local_fit": "joint", **info}
     else:
         ops = np.stack(ops)
         fit_info = {"local_fit": "dmd", "local_rank": int(local_rank)}
     poly = PolytopicROM(
-        U=U, operators=ops, params=params, Q=_residual_cov(list(xs), list(ops)),
-        weights=make_weights(weights, **dict(weight_kwargs or {})), fit_info=fit_info,
+        U=U, operators=ops, params=params, Q=_residual_cov(list(xs), list(ops)), weights=wf, fit_info=fit_info,
     )
     models = pipeline.Models(robust, poly)
     if return_info:

@@ -10,6 +10,7 @@ Every tuning choice is a field of :class:`Tuning` and is written into results.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Mapping, NamedTuple
@@ -434,27 +435,33 @@ def steady_state_cov(A, Q, H, R) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def refit_ridge_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams,
-                          noise_std: float, seed: int = 0, ridge_grid=RIDGE_GRID) -> Models:
-    """The joint fit's ridge chosen by leave-one-p-out *filter* error (``ridge="loo-filter"``).
+def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams,
+                    noise_std: float, seed: int = 0, ridge_grid=RIDGE_GRID, powers=None) -> Models:
+    """The joint fit's ridge, and optionally its parameter coordinate, chosen by leave-one-p-out
+    *filter* error (``ridge="loo-filter"``, ``param_power="loo"``).
 
-    For each ridge and each interior training p, the joint operators fitted without that
-    trajectory give ``A(p)``; the known-p Kalman filter with the study's ``Q``, ``H``, ``R`` and
-    prior runs on that trajectory's noisy sensor readings (seeded), and its second-half relative
-    error in the POD coordinates is averaged.  The one-step criterion of
+    For each candidate (coordinate power a, ridge) and each interior training p, the joint operators
+    fitted without that trajectory give ``A(p)``; the known-p Kalman filter with the study's ``Q``,
+    ``H``, ``R`` and prior runs on that trajectory's noisy sensor readings (seeded), and its
+    second-half relative error in the POD coordinates is averaged.  The one-step criterion of
     :func:`dualest.rom.fit_joint_operators` can pick a ridge for which the filters diverge
     (measured on the cylinder with training windows shifted by 2.5 time units); this one scores
-    what the filters do.  Returns the models with the polytopic operators refitted.
+    what the filters do.  ``powers`` (e.g. :data:`dualest.rom.POWER_GRID`) are the candidate
+    coordinates :func:`dualest.rom.param_coordinate`; ``None`` keeps the model's.  Returns the models
+    with the polytopic operators refitted (and its weight function in the chosen coordinate).
     """
     poly = models.polytopic
     info = dict(poly.fit_info or {})
     if info.get("local_fit") != "joint":
-        raise ConfigError("ridge='loo-filter' needs local_fit='joint'")
+        raise ConfigError("ridge='loo-filter' (and param_power='loo') need local_fit='joint'")
     order = np.argsort(train.params)
     Z, params = train.snapshots[order], np.asarray(train.params, dtype=float)[order]
     q = len(params)
     if q < 3:
         raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
+    powers = [poly.power] if powers is None else [float(a) for a in powers]
+    if any(a != 1.0 for a in powers) and not params[0] > 0:
+        raise ConfigError(f"a parameter coordinate p^a with a != 1 needs positive training parameters, got {params[0]}")
     U = models.robust.U
     xs = [z @ U for z in Z]
     rng = np.random.default_rng([seed, 7919])
@@ -469,20 +476,26 @@ def refit_ridge_by_filter(models: Models, train: TrajectorySet, sensors: PointSe
     ys_folds = np.stack([ys[i] for i in folds])
     kf = fast.oracle_kf()  # the study's compiled known-p Kalman filter, all folds in one batch
     scores = {}
-    for lam in ridge_grid:
-        A = np.stack([fit_joint_operators([xs[j] for j in range(q) if j != i], np.delete(params, i), degree,
-                                          float(lam), at=[params[i]])[0][0] for i in folds])
-        kp = est.KFParams(A, ad.Q, ad.H, ad.R, ad.m0, ad.P0, params[folds])
-        with np.errstate(all="ignore"):
-            e = np.sum((x_true - kf.filter_batch(kp, ys_folds).x) ** 2, axis=-1) / zz
-            score = float(e[:, e.shape[1] // 2 :].mean())
-        scores[float(lam)] = score if np.isfinite(score) else float("inf")  # the filter diverged
-    best = min(scores, key=scores.get)
-    ops, new_info = fit_joint_operators(xs, params, degree, best)
-    new_info = {"local_fit": "joint", **new_info, "ridge_criterion": "loo-filter", "loo_filter_error": scores,
+    for a in powers:
+        scores[a] = {}
+        for lam in ridge_grid:
+            A = np.stack([fit_joint_operators([xs[j] for j in range(q) if j != i], np.delete(params, i), degree,
+                                              float(lam), at=[params[i]], power=a)[0][0] for i in folds])
+            kp = est.KFParams(A, ad.Q, ad.H, ad.R, ad.m0, ad.P0, params[folds])
+            with np.errstate(all="ignore"):
+                e = np.sum((x_true - kf.filter_batch(kp, ys_folds).x) ** 2, axis=-1) / zz
+                score = float(e[:, e.shape[1] // 2 :].mean())
+            scores[a][float(lam)] = score if np.isfinite(score) else float("inf")  # the filter diverged
+    best_a, best = min(((a, lam) for a in powers for lam in scores[a]), key=lambda k: scores[k[0]][k[1]])
+    ops, new_info = fit_joint_operators(xs, params, degree, best, power=best_a)
+    new_info = {"local_fit": "joint", **new_info, "ridge_criterion": "loo-filter", "loo_filter_error": scores[best_a],
                 "loo_one_step_ridge": info.get("ridge")}
+    if len(powers) > 1:
+        new_info |= {"power_criterion": "loo-filter",
+                     "loo_filter_error_by_power": {f"{a:g}": min(scores[a].values()) for a in powers}}
+    weights = dataclasses.replace(poly.weights, power=best_a) if best_a != poly.power else poly.weights
     refit = PolytopicROM(U=poly.U, operators=ops, params=poly.params, Q=_residual_cov(xs, list(ops)),
-                         weights=poly.weights, fit_info=new_info)
+                         weights=weights, fit_info=new_info)
     return Models(models.robust, refit)
 
 

@@ -21,11 +21,12 @@ their concatenations over the training parameters.
 * Beyond the paper, ``local_fit="joint"``: the node operators come from one
   ridge-regularised least-squares fit over *all* training trajectories, in the
   global POD coordinates, of an operator polynomial in p,
-  :math:`A(p) = \sum_{m \le d} c(p)^m B_m`, :math:`c` the parameter scaled to
-  [-1, 1]; :math:`A_r^{(i)} = A(p^{(i)})`.  The ridge on :math:`B_{m \ge 1}` is chosen by
+  :math:`A(p) = \sum_{m \le d} c(p)^m B_m`, :math:`c` the parameter's coordinate
+  (:func:`param_coordinate`: p itself, or a power or the log of p, the weight function's
+  ``power``) scaled to [-1, 1]; :math:`A_r^{(i)} = A(p^{(i)})`.  The ridge on :math:`B_{m \ge 1}` is chosen by
   leave-one-parameter-out one-step prediction error (:func:`fit_joint_operators`).
-  With ``d = 1`` and piecewise-linear weights the polytopic model equals
-  :math:`A(p)` exactly between the nodes.
+  With ``d = 1`` and piecewise-linear weights in the same coordinate the polytopic model
+  equals :math:`A(p)` exactly between the nodes.
 
 Fitting never mutates anything: ``fit_*`` return new frozen objects.
 """
@@ -157,18 +158,55 @@ class WeightFunction(Protocol):
     def __call__(self, p: jax.Array, centers: jax.Array, p_range: float) -> jax.Array: ...
 
 
+POWER_GRID = (1.0, 0.5, 0.0, -0.5, -1.0, -2.0)  # candidate parameter coordinates p^a (0: log p)
+
+
+def param_coordinate(p, lo, hi, power: float = 1.0):
+    r"""The model's coordinate of the parameter: :math:`g(p) = lo + (hi - lo)\,\frac{h(p) - h(lo)}{h(hi) - h(lo)}`
+    with :math:`h(p) = p^a` (``power`` a; :math:`\log p` for ``a = 0``), so that ``g(lo) = lo``,
+    ``g(hi) = hi`` and ``a = 1`` is the identity.  Beyond the paper: the flow's operator is affine in
+    the viscosity :math:`1/Re` (``a = -1``) for a Galerkin model, and a DMD fit need not be affine in Re; numpy or jax arrays, ``p > 0`` unless ``a = 1``."""
+    if power == 1.0:
+        return p
+    xp = jnp if isinstance(p, jax.Array) else np
+    h = xp.log if power == 0.0 else (lambda v: v**power)
+    return lo + (hi - lo) * (h(p) - h(lo)) / (h(hi) - h(lo))
+
+
+def _check_power(power) -> float:
+    power = float(power)
+    if not np.isfinite(power):
+        raise ConfigError(f"the parameter coordinate's power must be finite, got {power}")
+    return power
+
+
+def _rising_power(v, power: float):
+    """An increasing affine image of :func:`param_coordinate`: ``log v`` or ``sign(a) v^a`` (``v`` for a = 1).
+    The weights are invariant to affine maps of the coordinate, and mapping p and the nodes by the
+    same elementwise function keeps ``p == p_i`` exact (the one-sided derivatives at the nodes)."""
+    if power == 1.0:
+        return v
+    return jnp.log(v) if power == 0.0 else jnp.sign(power) * v**power
+
+
 @dataclass(frozen=True)
 class SoftmaxWeights:
     r"""The paper's weights: :math:`w_i = \mathrm{softmax}_i(l)`,
-    :math:`l_i(p) = 1 / (\epsilon + |p - p^{(i)}| / \Delta p)`."""
+    :math:`l_i(p) = 1 / (\epsilon + |p - p^{(i)}| / \Delta p)`; with ``power`` a != 1, of the
+    coordinate :func:`param_coordinate` of p and of the nodes instead of p itself."""
 
     eps: float = 1e-2
+    power: float = 1.0
 
     def __post_init__(self):
         if not self.eps > 0:
             raise ConfigError(f"softmax weight eps must be > 0, got {self.eps}")
+        object.__setattr__(self, "power", _check_power(self.power))
 
     def __call__(self, p, centers, p_range):
+        if self.power != 1.0:
+            p, centers = _rising_power(p, self.power), _rising_power(centers, self.power)
+            p_range = centers[-1] - centers[0]
         logits = 1.0 / (self.eps + jnp.abs(p - centers) / p_range)
         return jax.nn.softmax(logits)
 
@@ -177,9 +215,16 @@ class SoftmaxWeights:
 class LinearInterpWeights:
     """Piecewise-linear (hat-function) interpolation between neighbouring training
     parameters; an extension beyond the paper (smooth in p between the nodes).
-    Outside the nodes the nearest end node gets weight one."""
+    Outside the nodes the nearest end node gets weight one.  With ``power`` a != 1 the
+    interpolation is linear in the coordinate :func:`param_coordinate` of p."""
+
+    power: float = 1.0
+
+    def __post_init__(self):
+        object.__setattr__(self, "power", _check_power(self.power))
 
     def __call__(self, p, centers, p_range):
+        p, centers = _rising_power(p, self.power), _rising_power(centers, self.power)
         # w_i(p) = hat function of node i, i.e. interp(p, centers, e_i); clamped at the ends.
         return jax.vmap(lambda row: jnp.interp(p, centers, row))(jnp.eye(centers.shape[0]))
 
@@ -233,6 +278,17 @@ class PolytopicROM:
     Q: np.ndarray
     weights: WeightFunction = field(default_factory=SoftmaxWeights)
     fit_info: dict | None = None  # how the operators were fitted (e.g. the chosen ridge), for the results
+
+    def __post_init__(self):
+        if getattr(self.weights, "power", 1.0) != 1.0 and not np.asarray(self.params)[0] > 0:
+            raise ConfigError(
+                f"a parameter coordinate p^a with a != 1 needs positive training parameters, got {np.asarray(self.params)[0]}"
+            )
+
+    @property
+    def power(self) -> float:
+        """The power a of the model's parameter coordinate (:func:`param_coordinate`)."""
+        return float(getattr(self.weights, "power", 1.0))
 
     @property
     def rank(self) -> int:
@@ -308,6 +364,7 @@ def fit_joint_operators(
     ridge: float | str = "loo",
     ridge_grid: Sequence[float] = RIDGE_GRID,
     at=None,
+    power: float = 1.0,
 ) -> tuple[np.ndarray, dict]:
     r"""Operators :math:`A(p^{(i)})` of one least-squares model polynomial in ``p``.
 
@@ -317,11 +374,12 @@ def fit_joint_operators(
 
         \sum_i \sum_k \| x^{(i)}_{k+1} - A(p^{(i)}) x^{(i)}_k \|^2
         + \lambda s \sum_{m \ge 1} \|B_m\|_F^2, \qquad
-        A(p) = \sum_{m=0}^{d} c(p)^m B_m, \quad c(p) = \frac{2 p - p_1 - p_q}{p_q - p_1},
+        A(p) = \sum_{m=0}^{d} c(p)^m B_m, \quad c(p) = \frac{2 g(p) - p_1 - p_q}{p_q - p_1},
 
     with ``xs[i]`` the ``(time, r)`` reduced trajectory at ``params[i]`` and
     :math:`s = \mathrm{tr}(\sum_i X_i^T X_i) / r` (over the trajectories fitted)
-    making :math:`\lambda` scale-free.
+    making :math:`\lambda` scale-free, and :math:`g` the parameter coordinate
+    :func:`param_coordinate` of ``power`` (1: ``g(p) = p``, the default).
     ``ridge="loo"`` picks :math:`\lambda` from ``ridge_grid`` by the mean relative
     one-step error on each interior training parameter of the model fitted
     without it (the error a test parameter between the nodes would see).
@@ -335,8 +393,15 @@ def fit_joint_operators(
     q = len(params)
     if not isinstance(degree, (int, np.integer)) or not 0 <= degree < q:
         raise ConfigError(f"joint fit degree must be an integer in [0, {q - 1}] for {q} training parameters, got {degree}")
+    power = _check_power(power)
+    if power != 1.0 and not params[0] > 0:
+        raise ConfigError(f"a parameter coordinate p^a with a != 1 needs positive training parameters, got {params[0]}")
     lo, hi = params[0], params[-1]
-    c = (2.0 * params - lo - hi) / (hi - lo)
+
+    def coord(p):
+        return (2.0 * param_coordinate(np.asarray(p, dtype=float), lo, hi, power) - lo - hi) / (hi - lo)
+
+    c = coord(params)
     r = xs[0].shape[1]
     nb = degree + 1
     # Per-trajectory normal equations with the polynomial features [x, c x, c^2 x, ...].
@@ -360,7 +425,7 @@ def fit_joint_operators(
     def at_(B, ci):
         return sum(ci**m * B[m] for m in range(nb))
 
-    info: dict = {"degree": int(degree)}
+    info: dict = {"degree": int(degree), "power": power}
     if ridge == "loo":
         if q < 3:
             raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
@@ -386,7 +451,7 @@ def fit_joint_operators(
             raise ConfigError(f"ridge must be 'loo' or a number >= 0, got {ridge!r}")
     B = solve(lam, range(q))
     info["ridge"] = float(lam)
-    c_out = c if at is None else (2.0 * np.asarray(at, dtype=float).reshape(-1) - lo - hi) / (hi - lo)
+    c_out = c if at is None else coord(np.asarray(at, dtype=float).reshape(-1))
     return np.stack([at_(B, ci) for ci in c_out]), info
 
 
@@ -425,7 +490,7 @@ def fit_polytopic_rom(
         ops = np.stack([dmd(z, local_rank, svd_method).project(U) for z in Z])
         info = {"local_fit": "dmd", "local_rank": int(local_rank)}
     else:
-        ops, info = fit_joint_operators(xs, params, degree, ridge)
+        ops, info = fit_joint_operators(xs, params, degree, ridge, power=getattr(weights, "power", 1.0))
         info = {"local_fit": "joint", **info}
     return PolytopicROM(
         U=U,
@@ -459,7 +524,7 @@ def leave_one_out_residual_cov(rom: PolytopicROM, trajectories) -> np.ndarray:
         if joint:
             A, _ = fit_joint_operators(
                 [all_xs[j] for j in keep], rom.params[keep], rom.fit_info["degree"], rom.fit_info["ridge"],
-                at=[rom.params[i]],
+                at=[rom.params[i]], power=rom.power,
             )
             As.append(A[0])
         else:

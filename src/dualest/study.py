@@ -25,8 +25,8 @@ import numpy as np
 
 from . import __version__, fast_rom, metrics, pipeline
 from .data import TrajectorySet, atomic_write_text
-from .errors import OutputExistsError
-from .rom import lift_label
+from .errors import ConfigError, OutputExistsError
+from .rom import POWER_GRID, lift_label
 from .sensors import PointSensors, noisy_measurements
 
 ADAPTIVE = ("apROM-jKF", "apROM-mKF")
@@ -175,6 +175,7 @@ def estimate_and_score(
     local_fit: str = "dmd",
     degree: int = 1,
     ridge: float | str = "loo",
+    param_power: float | str = 1.0,
     test_params: Sequence[float] = (),
     noise_draws: int = 1,
     min_ratio: float = 3.0,
@@ -188,6 +189,11 @@ def estimate_and_score(
     t0 = time.perf_counter()
     # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
     # worker threads competing with XLA's made the fit 5-20x slower (measured).
+    by_filter = ridge == "loo-filter" or param_power == "loo"
+    if param_power == "loo" and not (local_fit == "joint" and ridge == "loo-filter"):
+        raise ConfigError("param_power='loo' is chosen with the ridge by leave-one-out filter error: "
+                          f"it needs local_fit='joint' and ridge='loo-filter', got {local_fit!r} and {ridge!r}")
+    weight_kwargs = dict(weight_kwargs or {}) | ({} if param_power == "loo" else {"power": param_power})
     with threadpool_limits(1, user_api="blas"):
         models = fast_rom.fit_models(
             train, rank, local_rank, weights, weight_kwargs, local_fit=local_fit, degree=degree,
@@ -200,13 +206,15 @@ def estimate_and_score(
         sensors = sensors(models)
         timings["sensor_design_s"] = time.perf_counter() - t0
     fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
-    if ridge == "loo-filter" and local_fit == "joint":
+    if by_filter and local_fit == "joint":
         t0 = time.perf_counter()
-        models = pipeline.refit_ridge_by_filter(models, train, sensors, fp, noise_std, seed)
+        models = pipeline.refit_by_filter(models, train, sensors, fp, noise_std, seed,
+                                          powers=POWER_GRID if param_power == "loo" else None)
         fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
         timings["ridge_by_filter_s"] = time.perf_counter() - t0
         log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.2g} "
-            f"(one-step criterion: {models.polytopic.fit_info['loo_one_step_ridge']:.2g}) in {timings['ridge_by_filter_s']:.1f} s")
+            f"(one-step criterion: {models.polytopic.fit_info['loo_one_step_ridge']:.2g}), parameter coordinate "
+            f"power {models.polytopic.power:g} in {timings['ridge_by_filter_s']:.1f} s")
     t0 = time.perf_counter()
     lifts = pipeline.fit_lifts(models, train, fp, tuning)
     if lifts:
@@ -324,7 +332,7 @@ def estimate_study(study, train: TrajectorySet, refs: References, sensors,
                    log: Callable[[str], None] = lambda s: None) -> StudyOutput:
     """:func:`estimate_and_score` with every model and filter choice taken from a study config
     (the fields rank, noise_std, seed, noise_draws, tuning, p_tol, local_rank, weights, eps, local_fit,
-    degree, ridge and test_params of e.g. ``BurgersStudy`` / ``CylinderStudy``)."""
+    degree, ridge, param_power and test_params of e.g. ``BurgersStudy`` / ``CylinderStudy``)."""
     return estimate_and_score(
         train,
         refs,
@@ -340,6 +348,7 @@ def estimate_study(study, train: TrajectorySet, refs: References, sensors,
         local_fit=study.local_fit,
         degree=study.degree,
         ridge=study.ridge,
+        param_power=study.param_power,
         test_params=study.test_params,
         noise_draws=study.noise_draws,
         min_ratio=study.expected_min_error_ratio,

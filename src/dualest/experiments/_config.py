@@ -4,7 +4,20 @@ from __future__ import annotations
 
 from dataclasses import asdict
 
+import math
+
 from .. import __version__
+from ..errors import ConfigError
+
+
+def check_param_power(power, train_params) -> None:
+    """``param_power`` is "loo" or a finite number; a != 1 needs positive training parameters."""
+    if power == "loo":
+        return
+    if isinstance(power, bool) or not isinstance(power, (int, float)) or not math.isfinite(power):
+        raise ConfigError(f"param_power must be 'loo' or a finite number, got {power!r}")
+    if power != 1 and not min(train_params) > 0:
+        raise ConfigError(f"param_power {power} != 1 needs positive training parameters, got {min(train_params)}")
 
 
 class StudyConfig:

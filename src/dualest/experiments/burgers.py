@@ -28,7 +28,7 @@ import numpy as np
 
 from .. import __version__
 from ..data import TrajectorySet, load_trajectories, save_trajectories
-from ._config import StudyConfig
+from ._config import StudyConfig, check_param_power
 from ..errors import ConfigError, CorruptDataError
 from ..pipeline import Tuning
 from ..systems import burgers
@@ -53,6 +53,7 @@ class BurgersStudy(StudyConfig):
     local_fit: str = "dmd"  # the paper's local DMD operators; "joint" see dualest.rom.fit_joint_operators
     degree: int = 1  # of the joint fit
     ridge: float | str = "loo"  # of the joint fit
+    param_power: float | str = 1.0  # the model's parameter coordinate p^a (dualest.rom.param_coordinate); p = 0 is a node
     n_sensors: int = 4
     noise_std: float = 0.05
     seed: int = 0
@@ -78,6 +79,7 @@ class BurgersStudy(StudyConfig):
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.rank > self.n_train_snapshots - 1:
             raise ConfigError(f"rank {self.rank} exceeds the {self.n_train_snapshots - 1} snapshot pairs")
+        check_param_power(self.param_power, self.train_params)
         if not self.transient_time >= 0:
             raise ConfigError(f"transient_time must be >= 0, got {self.transient_time}")
         if not self.noise_std > 0:

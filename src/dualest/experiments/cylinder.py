@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..data import TrajectorySet, load_trajectories, save_trajectories
-from ._config import StudyConfig
+from ._config import StudyConfig, check_param_power
 from ..errors import ConfigError, CorruptDataError, MissingDependencyError
 from ..pipeline import Tuning
 from ..sensors import PointSensors
@@ -60,6 +60,10 @@ class CylinderStudy(StudyConfig):
     # windows shifted by 2.5 time units the one-step choice fell 30x and the ratios at Re 65-95 to
     # 0.5-3.1 (studies/cylinder/ablation.md); the filter-in-the-loop choice stayed
     ridge: float | str = "loo-filter"
+    # the model's parameter coordinate Re^a (0: log Re; dualest.rom.param_coordinate), chosen with the ridge
+    # by the same leave-one-Re-out filter error from dualest.rom.POWER_GRID: measured, linear in Re the
+    # polytopic model missed the 2nd/3rd shedding harmonics at Re 65 by 2.2%/1.7% (studies/cylinder/ablation.md)
+    param_power: float | str = "loo"
     # "d-optimal": chosen from the training data (after the ROM fit, on its POD basis; measured in
     # studies/cylinder/ablation.md: pooled over noise draws it beat the hand-picked placement of the
     # founding session, ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)), at Re 55 for both adaptive filters).
@@ -106,6 +110,7 @@ class CylinderStudy(StudyConfig):
             raise ConfigError("at least one sensor point is needed")
         if self.noise_draws < 1:
             raise ConfigError(f"noise_draws must be >= 1, got {self.noise_draws}")
+        check_param_power(self.param_power, self.train_params)
 
     @classmethod
     def quick(cls) -> "CylinderStudy":
@@ -297,6 +302,18 @@ def frequency_markdown(results: dict, sample_interval: float) -> str:
     return "\n".join(lines) + "\n"
 
 
+def coordinate_text(fit: dict) -> str:
+    """How the joint fit's parameter coordinate c(Re) reads in the summary (from ``rom.polytopic_fit``)."""
+    a = float(fit.get("power", 1.0))
+    name = "Re" if a == 1.0 else ("log Re" if a == 0.0 else f"Re^{a:g}")
+    text = f"; c(Re) affine in {name}"
+    scores = fit.get("loo_filter_error_by_power")
+    if scores:
+        text += (" (the parameter coordinate Re^a chosen by the same filter error among a = "
+                 + ", ".join(f"{k} ({v:.3g})" for k, v in scores.items()) + "; a = 0 is log Re)")
+    return text
+
+
 def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -> str:
     from ..study import summary_markdown as generic
 
@@ -322,7 +339,8 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
             f"{fit['ridge']:.2g} chosen by leave-one-Re-out "
             + ("known-Re Kalman-filter error (the one-step error would choose "
                f"{fit['loo_one_step_ridge']:.2g})" if fit.get("ridge_criterion") == "loo-filter" else "one-step error")
-            + f"; {study.weights} weights; mKF parameter "
+            + coordinate_text(fit)
+            + f"; {study.weights} weights in the same coordinate; mKF parameter "
             f"sensitivity '{study.tuning.mkf_sensitivity}'. The paper's local DMD operators with softmax weights, "
             "and the other choices, are compared in [ablation.md](ablation.md)."
         )
