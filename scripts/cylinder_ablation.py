@@ -117,9 +117,14 @@ def main(argv=None) -> int:
         "basis; *joint fit*: one least-squares fit of A(Re) = B0 + c(Re) B1 over all training Re in the POD "
         "coordinates, ridge on B1 by leave-one-Re-out (`dualest.rom.fit_joint_operators`): by default the "
         "error of the known-Re Kalman filter on the held-out run (`ridge=\"loo-filter\"`, "
-        "`dualest.pipeline.refit_ridge_by_filter`), otherwise the one-step prediction error. On the study's "
-        "training windows both choose the same ridge; on windows that start 2.5 time units later (the last two "
-        "rows) the one-step criterion chooses a 30x smaller one (1e-7), with which the ratios at Re 65-95 fall to 0.5-3.1.",
+        "`dualest.pipeline.refit_by_filter`), otherwise the one-step prediction error. On the study's "
+        "training windows both choose the same ridge. On windows that start 2.5 time units later (the last three "
+        "rows) the default keeps every target; linear in Re it misses Re 65 there, and in session 5 (linear in Re) the "
+        "one-step criterion chose a 30x smaller ridge (1e-7) on them, with which the ratios at Re 65-95 fell to 0.5-3.1.",
+        "- Parameter coordinate: c(Re) of the joint fit and of the weights is affine in Re^a or log Re (`param_power`, "
+        "`dualest.rom.param_coordinate`); the default chooses it with the ridge by the same leave-one-Re-out filter "
+        "error from a in {1, 0.5, 0, -0.5, -1, -2}: log Re (a = 0; held-out error 1.61e-5, against 3.16e-5 linear in "
+        "Re and 2.22e-5 in 1/Re, results.json `rom.polytopic_fit.loo_filter_error_by_power`).",
         "- *paper mKF*: the parameter filter observes y_k = H A(Re) x̂_{k-1}; *recurrent mKF*: also through "
         "the state estimate's derivative d x̂ / d Re, with the Re variance added to the state filter's process "
         "noise (`dualest.estimators.mkf_step`).",
@@ -140,7 +145,7 @@ def main(argv=None) -> int:
         "data alone (`CylinderStudy(sensor_points=\"d-optimal\")`, `dualest.sensors.d_optimal_points`). It replaced "
         "the founding session's hand-picked points after this table (pooled over the noise draws) showed it "
         "better at Re 55 for both adaptive filters and worse at Re 65 for the jKF (with the previous defaults: x = 0 "
-        "prior, POD reconstruction); with the current defaults it is better at every test Re pooled over the noise draws (on draw 0 the mKF is slightly better with the hand-picked points at Re 55, 75 and 95); "
+        "prior, POD reconstruction); with the current defaults it is better at every test Re pooled over the noise draws (on draw 0 the mKF is better with the hand-picked points at Re 95); "
         "the other placements show how much the paper's 3x claim "
         "depends on where the sensors are. None was tuned on the test Re.",
     ]

@@ -54,7 +54,7 @@ from scipy.linalg import blas
 
 from .data import TrajectorySet
 from .errors import ConfigError, DataError
-from .rom import LOCAL_FITS, LinearROM, PolytopicROM, fit_joint_operators, make_weights
+from .rom import LOCAL_FITS, LinearROM, PolytopicROM, _residual_cov, fit_joint_operators, make_weights
 
 __all__ = ["fit_models", "FitInfo"]
 
@@ -89,12 +89,6 @@ def _top_eig(G: np.ndarray, rank: int, what: str) -> tuple[np.ndarray, np.ndarra
             f"leading is {s[0]:.3e})"
         )
     return s, evecs[:, order]
-
-
-def _residual_cov(xs, As) -> np.ndarray:
-    res = np.concatenate([x[1:] - x[:-1] @ A.T for x, A in zip(xs, As)])
-    Q = res.T @ res / res.shape[0]
-    return 0.5 * (Q + Q.T)
 
 
 def _randomized_pod(Z: np.ndarray, rank: int, oversample: int, power_iters: int, seed: int):

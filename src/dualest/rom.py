@@ -618,7 +618,7 @@ class LiftSystem:
         self.x_scale = float(np.sqrt(np.mean([np.mean(np.sum(x * x, axis=-1)) for x in xs]))) or 1.0
         shell = self.shell(np.zeros((0, Z.shape[2])), self.degree, self.quadratic)
         self.G, self.FtR, self.rr, self.n, self.zz = [], [], [], [], []
-        cs, ns = [], []
+        cs = []
         for z, x, p in zip(Z, xs, self.params):
             F = shell.features(x, p)
             res = z - x @ self.U.T
