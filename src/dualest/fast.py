@@ -108,7 +108,7 @@ from numba import njit
 from . import estimators as est
 from .errors import ConfigError, DataError
 from .filters.unscented import MerweScaledSigmaPoints
-from .rom import LinearInterpWeights, SoftmaxWeights
+from .rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
 
 __all__ = [
     "FastEstimator",
@@ -1134,8 +1134,7 @@ class FastEstimator(NamedTuple):
         lv = _batched_leaves(params, _AD_NDIM, batch)
         r, m = lv["m0"].shape[1], lv["H"].shape[1]
         w = weight_spec(self.weights)
-        if w.power != 1.0 and not np.all(lv["centers"][:, 0] > 0):
-            raise ConfigError(f"a parameter coordinate p^a with a = {w.power} != 1 needs positive training parameters (centers)")
+        check_coordinate(w.power, lv["centers"])
         scheme = self.scheme or MerweScaledSigmaPoints()
         args = (lv["operators"], lv["centers"], w.kind, w.eps, w.power, lv["Q"], lv["q_p"], lv["H"], lv["R"])
         if self.kind == "jkf":

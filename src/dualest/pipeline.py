@@ -32,6 +32,7 @@ from .rom import (
     LinearROM,
     PolytopicROM,
     _residual_cov,
+    check_coordinate,
     fit_joint_operators,
     fit_lift,
     fit_polytopic_rom,
@@ -460,8 +461,8 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     if q < 3:
         raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
     powers = [poly.power] if powers is None else [float(a) for a in powers]
-    if any(a != 1.0 for a in powers) and not params[0] > 0:
-        raise ConfigError(f"a parameter coordinate p^a with a != 1 needs positive training parameters, got {params[0]}")
+    for a in powers:
+        check_coordinate(a, params)
     U = models.robust.U
     xs = [z @ U for z in Z]
     rng = np.random.default_rng([seed, 7919])

@@ -180,6 +180,14 @@ def _check_power(power) -> float:
     return power
 
 
+def check_coordinate(power, params) -> None:
+    """A coordinate p^a with a != 1 (log p, 1/p, ...) is defined for positive parameters only."""
+    lo = float(np.min(params))
+    if float(power) != 1.0 and not lo > 0:
+        raise ConfigError(f"the parameter coordinate p^a with a = {float(power):g} != 1 needs positive training "
+                          f"parameters, got {lo:g}")
+
+
 def _rising_power(v, power: float):
     """An increasing affine image of :func:`param_coordinate`: ``log v`` or ``sign(a) v^a`` (``v`` for a = 1).
     The weights are invariant to affine maps of the coordinate, and mapping p and the nodes by the
@@ -280,10 +288,7 @@ class PolytopicROM:
     fit_info: dict | None = None  # how the operators were fitted (e.g. the chosen ridge), for the results
 
     def __post_init__(self):
-        if getattr(self.weights, "power", 1.0) != 1.0 and not np.asarray(self.params)[0] > 0:
-            raise ConfigError(
-                f"a parameter coordinate p^a with a != 1 needs positive training parameters, got {np.asarray(self.params)[0]}"
-            )
+        check_coordinate(self.power, self.params)
 
     @property
     def power(self) -> float:
@@ -394,8 +399,7 @@ def fit_joint_operators(
     if not isinstance(degree, (int, np.integer)) or not 0 <= degree < q:
         raise ConfigError(f"joint fit degree must be an integer in [0, {q - 1}] for {q} training parameters, got {degree}")
     power = _check_power(power)
-    if power != 1.0 and not params[0] > 0:
-        raise ConfigError(f"a parameter coordinate p^a with a != 1 needs positive training parameters, got {params[0]}")
+    check_coordinate(power, params)
     lo, hi = params[0], params[-1]
 
     def coord(p):

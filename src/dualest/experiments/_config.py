@@ -8,6 +8,7 @@ import math
 
 from .. import __version__
 from ..errors import ConfigError
+from ..rom import check_coordinate
 
 
 def check_param_power(power, train_params) -> None:
@@ -16,8 +17,7 @@ def check_param_power(power, train_params) -> None:
         return
     if isinstance(power, bool) or not isinstance(power, (int, float)) or not math.isfinite(power):
         raise ConfigError(f"param_power must be 'loo' or a finite number, got {power!r}")
-    if power != 1 and not min(train_params) > 0:
-        raise ConfigError(f"param_power {power} != 1 needs positive training parameters, got {min(train_params)}")
+    check_coordinate(power, train_params)
 
 
 class StudyConfig:
