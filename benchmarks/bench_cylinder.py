@@ -2,7 +2,7 @@
 
 Runs the real CLI in subprocesses and records wall times (median and spread over repeats) plus the
 per-stage timings the run reports.  The cold run (11 OpenFOAM cases on the production mesh, about
-50 minutes on 2 cores) is measured only with ``--cold``; otherwise the last recorded cold run is
+35 minutes on 2 cores) is measured only with ``--cold``; otherwise the last recorded cold run is
 kept in the record (with its date), so the two figures the issue asks for stay side by side.
 Writes benchmarks/results/reproduce_cylinder.json and the matching section of RESULTS.md.
 
@@ -35,7 +35,7 @@ def run_once(out: Path, cache: Path) -> tuple[float, dict]:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--cache-dir", type=Path, required=True, help="folder holding (or to hold) the OpenFOAM cases")
-    ap.add_argument("--cold", action="store_true", help="first run from the (empty) cache dir: ~50 min")
+    ap.add_argument("--cold", action="store_true", help="first run from the (empty) cache dir: ~35 min")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
