@@ -494,9 +494,8 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     if len(powers) > 1:
         new_info |= {"power_criterion": "loo-filter",
                      "loo_filter_error_by_power": {f"{a:g}": min(scores[a].values()) for a in powers}}
-    weights = dataclasses.replace(poly.weights, power=best_a) if best_a != poly.power else poly.weights
     refit = PolytopicROM(U=poly.U, operators=ops, params=poly.params, Q=_residual_cov(xs, list(ops)),
-                         weights=weights, fit_info=new_info)
+                         weights=dataclasses.replace(poly.weights, power=best_a), fit_info=new_info)
     return Models(models.robust, refit)
 
 

@@ -187,13 +187,12 @@ def estimate_and_score(
 
     timings = {}
     t0 = time.perf_counter()
-    # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
-    # worker threads competing with XLA's made the fit 5-20x slower (measured).
-    by_filter = ridge == "loo-filter" or param_power == "loo"
     if param_power == "loo" and not (local_fit == "joint" and ridge == "loo-filter"):
         raise ConfigError("param_power='loo' is chosen with the ridge by leave-one-out filter error: "
                           f"it needs local_fit='joint' and ridge='loo-filter', got {local_fit!r} and {ridge!r}")
     weight_kwargs = dict(weight_kwargs or {}) | ({} if param_power == "loo" else {"power": param_power})
+    # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
+    # worker threads competing with XLA's made the fit 5-20x slower (measured).
     with threadpool_limits(1, user_api="blas"):
         models = fast_rom.fit_models(
             train, rank, local_rank, weights, weight_kwargs, local_fit=local_fit, degree=degree,
@@ -206,7 +205,7 @@ def estimate_and_score(
         sensors = sensors(models)
         timings["sensor_design_s"] = time.perf_counter() - t0
     fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
-    if by_filter and local_fit == "joint":
+    if ridge == "loo-filter" and local_fit == "joint":  # (param_power "loo" implies both)
         t0 = time.perf_counter()
         models = pipeline.refit_by_filter(models, train, sensors, fp, noise_std, seed,
                                           powers=POWER_GRID if param_power == "loo" else None)

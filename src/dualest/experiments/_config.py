@@ -2,9 +2,8 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict
-
 import math
+from dataclasses import asdict
 
 from .. import __version__
 from ..errors import ConfigError
