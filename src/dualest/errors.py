@@ -28,3 +28,33 @@ class OutputExistsError(DualestError, FileExistsError):
 
 class MissingDependencyError(DualestError, RuntimeError):
     """An external program (e.g. OpenFOAM) the command needs is not installed."""
+
+
+class OpenFOAMNotFoundError(MissingDependencyError):
+    """OpenFOAM's executables are not installed / not on ``PATH`` (also a ``RuntimeError``)."""
+
+
+class OpenFOAMError(DualestError, RuntimeError):
+    """An OpenFOAM utility or solver failed; the message ends with its log tail."""
+
+
+class NotSettledError(DualestError, ValueError):
+    """The cycle envelope of a signal has not settled within the record.
+
+    ``estimated_time`` extrapolates when it will (``None`` if unknown).
+    """
+
+    def __init__(self, message: str, estimated_time: float | None = None) -> None:
+        super().__init__(message)
+        self.estimated_time = estimated_time
+
+
+class RunTooShortError(DualestError, ValueError):
+    """The run ended before the transient settled or before enough snapshots followed it.
+
+    ``needed_end_time`` is the end time that should suffice.
+    """
+
+    def __init__(self, message: str, needed_end_time: float) -> None:
+        super().__init__(message)
+        self.needed_end_time = needed_end_time
