@@ -16,7 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dualest.timestepping import (
+from dualest.systems.timestepping import (
     RK4,
     RK5_BUTCHER,
     RK5_DORMAND_PRINCE,

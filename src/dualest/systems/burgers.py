@@ -33,7 +33,7 @@ Discretisation
   :math:`-(u^2/2)_x`, so the mean :math:`\hat u_0` is conserved exactly.
 * Forcing: :math:`A\sin(\omega t - kx)` is the single mode :math:`m = 1` with
   :math:`\hat f_1(t) = \tfrac{i A n}{2} e^{-i\omega t}` (exact; its mean is zero).
-* Time: Lawson integrating-factor Runge-Kutta (:mod:`dualest.timestepping`)
+* Time: Lawson integrating-factor Runge-Kutta (:mod:`dualest.systems.timestepping`)
   with :math:`L_m = -\nu k_m^2` integrated exactly; ``substeps`` RK steps per
   snapshot interval ``dt``.
 
@@ -86,7 +86,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dualest.timestepping import get_tableau, integrate, lawson_step
+from dualest.systems.timestepping import get_tableau, integrate, lawson_step
 
 __all__ = [
     "BurgersConfig",
