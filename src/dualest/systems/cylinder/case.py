@@ -1,0 +1,236 @@
+"""The files of an OpenFOAM case for one Reynolds number (no OpenFOAM process runs).
+
+:func:`make_case` writes the mesh dictionary of :mod:`.mesh`, the solver
+settings (``pimpleFoam`` or ``icoFoam``, ``backward`` time scheme, fixed
+step ``cfg.dt``), ``nu = 1 / Re`` and uniform initial fields; the perturbed
+initial velocity needs the mesh and is written by
+:func:`~dualest.systems.cylinder.foam.run_case` after ``blockMesh``.
+
+Boundary conditions: uniform velocity at the inlet, zero-gradient velocity and
+``p = 0`` at the outlet, ``symmetryPlane`` at the lateral boundaries, no-slip on
+the cylinder.
+
+Diagnostics recorded at every solver step by OpenFOAM function objects: the
+force coefficients of the cylinder (``forceCoeffs``: lift ``Cl`` and drag
+``Cd`` with reference ``U = 1``, ``D = 1``, span ``dz``) and the velocity at
+the wake probe points (``probes``).
+
+Velocity snapshots are written every ``sample_interval`` from ``write_start``
+on; the full fields (``U``, ``p``, ``phi``) only at the end time, for restarts.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import shutil
+from pathlib import Path
+
+from .config import CASE_FORMAT_VERSION, CylinderConfig, config_hash
+from .mesh import block_mesh_dict
+
+__all__ = ["case_name", "make_case"]
+
+
+def _control_dict(cfg: CylinderConfig, end_time: float | None = None) -> dict[str, object]:
+    end = cfg.end_time if end_time is None else end_time
+    probe_locations = [[float(x), float(y), 0.5 * cfg.span] for x, y in cfg.probe_points]
+    functions = {
+        # U only, every sample_interval, from write_start on
+        "writeU": {
+            "type": "writeObjects",
+            "libs": ['"libutilityFunctionObjects.so"'],
+            "objects": ["U"],
+            "writeOption": "anyWrite",
+            "writeControl": "timeStep",
+            "writeInterval": cfg.steps_per_sample,
+            "timeStart": float(cfg.write_start),
+        },
+        "forceCoeffs": {
+            "type": "forceCoeffs",
+            "libs": ['"libforces.so"'],
+            "patches": ["cylinder"],
+            "rho": "rhoInf",
+            "rhoInf": 1.0,
+            "CofR": [0.0, 0.0, 0.0],
+            "liftDir": [0.0, 1.0, 0.0],
+            "dragDir": [1.0, 0.0, 0.0],
+            "pitchAxis": [0.0, 0.0, 1.0],
+            "magUInf": 1.0,
+            "lRef": 1.0,
+            "Aref": float(cfg.span),
+            "writeControl": "timeStep",
+            "writeInterval": 1,
+            "log": False,
+        },
+        "probes": {
+            "type": "probes",
+            "libs": ['"libsampling.so"'],
+            "fields": ["U"],
+            "probeLocations": probe_locations,
+            "writeControl": "timeStep",
+            "writeInterval": 1,
+        },
+    }
+    n_steps = round(end / cfg.dt)
+    return {
+        "application": cfg.solver,
+        "startFrom": "startTime",
+        "startTime": 0,
+        "stopAt": "endTime",
+        "endTime": float(end),
+        "deltaT": float(cfg.dt),
+        # full fields (U, p, phi) only once, at the end time
+        "writeControl": "timeStep",
+        "writeInterval": n_steps,
+        "purgeWrite": 0,
+        "writeFormat": "binary",
+        "writePrecision": 10,
+        "writeCompression": False,
+        "timeFormat": "general",
+        "timePrecision": 8,
+        "runTimeModifiable": False,
+        "adjustTimeStep": False,
+        "functions": functions,
+    }
+
+
+def _words(text: str) -> str | float | tuple[str | float, ...]:
+    """A multi-word OpenFOAM entry (``Gauss linear limited 0.5``) as foamlib expects it."""
+
+    def token(w: str) -> str | float:
+        try:
+            return float(w)
+        except ValueError:
+            return w
+
+    parts = tuple(token(w) for w in text.split())
+    return parts[0] if len(parts) == 1 else parts
+
+
+def _fv_schemes(cfg: CylinderConfig) -> dict[str, object]:
+    return {
+        "ddtSchemes": {"default": "backward"},
+        "gradSchemes": {"default": _words("Gauss linear")},
+        "divSchemes": {
+            "default": "none",
+            "div(phi,U)": _words(cfg.convection_scheme),
+            "div((nuEff*dev2(T(grad(U)))))": _words("Gauss linear"),
+        },
+        "laplacianSchemes": {"default": _words(cfg.laplacian_scheme)},
+        "interpolationSchemes": {"default": "linear"},
+        "snGradSchemes": {"default": _words(cfg.laplacian_scheme.split(maxsplit=2)[2])},
+    }
+
+
+def _fv_solution(cfg: CylinderConfig) -> dict[str, object]:
+    p_solver = {"solver": "GAMG", "smoother": "GaussSeidel", "tolerance": 1e-6, "relTol": 0.01}
+    u_solver = {"solver": "smoothSolver", "smoother": "symGaussSeidel",
+                "tolerance": 1e-8, "relTol": 0.0}
+    algo = {
+        "nOuterCorrectors": cfg.n_outer_correctors,
+        "nCorrectors": cfg.n_correctors,
+        "nNonOrthogonalCorrectors": cfg.n_non_orthogonal_correctors,
+        "pRefCell": 0,
+        "pRefValue": 0.0,
+    }
+    out: dict[str, object] = {
+        "solvers": {
+            "p": p_solver,
+            "pFinal": {**p_solver, "relTol": 0.0},
+            '"(U|UFinal)"': u_solver,
+        },
+    }
+    out["PISO" if cfg.solver == "icoFoam" else "PIMPLE"] = algo
+    return out
+
+
+def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str]) -> Path:
+    """Write a complete OpenFOAM case for ``cfg`` at Reynolds number ``Re`` into ``path``.
+
+    Only files are written (no OpenFOAM process runs): ``system/`` (blockMeshDict,
+    controlDict, fvSchemes, fvSolution), ``constant/transportProperties``
+    (``nu = 1 / Re``) and ``turbulenceProperties`` (laminar), and ``0/U``,
+    ``0/p`` with uniform internal fields.  The perturbed initial velocity needs
+    the mesh and is written by :func:`run_case` after ``blockMesh``.  An existing
+    ``path`` is replaced.  Returns ``path``.
+    """
+    from foamlib import Dimensioned, FoamFile
+
+    if Re <= 0:
+        raise ValueError(f"Re must be positive, got {Re}")
+    path = Path(path)
+    if path.exists():
+        shutil.rmtree(path)
+    for sub in ("system", "constant", "0"):
+        (path / sub).mkdir(parents=True)
+
+    def write(rel: str, entries: dict[str, object], *, cls: str = "dictionary",
+              obj: str | None = None) -> None:
+        f = FoamFile(path / rel)
+        with f:
+            f["FoamFile"] = {
+                "version": 2.0,
+                "format": "ascii",
+                "class": cls,
+                "location": f'"{Path(rel).parent}"',
+                "object": obj or Path(rel).name,
+            }
+            for key, value in entries.items():
+                f[key] = value
+
+    write("system/blockMeshDict", block_mesh_dict(cfg))
+    write("system/controlDict", _control_dict(cfg))
+    write("system/fvSchemes", _fv_schemes(cfg))
+    write("system/fvSolution", _fv_solution(cfg))
+    write(
+        "constant/transportProperties",
+        {"transportModel": "Newtonian", "nu": Dimensioned(1.0 / Re, [0, 2, -1, 0, 0, 0, 0])},
+    )
+    write("constant/turbulenceProperties", {"simulationType": "laminar"})
+
+    lateral = {"type": "symmetryPlane"}
+    write(
+        "0/U",
+        {
+            "dimensions": FoamFile.DimensionSet(length=1, time=-1),
+            "internalField": [1.0, 0.0, 0.0],
+            "boundaryField": {
+                "inlet": {"type": "fixedValue", "value": [1.0, 0.0, 0.0]},
+                "outlet": {"type": "zeroGradient"},
+                "top": lateral,
+                "bottom": lateral,
+                "cylinder": {"type": "noSlip"},
+                "frontAndBack": {"type": "empty"},
+            },
+        },
+        cls="volVectorField",
+    )
+    write(
+        "0/p",
+        {
+            "dimensions": FoamFile.DimensionSet(length=2, time=-2),
+            "internalField": 0.0,
+            "boundaryField": {
+                "inlet": {"type": "zeroGradient"},
+                "outlet": {"type": "fixedValue", "value": 0.0},
+                "top": lateral,
+                "bottom": lateral,
+                "cylinder": {"type": "zeroGradient"},
+                "frontAndBack": {"type": "empty"},
+            },
+        },
+        cls="volScalarField",
+    )
+    (path / "case.foam").touch()  # for ParaView
+    (path / "dualest-case.json").write_text(
+        json.dumps({"Re": float(Re), "config": dataclasses.asdict(cfg),
+                    "hash": config_hash(cfg, Re), "format": CASE_FORMAT_VERSION}, indent=1)
+    )
+    return path
+
+
+def case_name(cfg: CylinderConfig, Re: float) -> str:
+    """Directory name of the cached case for ``(cfg, Re)``: ``Re<Re>-<hash>``."""
+    return f"Re{float(Re):g}-{config_hash(cfg, Re)[:8]}"

@@ -1,0 +1,270 @@
+"""Finding and running OpenFOAM on a case written by :func:`~dualest.systems.cylinder.case.make_case`.
+
+:func:`run_case` meshes, initialises and solves a case; :func:`extend_case`
+continues a finished one to a later end time.  Every OpenFOAM process is one
+serial process started through foamlib under ``nice -n 19`` by default, with
+its log in ``log.<application>`` in the case; a failure raises
+:class:`~dualest.errors.OpenFOAMError` with the log tail, a missing
+installation :class:`~dualest.errors.OpenFOAMNotFoundError` with a one-line
+install hint.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+import threading
+import time as _time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import OpenFOAMError, OpenFOAMNotFoundError
+from .config import CylinderConfig
+from .mesh import initial_velocity
+
+__all__ = [
+    "DEBIAN_WM_PROJECT_DIR",
+    "extend_case",
+    "install_hint",
+    "openfoam_available",
+    "require_openfoam",
+    "run_case",
+]
+
+#: Default location of the OpenFOAM installation of Debian's ``openfoam`` package.
+DEBIAN_WM_PROJECT_DIR = "/usr/share/openfoam"
+
+_INSTALL_LINE = (
+    "OpenFOAM not found (need blockMesh, pimpleFoam and postProcess on PATH): "
+    "install it with `apt-get install -y openfoam` (Debian/Ubuntu, as root; "
+    "or run scripts/install_openfoam.sh)"
+)
+
+
+def install_hint() -> str:
+    """The one-line message naming what to install."""
+    return _INSTALL_LINE
+
+
+def openfoam_available() -> bool:
+    """True if ``blockMesh``, ``pimpleFoam`` and ``postProcess`` are on ``PATH``."""
+    return all(shutil.which(exe) for exe in ("blockMesh", "pimpleFoam", "postProcess"))
+
+
+def require_openfoam() -> None:
+    """Raise :class:`OpenFOAMNotFoundError` (one line, says what to install) if missing."""
+    if not openfoam_available():
+        raise OpenFOAMNotFoundError(_INSTALL_LINE)
+    try:
+        import foamlib  # noqa: F401
+    except ImportError as exc:  # pragma: no cover - depends on the environment
+        raise OpenFOAMNotFoundError("foamlib not found: install it with `pip install foamlib`") from exc
+
+
+def _foam_env_prefix() -> list[str]:
+    """``env WM_PROJECT_DIR=...`` when the user has not sourced an OpenFOAM environment."""
+    if os.environ.get("WM_PROJECT_DIR"):
+        return []
+    return ["env", f"WM_PROJECT_DIR={DEBIAN_WM_PROJECT_DIR}"]
+
+
+def _log_tail(path: Path, n: int = 30) -> str:
+    try:
+        lines = path.read_text(errors="replace").splitlines()
+    except OSError:
+        return "(no log)"
+    return "\n".join(lines[-n:])
+
+
+def _foam_run(case: Path, app: str, args: Sequence[str] = (), *, nice: int | None = 19,
+              log_name: str | None = None) -> Path:
+    """Run one OpenFOAM application in ``case`` through foamlib; return its log path."""
+    from foamlib import CalledProcessError, FoamCase
+
+    cmd = [*_foam_env_prefix()]
+    if nice is not None:
+        cmd += ["nice", "-n", str(nice)]
+    cmd += [app, *args]
+    log = case / (log_name or f"log.{app}")
+    if log.exists():
+        log.unlink()
+    try:
+        FoamCase(case).run(cmd, cpus=1, log=log.name, check=True)
+    except CalledProcessError as exc:
+        status = f"exit status {exc.returncode}"
+        if exc.returncode is not None and exc.returncode < 0:
+            import signal
+
+            sig = signal.Signals(-exc.returncode).name
+            status = f"killed by {sig}"
+            if sig == "SIGFPE":
+                status += ": the solution diverged (Courant number too large for dt?)"
+        raise OpenFOAMError(
+            f"{app} failed in {case} ({status}); last lines of {log}:\n{_log_tail(log)}"
+        ) from None
+    except FileNotFoundError as exc:
+        raise OpenFOAMNotFoundError(_INSTALL_LINE) from exc
+    # some OpenFOAM errors (FOAM FATAL ERROR) exit with status 0 in utilities
+    tail = _log_tail(log, 60)
+    if "FOAM FATAL" in tail:
+        raise OpenFOAMError(f"{app} reported a fatal error in {case}; last lines of {log}:\n{tail}")
+    return log
+
+
+def _latest_log_time(log: Path) -> float | None:
+    """Last ``Time = t`` written by a solver into ``log`` (cheap tail read)."""
+    try:
+        with log.open("rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 8192))
+            chunk = fh.read().decode(errors="replace")
+    except OSError:
+        return None
+    for line in reversed(chunk.splitlines()):
+        if line.startswith("Time = "):
+            try:
+                return float(line.split()[2])
+            except (IndexError, ValueError):
+                return None
+    return None
+
+
+def _progress_printer(label: str, end_time: float) -> Callable[[float | None, float], None]:
+    def report(t: float | None, elapsed: float) -> None:
+        if t is None:
+            return
+        frac = t / end_time if end_time > 0 else 1.0
+        eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
+        print(f"[{label}] t = {t:7.2f} / {end_time:g} ({100 * frac:5.1f}%), "
+              f"{elapsed:6.0f} s elapsed, ~{eta:5.0f} s left", file=sys.stderr, flush=True)
+    return report
+
+
+def run_case(
+    case: str | os.PathLike[str],
+    cfg: CylinderConfig,
+    *,
+    nice: int | None = 19,
+    progress: bool | Callable[[float | None, float], None] = True,
+    progress_interval: float = 30.0,
+) -> float:
+    """Mesh, initialise and solve a case written by :func:`make_case`; return wall seconds.
+
+    Runs ``blockMesh``, ``postProcess -func writeCellCentres`` (cell centres,
+    needed for the initial field), writes the perturbed initial velocity of
+    :func:`initial_velocity` into ``0/U``, then the solver, each as one serial
+    process under ``nice -n {nice}`` (``nice=None``: no ``nice``).  Logs go to
+    ``log.<application>`` in the case.  While the solver runs, the simulated
+    time reached is reported every ``progress_interval`` seconds (to stderr, or
+    to ``progress(t, elapsed_s)`` if a callable is given; ``False`` disables it).
+
+    Raises :class:`OpenFOAMNotFoundError` if OpenFOAM is missing and
+    :class:`OpenFOAMError` (with the log tail) if any step fails.
+    """
+    from foamlib import FoamCase
+
+    require_openfoam()
+    case = Path(case)
+    t0 = _time.perf_counter()
+    _foam_run(case, "blockMesh", nice=nice)
+    _foam_run(case, "postProcess", ["-func", "writeCellCentres", "-time", "0"], nice=nice)
+    foam = FoamCase(case)
+    xy = np.asarray(foam[0]["C"].internal_field, dtype=float)[:, :2]
+    u0 = initial_velocity(cfg, xy)
+    u_file = foam[0]["U"]
+    u_file.internal_field = u0
+
+    _run_solver(case, cfg, cfg.end_time, nice=nice, progress=progress,
+                progress_interval=progress_interval, t0=t0)
+    return _time.perf_counter() - t0
+
+
+def _run_solver(case: Path, cfg: CylinderConfig, end_time: float, *, nice: int | None,
+                progress: bool | Callable[[float | None, float], None],
+                progress_interval: float, t0: float) -> None:
+    """Run the solver with a progress monitor thread (reads the log's last ``Time =``)."""
+    reporter: Callable[[float | None, float], None] | None
+    if progress is True:
+        reporter = _progress_printer(case.name, end_time)
+    elif callable(progress):
+        reporter = progress
+    else:
+        reporter = None
+    stop = threading.Event()
+    log_name = f"log.{cfg.solver}"
+    if (case / log_name).exists():  # a continued run: keep the earlier log
+        k = 1
+        while (case / f"{log_name}.{k}").exists():
+            k += 1
+        (case / log_name).rename(case / f"{log_name}.{k}")
+    log = case / log_name
+
+    def monitor() -> None:
+        while not stop.wait(progress_interval):
+            assert reporter is not None
+            reporter(_latest_log_time(log), _time.perf_counter() - t0)
+
+    thread = threading.Thread(target=monitor, daemon=True) if reporter else None
+    if thread:
+        thread.start()
+    try:
+        _foam_run(case, cfg.solver, nice=nice)
+    finally:
+        stop.set()
+        if thread:
+            thread.join()
+    if reporter:
+        reporter(_latest_log_time(log), _time.perf_counter() - t0)
+
+
+def extend_case(
+    case: str | os.PathLike[str],
+    cfg: CylinderConfig,
+    end_time: float,
+    *,
+    nice: int | None = 19,
+    progress: bool | Callable[[float | None, float], None] = True,
+    progress_interval: float = 30.0,
+) -> float:
+    """Continue a finished case from its last full write to ``end_time``; return wall seconds.
+
+    The full fields (``U``, ``p``, ``phi`` and the old-time levels the
+    ``backward`` scheme needs) are written only at the end time of a run, so
+    the continuation is exact.  The function-object tables of the continuation
+    go to ``postProcessing/<name>/<restart time>/`` and are concatenated by the
+    readers.
+    """
+    from foamlib import FoamFile
+
+    require_openfoam()
+    case = Path(case)
+    t0 = _time.perf_counter()
+    dirs = [t for t, p in _time_dirs(case) if (p / "p").is_file() and (p / "phi").is_file()]
+    if not dirs or dirs[-1] <= 0:
+        raise OpenFOAMError(f"{case} has no full restart fields (U, p, phi); run it first")
+    if end_time <= dirs[-1] + 0.5 * cfg.dt:
+        return 0.0
+    cd = FoamFile(case / "system" / "controlDict")
+    with cd:
+        cd["startFrom"] = "latestTime"
+        cd["endTime"] = float(end_time)
+        cd["writeInterval"] = round(end_time / cfg.dt)
+    _run_solver(case, cfg, end_time, nice=nice, progress=progress,
+                progress_interval=progress_interval, t0=t0)
+    return _time.perf_counter() - t0
+
+
+def _time_dirs(case: Path) -> list[tuple[float, Path]]:
+    """``(time, folder)`` of the folders of ``case`` named by a number, sorted by time."""
+    out = []
+    for p in case.iterdir():
+        if p.is_dir():
+            try:
+                out.append((float(p.name), p))
+            except ValueError:
+                continue
+    return sorted(out)

@@ -1,0 +1,237 @@
+"""Finished, post-processed runs, cached per Reynolds number: :func:`simulate_cylinder`.
+
+:func:`postprocess_case` measures the transient and the Strouhal number of a
+solved case and chooses the kept snapshots; :func:`simulate_cylinder` makes,
+runs (continuing runs whose transient needs longer), post-processes and
+caches one case per Reynolds number, side by side.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import sys
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ...errors import NotSettledError, RunTooShortError
+from .case import case_name, make_case
+from .config import MARKER_NAME, CylinderConfig, config_hash, mesh_cell_count
+from .foam import _time_dirs, extend_case, run_case
+from .reader import cell_centres, lift_coefficient, probe_velocity, read_snapshots, snapshot_times
+from .signals import settled_time, strouhal, williamson_strouhal
+
+__all__ = [
+    "CylinderRun",
+    "RunTooShortError",
+    "load_run",
+    "postprocess_case",
+    "simulate_cylinder",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class CylinderRun:
+    """A finished, post-processed case (metadata only; snapshots are read on demand).
+
+    ``snapshot_times`` are the ``n_snapshots`` post-transient sampling times
+    kept; ``settled_time`` is the measured end of the transient (lift envelope,
+    :func:`settled_time`); ``strouhal`` is measured on the lift after
+    ``settled_time``, ``strouhal_probe`` on the transverse velocity at the first
+    probe point; ``end_time`` is the time simulated (``cfg.end_time`` or more
+    if the run had to be continued); ``wall_time_s`` is the wall time of the
+    OpenFOAM runs.
+    """
+
+    Re: float
+    case: Path
+    config_hash: str
+    n_cells: int
+    settled_time: float
+    strouhal: float
+    strouhal_probe: float
+    williamson: float
+    snapshot_times: FloatArray = field(repr=False)
+    end_time: float
+    wall_time_s: float
+    cached: bool = False
+
+    @property
+    def strouhal_error(self) -> float:
+        """Relative error of the measured Strouhal number against Williamson's fit."""
+        return self.strouhal / self.williamson - 1.0
+
+    def snapshots(self, dtype: type = np.float64) -> tuple[FloatArray, FloatArray]:
+        """``(times, Z)`` of the kept snapshots (see :func:`read_snapshots`)."""
+        return read_snapshots(self.case, self.snapshot_times, dtype=dtype)
+
+    def cell_centres(self) -> FloatArray:
+        """Cell centres ``(ncells, 2)``."""
+        return cell_centres(self.case)
+
+    def to_json(self) -> dict[str, object]:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["case"] = str(self.case)
+        d["snapshot_times"] = [float(x) for x in self.snapshot_times]
+        d.pop("cached")
+        return d
+
+
+def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: float,
+                     wall_time_s: float = float("nan")) -> CylinderRun:
+    """Measure the transient and the Strouhal number; choose the kept snapshots.
+
+    The transient ends at :func:`settled_time` of the lift coefficient; the
+    Strouhal number is measured on the lift after it (and, as a check, on the
+    transverse velocity at the first probe); the kept snapshots are the first
+    ``cfg.n_snapshots`` written at or after it.  Raises
+    :class:`RunTooShortError` (a ``ValueError``, with the end time that should
+    suffice) if the envelope has not settled or too few snapshots follow.
+    """
+    case = Path(case)
+    t, cl = lift_coefficient(case)
+    try:
+        t_set = settled_time(t, cl, rel_tol=cfg.settle_rel_tol, n_cycles=cfg.settle_cycles)
+    except NotSettledError as exc:
+        settle = exc.estimated_time if exc.estimated_time is not None else 1.5 * float(t[-1])
+        need = max(settle, float(t[-1]) + 10.0) + (cfg.n_snapshots + 4) * cfg.sample_interval
+        raise RunTooShortError(f"{case}: {exc}", need) from None
+    m = t >= t_set
+    st = strouhal(t[m], cl[m])
+    tp, up = probe_velocity(case)
+    mp = tp >= t_set
+    st_probe = strouhal(tp[mp], up[mp, 0, 1])
+    avail = snapshot_times(case)
+    kept = avail[avail >= t_set - 1e-9][: cfg.n_snapshots]
+    if len(kept) < cfg.n_snapshots:
+        need = max(t_set, cfg.write_start) + (cfg.n_snapshots + 1) * cfg.sample_interval
+        raise RunTooShortError(
+            f"{case}: only {len(kept)} snapshots after the transient (settled at t = {t_set:.2f}); "
+            f"need {cfg.n_snapshots}: set end_time >= {need:.0f}",
+            need,
+        )
+    return CylinderRun(
+        Re=float(Re), case=case, config_hash=config_hash(cfg, Re), n_cells=mesh_cell_count(cfg),
+        settled_time=t_set, strouhal=st, strouhal_probe=st_probe,
+        williamson=float(williamson_strouhal(Re)), snapshot_times=kept,
+        end_time=float(t[-1]), wall_time_s=wall_time_s,
+    )
+
+
+def _write_marker(run: CylinderRun) -> None:
+    tmp = run.case / (MARKER_NAME + ".tmp")
+    tmp.write_text(json.dumps(run.to_json(), indent=1))
+    os.replace(tmp, run.case / MARKER_NAME)
+
+
+def load_run(case: str | os.PathLike[str], cfg: CylinderConfig | None = None,
+             Re: float | None = None) -> CylinderRun | None:
+    """The cached :class:`CylinderRun` of ``case``, or ``None`` if absent or stale.
+
+    With ``cfg`` and ``Re`` given, the marker's config hash must match.
+    """
+    marker = Path(case) / MARKER_NAME
+    try:
+        d = json.loads(marker.read_text())
+    except (OSError, ValueError):
+        return None
+    if cfg is not None and Re is not None and d.get("config_hash") != config_hash(cfg, Re):
+        return None
+    d["case"] = Path(case)
+    d["snapshot_times"] = np.asarray(d["snapshot_times"], dtype=float)
+    return CylinderRun(**d, cached=True)
+
+
+def _prune(case: Path, keep: FloatArray) -> None:
+    """Delete time directories that hold no kept snapshot (keeps 0 and the last one)."""
+    dirs = _time_dirs(case)
+    last = dirs[-1][0] if dirs else None
+    for t, p in dirs:
+        if t == 0 or t == last:
+            continue
+        if keep.size and np.min(np.abs(keep - t)) < 1e-6:
+            continue
+        shutil.rmtree(p)
+
+
+def simulate_cylinder(
+    cfg: CylinderConfig,
+    Re_values: Sequence[float],
+    workdir: str | os.PathLike[str],
+    *,
+    n_jobs: int | None = None,
+    nice: int | None = 19,
+    force: bool = False,
+    prune: bool = True,
+    progress: bool = True,
+    max_end_time: float | None = None,
+) -> list[CylinderRun]:
+    """Run (or load from cache) one case per Reynolds number; return them in order.
+
+    Cases live in ``workdir/Re<Re>-<hash>``.  A case whose marker file
+    (``dualest-run.json``, written atomically after a successful run and
+    post-processing) carries the current config hash is reused; any other
+    directory there (an interrupted or stale run) is regenerated from scratch,
+    so an interrupted generation resumes where it stopped.  Independent Re
+    values run side by side, one serial OpenFOAM process each, at most
+    ``n_jobs`` at once (default: ``min(len(Re_values), os.cpu_count())``).
+    With ``prune`` the time directories outside the kept snapshot window are
+    deleted after post-processing.  ``force`` reruns cached cases.  A run
+    that ends before its transient settles or before ``cfg.n_snapshots``
+    snapshots follow it is continued (:func:`extend_case`) up to
+    ``max_end_time`` (default ``3 * cfg.end_time``).
+    """
+    workdir = Path(workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    Re_values = [float(r) for r in Re_values]
+    if n_jobs is None:
+        n_jobs = min(len(Re_values), os.cpu_count() or 1)
+    n_jobs = max(1, n_jobs)
+
+    def one(Re: float) -> CylinderRun:
+        path = workdir / case_name(cfg, Re)
+        if not force:
+            cached = load_run(path, cfg, Re)
+            if cached is not None:
+                if progress:
+                    print(f"[{path.name}] cached: St = {cached.strouhal:.4f}", file=sys.stderr)
+                return cached
+        make_case(cfg, Re, path)
+        wall = run_case(path, cfg, nice=nice, progress=progress)
+        limit = max_end_time if max_end_time is not None else 3.0 * cfg.end_time
+        end = cfg.end_time
+        while True:
+            try:
+                run = postprocess_case(path, cfg, Re, wall_time_s=wall)
+                break
+            except RunTooShortError as exc:
+                if end >= limit - 1e-9:
+                    raise
+                end = min(math.ceil(exc.needed_end_time), limit)
+                if progress:
+                    print(f"[{path.name}] {exc}; continuing to t = {end:g}", file=sys.stderr)
+                wall += extend_case(path, cfg, end, nice=nice, progress=progress)
+        run = dataclasses.replace(run, wall_time_s=wall)
+        if prune:
+            _prune(path, run.snapshot_times)
+        _write_marker(run)
+        if progress:
+            print(f"[{path.name}] done in {wall:.0f} s: settled at t = {run.settled_time:.1f}, "
+                  f"St = {run.strouhal:.4f} (Williamson {run.williamson:.4f}, "
+                  f"{100 * run.strouhal_error:+.2f}%)", file=sys.stderr)
+        return run
+
+    if n_jobs == 1 or len(Re_values) == 1:
+        return [one(Re) for Re in Re_values]
+    with ThreadPoolExecutor(max_workers=n_jobs) as pool:
+        return list(pool.map(one, Re_values))
