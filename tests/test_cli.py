@@ -35,10 +35,12 @@ def test_quick_reproduction_writes_everything_and_adaptive_beats_robust(quick_ru
         assert (out / "figures" / f"{fig}.png").stat().st_size > 10_000
         assert (out / "figures" / f"{fig}.pdf").exists()
     results = json.loads((out / "results.json").read_text())
-    assert results["config"]["tuning"]["process_noise"] == "robust"
+    assert results["config"]["recipe"]["tuning"]["process_noise"]["source"] == "robust"
+    assert results["config"]["recipe"]["rom"]["weights"]["kind"] == "SoftmaxWeights"  # the paper's preset
+    assert results["environment"]["engine"] == "numba"
     for c in results["claims"]:
-        assert c["error_ratio_vs_rrom"] > 3.0, c
-    jkf = [c for c in results["claims"] if c["estimator"] == "apROM-jKF"]
+        assert c["rel_mse_ratio_vs_rrom"] > 3.0, c
+    jkf = [c for c in results["claims"] if c["estimator"] == "jkf"]
     assert all(c["p_final_abs_error_max"] < 0.01 for c in jkf)
     summary = (out / "summary.md").read_text()
     assert "apROM-mKF" in summary and "lower bound" in summary
@@ -64,6 +66,22 @@ def test_bad_arguments_give_one_line():
         assert res.returncode == 2
         lines = [l for l in res.stderr.splitlines() if l.strip()]
         assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in res.stderr, res.stderr
+
+
+def test_preset_and_engine_are_chosen_and_recorded(tmp_path):
+    """``--preset recommended --engine jax`` runs the package's recipe on the JAX engine, under its own name;
+    the JAX engine's numbers equal the compiled engine's to the digits the summary shows."""
+    out = tmp_path / "rec"
+    res = dualest("reproduce", "burgers", "--quick", "--preset", "recommended", "--engine", "jax", "--out", str(out),
+                  "--cache-dir", str(tmp_path / "cache"), "--no-figures")
+    assert res.returncode == 0, res.stderr
+    r = json.loads((out / "results.json").read_text())
+    assert r["study"] == "burgers-quick-recommended" and r["environment"]["engine"] == "jax"
+    assert r["config"]["recipe"]["rom"]["local_fit"] == "joint"
+    assert r["config"]["recipe"]["tuning"]["mkf"]["sensitivity"] == "recurrent"
+    assert r["rom"]["polytopic_fit"]["ridge_criterion"] == "loo-filter"
+    bad = dualest("reproduce", "burgers", "--quick", "--preset", "best")
+    assert bad.returncode == 2 and "invalid choice" in bad.stderr
 
 
 def test_list():

@@ -44,14 +44,14 @@ def test_estimators_run_and_find_re(quick_cylinder):
     _, results = quick_cylinder
     rows = {(r["estimator"], r["p"]): r for r in results["rows"]}
     for p in (70.0, 90.0):
-        lb = rows[("lower bound", p)]["error_mean_second_half"]
+        lb = rows[("lower bound", p)]["rel_mse_mean_second_half"]
         # the study reconstructs lifted states: the lifted projection at the true Re is below the POD
         # projection, and it is what the estimates approach (rROM-KF's Re-independent lift, linear or
         # quadratic, does no better than the Re-dependent one at the true Re)
-        llb = rows[("lifted bound", p)]["error_mean_second_half"]
+        llb = rows[("lifted bound", p)]["rel_mse_mean_second_half"]
         assert llb < lb
         for name in ("rROM-KF", "apROM-jKF", "apROM-mKF", "apROM-KF (true p)"):
-            e = rows[(name, p)]["error_mean_second_half"]
+            e = rows[(name, p)]["rel_mse_mean_second_half"]
             assert 0.9 * llb <= e < 0.05, (name, p, e, llb)
         # the joint filter locates the test Re between its neighbours 60/80/100 (measured: 0.8 and 0.3 off)
         assert abs(rows[("apROM-jKF", p)]["p_final_mean"] - p) < 4.0

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import dualest  # noqa: F401
-from dualest import metrics
+from dualest.evaluate import metrics
 from dualest.data import TrajectorySet, load_trajectories, save_trajectories
 from dualest.errors import ConfigError, CorruptDataError, DataError
 from dualest.sensors import PointSensors, equally_spaced, noisy_measurements
@@ -60,8 +60,8 @@ def test_relative_error_and_lower_bound_closed_forms():
     U = np.eye(4)[:, :2]
     z = np.array([[3.0, 4.0, 0.0, 0.0], [1.0, 0.0, 1.0, 0.0]])
     x = np.array([[3.0, 0.0], [1.0, 0.0]])
-    np.testing.assert_allclose(metrics.relative_error(z, x, U), [16 / 25, 1 / 2])
-    np.testing.assert_allclose(metrics.projection_error(z, U), [0.0, 1 / 2])
+    np.testing.assert_allclose(metrics.relative_mse(z, x, U), [16 / 25, 1 / 2])
+    np.testing.assert_allclose(metrics.projection_mse(z, U), [0.0, 1 / 2])
     e = np.array([1.0, 2.0, 3.0, 6.0])
     assert metrics.time_average(e) == 3.0 and metrics.time_average(e, "second_half") == 4.5
 
@@ -98,7 +98,7 @@ def test_orthonormal_shortcut_equals_the_direct_formula():
     z = rng.standard_normal((3, 20, 64))
     z[0] = (z[0] @ U) @ U.T + 1e-6 * z[0]  # nearly in range(U): tiny errors
     xs = {"a": z @ U + 1e-3 * rng.standard_normal((3, 20, 5)), "b": rng.standard_normal((3, 20, 5))}
-    fast = metrics.relative_errors_orthonormal(z, xs, U)
+    fast = metrics.relative_mses_orthonormal(z, xs, U)
     for name, x in xs.items():
-        np.testing.assert_allclose(fast[name], metrics.relative_error(z, x, U), rtol=1e-7, atol=1e-14)
-    np.testing.assert_allclose(fast["lower bound"], metrics.projection_error(z, U), rtol=1e-6, atol=1e-15)
+        np.testing.assert_allclose(fast[name], metrics.relative_mse(z, x, U), rtol=1e-7, atol=1e-14)
+    np.testing.assert_allclose(fast["lower bound"], metrics.projection_mse(z, U), rtol=1e-6, atol=1e-15)

@@ -12,6 +12,11 @@ from dualest.filters.unscented import MerweScaledSigmaPoints
 from dualest.rom import SoftmaxWeights
 
 
+def _adaptive(kind, w):
+    """The JAX reference estimator of the jKF or the mKF with weights ``w``."""
+    return est.build(est.joint_ukf(w) if kind == "jkf" else est.dual_ukf(w))
+
+
 def rotation_bank(thetas, rho=0.995):
     """Local operators: 2x2 damped rotations with frequency theta_i (one per training p)."""
     ops = []
@@ -54,7 +59,7 @@ def make_problem(p_true=0.3, K=1500, seed=0, noise=0.05):
 def test_kf_step_equals_the_generic_filter_functions():
     params, w, xs, ys, A = make_problem()
     kp = est.KFParams(jnp.asarray(A), params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(0.3))
-    out = est.oracle_kf().filter(kp, jnp.asarray(ys[:50]))
+    out = est.build(est.rrom_kf()).filter(kp, jnp.asarray(ys[:50]))
     b = Gaussian(params.m0, params.P0)
     for k in range(50):
         b, _ = kf_update(kf_predict(b, jnp.asarray(A), params.Q), jnp.asarray(ys[k]), params.H, params.R)
@@ -68,8 +73,8 @@ def test_with_a_known_parameter_the_adaptive_filters_reduce_to_the_kf(make):
     params = params._replace(p0=jnp.asarray(0.4), p_var0=jnp.asarray(1e-14), q_p=jnp.asarray(0.0))
     A = est.polytopic_operator(params, w, 0.4)
     kp = est.KFParams(A, params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(0.4))
-    ref = est.oracle_kf().filter(kp, jnp.asarray(ys))
-    e = est.aprom_jkf(w) if make == "jkf" else est.aprom_mkf(w)
+    ref = est.build(est.rrom_kf()).filter(kp, jnp.asarray(ys))
+    e = _adaptive(make, w)
     out = e.filter(params, jnp.asarray(ys))
     np.testing.assert_allclose(out.x, ref.x, atol=1e-6)
     np.testing.assert_allclose(out.p, 0.4, atol=1e-6)
@@ -79,19 +84,19 @@ def test_with_a_known_parameter_the_adaptive_filters_reduce_to_the_kf(make):
 @pytest.mark.parametrize("make", ["jkf", "mkf"])
 def test_adaptive_filters_find_the_parameter_between_training_values(make, p_true):
     params, w, xs, ys, _ = make_problem(p_true=p_true)
-    e = est.aprom_jkf(w) if make == "jkf" else est.aprom_mkf(w)
+    e = _adaptive(make, w)
     out = jax.jit(e.filter)(params, jnp.asarray(ys))
     assert abs(float(out.p[-1]) - p_true) < 0.01
     err = np.mean(np.sum((np.asarray(out.x[-500:]) - xs[-500:]) ** 2, axis=1))
     # the oracle: a KF that knows p; once p is found the adaptive filter is as good
     A = est.polytopic_operator(params, w, p_true)
     kp = est.KFParams(A, params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(p_true))
-    ref = est.oracle_kf().filter(kp, jnp.asarray(ys))
+    ref = est.build(est.rrom_kf()).filter(kp, jnp.asarray(ys))
     err_ref = np.mean(np.sum((np.asarray(ref.x[-500:]) - xs[-500:]) ** 2, axis=1))
     assert err < 1.5 * err_ref
     # while a KF with a wrong training model (p = 0) is much worse
     kp0 = kp._replace(A=params.operators[0])
-    bad = est.oracle_kf().filter(kp0, jnp.asarray(ys))
+    bad = est.build(est.rrom_kf()).filter(kp0, jnp.asarray(ys))
     err_bad = np.mean(np.sum((np.asarray(bad.x[-500:]) - xs[-500:]) ** 2, axis=1))
     assert err < err_bad / 5
 
@@ -100,7 +105,7 @@ def test_parameter_estimate_stays_in_the_training_range():
     params, w, xs, ys, _ = make_problem(p_true=1.0)
     # a prior far outside and a huge walk: the mean is clipped to [0, 1] at every step
     params = params._replace(p0=jnp.asarray(0.5), q_p=jnp.asarray(1.0))
-    for e in (est.aprom_jkf(w), est.aprom_mkf(w)):
+    for e in (_adaptive("jkf", w), _adaptive("mkf", w)):
         out = e.filter(params, jnp.asarray(ys[:300]))
         assert np.all(np.asarray(out.p) >= 0.0) and np.all(np.asarray(out.p) <= 1.0)
         assert np.isfinite(np.asarray(out.x)).all()
@@ -113,9 +118,9 @@ def test_a_step_with_no_sensor_is_a_pure_prediction(make):
     ys[10] = np.nan
     if make == "kf":
         kp = est.KFParams(jnp.asarray(A), params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(0.3))
-        e, prm = est.oracle_kf(), kp
+        e, prm = est.build(est.rrom_kf()), kp
     else:
-        e, prm = (est.aprom_jkf(w) if make == "jkf" else est.aprom_mkf(w)), params
+        e, prm = _adaptive(make, w), params
     carry = e.init(prm)
     outs = []
     for k in range(11):
@@ -133,7 +138,7 @@ def test_a_step_with_no_sensor_is_a_pure_prediction(make):
 def test_filters_vmap_over_measurement_batches():
     params, w, xs, ys, _ = make_problem()
     batch = jnp.stack([jnp.asarray(ys[:200]), jnp.asarray(ys[:200]) + 0.01])
-    e = est.aprom_jkf(w, MerweScaledSigmaPoints())
+    e = est.build(est.joint_ukf(w, MerweScaledSigmaPoints()))
     out = jax.vmap(e.filter, in_axes=(None, 0))(params, batch)
     single = e.filter(params, batch[1])
     np.testing.assert_allclose(out.x[1], single.x, atol=1e-12)
@@ -144,9 +149,9 @@ def test_innovations_are_reported_and_match_nis(make):
     params, w, xs, ys, A = make_problem()
     if make == "kf":
         prm = est.KFParams(jnp.asarray(A), params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(0.3))
-        e = est.oracle_kf()
+        e = est.build(est.rrom_kf())
     else:
-        prm, e = params, (est.aprom_jkf(w) if make == "jkf" else est.aprom_mkf(w))
+        prm, e = params, _adaptive(make, w)
     out = e.filter(prm, jnp.asarray(ys[:100]))
     assert out.innovation.shape == (100, 1)
     # for a scalar measurement, NIS = v^2 / S with S >= R: so NIS <= v^2 / R
@@ -166,7 +171,7 @@ def test_jkf_carry_is_ordered_parameter_first():
     want[0, 0] = float(params.p_var0)
     want[1:, 1:] = params.P0
     np.testing.assert_array_equal(cov, want)
-    carry, out = est.aprom_jkf(w).step(params, carry, jnp.asarray(ys[0]))
+    carry, out = est.build(est.joint_ukf(w)).step(params, carry, jnp.asarray(ys[0]))
     mean, cov = (np.asarray(a) for a in carry.belief)
     assert float(out.p) == mean[0] and float(out.p_var) == cov[0, 0]
     np.testing.assert_array_equal(out.x, mean[1:])
@@ -218,7 +223,7 @@ def test_jkf_sigma_points_come_from_the_parameter_first_cholesky_factor():
     """
     params, w, xs, ys, _ = make_problem(p_true=0.35)
     params = params._replace(p_var0=jnp.asarray(0.05))
-    e = est.aprom_jkf(w)
+    e = est.build(est.joint_ukf(w))
     step = jax.jit(lambda c, y: e.step(params, c, y))
     carry = e.init(params)
     diff_xp = 0.0

@@ -9,13 +9,16 @@ import pytest
 
 import dualest  # noqa: F401  (float64)
 from dualest import estimators as est
-from dualest import fast_rom, pipeline
+from dualest import pipeline, selection
+from dualest.choice import LeaveOneOut
+from dualest.tuning import RomChoice, StatePrior, Tuning
 from dualest.data import TrajectorySet
 from dualest.errors import ConfigError, DataError
 from dualest.filters.unscented import MerweScaledSigmaPoints
 from dualest.rom import (
     RIDGE_GRID,
     LinearInterpWeights,
+    fit_models,
     fit_joint_operators,
     fit_polytopic_rom,
     fit_robust_rom,
@@ -101,7 +104,7 @@ def test_ridge_by_leave_one_out_picks_the_best_grid_value():
     xs = [z @ fit_robust_rom(Z, 6).U for z in Z]
     # noisy data: the unregularised fit over-fits, a large ridge under-fits
     xs = [x + 1e-3 * rng.standard_normal(x.shape) for x in xs]
-    ops, info = fit_joint_operators(xs, PARAMS, degree=2, ridge="loo")
+    ops, info = fit_joint_operators(xs, PARAMS, degree=2, ridge=LeaveOneOut())
     scores = info["loo_one_step_error"]
     assert set(scores) == {float(v) for v in RIDGE_GRID}
     assert info["ridge"] == min(scores, key=scores.get)
@@ -141,7 +144,7 @@ def test_joint_fit_rejects_bad_options(kwargs, exc, words):
 def test_loo_ridge_needs_three_parameters_and_unknown_fit_is_named():
     rng = np.random.default_rng(4)
     with pytest.raises(DataError, match="three training parameters"):
-        fit_joint_operators([rng.standard_normal((20, 4)) for _ in range(2)], [1.0, 2.0], ridge="loo")
+        fit_joint_operators([rng.standard_normal((20, 4)) for _ in range(2)], [1.0, 2.0], ridge=LeaveOneOut())
     Z = rng.standard_normal((3, 20, 8))
     with pytest.raises(ConfigError, match="local_fit 'spline'"):
         fit_polytopic_rom(Z, [1.0, 2.0, 3.0], 4, local_fit="spline")
@@ -153,8 +156,8 @@ def test_fast_gram_fit_equals_the_pipeline_fit_for_the_joint_fit():
     Z, _ = _trajectories(rng, A_of_p, n=400, T=50)
     Z = Z + 1e-4 * rng.standard_normal(Z.shape)
     ts = TrajectorySet(Z, PARAMS, 0.1)
-    ref = pipeline.fit_models(ts, 6, weights="linear", local_fit="joint")
-    got = fast_rom.fit_models(ts, 6, weights="linear", method="gram", local_fit="joint")
+    ref = fit_models(ts, 6, weights=LinearInterpWeights(), local_fit="joint", method="svd")
+    got = fit_models(ts, 6, weights=LinearInterpWeights(), method="gram", local_fit="joint")
     assert got.polytopic.fit_info["ridge"] == ref.polytopic.fit_info["ridge"]
     # same model up to the sign convention of the modes (identical here: both use the largest entry)
     np.testing.assert_allclose(got.polytopic.operators, ref.polytopic.operators, atol=1e-7)
@@ -189,7 +192,7 @@ def test_recurrent_sensitivity_is_the_frozen_gain_derivative_of_the_state_estima
     p0 = 0.4
     # dualest: a frozen parameter filter (prior variance ~0), so p_hat stays p0
     params = _params(centers, ops, H, p0, 1e-30)
-    e = est.aprom_mkf(w, MerweScaledSigmaPoints(), sensitivity="recurrent")
+    e = est.build(est.dual_ukf(w, MerweScaledSigmaPoints(), est.MKFOptions(sensitivity="recurrent")))
     carry = e.init(params)
     sens = []
     for y in ys:
@@ -222,16 +225,15 @@ def test_recurrent_sensitivity_is_the_frozen_gain_derivative_of_the_state_estima
 def test_paper_mkf_keeps_zero_sensitivity_and_bad_option_is_named():
     centers, ops, H, ys = _rotating_problem()
     params = _params(centers, ops, H, 0.5, 0.05)
-    e = est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints())
+    e = est.build(est.dual_ukf(LinearInterpWeights(), MerweScaledSigmaPoints()))
     carry = e.init(params)
     for y in ys[:5]:
         carry, _ = e.step(params, carry, y)
     np.testing.assert_array_equal(np.asarray(carry.sensitivity), 0.0)
-    bad = est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints(), sensitivity="total")
-    with pytest.raises(ValueError, match="sensitivity"):
-        jax.jit(bad.filter)(params, ys)
-    with pytest.raises(ConfigError, match="mkf_sensitivity"):
-        pipeline.Tuning(mkf_sensitivity="total")
+    with pytest.raises(ConfigError, match="sensitivity"):
+        est.MKFOptions(sensitivity="total")
+    with pytest.raises(ConfigError, match="Tuning.mkf"):
+        Tuning(mkf="recurrent")
 
 
 def test_recurrent_mkf_finds_p_where_the_one_step_mkf_is_slower():
@@ -255,36 +257,34 @@ def test_recurrent_mkf_finds_p_where_the_one_step_mkf_is_slower():
     )
     errs = {}
     for sens in ("none", "recurrent"):
-        out = jax.jit(est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints(), sensitivity=sens).filter)(
-            params, ys
-        )
+        e = est.build(est.dual_ukf(LinearInterpWeights(), MerweScaledSigmaPoints(), est.MKFOptions(sensitivity=sens)))
+        out = jax.jit(e.filter)(params, ys)
         errs[sens] = float(np.mean(np.abs(np.asarray(out.p[-50:]) - p_true)))
     assert errs["recurrent"] < 0.01, errs
     assert errs["recurrent"] < errs["none"], errs
 
 
 def test_compiled_engine_runs_the_recurrent_mkf_and_equals_jax():
-    from dualest import fast, online
+    from dualest import online
 
-    e = est.aprom_mkf(LinearInterpWeights(), MerweScaledSigmaPoints(), sensitivity="recurrent")
-    fe = fast.from_estimator(e)
-    assert fe.sensitivity == "recurrent"  # not silently the paper's mKF
+    spec = est.dual_ukf(LinearInterpWeights(), MerweScaledSigmaPoints(), est.MKFOptions(sensitivity="recurrent"))
+    e = est.build(spec)
     centers, ops, H, ys = _rotating_problem()
     params = _params(centers, ops, H, 0.5, 0.05)
     batch = jax.jit(e.filter)(params, ys)
-    out = fe.filter(params, np.asarray(ys))
+    out = jax.tree_util.tree_map(lambda a: a[0], est.run(spec, params, np.asarray(ys)[None], engine="numba"))
     for f in ("x", "x_var", "p", "p_var", "nis"):
         np.testing.assert_allclose(getattr(out, f), np.asarray(getattr(batch, f)), rtol=0, atol=1e-9, err_msg=f)
     # both online engines run it, step by step equal to the batch filter
     for engine in ("fast", "jax"):
-        state = online.init(e, params, engine=engine)
+        state = online.init(spec, params, engine=engine)
         for k, y in enumerate(ys[:5]):
             state, step_out = online.step(state, np.asarray(y))
             np.testing.assert_allclose(step_out.p, np.asarray(batch.p)[k], rtol=0, atol=1e-9)
 
 
 def test_ridge_by_leave_one_out_filter_error_scores_the_known_p_kalman_filter():
-    """pipeline.refit_by_filter: the score of a ridge is the held-out known-p KF's
+    """selection.refit_by_filter: the score of a ridge is the held-out known-p KF's
     second-half error (checked against the package's JAX Kalman filter on the same readings),
     the chosen ridge is the best-scoring one, and the models are refitted with it."""
     from dualest.sensors import PointSensors
@@ -293,12 +293,13 @@ def test_ridge_by_leave_one_out_filter_error_scores_the_known_p_kalman_filter():
     A_of_p, _, _ = _linear_in_p_system(rng)
     Z, _ = _trajectories(rng, A_of_p)
     train = TrajectorySet(Z, PARAMS, 1.0)
-    models = pipeline.fit_models(train, 6, weights="linear", local_fit="joint", ridge="loo")
+    models = fit_models(train, 6, weights=LinearInterpWeights(), local_fit="joint", ridge=LeaveOneOut())
     sensors = PointSensors((1, 7, 19, 33), Z.shape[2])
-    tuning = pipeline.Tuning(state_prior="mean")
+    tuning = Tuning(state_prior=StatePrior("training-mean"))
     fp = pipeline.filter_params(models, train, sensors, 0.01, tuning)
     grid = (1e-8, 1e-4, 1e-1)
-    refit = pipeline.refit_by_filter(models, train, sensors, fp, 0.01, seed=5, ridge_grid=grid)
+    choice = RomChoice(LinearInterpWeights(), "joint", ridge=LeaveOneOut(grid, "filter"))
+    refit = selection.refit_by_filter(models, train, sensors, fp, 0.01, choice, seed=5)
     info = refit.polytopic.fit_info
     scores = info["loo_filter_error"]
     assert set(scores) == set(grid) and info["ridge"] == min(scores, key=scores.get)
@@ -316,13 +317,13 @@ def test_ridge_by_leave_one_out_filter_error_scores_the_known_p_kalman_filter():
         A, _ = fit_joint_operators([xs[j] for j in keep], PARAMS[keep], 1, lam, at=[PARAMS[i]])
         ad = fp.adaptive
         kp = est.KFParams(jnp.asarray(A[0]), ad.Q, ad.H, ad.R, ad.m0, ad.P0, jnp.asarray(PARAMS[i]))
-        x_hat = np.asarray(pipeline.make_estimators(models, tuning)["rROM-KF"].filter(kp, jnp.asarray(ys[i])).x)
+        x_hat = np.asarray(est.build(est.rrom_kf()).filter(kp, jnp.asarray(ys[i])).x)
         e = np.sum((xs[i] - x_hat) ** 2, -1) / np.sum(Z[i] ** 2, -1)
         errs.append(e[len(e) // 2:].mean())
     np.testing.assert_allclose(scores[lam], np.mean(errs), rtol=1e-8)
     with pytest.raises(ConfigError, match="local_fit='joint'"):
-        dmd = pipeline.fit_models(train, 6, local_fit="dmd")
-        pipeline.refit_by_filter(dmd, train, sensors, fp, 0.01)
+        dmd = fit_models(train, 6, local_fit="dmd")
+        selection.refit_by_filter(dmd, train, sensors, fp, 0.01, choice)
 
 
 def test_filter_criterion_picks_the_coordinate_the_system_is_affine_in():
@@ -335,11 +336,12 @@ def test_filter_criterion_picks_the_coordinate_the_system_is_affine_in():
     A_of_p, _, _ = _linear_in_p_system(rng, h=lambda p: 1.0 / p)
     Z, _ = _trajectories(rng, A_of_p)
     train = TrajectorySet(Z, PARAMS, 1.0)
-    models = pipeline.fit_models(train, 6, weights="linear", local_fit="joint", ridge="loo")
+    models = fit_models(train, 6, weights=LinearInterpWeights(), local_fit="joint", ridge=LeaveOneOut())
     sensors = PointSensors((1, 7, 19, 33), Z.shape[2])
-    fp = pipeline.filter_params(models, train, sensors, 0.01, pipeline.Tuning(state_prior="mean"))
-    refit = pipeline.refit_by_filter(models, train, sensors, fp, 0.01, seed=5, ridge_grid=(1e-8, 1e-4),
-                                     powers=(1.0, 0.0, -1.0))
+    fp = pipeline.filter_params(models, train, sensors, 0.01, Tuning(state_prior=StatePrior("training-mean")))
+    choice = RomChoice(LinearInterpWeights(), "joint", ridge=LeaveOneOut((1e-8, 1e-4), "filter"),
+                       coordinate=LeaveOneOut((1.0, 0.0, -1.0), "filter"))
+    refit = selection.refit_by_filter(models, train, sensors, fp, 0.01, choice, seed=5)
     info = refit.polytopic.fit_info
     by_power = info["loo_filter_error_by_power"]
     assert set(by_power) == {"1", "0", "-1"} and info["power_criterion"] == "loo-filter"
@@ -347,7 +349,12 @@ def test_filter_criterion_picks_the_coordinate_the_system_is_affine_in():
     assert by_power["-1"] < by_power["0"] < by_power["1"]  # log p is nearer 1/p than p is
     ops, _ = fit_joint_operators([z @ models.robust.U for z in Z], PARAMS, 1, info["ridge"], power=-1.0)
     np.testing.assert_allclose(refit.polytopic.operators, ops, rtol=1e-12)
-    with pytest.raises(ConfigError, match="positive training parameters"):
-        shifted = TrajectorySet(Z, PARAMS - 3.0, 1.0)
-        m2 = pipeline.fit_models(shifted, 6, weights="linear", local_fit="joint", ridge="loo")
-        pipeline.refit_by_filter(m2, shifted, sensors, fp, 0.01, powers=(1.0, 0.0))
+    # coordinates undefined on the training parameters (log p of p <= 0) are not candidates
+    shifted = TrajectorySet(Z, PARAMS - 3.0, 1.0)
+    m2 = fit_models(shifted, 6, weights=LinearInterpWeights(), local_fit="joint", ridge=LeaveOneOut())
+    only_p = selection.refit_by_filter(m2, shifted, sensors, fp, 0.01, choice, seed=5)
+    assert only_p.polytopic.power == 1.0 and "loo_filter_error_by_power" not in only_p.polytopic.fit_info
+    with pytest.raises(ConfigError, match="no candidate parameter coordinate"):
+        log_only = RomChoice(LinearInterpWeights(), "joint", ridge=LeaveOneOut((1e-8,), "filter"),
+                             coordinate=LeaveOneOut((0.0,), "filter"))
+        selection.refit_by_filter(m2, shifted, sensors, fp, 0.01, log_only)

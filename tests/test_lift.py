@@ -1,10 +1,16 @@
-"""The reconstruction lift (`dualest.rom.fit_lift`, `Tuning.reconstruction="lifted"`) and the
-training-mean state prior (`Tuning.state_prior="mean"`)."""
+"""The reconstruction lift (`dualest.rom.fit_lift`, `Reconstruction("lifted")`) and the
+training-mean state prior (`StatePrior("training-mean")`)."""
 
 import numpy as np
 import pytest
 
-from dualest import metrics, pipeline
+from dualest import pipeline, selection
+from dualest.choice import LeaveOneOut
+from dualest.evaluate import metrics
+from dualest.evaluate.scoring import reconstruct, state_errors
+from dualest.filters.riccati import steady_state_cov
+from dualest.rom import LinearInterpWeights, fit_models
+from dualest.tuning import Reconstruction, StatePrior, Tuning
 from dualest.errors import ConfigError, DataError
 from dualest.rom import Lift, fit_lift, fit_pod
 
@@ -49,7 +55,7 @@ def test_degree1_lift_recovers_a_parametric_residual_between_the_nodes():
     # a parameter between the nodes, never seen in the fit
     zt = _synthetic(np.array([1.0, 1.6, 4.0]))[1]
     x = zt @ U
-    pod = metrics.relative_error(zt, x, U)
+    pod = metrics.relative_mse(zt, x, U)
     lifted = np.sum((zt - x @ U.T - lift.residual(x, 1.6)) ** 2, -1) / np.sum(zt**2, -1)
     assert pod.mean() > 1e-6
     assert lifted.mean() < 1e-10 * pod.mean()
@@ -62,14 +68,14 @@ def test_degree1_lift_recovers_a_parametric_residual_between_the_nodes():
 def test_leave_one_out_picks_the_degree_of_the_data():
     params = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
     Z, U = _synthetic(params, basis=True, quadratic=1.0)
-    lift = fit_lift(Z, params, U, "loo", ridge=1e-14)
+    lift = fit_lift(Z, params, U, LeaveOneOut(), ridge=1e-14)
     assert set(lift.loo_errors) == {(1, False), (2, False), (3, False)}
     assert lift.degree in (2, 3) and lift.loo_errors[(1, False)] > 100 * lift.loo_errors[(2, False)]
     Z1, _ = _synthetic(params, basis=True)
-    assert fit_lift(Z1, params, U, "loo", ridge=1e-14).loo_errors[(1, False)] < 1e-12
+    assert fit_lift(Z1, params, U, LeaveOneOut(), ridge=1e-14).loo_errors[(1, False)] < 1e-12
     # three parameters: one interior point leaves two nodes, so only degree 1 can be cross-validated
-    assert set(fit_lift(Z[:3], params[:3], U, "loo").loo_errors) == {(1, False)}
-    with pytest.raises(ConfigError, match="'loo'"):
+    assert set(fit_lift(Z[:3], params[:3], U, LeaveOneOut()).loo_errors) == {(1, False)}
+    with pytest.raises(ConfigError, match="LeaveOneOut"):
         fit_lift(Z, params, U, "best")
 
 
@@ -99,7 +105,7 @@ def test_lifted_error_formula_equals_the_full_reconstruction():
     B = rng.standard_normal((k, n))
     z, x, f = rng.standard_normal((T, n)), rng.standard_normal((T, r)), rng.standard_normal((T, k))
     direct = np.sum((z - x @ U.T - f @ B) ** 2, -1) / np.sum(z**2, -1)
-    e = metrics.relative_error_lifted(np.sum(z**2, -1), z @ U, z @ B.T, x, f, B @ B.T, B @ U)
+    e = metrics.relative_mse_lifted(np.sum(z**2, -1), z @ U, z @ B.T, x, f, B @ B.T, B @ U)
     np.testing.assert_allclose(e, direct, rtol=1e-10)
 
 
@@ -116,12 +122,16 @@ def test_lift_input_errors():
 
 
 def test_tuning_rejects_unknown_prior_and_reconstruction():
-    with pytest.raises(ConfigError, match="state_prior"):
-        pipeline.Tuning(state_prior="previous")
-    with pytest.raises(ConfigError, match="reconstruction"):
-        pipeline.Tuning(reconstruction="nonlinear")
-    with pytest.raises(ConfigError, match="lift_degree"):
-        pipeline.Tuning(lift_degree=0)
+    with pytest.raises(ConfigError, match="StatePrior.start"):
+        StatePrior("previous")
+    with pytest.raises(ConfigError, match="Reconstruction.kind"):
+        Reconstruction("nonlinear")
+    with pytest.raises(ConfigError, match="Reconstruction.degree"):
+        Reconstruction("lifted", degree=0)
+    with pytest.raises(ConfigError, match="takes no degree"):
+        Reconstruction("pod", degree=2)
+    with pytest.raises(ConfigError, match="Tuning.state_prior"):
+        Tuning(state_prior="mean")
 
 
 @pytest.fixture(scope="module")
@@ -132,7 +142,7 @@ def small_study():
     params = np.array([1.0, 2.0, 3.0, 4.0])
     Z = _synthetic(params, T=120)
     train = TrajectorySet(Z, params, 0.3)
-    models = pipeline.fit_models(train, 4, local_fit="joint", weights="linear", ridge=1e-6)
+    models = fit_models(train, 4, local_fit="joint", weights=LinearInterpWeights(), ridge=1e-6)
     sensors = PointSensors((3, 17, 41), Z.shape[2])
     return train, models, sensors
 
@@ -140,10 +150,10 @@ def small_study():
 def test_mean_prior_is_the_training_mean_and_covariance(small_study):
     train, models, sensors = small_study
     x = train.snapshots.reshape(-1, train.n_space) @ models.robust.U
-    fp = pipeline.filter_params(models, train, sensors, 0.01, pipeline.Tuning(state_prior="mean"))
+    fp = pipeline.filter_params(models, train, sensors, 0.01, Tuning(state_prior=StatePrior("training-mean")))
     np.testing.assert_allclose(np.asarray(fp.robust.m0), x.mean(0), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(fp.adaptive.P0), np.cov(x.T, bias=True), rtol=1e-9, atol=1e-12)
-    fz = pipeline.filter_params(models, train, sensors, 0.01, pipeline.Tuning())
+    fz = pipeline.filter_params(models, train, sensors, 0.01, Tuning())
     np.testing.assert_array_equal(np.asarray(fz.robust.m0), 0.0)
     np.testing.assert_allclose(np.asarray(fz.robust.P0), x.T @ x / len(x), rtol=1e-12)
 
@@ -151,31 +161,31 @@ def test_mean_prior_is_the_training_mean_and_covariance(small_study):
 @pytest.mark.parametrize("reconstruction", ["lifted", "denoised"])
 def test_lifted_estimate_errors_equal_the_reconstructed_fields(small_study, reconstruction):
     train, models, sensors = small_study
-    tuning = pipeline.Tuning(reconstruction=reconstruction, state_prior="mean")
+    tuning = Tuning(reconstruction=Reconstruction(reconstruction), state_prior=StatePrior("training-mean"))
     fp = pipeline.filter_params(models, train, sensors, 0.01, tuning)
-    lifts = pipeline.fit_lifts(models, train, fp, tuning)
-    assert lifts["rROM-KF"].degree == 0 and lifts["apROM-jKF"].degree == 1
-    assert pipeline.fit_lifts(models, train, fp, pipeline.Tuning()) == {}
+    lifts = selection.fit_lifts(models, train, fp, tuning.reconstruction)
+    assert lifts["rrom-kf"].degree == 0 and lifts["jkf"].degree == 1
+    assert selection.fit_lifts(models, train, fp, Reconstruction()) == {}
     ref = _synthetic(np.array([1.0, 2.5, 4.0]), T=120)[1:2]
     rng = np.random.default_rng(3)
     ys = sensors.observe(ref) + 0.01 * rng.standard_normal((1, 120, 3))
-    run = pipeline.run_estimators(models, fp, tuning, ys, np.array([2.5]))
+    estimates = pipeline.run(fp, ys, tuning.estimators(models.polytopic.weights), p_true=np.array([2.5]))
     U = models.robust.U
-    errs = pipeline.state_errors(ref, run.estimates, U, lifts)
-    for name, e in run.estimates.items():
+    errs = state_errors(ref, estimates, U, lifts)
+    for name, e in estimates.items():
         lf = lifts[name]
         f = lf.features(e.x[0], e.p[0])
         assert (lf.E is not None) == (reconstruction == "denoised")
         z_hat = (e.x[0] + (0.0 if lf.E is None else f @ lf.E)) @ U.T + f @ lf.B
-        np.testing.assert_allclose(pipeline.reconstruct(U, e.x[0], e.p[0], lifts[name]), z_hat, rtol=1e-12)
+        np.testing.assert_allclose(reconstruct(U, e.x[0], e.p[0], lifts[name]), z_hat, rtol=1e-12)
         direct = np.sum((ref[0] - z_hat) ** 2, -1) / np.sum(ref[0] ** 2, -1)
         np.testing.assert_allclose(errs[name][0], direct, rtol=1e-7, atol=1e-14)
     assert "lifted bound" not in errs  # no true p for a bare array
-    from dualest.study import References
+    from dualest.data import References
 
     refs = References(ref, np.array([2.5]), np.array([0]), np.array([0]), np.array([0]), 120)
-    with_p = pipeline.state_errors(refs, run.estimates, U, lifts)
-    np.testing.assert_allclose(with_p["apROM-jKF"], errs["apROM-jKF"], rtol=1e-12)
+    with_p = state_errors(refs, estimates, U, lifts)
+    np.testing.assert_allclose(with_p["jkf"], errs["jkf"], rtol=1e-12)
     # the lifted projection at the true p is below the POD projection's error (not far below: on the
     # POD basis the residual is a rational function of p, and the fit is regularised by the filter's
     # covariance; the exact recovery on the generating basis is tested above)
@@ -186,7 +196,7 @@ def test_steady_state_cov_is_the_riccati_fixed_point():
     rng = np.random.default_rng(4)
     A = 0.9 * np.linalg.qr(rng.standard_normal((4, 4)))[0]
     Q, H, R = 0.01 * np.eye(4), rng.standard_normal((2, 4)), 0.1 * np.eye(2)
-    P = pipeline.steady_state_cov(A, Q, H, R)
+    P = steady_state_cov(A, Q, H, R)
     Pp = A @ P @ A.T + Q
     P2 = Pp - Pp @ H.T @ np.linalg.solve(H @ Pp @ H.T + R, H @ Pp)
     np.testing.assert_allclose(P2, P, rtol=1e-9, atol=1e-14)
@@ -214,7 +224,7 @@ def _quadratic_synthetic(params, n=60, T=90, seed=5):
 def test_quadratic_lift_recovers_a_quadratic_manifold_and_loo_chooses_it():
     params = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
     Z, U = _quadratic_synthetic(params)
-    lift = fit_lift(Z, params, U, "loo", ridge=1e-10, quadratic="loo")
+    lift = fit_lift(Z, params, U, LeaveOneOut(), ridge=1e-10, quadratic=LeaveOneOut())
     # every quadratic candidate is exact here (which one wins is round-off), no linear one is
     assert lift.quadratic and lift.label == f"{lift.degree}+quadratic"
     assert set(lift.loo_errors) == {(d, qd) for d in (1, 2, 3) for qd in (False, True)}
@@ -301,7 +311,7 @@ def test_denoising_lift_is_least_squares_on_noisy_copies_and_lowers_the_error():
     x = zt @ U
     xn = x + rng.standard_normal((300,) + x.shape) * sd
     def err(lf):
-        return np.mean(np.sum((zt - pipeline.reconstruct(U, xn, 2.5, lf)) ** 2, -1))
+        return np.mean(np.sum((zt - reconstruct(U, xn, 2.5, lf)) ** 2, -1))
     assert err(lift) < 0.7 * err(plain)
     with pytest.raises(ConfigError, match="feature_cov"):
         fit_lift(Z, params, U, 1, None, denoise=True)

@@ -66,10 +66,10 @@ def test_one_draw_reproduces_the_study_claims_and_more_draws_spread(small):
     for row in r1["rows"]:
         if row["estimator"] in st.ADAPTIVE:
             c = claims[(row["estimator"], row["p"])]
-            np.testing.assert_allclose(row["ratio_pooled"], c["error_ratio_vs_rrom"], rtol=1e-6)
+            np.testing.assert_allclose(row["ratio_pooled"], c["rel_mse_ratio_vs_rrom"], rtol=1e-6)
             assert row["ratio_min"] == row["ratio_max"] == row["ratio_pooled"]
             np.testing.assert_allclose(row["p_final_abs_error_max"], c["p_final_abs_error_max"], rtol=1e-9)
-            assert row["fraction_ratio_ok"] == float(c["error_ratio_vs_rrom"] >= 5.0)
+            assert row["fraction_ratio_ok"] == float(c["rel_mse_ratio_vs_rrom"] >= 5.0)
     for row in rob["rows"]:
         assert row["ratio_min"] <= row["ratio_median"] <= row["ratio_max"]
         assert row["ratio_min"] < row["ratio_max"]  # the draws differ

@@ -16,7 +16,11 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import dualest  # noqa: F401
+from dualest import estimators as est
 from dualest import pipeline, study as st_
+from dualest.evaluate import metrics
+from dualest.rom import fit_models
+from dualest.tuning import ParameterModel, ProcessNoise, Tuning
 from dualest.data import load_trajectories
 from dualest.errors import ConfigError, DataError
 from dualest.experiments.burgers import BurgersStudy, load_or_generate, split
@@ -28,7 +32,7 @@ def burgers_setup(tmp_path_factory):
     study = replace(BurgersStudy.quick(), n_steps=1500, n_initial_conditions=1, test_params=(0.3, 0.7))
     data, _ = load_or_generate(study, tmp_path_factory.mktemp("cache"), log=lambda m: None)
     train, refs = split(study, data)
-    models = pipeline.fit_models(train, study.rank)
+    models = fit_models(train, study.rank)
     sensors = equally_spaced(study.solver.n, study.n_sensors)
     z = np.stack([refs.z(i) for i in range(refs.n_runs)])
     return study, train, z, refs.p, refs.ic, models, sensors, refs
@@ -36,9 +40,9 @@ def burgers_setup(tmp_path_factory):
 
 def _run(setup, ys, tuning=None):
     study, train, z, p, ic, models, sensors, refs = setup
-    tuning = tuning or study.tuning
+    tuning = tuning or study.recipe.tuning
     fp = pipeline.filter_params(models, train, sensors, study.noise_std, tuning)
-    return pipeline.run_estimators(models, fp, tuning, ys, p).estimates
+    return pipeline.run(fp, ys, tuning.estimators(models.polytopic.weights), p_true=p)
 
 
 def test_30_percent_missing_sensor_values(burgers_setup):
@@ -51,11 +55,11 @@ def test_30_percent_missing_sensor_values(burgers_setup):
     part = _run(burgers_setup, holes)
     test = np.isin(p, [0.3, 0.7])
     U = models.robust.U
-    for name in ("apROM-jKF", "apROM-mKF"):
+    for name in ("jkf", "mkf"):
         assert np.isfinite(part[name].x).all()
         assert np.all(np.abs(part[name].p[test, -1] - p[test]) < 0.01), (name, part[name].p[test, -1])
-        e_full = pipeline.metrics.time_average(pipeline.metrics.relative_error(z, full[name].x, U), "second_half")
-        e_part = pipeline.metrics.time_average(pipeline.metrics.relative_error(z, part[name].x, U), "second_half")
+        e_full = metrics.time_average(metrics.relative_mse(z, full[name].x, U), "second_half")
+        e_part = metrics.time_average(metrics.relative_mse(z, part[name].x, U), "second_half")
         assert np.all(e_part[test] < 2 * e_full[test]), (name, e_part[test], e_full[test])
         # degraded steps are recorded: some steps have fewer than all 4 sensors
         n_rep = part[name].n_reported
@@ -72,8 +76,11 @@ def test_bad_measurements_are_rejected_before_computation(burgers_setup):
     with pytest.raises(DataError, match=r"shape \(batch, time, 4\)"):
         _run(burgers_setup, ys[..., :3])
     with pytest.raises(DataError, match="p_true"):
-        fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.tuning)
-        pipeline.run_estimators(models, fp, study.tuning, ys, p[:-1])
+        tuning = study.recipe.tuning
+        fp = pipeline.filter_params(models, train, sensors, study.noise_std, tuning)
+        pipeline.run(fp, ys, tuning.estimators(models.polytopic.weights), p_true=p[:-1])
+    with pytest.raises(DataError, match="give p_true"):
+        pipeline.run(fp, ys, tuning.estimators(models.polytopic.weights))
     with pytest.raises(DataError, match="different shapes"):
         pipeline.check_measurements([ys[0], ys[1][:-1]], 4)
 
@@ -96,21 +103,23 @@ def test_measurement_shape_validation_property(shape, m):
 def test_bad_config_and_tuning_are_clear_errors(burgers_setup):
     study, train, z, p, ic, models, sensors, refs = burgers_setup
     with pytest.raises(ConfigError, match="outside the training range"):
-        pipeline.filter_params(models, train, sensors, 0.05, pipeline.Tuning(param_prior_mean=1.5))
+        pipeline.filter_params(models, train, sensors, 0.05, Tuning(parameter=ParameterModel(prior_mean=1.5)))
     with pytest.raises(ConfigError, match="noise_std"):
-        pipeline.filter_params(models, train, sensors, 0.0, study.tuning)
+        pipeline.filter_params(models, train, sensors, 0.0, Tuning())
     with pytest.raises(ConfigError, match="noise_std"):
-        pipeline.filter_params(models, train, sensors, -1.0, study.tuning)
-    with pytest.raises(ConfigError, match="unknown estimator"):
-        pipeline.get_estimator("EnKF", models, study.tuning)
-    with pytest.raises(ConfigError, match="q_scale"):
-        pipeline.Tuning(q_scale=-1)
-    with pytest.raises(ConfigError, match="process_noise"):
-        pipeline.Tuning(process_noise="magic")
+        pipeline.filter_params(models, train, sensors, -1.0, Tuning())
+    with pytest.raises(ConfigError, match="estimator kind"):
+        est.EstimatorSpec("enkf", "enkf", "robust")
+    with pytest.raises(ConfigError, match="takes no sigma_points"):
+        est.EstimatorSpec("kf", "kf", "robust", sigma_points=Tuning().sigma_points)
+    with pytest.raises(ConfigError, match="ProcessNoise.scale"):
+        ProcessNoise(scale=-1)
+    with pytest.raises(ConfigError, match="ProcessNoise.source"):
+        ProcessNoise("magic")
     with pytest.raises(ConfigError, match="train_params must be sorted"):
         BurgersStudy(train_params=(0.2, 0.0, 1.0))
     with pytest.raises(ConfigError, match="rank"):
-        pipeline.fit_models(train, 10_000)
+        fit_models(train, 10_000)
 
 
 # ------------------------------------------------------------------ long runs
@@ -120,7 +129,7 @@ def _long_run_case(setup, scenario):
     """Measurements simulated from the ROM itself, for 10^6 steps per estimator (batched)."""
     study, train, z, p, ic, models, sensors, refs = setup
     noise = {"tiny_noise": 1e-6, "large_process_noise": 0.05, "one_sensor": 0.05}[scenario]
-    tuning = replace(study.tuning, q_scale=1e4 if scenario == "large_process_noise" else 1.0)
+    tuning = replace(study.recipe.tuning, process_noise=ProcessNoise(scale=1e4 if scenario == "large_process_noise" else 1.0))
     if scenario == "one_sensor":
         sensors = PointSensors((17,), study.solver.n)
     fp = pipeline.filter_params(models, train, sensors, noise, tuning)
@@ -144,13 +153,13 @@ def _long_run_case(setup, scenario):
 @pytest.mark.parametrize("scenario", ["tiny_noise", "large_process_noise", "one_sensor"])
 def test_a_million_steps_per_estimator_stay_finite_and_bounded(burgers_setup, scenario):
     models, fp, tuning, ys, p_true, xs = _long_run_case(burgers_setup, scenario)
-    run = pipeline.run_estimators(models, fp, tuning, ys, p_true)
+    estimates = pipeline.run(fp, ys, tuning.estimators(models.polytopic.weights), p_true=p_true)
     x_max = np.abs(xs).max()
-    for name, e in run.estimates.items():
+    for name, e in estimates.items():
         assert np.isfinite(e.x).all() and np.isfinite(e.x_var).all(), name
         assert (e.x_var > 0).all(), name
         assert np.abs(e.x).max() < 10 * x_max, name  # no growth beyond the physical range
-        if name in ("apROM-jKF", "apROM-mKF"):
+        if name in ("jkf", "mkf"):
             assert np.isfinite(e.p).all() and (e.p >= 0).all() and (e.p <= 1).all(), name
             assert (e.p_var >= 0).all(), name
 

@@ -1,7 +1,8 @@
 """Command-line interface: a thin dispatcher over the experiment registry.
 
     dualest list
-    dualest reproduce burgers [--out DIR] [--quick] [--overwrite] [--no-cache] [--cache-dir DIR]
+    dualest reproduce burgers [--out DIR] [--quick] [--preset paper|recommended] [--engine numba|jax]
+                              [--overwrite] [--no-cache] [--cache-dir DIR]
 
 Simulated data is cached under the cache folder (``--cache-dir``, else
 ``$DUALEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dualest`` or ``~/.cache/dualest``),
@@ -14,11 +15,14 @@ input are printed as one line (exit code 2), never as a traceback.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import sys
 from pathlib import Path
 
 from .errors import DualestError
+from .estimators.engine import ENGINES
+from .tuning import PRESETS, preset
 
 
 def default_cache_dir() -> Path:
@@ -63,6 +67,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--no-cache", action="store_true", help="do not read or write the data cache")
     rp.add_argument("--cache-dir", type=Path, default=None, help="data cache folder")
     rp.add_argument("--no-figures", action="store_true", help="skip the figures")
+    rp.add_argument("--preset", choices=sorted(PRESETS), default=None,
+                    help="the method's recipe: 'paper' (the paper's exactly) or 'recommended' (the package's best); "
+                         "default: the study's own (burgers: paper, cylinder: recommended)")
+    rp.add_argument("--engine", choices=ENGINES, default="numba",
+                    help="estimator engine for the whole study (default: numba, the compiled kernels; jax: the reference)")
+    rp.add_argument("--jobs", type=int, default=None, help="parallel full-order simulations (default: one per core)")
     return ap
 
 
@@ -89,6 +99,10 @@ def _reproduce(args, ap) -> int:
         ap.error(f"unknown study {args.study!r}; choose from {', '.join(sorted(studies))}")
     entry = studies[args.study]
     config = entry.quick() if args.quick else entry.full()
+    if args.preset is not None:
+        config = dataclasses.replace(config, recipe=preset(args.preset))
+        if args.preset != entry.default_preset:
+            config = dataclasses.replace(config, name=f"{config.name}-{args.preset}")
     out = args.out or Path("results") / config.name
     cache = None if args.no_cache else (args.cache_dir or default_cache_dir())
     if cache is not None:
@@ -104,7 +118,7 @@ def _reproduce(args, ap) -> int:
             status.update(f"reproducing {config.name}: {msg}")
 
         results = entry.run(config, out, cache_dir=cache, overwrite=args.overwrite, log=log,
-                            figures=not args.no_figures)
+                            figures=not args.no_figures, engine=args.engine, n_jobs=args.jobs)
     ok = all(c["ratio_ok"] and c["param_ok"] for c in results.get("claims", []))
     console.print(f"[bold]{out / 'summary.md'}[/bold]: targets {'met' if ok else 'NOT all met'}")
     return 0

@@ -68,15 +68,15 @@ def error_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
     t = ds["time"].values
     for ax, p in zip(axes[0], ps):
         for name in ds["estimator"].values:
-            m = ds["error_mean"].sel(estimator=name, p=p).values
-            s = ds["error_std"].sel(estimator=name, p=p).values
+            m = ds["rel_mse_mean"].sel(estimator=name, p=p).values
+            s = ds["rel_mse_std"].sel(estimator=name, p=p).values
             ls = "--" if name in BOUNDS else "-"
             ax.semilogy(t, m, ls, color=COLORS.get(name), lw=1, label=name, rasterized=True)
             # +-1 std band drawn symmetric in log space: [m^2/(m+s), m+s]
             ax.fill_between(t, m**2 / (m + s), m + s, color=COLORS.get(name), alpha=0.2, lw=0, rasterized=True)
         ax.set_title(f"{label} = {p:g}")
         ax.set_xlabel("t")
-    axes[0][0].set_ylabel("relative error")
+    axes[0][0].set_ylabel("relative MSE")
     axes[0][0].legend(fontsize=7)
     return _save(fig, folder, "error_vs_time")
 
@@ -119,7 +119,7 @@ def error_vs_param(ds, folder: Path, label: str = "p") -> list[Path]:
         ax.errorbar(p[test], m[test], s[test], fmt="s", mfc="white", color=c, ms=4, capsize=2)
     ax.set_yscale("log")
     ax.set_xlabel(f"{label} (filled: training, open: test)")
-    ax.set_ylabel("time-averaged relative error")
+    ax.set_ylabel("time-averaged relative MSE")
     ax.legend(fontsize=7)
     return _save(fig, folder, "error_vs_param")
 

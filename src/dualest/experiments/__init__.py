@@ -17,6 +17,7 @@ class Entry:
     full: Callable[[], Any]
     quick: Callable[[], Any]
     run: Callable[..., dict]
+    default_preset: str
 
 
 def _burgers() -> Entry:
@@ -27,6 +28,7 @@ def _burgers() -> Entry:
         burgers.BurgersStudy,
         burgers.BurgersStudy.quick,
         burgers.run,
+        "paper",
     )
 
 
@@ -38,6 +40,7 @@ def _cylinder() -> Entry:
         cylinder.CylinderStudy,
         cylinder.CylinderStudy.quick,
         cylinder.run,
+        "recommended",
     )
 
 

@@ -2,21 +2,18 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict
+from dataclasses import asdict, fields
 
 from .. import __version__
 from ..errors import ConfigError
-from ..rom import check_coordinate
+from ..tuning import Recipe
 
 
-def check_param_power(power, train_params) -> None:
-    """``param_power`` is "loo" or a finite number; a != 1 needs positive training parameters."""
-    if power == "loo":
-        return
-    if isinstance(power, bool) or not isinstance(power, (int, float)) or not math.isfinite(power):
-        raise ConfigError(f"param_power must be 'loo' or a finite number, got {power!r}")
-    check_coordinate(power, train_params)
+def check_recipe(recipe, train_params) -> None:
+    """``recipe`` is a :class:`dualest.tuning.Recipe` whose coordinate is defined on ``train_params``."""
+    if not isinstance(recipe, Recipe):
+        raise ConfigError(f"recipe must be a dualest.tuning.Recipe, got {recipe!r}")
+    recipe.rom.check_params(train_params)
 
 
 class StudyConfig:
@@ -27,6 +24,8 @@ class StudyConfig:
         return tuple(sorted(self.train_params + self.test_params))
 
     def to_dict(self) -> dict:
-        d = asdict(self)
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        d = {k: (v.to_dict() if isinstance(v, Recipe) else asdict(v) if hasattr(v, "__dataclass_fields__") else v)
+             for k, v in d.items()}
         d["version"] = __version__
         return d

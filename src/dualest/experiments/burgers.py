@@ -28,9 +28,9 @@ import numpy as np
 
 from .. import __version__
 from ..data import TrajectorySet, load_trajectories, save_trajectories
-from ._config import StudyConfig, check_param_power
+from ._config import StudyConfig, check_recipe
 from ..errors import ConfigError, CorruptDataError
-from ..pipeline import Tuning
+from ..tuning import Recipe, paper
 from ..systems import burgers
 
 
@@ -47,20 +47,13 @@ class BurgersStudy(StudyConfig):
     n_steps: int = 2000
     n_initial_conditions: int = 5
     rank: int = 10
-    local_rank: int | None = None
-    weights: str = "softmax"
-    eps: float = 1e-2
-    local_fit: str = "dmd"  # the paper's local DMD operators; "joint" see dualest.rom.fit_joint_operators
-    degree: int = 1  # of the joint fit
-    ridge: float | str = "loo"  # of the joint fit
-    param_power: float | str = 1.0  # the model's parameter coordinate p^a (dualest.rom.param_coordinate); p = 0 is a node
+    recipe: Recipe = field(default_factory=paper)
     n_sensors: int = 4
     noise_std: float = 0.05
     seed: int = 0
     noise_draws: int = 1  # > 1: also report the targets over that many sensor-noise draws
     p_tol: float = 0.01
-    tuning: Tuning = field(default_factory=Tuning)
-    # Targets (issue 2 / the paper's claims) checked on the test parameters.
+    # Targets (the paper's claims) checked on the test parameters.
     expected_min_error_ratio: float = 5.0
     expected_max_param_error: float = 0.01
 
@@ -79,7 +72,7 @@ class BurgersStudy(StudyConfig):
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.rank > self.n_train_snapshots - 1:
             raise ConfigError(f"rank {self.rank} exceeds the {self.n_train_snapshots - 1} snapshot pairs")
-        check_param_power(self.param_power, self.train_params)
+        check_recipe(self.recipe, self.train_params)
         if not self.transient_time >= 0:
             raise ConfigError(f"transient_time must be >= 0, got {self.transient_time}")
         if not self.noise_std > 0:
@@ -206,8 +199,8 @@ def load_or_generate(
 
 
 def split(study: BurgersStudy, data: TrajectorySet):
-    """Training set, and the reference runs (:class:`dualest.study.References`, windows of ``data``)."""
-    from ..study import References
+    """Training set, and the reference runs (:class:`dualest.data.References`, windows of ``data``)."""
+    from ..data import References
 
     p_index = {float(p): i for i, p in enumerate(data.params)}
     train_idx = [p_index[float(p)] for p in study.train_params]
@@ -244,7 +237,8 @@ def weight_demo():
     )
 
 
-def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, figures=True) -> dict:
+def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="numba",
+        n_jobs=None) -> dict:
     """Regenerate the whole Burgers study into ``out``; returns the results dict."""
     import time as _time
 
@@ -262,13 +256,13 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
     )
     train, refs = split(study, data)
     sensors = equally_spaced(study.solver.n, study.n_sensors)
-    res = st.estimate_study(study, train, refs, sensors, log=log)
+    res = st.estimate_study(study, train, refs, sensors, engine=engine, log=log)
     series = res.series.merge(weight_demo())
     series["grid"] = (("space",), burgers.grid(study.solver))
     return st.finish_study(
         study, out, res, series, t_start=t_start, data_s=t_data, data_cached=cached,
         figures_fn=plots.burgers_figures if figures else None,
-        summary_fn=lambda results: summary_markdown(study, results), log=log,
+        summary_fn=lambda results: summary_markdown(study, results), engine=engine, log=log,
     )
 
 

@@ -29,9 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from ..data import TrajectorySet, load_trajectories, save_trajectories
-from ._config import StudyConfig, check_param_power
+from ._config import StudyConfig, check_recipe
 from ..errors import ConfigError, CorruptDataError, MissingDependencyError
-from ..pipeline import Tuning
+from ..choice import is_choice
+from ..rom import SoftmaxWeights
+from ..tuning import Recipe, recommended
 from ..sensors import PointSensors
 from ..systems import cylinder as fom
 
@@ -46,24 +48,10 @@ class CylinderStudy(StudyConfig):
     test_params: tuple[float, ...] = (55.0, 65.0, 75.0, 85.0, 95.0)
     n_initial_conditions: int = 5
     rank: int = 20
-    local_rank: int | None = None
-    # Beyond the paper (measured on the full-size data, see studies/cylinder/summary.md): the paper's
-    # local DMD operators blended between training Re predict a test-Re trajectory one step ahead
-    # 100x worse than the robust ROM, so even the known-Re KF lost to rROM-KF.  One joint fit of
-    # A(Re) = B0 + c(Re) B1 (ridge by leave-one-Re-out) with piecewise-linear weights predicts 10-30x
-    # better than the robust ROM at the test Re.
-    weights: str = "linear"
-    eps: float = 1e-2
-    local_fit: str = "joint"
-    degree: int = 1
-    # the ridge by leave-one-Re-out known-Re-KF error, not one-step error: measured, with the training
-    # windows shifted by 2.5 time units the one-step choice fell 30x and the ratios at Re 65-95 to
-    # 0.5-3.1 (studies/cylinder/ablation.md); the filter-in-the-loop choice stayed
-    ridge: float | str = "loo-filter"
-    # the model's parameter coordinate Re^a (0: log Re; dualest.rom.param_coordinate), chosen with the ridge
-    # by the same leave-one-Re-out filter error from dualest.rom.POWER_GRID: measured, linear in Re the
-    # polytopic model missed the 2nd/3rd shedding harmonics at Re 65 by 2.2%/1.7% (studies/cylinder/ablation.md)
-    param_power: float | str = "loo"
+    # The package's recipe (dualest.tuning.recommended; why, and what each choice is worth, in
+    # docs/design.md and studies/cylinder/ablation.md): the paper's local DMD operators with softmax
+    # weights lose to rROM-KF on this data.
+    recipe: Recipe = field(default_factory=recommended)
     # "d-optimal": chosen from the training data (after the ROM fit, on its POD basis; measured in
     # studies/cylinder/ablation.md: pooled over noise draws it beat the hand-picked placement of the
     # founding session, ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)), at Re 55 for both adaptive filters).
@@ -73,20 +61,9 @@ class CylinderStudy(StudyConfig):
     sensor_min_dist: float = 2.0
     noise_std: float = 0.05
     seed: int = 0
-    # The targets are judged on draw 0 of the sensor noise; the summary also re-runs the estimators
-    # on this many independent draws (with the founding session's sensors and the [x; p] jKF, the
-    # jKF's per-draw error ratio at Re 65 ranged 1.4-3.7 over 10 draws).
+    # The targets are judged on draw 0 of the sensor noise; the summary re-runs the estimators on more draws.
     noise_draws: int = 10
     p_tol: float = 2.0
-    # The same process noise for every filter (the robust ROM's one-step residuals); the mKF's
-    # parameter filter uses the recurrent sensitivity (with the paper's one-step observation its Re
-    # estimate drifted to the ends of the range: off by up to 50).
-    # Beyond the paper as well (studies/cylinder/ablation.md): the estimates start at the training
-    # mean of the POD coordinates, not at zero, and the full state is reconstructed with the lift
-    # U x + L(x, Re) (rROM-KF: the best Re-independent lift).
-    tuning: Tuning = field(default_factory=lambda: Tuning(
-        process_noise="robust", mkf_sensitivity="recurrent", state_prior="mean", reconstruction="lifted"))
-    n_jobs: int | None = None
     expected_min_error_ratio: float = 3.0
     expected_max_param_error: float = 2.0
 
@@ -110,7 +87,7 @@ class CylinderStudy(StudyConfig):
             raise ConfigError("at least one sensor point is needed")
         if self.noise_draws < 1:
             raise ConfigError(f"noise_draws must be >= 1, got {self.noise_draws}")
-        check_param_power(self.param_power, self.train_params)
+        check_recipe(self.recipe, self.train_params)
 
     @classmethod
     def quick(cls) -> "CylinderStudy":
@@ -134,13 +111,14 @@ def _snapshot_cache(run: fom.CylinderRun) -> Path:
     return Path(run.case) / f"dualest-snapshots-{key}.nc"
 
 
-def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print) -> tuple[TrajectorySet, list, bool]:
+def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print, n_jobs: int | None = None
+                     ) -> tuple[TrajectorySet, list, bool]:
     """Run (or reuse) the OpenFOAM cases and read their snapshots (cached per case)."""
     if not fom.openfoam_available():
         raise MissingDependencyError(fom.install_hint())
     workdir = Path(cache_dir) / "cylinder"
     t0 = _time.perf_counter()
-    runs = fom.simulate_cylinder(study.fom, study.all_params, workdir, n_jobs=study.n_jobs)
+    runs = fom.simulate_cylinder(study.fom, study.all_params, workdir, n_jobs=n_jobs)
     all_cached = all(r.cached for r in runs)
     log(f"OpenFOAM cases ready in {_time.perf_counter() - t0:.1f} s ({'all cached' if all_cached else 'ran'})")
     Z, xy = [], None
@@ -218,7 +196,7 @@ def sensor_xy(sensors_indices, xy: np.ndarray) -> list[tuple[float, float]]:
 
 
 def split(study: CylinderStudy, data: TrajectorySet, runs):
-    from ..study import References
+    from ..data import References
 
     p_index = {float(p): i for i, p in enumerate(data.params)}
     train = data.select([p_index[float(p)] for p in study.train_params])
@@ -238,7 +216,8 @@ def split(study: CylinderStudy, data: TrajectorySet, runs):
     return train, References(data.snapshots, data.params, np.array(run_traj), np.array(starts), np.array(ics), n_steps)
 
 
-def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, figures=True) -> dict:
+def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="numba",
+        n_jobs=None) -> dict:
     """Regenerate the whole cylinder study into ``out``; returns the results dict."""
     from .. import plots, study as st
 
@@ -247,13 +226,13 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
     t_start = _time.perf_counter()
     out = st.prepare_out_dir(Path(out), overwrite)
     t0 = _time.perf_counter()
-    data, runs, cached = load_or_generate(study, Path(cache_dir), log)
+    data, runs, cached = load_or_generate(study, Path(cache_dir), log, n_jobs)
     t_data = _time.perf_counter() - t0
     log(f"data: {data.n_traj} Re x {data.n_time} snapshots x {data.n_space} values")
     train, refs = split(study, data, runs)
     xy = data.coords["cell_centres"]
     sensors = sensors_for(study, xy, train)
-    res = st.estimate_study(study, train, refs, sensors, log=log)
+    res = st.estimate_study(study, train, refs, sensors, engine=engine, log=log)
     points = sensor_xy(res.results["sensors"], xy)
     log(f"sensors at {points}" + (" (D-optimal from the training data)" if isinstance(study.sensor_points, str) else ""))
     series = res.series
@@ -267,7 +246,7 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
         study, out, res, series, t_start=t_start, data_s=t_data, data_cached=cached,
         figures_fn=plots.cylinder_figures if figures else None,
         summary_fn=lambda results: summary_markdown(study, results, data),
-        extra={"full_order_model": fom_rows, "sensor_points": points}, log=log,
+        extra={"full_order_model": fom_rows, "sensor_points": points}, engine=engine, log=log,
     )
 
 
@@ -314,6 +293,10 @@ def coordinate_text(fit: dict) -> str:
     return text
 
 
+def _weights_name(w) -> str:
+    return "softmax" if isinstance(w, SoftmaxWeights) else "linear"
+
+
 def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -> str:
     from ..study import summary_markdown as generic
 
@@ -328,7 +311,7 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
            f"{list(study.sensor_region)} at least {study.sensor_min_dist} apart)" if isinstance(study.sensor_points, str) else "")
         + " measuring both components, "
         f"noise std {study.noise_std}; {study.n_initial_conditions} initial conditions (phases of the shedding "
-        f"cycle) per Re. Estimates start at x = {'the training mean' if study.tuning.state_prior == 'mean' else '0'}, "
+        f"cycle) per Re. Estimates start at x = {'the training mean' if study.recipe.tuning.state_prior.start == 'training-mean' else '0'}, "
         f"Re = {np.mean(study.train_params):g}."
     )
     fit = results["rom"].get("polytopic_fit") or {}
@@ -340,21 +323,22 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
             + ("known-Re Kalman-filter error (the one-step error would choose "
                f"{fit['loo_one_step_ridge']:.2g})" if fit.get("ridge_criterion") == "loo-filter" else "one-step error")
             + coordinate_text(fit)
-            + f"; {study.weights} weights in the same coordinate; mKF parameter "
-            f"sensitivity '{study.tuning.mkf_sensitivity}'. The paper's local DMD operators with softmax weights, "
+            + f"; {_weights_name(study.recipe.rom.weights)} weights in the same coordinate; mKF parameter "
+            f"sensitivity '{study.recipe.tuning.mkf.sensitivity}'. The paper's local DMD operators with softmax weights, "
             "and the other choices, are compared in [ablation.md](ablation.md)."
         )
-    tu = study.tuning
-    if tu.state_prior == "mean" or tu.reconstruction != "pod":
-        lift = (results["rom"].get("lift") or {}).get("apROM-jKF")
+    tu = study.recipe.tuning
+    mean_prior = tu.state_prior.start == "training-mean"
+    if mean_prior or tu.reconstruction.kind != "pod":
+        lift = (results["rom"].get("lift") or {}).get("jkf")
         description += (
             " Also beyond the paper: "
-            + ("the estimates start at the training mean of the POD coordinates (the paper: at zero)" if tu.state_prior == "mean" else "")
-            + ("; " if tu.state_prior == "mean" and lift else "")
+            + ("the estimates start at the training mean of the POD coordinates (the paper: at zero)" if mean_prior else "")
+            + ("; " if mean_prior and lift else "")
             + (f"full states are reconstructed as U x + L(x, Re), a lift to the truncated modes' span from the "
                f"features [x; 1] times powers of Re up to {lift['degree']}"
                + (" and the products x_i x_j (a quadratic manifold)" if lift.get("quadratic") else "")
-               + f" ({'chosen by leave-one-Re-out' if tu.lift_degree == 'loo' or tu.lift_quadratic == 'loo' else 'given'}), "
+               + f" ({'chosen by leave-one-Re-out' if is_choice(tu.reconstruction.degree) or is_choice(tu.reconstruction.quadratic) else 'given'}), "
                "for rROM-KF the best Re-independent one; `lifted bound` is the lifted projection of the truth at the "
                "true Re" if lift else "")
             + "."

@@ -1,6 +1,6 @@
 r"""Estimation metrics.
 
-* relative error :math:`e_k = \|z_k - U \hat x_k\|^2 / \|z_k\|^2` (the paper's "RMSE");
+* relative MSE :math:`e_k = \|z_k - U \hat x_k\|^2 / \|z_k\|^2` (the paper's relative mean square error);
 * projection lower bound :math:`b_k = \|z_k - U U^T z_k\|^2 / \|z_k\|^2`, the error
   of the best reduced state;
 * time averages over the whole trajectory and over its second half;
@@ -16,45 +16,45 @@ from __future__ import annotations
 import numpy as np
 
 
-def relative_error(z: np.ndarray, x_hat: np.ndarray, U: np.ndarray) -> np.ndarray:
+def relative_mse(z: np.ndarray, x_hat: np.ndarray, U: np.ndarray) -> np.ndarray:
     """``||z_k - U x_hat_k||^2 / ||z_k||^2`` per step; shape ``(..., time)``."""
     diff = z - x_hat @ U.T
     return np.sum(diff**2, axis=-1) / np.sum(z**2, axis=-1)
 
 
-def relative_errors_orthonormal(
+def relative_mses_orthonormal(
     z: np.ndarray, x_hats: dict[str, np.ndarray], U: np.ndarray
 ) -> dict[str, np.ndarray]:
-    r""":func:`relative_error` for several estimates at once, for an orthonormal ``U``.
+    r""":func:`relative_mse` for several estimates at once, for an orthonormal ``U``.
 
     Uses :math:`\|z - U\hat x\|^2 = \|z\|^2 - 2\hat x^T (U^T z) + \|\hat x\|^2`, so the
     full-size reconstruction ``U x_hat`` is never formed and ``U^T z`` is computed
-    once; the key ``"lower bound"`` holds :func:`projection_error`.  Absolute
+    once; the key ``"lower bound"`` holds :func:`projection_mse`.  Absolute
     round-off is about ``1e-16 ||z||^2``, far below any error of interest.
     """
     zz = np.sum(z**2, axis=-1)
     zx = z @ U
-    out = {name: relative_error_projected(zz, zx, x) for name, x in x_hats.items()}
-    out["lower bound"] = projection_error_projected(zz, zx)
+    out = {name: relative_mse_projected(zz, zx, x) for name, x in x_hats.items()}
+    out["lower bound"] = projection_mse_projected(zz, zx)
     return out
 
 
-def projection_error_projected(zz: np.ndarray, zx: np.ndarray) -> np.ndarray:
-    """:func:`projection_error` for an orthonormal ``U`` from ``zz = ||z||^2`` and ``zx = U^T z``."""
+def projection_mse_projected(zz: np.ndarray, zx: np.ndarray) -> np.ndarray:
+    """:func:`projection_mse` for an orthonormal ``U`` from ``zz = ||z||^2`` and ``zx = U^T z``."""
     return np.maximum(zz - np.sum(zx**2, axis=-1), 0.0) / zz
 
 
-def relative_error_projected(zz: np.ndarray, zx: np.ndarray, x_hat: np.ndarray) -> np.ndarray:
-    """:func:`relative_error` for an orthonormal ``U`` from ``zz = ||z||^2`` and ``zx = U^T z``
+def relative_mse_projected(zz: np.ndarray, zx: np.ndarray, x_hat: np.ndarray) -> np.ndarray:
+    """:func:`relative_mse` for an orthonormal ``U`` from ``zz = ||z||^2`` and ``zx = U^T z``
     (formed once, reused for many estimates): ``(zz - 2 x^T zx + ||x||^2) / zz``."""
     e = zz - 2.0 * np.sum(x_hat * zx, axis=-1) + np.sum(x_hat**2, axis=-1)
     return np.maximum(e, 0.0) / zz
 
 
-def relative_error_lifted(
+def relative_mse_lifted(
     zz: np.ndarray, zx: np.ndarray, zb: np.ndarray, x_hat: np.ndarray, f: np.ndarray, BB: np.ndarray, BU: np.ndarray
 ) -> np.ndarray:
-    r""":func:`relative_error` of the lifted reconstruction :math:`\hat z = U \hat x + B^T f`
+    r""":func:`relative_mse` of the lifted reconstruction :math:`\hat z = U \hat x + B^T f`
     (:class:`dualest.rom.Lift`, features ``f``) from ``zz = ||z||^2``, ``zx = U^T z``, ``zb = B z``,
     ``BB = B B^T`` and ``BU = B U`` (each formed once): the full-size :math:`\hat z` is never formed.
     """
@@ -67,9 +67,9 @@ def relative_error_lifted(
     return np.maximum(e, 0.0) / zz
 
 
-def projection_error(z: np.ndarray, U: np.ndarray) -> np.ndarray:
-    """``||z_k - U U^T z_k||^2 / ||z_k||^2`` per step: the lower bound of ``relative_error``."""
-    return relative_error(z, z @ U, U)
+def projection_mse(z: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """``||z_k - U U^T z_k||^2 / ||z_k||^2`` per step: the lower bound of ``relative_mse``."""
+    return relative_mse(z, z @ U, U)
 
 
 def time_average(e: np.ndarray, part: str = "all") -> np.ndarray:

@@ -53,62 +53,21 @@ update uses the others, and a step with none is a pure prediction.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-from .filters.kalman import Gaussian, kf_predict, kf_update
-from .filters.unscented import MerweScaledSigmaPoints, SigmaPointScheme, ukf_predict, ukf_update
-from .rom import WeightFunction
-
-
-class Estimate(NamedTuple):
-    """Per-step output of every estimator (a batch/time axis is prepended by scan/vmap)."""
-
-    x: jax.Array  # (r,) posterior mean of the reduced state
-    x_var: jax.Array  # (r,) posterior variances (diagonal of the covariance)
-    p: jax.Array  # () posterior mean of the parameter (the fixed one for KFs)
-    p_var: jax.Array  # () its variance (0 for KFs)
-    nis: jax.Array  # () normalised innovation squared of the state update
-    n_reported: jax.Array  # () number of sensors used at this step
-    innovation: jax.Array | None = None  # (m,) y - H x_pred of the state update (0 where missing)
-
-
-class KFParams(NamedTuple):
-    A: jax.Array  # (r, r)
-    Q: jax.Array  # (r, r)
-    H: jax.Array  # (m, r)
-    R: jax.Array  # (m, m)
-    m0: jax.Array  # (r,)
-    P0: jax.Array  # (r, r)
-    p: jax.Array  # () the parameter the model stands for (reported only)
-
-
-class AdaptiveParams(NamedTuple):
-    operators: jax.Array  # (q, r, r) local ROM operators
-    centers: jax.Array  # (q,) sorted training parameters
-    Q: jax.Array  # (r, r)
-    H: jax.Array  # (m, r)
-    R: jax.Array  # (m, m)
-    m0: jax.Array  # (r,)
-    P0: jax.Array  # (r, r)
-    p0: jax.Array  # () prior mean of p
-    p_var0: jax.Array  # () prior variance of p
-    q_p: jax.Array  # () random-walk variance of p per step
+from ..errors import ConfigError
+from ..filters.kalman import Gaussian, kf_predict, kf_update
+from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
+from ..rom.weights import WeightFunction
+from .params import AdaptiveParams, Estimate, KFParams, polytopic_operator
 
 
 def _mask(y):
     mask = jnp.isfinite(y)
     return jnp.where(mask, y, 0.0), mask
-
-
-def polytopic_operator(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
-    """``A_r(clip(p)) = sum_i w_i(clip(p)) A_r^(i)``."""
-    lo, hi = params.centers[0], params.centers[-1]
-    w = weights(jnp.clip(p, lo, hi), params.centers, hi - lo)
-    return jnp.tensordot(w, params.operators, axes=1)
 
 
 # --------------------------------------------------------------------------- linear KF
@@ -219,7 +178,7 @@ def mkf_step(
     elif param_noise == "sensor":
         R_p = params.R
     else:
-        raise ValueError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
+        raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
 
     def h(p):
         return params.H @ (polytopic_operator(params, weights, p[0]) @ (x_prev + s_prev * (p[0] - p_prev)))
@@ -245,7 +204,7 @@ def mkf_step(
     elif sensitivity == "none":
         s_new = s_prev
     else:
-        raise ValueError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
+        raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
     out = Estimate(
         post.mean, jnp.diag(post.cov), p_hat, p_post.cov[0, 0], info.nis, mask.sum(), info.innovation
     )
@@ -264,33 +223,9 @@ class Estimator(NamedTuple):
 
     def filter(self, params, ys) -> Estimate:
         """Run over ``ys`` (time, m); returns an :class:`Estimate` with a leading time axis."""
+
         def body(carry, y):
             return self.step(params, carry, y)
 
         _, out = jax.lax.scan(body, self.init(params), ys)
         return out
-
-
-def rrom_kf() -> Estimator:
-    return Estimator("rROM-KF", kf_init, kf_step)
-
-
-def oracle_kf() -> Estimator:
-    return Estimator("apROM-KF (true p)", kf_init, kf_step)
-
-
-def aprom_jkf(weights: WeightFunction, scheme: SigmaPointScheme | None = None) -> Estimator:
-    scheme = scheme or MerweScaledSigmaPoints()
-    step = partial(jkf_step, weights=weights, scheme=scheme)
-    return Estimator("apROM-jKF", jkf_init, step)
-
-
-def aprom_mkf(
-    weights: WeightFunction,
-    scheme: SigmaPointScheme | None = None,
-    param_noise: str = "innovation",
-    sensitivity: str = "none",
-) -> Estimator:
-    scheme = scheme or MerweScaledSigmaPoints()
-    step = partial(mkf_step, weights=weights, scheme=scheme, param_noise=param_noise, sensitivity=sensitivity)
-    return Estimator("apROM-mKF", mkf_init, step)

@@ -27,7 +27,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .errors import CorruptDataError, DataError
+from ..errors import CorruptDataError, DataError
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
-r"""Fast ROM fitting: the robust ROM and all local DMD operators from one pass over the snapshots.
+r"""ROM fit for data tall in space: the robust ROM and all local operators from one Gram matrix.
 
-Produces the same :class:`dualest.pipeline.Models` as :func:`dualest.pipeline.fit_models`
+Produces the same :class:`dualest.rom.models.Models` as the SVD path of :func:`dualest.rom.fit.fit_models`
 (robust ROM :math:`A_r = U^T Y V \Sigma^{-1}`, local operators
 :math:`A_r^{(i)} = (U^T Y^{(i)} V_i) \Sigma_i^{-1} (U_i^T U)`, residual covariances),
 for tall snapshot data (space >> time, e.g. CFD), where the cost of
@@ -23,9 +23,9 @@ for N snapshots of size n) holds every inner product the fit needs:
 
 Two passes over Z in all (the ``dsyrk`` and :math:`U = X^T V \Sigma^{-1}`).  Accuracy:
 an eigenvalue :math:`\sigma_j^2` of the Gram matrix has absolute error about
-:math:`\epsilon \sigma_1^2`, so :math:`\sigma_j` has relative error about
-:math:`\epsilon \sigma_1^2 / \sigma_j^2` (measured against LAPACK's SVD in
-``benchmarks/bench_rom.py``, see ``benchmarks/RESULTS.md``); modes below
+:math:`\epsilon \sigma_1^2`, so :math:`\sigma_j` has relative MSE about
+:math:`\epsilon \sigma_1^2 / \sigma_j^2` (measured against LAPACK's SVD by
+``benchmarks/bench_rom.py``); modes below
 :math:`\sigma_j / \sigma_1 \approx 10^{-6}` should not be used this way.
 
 Randomized global POD (``method="randomized"``)
@@ -39,24 +39,21 @@ use each trajectory's own Gram block (one ``dsyrk`` per trajectory, 1/q of the
 full Gram).  About ``2 power_iters + 3`` passes with k columns: far fewer flops
 than the full Gram when :math:`k \ll N`.
 
-``method="auto"`` uses :func:`dualest.pipeline.fit_models` itself when space is
-not larger than time (e.g. Burgers, 256 x 12000: its SVDs are already cheap),
-and ``"gram"`` otherwise.
 """
 
 from __future__ import annotations
 
-from typing import Mapping, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import scipy.linalg
 from scipy.linalg import blas
 
-from .data import TrajectorySet
-from .errors import ConfigError, DataError
-from .rom import LOCAL_FITS, LinearROM, PolytopicROM, _residual_cov, fit_joint_operators, make_weights
-
-__all__ = ["fit_models", "FitInfo"]
+from ..choice import LeaveOneOut
+from ..errors import ConfigError, DataError
+from .joint import fit_joint_operators
+from .models import LinearROM, Models, PolytopicROM, _residual_cov
+from .pod import mode_signs, top_eigh
 
 
 class FitInfo(NamedTuple):
@@ -74,21 +71,6 @@ def _gram(M: np.ndarray) -> np.ndarray:
     iu = np.triu_indices(G.shape[0], 1)
     G[(iu[1], iu[0])] = G[iu]
     return G
-
-
-def _top_eig(G: np.ndarray, rank: int, what: str) -> tuple[np.ndarray, np.ndarray]:
-    n = G.shape[0]
-    if rank > n:
-        raise ConfigError(f"rank {rank} exceeds the {n} snapshots of {what}")
-    evals, evecs = scipy.linalg.eigh(G, subset_by_index=[n - rank, n - 1], check_finite=False)
-    order = np.argsort(evals)[::-1]
-    s = np.sqrt(np.clip(evals[order], 0.0, None))
-    if s[-1] <= s[0] * 1e-13:
-        raise ConfigError(
-            f"rank {rank} exceeds the numerical rank of {what} (singular value {rank} is {s[-1]:.3e}, "
-            f"leading is {s[0]:.3e})"
-        )
-    return s, evecs[:, order]
 
 
 def _randomized_pod(Z: np.ndarray, rank: int, oversample: int, power_iters: int, seed: int):
@@ -115,44 +97,17 @@ def _randomized_pod(Z: np.ndarray, rank: int, oversample: int, power_iters: int,
     return U, s[:rank], Vb[:, :rank]
 
 
-def fit_models(
-    train: TrajectorySet,
-    rank: int,
-    local_rank: int | None = None,
-    weights: str = "softmax",
-    weight_kwargs: Mapping | None = None,
-    method: str = "auto",
-    oversample: int = 10,
-    power_iters: int = 2,
-    seed: int = 0,
-    return_info: bool = False,
-    local_fit: str = "dmd",
-    degree: int = 1,
-    ridge: float | str = "loo",
-):
-    """Both ROMs of :func:`dualest.pipeline.fit_models` from a training set (see the module docstring).
+def fit_tall(train, rank: int, *, weights, local_fit: str = "dmd", local_rank: int | None = None, degree: int = 1,
+             ridge: float | LeaveOneOut = LeaveOneOut(), method: str = "gram", oversample: int = 10,
+             power_iters: int = 2, seed: int = 0, return_info: bool = False):
+    """Both ROMs of :func:`dualest.rom.fit.fit_models` by ``method`` "gram" or "randomized" (module docstring).
 
-    Returns ``pipeline.Models`` (and a :class:`FitInfo` when ``return_info``).
+    Returns :class:`Models` (and a :class:`FitInfo` when ``return_info``).
     """
-    from . import pipeline
-
-    if method not in ("auto", "gram", "randomized"):
-        raise ConfigError(f"unknown ROM fit method {method!r}; expected 'auto', 'gram' or 'randomized'")
-    if not isinstance(rank, (int, np.integer)) or rank < 1:
-        raise ConfigError(f"rank must be a positive integer, got {rank!r}")
+    if method not in ("gram", "randomized"):
+        raise ConfigError(f"unknown tall ROM fit method {method!r}; expected 'gram' or 'randomized'")
     local_rank = rank if local_rank is None else local_rank
-    if local_fit not in LOCAL_FITS:
-        raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
     local_dmd = local_fit == "dmd" or return_info  # the local SVDs: the paper's operators, or diagnostics
-    if method == "auto":
-        if train.n_space <= train.n_time * train.n_traj:
-            models = pipeline.fit_models(
-                train, rank, local_rank, weights, weight_kwargs, local_fit=local_fit, degree=degree, ridge=ridge
-            )
-            if return_info:
-                raise ConfigError("return_info needs method 'gram' or 'randomized'")
-            return models
-        method = "gram"
     order = np.argsort(train.params)
     params = np.asarray(train.params, dtype=float)[order]
     if len(params) < 2 or np.any(np.diff(params) <= 0):
@@ -165,7 +120,7 @@ def fit_models(
     xi = np.concatenate([np.arange(i * T, i * T + T - 1) for i in range(q)])  # rows of X in Zf
     if method == "gram":
         G = _gram(Zf)
-        s, V = _top_eig(G[np.ix_(xi, xi)], rank, "the training snapshots")
+        s, V = top_eigh(G[np.ix_(xi, xi)], rank, "the training snapshots")
         U = np.zeros((n, rank))
         for i in range(q):
             U += Z[i, :-1].T @ V[i * (T - 1) : (i + 1) * (T - 1)]
@@ -176,9 +131,7 @@ def fit_models(
         U, s, V = _randomized_pod(Z, rank, oversample, power_iters, seed)
         ZU = Zf @ U
         blocks = [_gram(Z[i]) for i in range(q)] if local_dmd else []
-    # Sign convention of dualest.rom.thin_svd: largest-magnitude entry of each mode positive.
-    signs = np.sign(U[np.argmax(np.abs(U), axis=0), np.arange(rank)])
-    signs[signs == 0] = 1.0
+    signs = mode_signs(U)
     U, V, ZU = U * signs, V * signs, ZU * signs
     xs = ZU.reshape(q, T, rank)
     YU = xs[:, 1:].reshape(-1, rank)
@@ -187,14 +140,14 @@ def fit_models(
     ops, loc_s, loc_eigs = [], [], []
     for i in range(q if local_dmd else 0):
         Gi = blocks[i]
-        si, Vi = _top_eig(Gi[:-1, :-1], local_rank, f"trajectory {i}")
+        si, Vi = top_eigh(Gi[:-1, :-1], local_rank, f"trajectory {i}")
         left = (xs[i, 1:].T @ Vi) / si  # U^T Y_i V_i S_i^-1   (r, lr)
         right = (Vi.T @ xs[i, :-1]) / si[:, None]  # U_i^T U = S_i^-1 V_i^T X_i U   (lr, r)
         ops.append(left @ right)
         Atilde = (Vi.T @ Gi[:-1, 1:] @ Vi) / np.outer(si, si)  # U_i^T Y_i^T V_i S_i^-1
         loc_s.append(si)
         loc_eigs.append(np.linalg.eigvals(Atilde))
-    wf = make_weights(weights, **dict(weight_kwargs or {}))
+    wf = weights
     if local_fit == "joint":
         ops, info = fit_joint_operators(list(xs), params, degree, ridge, power=wf.power)
         fit_info = {"local_fit": "joint", **info}
@@ -204,7 +157,7 @@ def fit_models(
     poly = PolytopicROM(
         U=U, operators=ops, params=params, Q=_residual_cov(list(xs), list(ops)), weights=wf, fit_info=fit_info,
     )
-    models = pipeline.Models(robust, poly)
+    models = Models(robust, poly)
     if return_info:
         return models, FitInfo(method, s, np.stack(loc_s), np.stack(loc_eigs))
     return models

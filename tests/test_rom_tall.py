@@ -1,10 +1,10 @@
-"""Fast ROM fit (dualest.fast_rom) equals dualest.pipeline.fit_models; local DMD eigenvalues equal PyDMD's."""
+"""The tall ROM fit (dualest.rom.tall, one Gram matrix) equals the SVD fit; local DMD eigenvalues equal PyDMD's."""
 
 import numpy as np
 import pytest
 
 import dualest  # noqa: F401
-from dualest import fast_rom, pipeline
+from dualest.rom import fit_models
 from dualest.data import TrajectorySet
 from dualest.errors import ConfigError
 
@@ -29,10 +29,10 @@ def rel(a, b):
 
 
 @pytest.mark.parametrize("rank,local_rank", [(8, None), (10, 6)])
-def test_gram_fit_equals_the_pipeline_fit(rank, local_rank):
+def test_gram_fit_equals_the_svd_fit(rank, local_rank):
     ts = synthetic()
-    ref = pipeline.fit_models(ts, rank, local_rank)
-    got, info = fast_rom.fit_models(ts, rank, local_rank, method="gram", return_info=True)
+    ref = fit_models(ts, rank, local_rank=local_rank, method="svd")
+    got, info = fit_models(ts, rank, local_rank=local_rank, method="gram", return_info=True)
     assert rel(got.robust.U, ref.robust.U) < 1e-10
     assert rel(got.robust.A, ref.robust.A) < 1e-10
     assert rel(got.robust.Q, ref.robust.Q) < 1e-8
@@ -44,8 +44,8 @@ def test_gram_fit_equals_the_pipeline_fit(rank, local_rank):
 
 def test_randomized_fit_is_close_on_low_rank_data():
     ts = synthetic(noise=1e-6)
-    ref = pipeline.fit_models(ts, 8)
-    got = fast_rom.fit_models(ts, 8, method="randomized")
+    ref = fit_models(ts, 8, method="svd")
+    got = fit_models(ts, 8, method="randomized")
     assert rel(got.robust.A, ref.robust.A) < 1e-6
     assert rel(got.polytopic.operators, ref.polytopic.operators) < 1e-6
     np.testing.assert_allclose(got.robust.singular_values, ref.robust.singular_values, rtol=1e-8)
@@ -54,7 +54,7 @@ def test_randomized_fit_is_close_on_low_rank_data():
 def test_local_dmd_eigenvalues_equal_pydmd():
     pydmd = pytest.importorskip("pydmd")
     ts = synthetic(n=800, q=3, T=121)
-    _, info = fast_rom.fit_models(ts, 8, method="gram", return_info=True)
+    _, info = fit_models(ts, 8, method="gram", return_info=True)
     order = np.argsort(ts.params)
     for i, j in enumerate(order):
         d = pydmd.DMD(svd_rank=8).fit(ts.snapshots[j].T)
@@ -64,12 +64,12 @@ def test_local_dmd_eigenvalues_equal_pydmd():
             assert np.min(np.abs(ours - lam)) < 1e-8
 
 
-def test_auto_uses_the_pipeline_for_short_space_and_rejects_bad_options():
+def test_auto_uses_the_svd_fit_for_short_space_and_rejects_bad_options():
     ts = synthetic(n=40, q=3, T=101, K=4)
-    ref = pipeline.fit_models(ts, 6)
-    got = fast_rom.fit_models(ts, 6)
+    ref = fit_models(ts, 6, method="svd")
+    got = fit_models(ts, 6)
     np.testing.assert_array_equal(got.robust.A, ref.robust.A)
     with pytest.raises(ConfigError, match="method"):
-        fast_rom.fit_models(ts, 6, method="qr")
+        fit_models(ts, 6, method="qr")
     with pytest.raises(ConfigError, match="exceeds"):
-        fast_rom.fit_models(synthetic(n=200, q=2, T=30, K=2), 40, method="gram")
+        fit_models(synthetic(n=200, q=2, T=30, K=2), 40, method="gram")

@@ -1,0 +1,30 @@
+"""The paper's estimators: one description (:mod:`.spec`), two engines (:mod:`.engine`).
+
+* :mod:`.params` — the parameter pytrees (:class:`KFParams`, :class:`AdaptiveParams`,
+  :class:`FilterParams`) and the per-step :class:`Estimate`;
+* :mod:`.spec` — :class:`EstimatorSpec`: kind, parameters, weights, sigma points, options;
+* :mod:`.jax_engine` — the reference: pure ``init``/``step`` functions run by ``lax.scan``;
+* :mod:`.engine` — :func:`run` a spec on ``engine="jax"`` or ``"numba"`` (the compiled kernels).
+"""
+
+from .params import AdaptiveParams, Estimate, FilterParams, KFParams, known_p_params, polytopic_operator
+from .spec import ADAPTIVE_IDS, LABELS, EstimatorSpec, MKFOptions, dual_ukf, joint_ukf, known_p_kf, rrom_kf
+from .jax_engine import (
+    DualCarry,
+    Estimator,
+    JointCarry,
+    jkf_init,
+    jkf_step,
+    kf_init,
+    kf_step,
+    mkf_init,
+    mkf_step,
+)
+from .engine import ENGINES, build, params_for, run
+
+__all__ = [
+    "ADAPTIVE_IDS", "ENGINES", "LABELS", "AdaptiveParams", "DualCarry", "Estimate", "Estimator", "EstimatorSpec",
+    "FilterParams", "JointCarry", "KFParams", "MKFOptions", "build", "dual_ukf", "jkf_init", "jkf_step", "joint_ukf",
+    "kf_init", "kf_step", "known_p_kf", "known_p_params", "mkf_init", "mkf_step", "params_for", "polytopic_operator",
+    "rrom_kf", "run",
+]

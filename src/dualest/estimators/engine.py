@@ -1,0 +1,99 @@
+"""One estimator description, two engines: ``engine="jax"`` (the reference) or ``"numba"`` (compiled).
+
+:func:`build` turns an :class:`~dualest.estimators.spec.EstimatorSpec` into the JAX ``init``/``step``
+pair; :func:`run` runs a spec over a batch of measurement sequences on either engine and returns an
+:class:`~dualest.estimators.params.Estimate` of NumPy arrays with leading axes ``(batch, time)``.
+The engines compute the same estimates (tested to ~1e-9): same equations, same parameter pytrees,
+only the order of floating-point operations differs.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache, partial
+
+import jax
+import numpy as np
+
+from ..errors import ConfigError, DataError
+from . import jax_engine as jx
+from .params import AdaptiveParams, Estimate, FilterParams, KFParams, known_p_params
+from .spec import EstimatorSpec
+
+ENGINES = ("jax", "numba")
+
+
+def check_engine(engine: str) -> str:
+    if engine not in ENGINES:
+        raise ConfigError(f"engine must be one of {ENGINES}, got {engine!r}")
+    return engine
+
+
+def build(spec: EstimatorSpec) -> jx.Estimator:
+    """The JAX reference estimator of ``spec``: ``init(params)`` / ``step(params, carry, y)`` / ``filter``."""
+    if spec.kind == "kf":
+        return jx.Estimator(spec.id, jx.kf_init, jx.kf_step)
+    if spec.kind == "jkf":
+        return jx.Estimator(spec.id, jx.jkf_init, partial(jx.jkf_step, weights=spec.weights, scheme=spec.sigma_points))
+    step = partial(jx.mkf_step, weights=spec.weights, scheme=spec.sigma_points, param_noise=spec.mkf.param_noise,
+                   sensitivity=spec.mkf.sensitivity)
+    return jx.Estimator(spec.id, jx.mkf_init, step)
+
+
+def params_for(spec: EstimatorSpec, fp: FilterParams, p_true=None):
+    """The parameter pytree ``spec`` runs on (the known-p KF's needs ``p_true``, one value per sequence)."""
+    if spec.params == "robust":
+        return fp.robust
+    if spec.params == "adaptive":
+        return fp.adaptive
+    if p_true is None:
+        raise DataError(f"estimator {spec.id!r} runs at the true parameter: give p_true")
+    return known_p_params(fp.adaptive, spec.weights, p_true)
+
+
+_LEAF_NDIM = {
+    KFParams: (2, 2, 2, 2, 1, 2, 0),
+    AdaptiveParams: (3, 1, 2, 2, 2, 1, 2, 0, 0, 0),
+}
+
+
+def _batch_axes(params):
+    """vmap ``in_axes`` of a parameter pytree: 0 for a leaf with a leading batch axis, else None."""
+    nds = _LEAF_NDIM.get(type(params))
+    if nds is None:
+        raise ConfigError(f"params must be KFParams or AdaptiveParams, got {type(params).__name__}")
+    return type(params)(*(0 if np.ndim(leaf) == nd + 1 else None for leaf, nd in zip(params, nds)))
+
+
+@lru_cache(maxsize=64)
+def _jax_batch(spec: EstimatorSpec, axes):
+    e = build(spec)
+    return jax.jit(jax.vmap(e.filter, in_axes=(axes, 0)))
+
+
+def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", threads: int | None = None) -> Estimate:
+    """``spec`` over ``ys (batch, time, m)`` (validated float64; NaN = missing sensor) on ``engine``.
+
+    ``params``: the pytree of :func:`params_for` (leaves shared, or with a leading batch axis for the
+    known-p KF).  ``threads``: the compiled engine's worker threads across sequences (default: all CPUs).
+    """
+    check_engine(engine)
+    if engine == "jax":
+        out = _jax_batch(spec, _batch_axes(params))(params, jax.numpy.asarray(ys))
+        return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(out))
+    from .. import fast
+
+    fe = fast.FastEstimator(spec.id, spec.kind, spec.weights, spec.sigma_points,
+                            *(() if spec.mkf is None else (spec.mkf.param_noise, spec.mkf.sensitivity)))
+    return fe.filter_batch(params, ys, threads=threads)
+
+
+def warmup(engine: str, specs) -> float:
+    """Compile (or load from cache) what ``specs`` need on ``engine``; returns the seconds it took."""
+    import time
+
+    t0 = time.perf_counter()
+    if check_engine(engine) == "numba":
+        from .. import fast
+
+        fast.warmup(tuple(sorted({s.kind for s in specs})))
+    return time.perf_counter() - t0

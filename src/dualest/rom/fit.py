@@ -1,0 +1,187 @@
+"""Fitting the ROMs from training trajectories (``(trajectory, time, space)`` arrays).
+
+Fitting never mutates anything: ``fit_*`` return new frozen objects.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..choice import LeaveOneOut
+from ..errors import ConfigError, DataError
+from .dmd import _split_xy, dmd
+from .joint import fit_joint_operators
+from .models import LinearROM, PolytopicROM, _residual_cov
+from .pod import ThinSVD, thin_svd
+from .weights import SoftmaxWeights, WeightFunction
+
+
+def _check_training(trajectories: np.ndarray, params=None) -> np.ndarray:
+    Z = np.asarray(trajectories, dtype=float) if not isinstance(trajectories, list) else trajectories
+    if isinstance(Z, list):
+        shapes = {np.shape(z) for z in Z}
+        if len(shapes) != 1:
+            raise DataError(f"training trajectories have unequal shapes: {sorted(shapes)}")
+        Z = np.asarray(Z, dtype=float)
+    if Z.ndim != 3:
+        raise DataError(f"training data must be (trajectory, time, space), got shape {Z.shape}")
+    if not np.isfinite(Z).all():
+        raise DataError("training snapshots contain non-finite values")
+    if params is not None:
+        params = np.asarray(params, dtype=float)
+        if params.shape != (Z.shape[0],):
+            raise DataError(f"need one parameter per trajectory: {params.shape} vs {Z.shape[0]} trajectories")
+        if np.any(np.diff(params) <= 0):
+            raise DataError(f"training parameters must be strictly increasing (sorted, no duplicates): {params}")
+    return Z
+
+
+def fit_pod(trajectories, rank: int, svd_method: str = "auto") -> ThinSVD:
+    """POD of the concatenated ``X`` matrix (all snapshots but each trajectory's last)."""
+    Z = _check_training(trajectories)
+    Xt, _ = _split_xy(list(Z))
+    return thin_svd(Xt, rank, svd_method)
+
+
+def fit_robust_rom(trajectories, rank: int, svd_method: str = "auto") -> LinearROM:
+    """rROM: one DMD model for all trajectories, ``A_r = U^T Y V Sigma^-1``."""
+    Z = _check_training(trajectories)
+    Xt, Yt = _split_xy(list(Z))
+    svd = thin_svd(Xt, rank, svd_method)
+    A = (Yt @ svd.U).T @ svd.V / svd.s
+    xs = [z @ svd.U for z in Z]
+    return LinearROM(U=svd.U, A=A, Q=_residual_cov(xs, [A] * len(xs)), singular_values=svd.s)
+
+
+LOCAL_FITS = ("dmd", "joint")
+
+
+def fit_polytopic_rom(
+    trajectories,
+    params,
+    rank: int,
+    local_rank: int | None = None,
+    weights: WeightFunction | None = None,
+    svd_method: str = "auto",
+    basis: np.ndarray | None = None,
+    local_fit: str = "dmd",
+    degree: int = 1,
+    ridge: float | LeaveOneOut = LeaveOneOut(),
+) -> PolytopicROM:
+    """apROM: local operators per training parameter, on the global POD basis.
+
+    ``local_fit="dmd"`` (the paper): each operator is the projection of that
+    trajectory's own exact DMD; ``local_rank`` is the truncation of each local
+    SVD of ``X^(i)`` (default: ``rank``).  ``local_fit="joint"``: the operators
+    of :func:`fit_joint_operators` (``degree``, ``ridge``) on all trajectories.
+    ``basis`` reuses a POD basis already computed (e.g. the rROM's).
+    """
+    Z = _check_training(trajectories, params)
+    params = np.asarray(params, dtype=float)
+    if len(params) < 2:
+        raise DataError("the polytopic ROM needs at least two training parameters")
+    if local_fit not in LOCAL_FITS:
+        raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
+    U = fit_pod(Z, rank, svd_method).U if basis is None else np.asarray(basis)
+    if U.shape != (Z.shape[2], rank):
+        raise DataError(f"basis must be (space, rank) = {(Z.shape[2], rank)}, got {U.shape}")
+    xs = [z @ U for z in Z]
+    if local_fit == "dmd":
+        local_rank = rank if local_rank is None else local_rank
+        ops = np.stack([dmd(z, local_rank, svd_method).project(U) for z in Z])
+        info = {"local_fit": "dmd", "local_rank": int(local_rank)}
+    else:
+        ops, info = fit_joint_operators(xs, params, degree, ridge, power=getattr(weights, "power", 1.0))
+        info = {"local_fit": "joint", **info}
+    return PolytopicROM(
+        U=U,
+        operators=ops,
+        params=params,
+        Q=_residual_cov(xs, list(ops)),
+        weights=weights if weights is not None else SoftmaxWeights(),
+        fit_info=info,
+    )
+
+
+def leave_one_out_residual_cov(rom: PolytopicROM, trajectories) -> np.ndarray:
+    """Covariance of one-step residuals of the polytopic model at parameters it was not fit on.
+
+    For each interior training parameter ``p_i``, the model fitted without
+    trajectory ``i`` predicts it one step ahead; the residuals are pooled.  For
+    local DMD operators that model blends the *other* local operators (same
+    weight function); for the joint fit it is the joint fit (same degree and
+    ridge) on the other trajectories.  This measures the model error between
+    training parameters (at twice the training spacing, so it is conservative).
+    """
+    Z = _check_training(trajectories, rom.params)
+    q = len(rom.params)
+    if q < 3:
+        raise DataError("leave-one-out residuals need at least three training parameters")
+    joint = (rom.fit_info or {}).get("local_fit") == "joint"
+    all_xs = [z @ rom.U for z in Z]
+    xs, As = [], []
+    for i in range(1, q - 1):
+        keep = np.array([j for j in range(q) if j != i])
+        if joint:
+            A, _ = fit_joint_operators(
+                [all_xs[j] for j in keep], rom.params[keep], rom.fit_info["degree"], float(rom.fit_info["ridge"]),
+                at=[rom.params[i]], power=rom.power,
+            )
+            As.append(A[0])
+        else:
+            lo, hi = rom.params[keep][0], rom.params[keep][-1]
+            w = np.asarray(rom.weights(rom.params[i], jnp.asarray(rom.params[keep]), hi - lo))
+            As.append(np.tensordot(w, rom.operators[keep], axes=1))
+        xs.append(all_xs[i])
+    return _residual_cov(xs, As)
+
+
+def fit_models(
+    train,
+    rank: int,
+    *,
+    weights: WeightFunction | None = None,
+    local_fit: str = "dmd",
+    local_rank: int | None = None,
+    degree: int = 1,
+    ridge: float | LeaveOneOut = LeaveOneOut(),
+    method: str = "auto",
+    return_info: bool = False,
+):
+    """Robust and polytopic ROMs on one POD basis from a :class:`dualest.data.TrajectorySet`.
+
+    ``weights``: the polytopic model's weight function (default: the paper's softmax,
+    ``SoftmaxWeights(eps=1e-2)``); its ``power`` is the parameter coordinate of the joint fit too.
+    ``local_fit``: ``"dmd"`` (the paper: each node's own exact DMD, truncated at ``local_rank``,
+    projected on the global basis) or ``"joint"`` (:func:`dualest.rom.joint.fit_joint_operators`
+    of ``degree``, ``ridge``).  ``method``: ``"svd"`` (LAPACK on each snapshot matrix), ``"gram"``
+    or ``"randomized"`` (:mod:`dualest.rom.tall`: one Gram matrix of all snapshots, for data tall
+    in space); ``"auto"``: ``"gram"`` when there are more values per snapshot than snapshots,
+    else each SVD by :func:`dualest.rom.pod.thin_svd`'s own ``"auto"``.
+    ``return_info`` (tall methods) also returns their :class:`dualest.rom.tall.FitInfo`.
+    """
+    from .models import Models
+    from .tall import fit_tall
+
+    weights = SoftmaxWeights() if weights is None else weights
+    if method not in ("auto", "svd", "gram", "randomized"):
+        raise ConfigError(f"unknown ROM fit method {method!r}; expected 'auto', 'svd', 'gram' or 'randomized'")
+    if local_fit not in LOCAL_FITS:
+        raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
+    if not isinstance(rank, (int, np.integer)) or rank < 1:
+        raise ConfigError(f"rank must be a positive integer, got {rank!r}")
+    tall = method in ("gram", "randomized") or (method == "auto" and train.n_space > train.n_time * train.n_traj)
+    if tall:
+        return fit_tall(train, rank, weights=weights, local_fit=local_fit, local_rank=local_rank, degree=degree,
+                        ridge=ridge, method="gram" if method == "auto" else method, return_info=return_info)
+    if return_info:
+        raise ConfigError("return_info needs method 'gram' or 'randomized'")
+    order = np.argsort(train.params)
+    Z = train.snapshots[order]
+    robust = fit_robust_rom(Z, rank, method)
+    poly = fit_polytopic_rom(Z, train.params[order], rank, local_rank=local_rank, weights=weights, svd_method=method,
+                             basis=robust.U, local_fit=local_fit, degree=degree, ridge=ridge)
+    return Models(robust, poly)

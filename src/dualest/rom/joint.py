@@ -1,0 +1,118 @@
+"""Beyond the paper: node operators from one least-squares fit over all training trajectories.
+
+``A(p) = sum_{m <= d} c(p)^m B_m`` in the global POD coordinates, ``c`` the parameter's
+coordinate (:func:`dualest.rom.coordinate.param_coordinate`) scaled to [-1, 1], ridge on
+``B_{m >= 1}``.  With ``d = 1`` and piecewise-linear weights in the same coordinate the
+polytopic model equals ``A(p)`` exactly between the nodes.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from ..errors import ConfigError, DataError
+from ..choice import LeaveOneOut
+from .coordinate import _check_power, check_coordinate, param_coordinate
+
+RIDGE_GRID = tuple(float(10.0**e) for e in np.arange(-10.0, -0.9, 0.5))
+
+
+def fit_joint_operators(
+    xs: Sequence[np.ndarray],
+    params,
+    degree: int = 1,
+    ridge: float | LeaveOneOut = LeaveOneOut(),
+    at=None,
+    power: float = 1.0,
+) -> tuple[np.ndarray, dict]:
+    r"""Operators :math:`A(p^{(i)})` of one least-squares model polynomial in ``p``.
+
+    Minimises over :math:`B_0..B_d` (each ``(r, r)``)
+
+    .. math::
+
+        \sum_i \sum_k \| x^{(i)}_{k+1} - A(p^{(i)}) x^{(i)}_k \|^2
+        + \lambda s \sum_{m \ge 1} \|B_m\|_F^2, \qquad
+        A(p) = \sum_{m=0}^{d} c(p)^m B_m, \quad c(p) = \frac{2 g(p) - p_1 - p_q}{p_q - p_1},
+
+    with ``xs[i]`` the ``(time, r)`` reduced trajectory at ``params[i]`` and
+    :math:`s = \mathrm{tr}(\sum_i X_i^T X_i) / r` (over the trajectories fitted)
+    making :math:`\lambda` scale-free, and :math:`g` the parameter coordinate
+    :func:`param_coordinate` of ``power`` (1: ``g(p) = p``, the default).
+    ``ridge=LeaveOneOut()`` picks :math:`\lambda` from its grid (default :data:`RIDGE_GRID`) by the mean relative
+    one-step error on each interior training parameter of the model fitted
+    without it (the error a test parameter between the nodes would see).
+    ``d = 0`` is the robust ROM's least-squares operator on every node.
+
+    Returns ``(operators (q, r, r), info)``; ``info`` holds the degree, the
+    ridge used and the leave-one-out error per ridge tried.  ``at`` (optional)
+    evaluates the fitted model at these parameters instead of ``params``.
+    """
+    params = np.asarray(params, dtype=float)
+    q = len(params)
+    if not isinstance(degree, (int, np.integer)) or not 0 <= degree < q:
+        raise ConfigError(f"joint fit degree must be an integer in [0, {q - 1}] for {q} training parameters, got {degree}")
+    power = _check_power(power)
+    check_coordinate(power, params)
+    lo, hi = params[0], params[-1]
+
+    def coord(p):
+        return (2.0 * param_coordinate(np.asarray(p, dtype=float), lo, hi, power) - lo - hi) / (hi - lo)
+
+    c = coord(params)
+    r = xs[0].shape[1]
+    nb = degree + 1
+    # Per-trajectory normal equations with the polynomial features [x, c x, c^2 x, ...].
+    Gs, Cs, traces = [], [], []
+    for ci, x in zip(c, xs):
+        X, Y = x[:-1], x[1:]
+        XX, XY = X.T @ X, X.T @ Y
+        pw = ci ** np.arange(2 * degree + 1)
+        Gs.append(np.block([[pw[m + n] * XX for n in range(nb)] for m in range(nb)]))
+        Cs.append(np.concatenate([pw[m] * XY for m in range(nb)]))
+        traces.append(np.trace(XX) / r)
+
+    def solve(lam, keep):
+        keep = list(keep)
+        G = sum(Gs[j] for j in keep)
+        C = sum(Cs[j] for j in keep)
+        pen = np.concatenate([np.zeros(r), np.full(degree * r, lam * sum(traces[j] for j in keep))])
+        B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T  # (r, nb r)
+        return B.reshape(r, nb, r).transpose(1, 0, 2)  # (nb, r, r)
+
+    def at_(B, ci):
+        return sum(ci**m * B[m] for m in range(nb))
+
+    info: dict = {"degree": int(degree), "power": power}
+    if isinstance(ridge, LeaveOneOut):
+        if ridge.criterion != "one-step":
+            raise ConfigError(f"the joint fit chooses its ridge by one-step error; {ridge.criterion!r} is chosen by dualest.selection")
+        if q < 3:
+            raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
+        if degree == 0:
+            lam = 0.0
+        else:
+            scores = {}
+            for lam_ in ridge.candidates(RIDGE_GRID):
+                errs = []
+                for i in range(1, q - 1):
+                    A = at_(solve(lam_, [j for j in range(q) if j != i]), c[i])
+                    X, Y = xs[i][:-1], xs[i][1:]
+                    errs.append(np.sum((Y - X @ A.T) ** 2) / np.sum(Y**2))
+                scores[float(lam_)] = float(np.mean(errs))
+            lam = min(scores, key=scores.get)
+            info["loo_one_step_error"] = scores
+    else:
+        try:
+            lam = float(ridge)
+        except (TypeError, ValueError):
+            lam = float("nan")
+        if not (np.isfinite(lam) and lam >= 0):
+            raise ConfigError(f"ridge must be a number >= 0 or a LeaveOneOut, got {ridge!r}")
+    B = solve(lam, range(q))
+    info["ridge"] = float(lam)
+    c_out = c if at is None else coord(np.asarray(at, dtype=float).reshape(-1))
+    return np.stack([at_(B, ci) for ci in c_out]), info

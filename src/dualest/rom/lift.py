@@ -1,0 +1,278 @@
+"""Reconstruction lift: full states ``U x + B^T f(x, p)`` beyond the POD modes' span."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Sequence
+
+import numpy as np
+import scipy.linalg
+
+from ..choice import LeaveOneOut
+from ..errors import ConfigError, DataError
+from .fit import _check_training
+
+
+@dataclass(frozen=True)
+class Lift:
+    r"""A map from a reduced estimate to the truncated POD modes' span.
+
+    The full state of an estimate ``x`` at parameter ``p`` is reconstructed as
+    :math:`U x + B^T f(x, p)`, features :math:`f = [c^m x;\ c^m]_{m = 0..d}` with
+    :math:`c(p) = (2 p - p_1 - p_q) / (p_q - p_1)` (``d = 0``: no dependence on p), followed,
+    when ``quadratic``, by the products :math:`x_i x_j / s` (:math:`i \le j`, ``s = x_scale``):
+    a quadratic manifold, which can represent the higher harmonics of a limit cycle that the
+    truncated modes carry as products of the leading ones.  ``B`` is ``(n_features, space)``; its
+    rows are orthogonal to ``U`` when fitted on POD residuals (:func:`fit_lift`).
+    """
+
+    B: np.ndarray
+    p_lo: float
+    p_hi: float
+    degree: int
+    quadratic: bool = False
+    x_scale: float = 1.0
+    loo_errors: dict = field(default_factory=dict)  # (degree, quadratic) -> leave-one-p-out error
+    E: np.ndarray | None = None  # (n_features, r): the in-span correction of a denoising lift
+
+    @property
+    def label(self) -> str:
+        return lift_label(self.degree, self.quadratic)
+
+    def features(self, x, p) -> np.ndarray:
+        """``f(x, p)`` for ``x (..., r)`` and ``p`` broadcastable to ``x.shape[:-1]``."""
+        x = np.asarray(x, dtype=float)
+        f = [np.concatenate([x, np.ones(x.shape[:-1] + (1,))], axis=-1)]
+        if self.degree > 0:  # for degree 0, p is not used (it may be NaN, e.g. rROM-KF's)
+            c = (2.0 * np.asarray(p, dtype=float) - self.p_lo - self.p_hi) / (self.p_hi - self.p_lo)
+            c = np.broadcast_to(c, x.shape[:-1])[..., None]
+            f = [c**m * f[0] for m in range(self.degree + 1)]
+        if self.quadratic:
+            i, j = np.triu_indices(x.shape[-1])
+            f.append(x[..., i] * x[..., j] / self.x_scale)
+        return np.concatenate(f, axis=-1)
+
+    def residual(self, x, p) -> np.ndarray:
+        """The lift's part of the reconstruction outside span(U), ``(..., space)``."""
+        return self.features(x, p) @ self.B
+
+    def reduced(self, x, p, features=None) -> np.ndarray:
+        """The reduced coordinates of the reconstruction: ``x``, or ``x + E^T f(x, p)`` for a denoising
+        lift (``features``: ``f(x, p)`` if already formed)."""
+        x = np.asarray(x, dtype=float)
+        if self.E is None:
+            return x
+        return x + (self.features(x, p) if features is None else features) @ self.E
+
+
+def lift_label(degree: int, quadratic: bool) -> str:
+    """``"1"``, ``"1+quadratic"``: how results name a lift's features."""
+    return f"{degree}+quadratic" if quadratic else f"{degree}"
+
+
+LIFT_DEGREES = (1, 2, 3)
+
+
+class LiftSystem:
+    """The lift's least-squares data on the training trajectories, for the largest feature set
+    (degree ``degree``, with the quadratic features if ``quadratic``): per trajectory the
+    normal matrix, ``F^T R`` and sums, plus the snapshot moments the feature-error covariance
+    needs.  Every smaller candidate is a slice of it, so :func:`fit_lift` forms the full-size
+    products once for all degrees and for several feature covariances (rROM-KF's and apROM's)."""
+
+    def __init__(self, trajectories, params, U: np.ndarray, degree: int, quadratic: bool):
+        Z = _check_training(trajectories, params)
+        self.params = np.asarray(params, dtype=float)
+        self.U = np.asarray(U, dtype=float)
+        q, r = len(self.params), self.U.shape[1]
+        if q < 2:
+            raise DataError("the lift needs at least two training parameters")
+        self.r, self.degree, self.quadratic = r, int(degree), bool(quadratic)
+        self.lo, self.hi = float(self.params[0]), float(self.params[-1])
+        xs = [z @ self.U for z in Z]
+        self.x_scale = float(np.sqrt(np.mean([np.mean(np.sum(x * x, axis=-1)) for x in xs]))) or 1.0
+        shell = self.shell(np.zeros((0, Z.shape[2])), self.degree, self.quadratic)
+        self.G, self.FtR, self.rr, self.n, self.zz = [], [], [], [], []
+        cs = []
+        for z, x, p in zip(Z, xs, self.params):
+            F = shell.features(x, p)
+            res = z - x @ self.U.T
+            self.G.append(F.T @ F)
+            self.FtR.append(F.T @ res)
+            self.rr.append(float(np.sum(res * res)))
+            self.n.append(len(z))
+            self.zz.append(float(np.sum(z * z)))
+            cs.append(np.full(len(z), (2.0 * p - self.lo - self.hi) / (self.hi - self.lo)))
+        c, X = np.concatenate(cs), np.concatenate(xs)
+        D = self.degree
+        self.mc = np.array([np.mean(c**m) for m in range(2 * D + 1)])  # E[c^m]
+        self.mcx = np.stack([np.mean(c[:, None] ** m * X, axis=0) for m in range(D + 1)])  # E[c^m x]
+        self.M = X.T @ X / len(X)  # E[x x^T]
+        self._cross = None
+
+    def shell(self, B, degree, quadratic, loo=None, E=None) -> Lift:
+        return Lift(B, self.lo, self.hi, int(degree), bool(quadratic), self.x_scale, dict(loo or {}), E)
+
+    def columns(self, degree: int, quadratic: bool) -> np.ndarray:
+        r1 = self.r + 1
+        lin = np.arange(r1 * (degree + 1))
+        if not quadratic:
+            return lin
+        nq = self.r * (self.r + 1) // 2
+        return np.concatenate([lin, r1 * (self.degree + 1) + np.arange(nq)])
+
+    def error_moments(self, S: np.ndarray | None):
+        """Mean ``mu`` and covariance ``C`` of the feature errors ``f(x + e) - f(x)``, averaged over
+        the training snapshots, for ``e ~ N(0, S)`` independent of ``x`` (exact Gaussian moments)."""
+        r, D, r1 = self.r, self.degree, self.r + 1
+        nl = r1 * (D + 1)
+        nf = nl + (r * (r + 1) // 2 if self.quadratic else 0)
+        mu, C = np.zeros(nf), np.zeros((nf, nf))
+        if S is None:
+            return mu, C
+        for m in range(D + 1):
+            for k in range(D + 1):
+                C[m * r1 : m * r1 + r, k * r1 : k * r1 + r] = self.mc[m + k] * S
+        if self.quadratic:
+            i, j = np.triu_indices(r)
+            s, M = self.x_scale, self.M
+            ix = np.ix_
+            mu[nl:] = S[i, j] / s
+            C[nl:, nl:] = (M[ix(i, i)] * S[ix(j, j)] + M[ix(i, j)] * S[ix(j, i)] + M[ix(j, i)] * S[ix(i, j)]
+                           + M[ix(j, j)] * S[ix(i, i)] + S[ix(i, i)] * S[ix(j, j)] + S[ix(i, j)] * S[ix(j, i)]) / s**2
+            for m in range(D + 1):  # Cov(c^m e_k, e_i x_j + x_i e_j + e_i e_j)
+                blk = (self.mcx[m][i][:, None] * S[j, :] + self.mcx[m][j][:, None] * S[i, :]) / s
+                C[nl:, m * r1 : m * r1 + r] = blk
+                C[m * r1 : m * r1 + r, nl:] = blk.T
+        return mu, C
+
+    def cross(self):
+        """``T T^T``, ``T F_i^T`` and ``F_i F_i^T`` (``F_i = F^T R`` of trajectory i, ``T`` their
+        sum): every full-size product leave-one-out needs, formed once."""
+        if self._cross is None:
+            T = sum(self.FtR)
+            self._cross = (T @ T.T, [T @ f.T for f in self.FtR], [f @ f.T for f in self.FtR])
+        return self._cross
+
+
+def _shift(mu: np.ndarray, k0: int) -> np.ndarray:
+    """``L`` with ``L (F^T R) = (F + 1 mu^T)^T R``: the constant feature's row of ``F^T R`` is ``1^T R``."""
+    L = np.eye(len(mu))
+    L[:, k0] += mu
+    return L
+
+
+def _solve_lift(system: LiftSystem, idx, cols, mu, C, ridge):
+    """``(A, L)`` of the errors-in-variables normal equations over trajectories ``idx``:
+    ``A B = L sum_i (F_i^T R_i)[cols]``."""
+    ix = np.ix_(cols, cols)
+    G = sum(system.G[i][ix] for i in idx)
+    A = _expected_normal(G, sum(system.n[i] for i in idx), mu[cols], C[ix], system.r)
+    A += ridge * (np.trace(G) / len(G)) * np.eye(len(G))
+    return A, _shift(mu[cols], system.r)
+
+
+def _expected_normal(G, n, mu, C, k0):
+    """``E[(F + 1 mu^T + errors)^T (...)]`` over ``n`` snapshots with normal matrix ``G = F^T F``:
+    ``G + s mu^T + mu s^T + n (mu mu^T + C)``, ``s = F^T 1`` the constant feature's (index ``k0``) column."""
+    s = G[:, k0]
+    return G + np.outer(s, mu) + np.outer(mu, s) + n * (np.outer(mu, mu) + C)
+
+
+def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | LeaveOneOut = 1,
+             feature_cov: np.ndarray | None = None, ridge: float = 1e-9,
+             quadratic: bool | LeaveOneOut = False, denoise: bool = False) -> Lift:
+    r"""Fit the :class:`Lift` of the POD residuals :math:`z - U U^T z` on the training trajectories.
+
+    Minimises the expected squared error of the lifted reconstruction from an estimate
+    :math:`x + e` of the exact coordinates :math:`x = U^T z`, with :math:`e \sim N(0, S)`
+    (``feature_cov``, ``(r, r)``, e.g. a Kalman filter's steady-state posterior covariance;
+    ``None``: no error), summed over the training snapshots:
+    :math:`\sum_{i,k} E\| (I - U U^T) z^{(i)}_k - B^T f(x^{(i)}_k + e, p^{(i)}) \|^2`, so the map
+    does not amplify the estimation error more than it removes residual (the errors-in-variables
+    form of ridge regression).  The feature errors' mean and covariance are exact Gaussian moments
+    (:meth:`LiftSystem.error_moments`).  ``ridge`` adds :math:`\lambda s I` (:math:`s` the mean
+    diagonal of the normal matrix) for conditioning.
+
+    ``denoise=True`` (needs ``feature_cov``) also corrects the estimate inside span(U): the
+    reconstruction becomes :math:`U (x + E^T f) + B^T f` with :math:`E` minimising
+    :math:`\sum_k E\| e + E^T f(x_k + e, p) \|^2`, the same regression for the error of the
+    reduced coordinates (a learned denoiser: it pulls an estimate towards the training manifold);
+    its expected error enters the leave-one-out scores.
+
+    ``trajectories`` may be a :class:`LiftSystem` already formed (then ``params`` and ``U`` are
+    ignored).  ``degree=LeaveOneOut(grid)`` (default grid :data:`LIFT_DEGREES`) and/or
+    ``quadratic=LeaveOneOut()`` choose the degree in p and whether to add the quadratic features by leave-one-parameter-out: for each interior
+    training parameter, the lift fitted without its trajectory reconstructs it, and the expected
+    relative MSE is averaged; degrees that leave fewer than ``degree + 1`` parameters in such a
+    fit are skipped.  The errors per candidate are in ``Lift.loo_errors``.
+
+    For ``degree = 0``, no quadratic features and ``feature_cov = None`` every row of ``B`` is a
+    multiple of the mean POD residual (:math:`U^T Z^T (I - U U^T) Z = 0` for the POD basis of the
+    same snapshots): a p-independent linear map can only add a multiple of that one field; a
+    p-dependent or quadratic one can do more.
+    """
+    for name, v in (("degree", degree), ("quadratic", quadratic)):
+        if isinstance(v, str):
+            raise ConfigError(f"lift {name} must be a value or a LeaveOneOut, got {v!r}")
+    system = trajectories if isinstance(trajectories, LiftSystem) else None
+    q = len(system.params if system is not None else np.asarray(params))
+    if isinstance(degree, LeaveOneOut):
+        degs = [d for d in degree.candidates(LIFT_DEGREES) if d + 1 <= q - 1] if q >= 3 else []
+        degs = degs or [1]
+    else:
+        degs = [degree]
+    for d in degs:
+        if not isinstance(d, (int, np.integer)) or not 0 <= d < q:
+            raise ConfigError(f"lift degree must be an integer in [0, {q - 1}], got {d}")
+    quads = [bool(v) for v in quadratic.candidates((False, True))] if isinstance(quadratic, LeaveOneOut) else [bool(quadratic)]
+    if system is None:
+        system = LiftSystem(trajectories, params, U, max(degs), any(quads))
+    elif max(degs) > system.degree or (any(quads) and not system.quadratic):
+        raise ConfigError(f"the LiftSystem (degree {system.degree}, quadratic {system.quadratic}) lacks "
+                          f"features for degree {max(degs)}, quadratic {any(quads)}")
+    r = system.r
+    S = None
+    if feature_cov is not None:
+        S = np.asarray(feature_cov, dtype=float)
+        if S.shape != (r, r):
+            raise DataError(f"feature_cov must be ({r}, {r}), got {S.shape}")
+    if denoise and S is None:
+        raise ConfigError("a denoising lift needs the estimate's error covariance (feature_cov)")
+    mu, C = system.error_moments(S)
+    rr_ = np.arange(r)
+    cands = [(int(d), qd) for d in degs for qd in quads]
+    loo = {}
+    if (isinstance(degree, LeaveOneOut) or isinstance(quadratic, LeaveOneOut)) and q >= 3:
+        TT, TF, FF = system.cross()
+        for d, qd in cands:
+            cols = system.columns(d, qd)
+            ix = np.ix_(cols, cols)
+            errs = []
+            for i in range(1, q - 1):
+                keep = [j for j in range(q) if j != i]
+                A, L = _solve_lift(system, keep, cols, mu, C, ridge)
+                # B = A^-1 L K with K = T - F_i (rows cols); the held-out error is
+                # ||R_i - F~_i B||^2 + N_i tr(B^T C B) = rr - 2 tr(B^T L F_i) + tr((G~_i + N_i C) B B^T)
+                KK = TT[ix] - TF[i][ix] - TF[i][ix].T + FF[i][ix]
+                KF = TF[i][ix] - FF[i][ix]  # K F_i^T
+                Ainv_L = np.linalg.solve(A, L)
+                BBt = Ainv_L @ KK @ Ainv_L.T
+                BFt = Ainv_L @ KF @ L.T  # B (L F_i)^T
+                n_i = system.n[i]
+                Gt = _expected_normal(system.G[i][ix], n_i, mu[cols], C[ix], r)
+                e = system.rr[i] - 2.0 * np.trace(BFt) + np.sum(Gt * BBt)
+                if denoise:  # + E||e + E^T f~||^2 with E fitted without trajectory i
+                    Cx = C[np.ix_(cols, rr_)]
+                    Ei = -np.linalg.solve(A, sum(system.n[j] for j in keep) * Cx)
+                    e += n_i * np.trace(S) + 2.0 * n_i * np.sum(Ei * Cx) + np.sum(Ei * (Gt @ Ei))
+                errs.append(e / system.zz[i])
+            loo[(d, qd)] = float(np.mean(errs))
+        best = min(loo, key=loo.get)
+    else:
+        best = cands[0]
+    cols = system.columns(*best)
+    A, L = _solve_lift(system, range(q), cols, mu, C, ridge)
+    B = scipy.linalg.solve(A, L @ sum(f[cols] for f in system.FtR), assume_a="pos")
+    E = -scipy.linalg.solve(A, sum(system.n) * C[np.ix_(cols, rr_)], assume_a="pos") if denoise else None
+    return system.shell(B, best[0], best[1], loo, E)

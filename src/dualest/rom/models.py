@@ -1,0 +1,87 @@
+"""The fitted reduced-order models: the robust linear ROM and the polytopic ROM."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from .coordinate import check_coordinate
+from .weights import SoftmaxWeights, WeightFunction
+
+
+@dataclass(frozen=True)
+class LinearROM:
+    """``x_{k+1} = A x_k + w_k`` on the POD basis ``U`` (space, r).
+
+    ``Q`` is the covariance of the one-step residuals ``x_{k+1} - A x_k`` on the
+    training data (in reduced coordinates), the default process noise.
+    """
+
+    U: np.ndarray
+    A: np.ndarray
+    Q: np.ndarray
+    singular_values: np.ndarray | None = None  # of the POD, when this model computed it
+
+    @property
+    def rank(self) -> int:
+        return self.A.shape[0]
+
+
+@dataclass(frozen=True)
+class PolytopicROM:
+    """``x_{k+1} = sum_i w_i(p) A_i x_k + w_k`` on the global POD basis ``U``.
+
+    ``operators`` is ``(q, r, r)``, ``params`` the sorted training parameters
+    ``(q,)``; ``Q`` pools the local one-step residuals (each local model on its
+    own trajectory).
+    """
+
+    U: np.ndarray
+    operators: np.ndarray
+    params: np.ndarray
+    Q: np.ndarray
+    weights: WeightFunction = field(default_factory=SoftmaxWeights)
+    fit_info: dict | None = None  # how the operators were fitted (e.g. the chosen ridge), for the results
+
+    def __post_init__(self):
+        check_coordinate(self.power, self.params)
+
+    @property
+    def power(self) -> float:
+        """The power a of the model's parameter coordinate (:func:`param_coordinate`)."""
+        return float(getattr(self.weights, "power", 1.0))
+
+    @property
+    def rank(self) -> int:
+        return self.operators.shape[1]
+
+    @property
+    def p_range(self) -> tuple[float, float]:
+        return float(self.params[0]), float(self.params[-1])
+
+    def weights_at(self, p) -> jax.Array:
+        lo, hi = self.p_range
+        return self.weights(p, jnp.asarray(self.params), hi - lo)
+
+    def operator(self, p) -> jax.Array:
+        """``A_r(p) = sum_i w_i(p) A_r^(i)`` (jit/vmap friendly in ``p``)."""
+        return jnp.tensordot(self.weights_at(p), jnp.asarray(self.operators), axes=1)
+
+    def local(self, i: int) -> LinearROM:
+        return LinearROM(self.U, self.operators[i], self.Q)
+
+
+def _residual_cov(xs: Sequence[np.ndarray], As: Sequence[np.ndarray]) -> np.ndarray:
+    res = np.concatenate([x[1:] - x[:-1] @ A.T for x, A in zip(xs, As)])
+    Q = res.T @ res / res.shape[0]
+    return 0.5 * (Q + Q.T)
+
+
+class Models(NamedTuple):
+    """The robust and the polytopic ROM, on one POD basis."""
+
+    robust: LinearROM
+    polytopic: PolytopicROM

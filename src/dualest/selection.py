@@ -1,0 +1,127 @@
+"""Settings chosen by leave-one-parameter-out on the training data, with the filters in the loop.
+
+* :func:`refit_by_filter` — the joint fit's ridge, and optionally its parameter coordinate, by the
+  known-p Kalman filter's error on each held-out training trajectory;
+* :func:`fit_lifts` — the reconstruction lifts of a :class:`~dualest.tuning.Reconstruction`, with
+  their degree and features chosen by leave-one-out.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .choice import LeaveOneOut
+from .data import TrajectorySet
+from .errors import ConfigError, DataError
+from .estimators import engine as eng
+from .estimators.params import FilterParams, KFParams, known_p_params
+from .estimators.spec import rrom_kf
+from .filters.riccati import steady_state_cov
+from .rom import LiftSystem, Models, PolytopicROM, fit_joint_operators, fit_lift
+from .rom.coordinate import check_coordinate
+from .rom.joint import RIDGE_GRID
+from .rom.lift import LIFT_DEGREES
+from .rom.models import _residual_cov
+from .sensors import PointSensors
+from .tuning import Reconstruction, RomChoice
+
+
+def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
+                    rom: RomChoice, seed: int = 0, engine: str = "numba") -> Models:
+    """The joint fit's ridge, and with ``rom.coordinate`` its parameter coordinate, chosen by leave-one-p-out
+    *filter* error.
+
+    For each candidate (coordinate power a, ridge) and each interior training p, the joint operators
+    fitted without that trajectory give ``A(p)``; the known-p Kalman filter with the study's ``Q``,
+    ``H``, ``R`` and prior runs on that trajectory's noisy sensor readings (seeded), and its
+    second-half relative MSE in the POD coordinates is averaged.  The one-step criterion of
+    :func:`dualest.rom.fit_joint_operators` can pick a ridge for which the filters diverge; this one
+    scores what the filters do.  Powers for which the training parameters are not all positive are
+    skipped.  Returns the models with the polytopic operators refitted (and its weight function in
+    the chosen coordinate).
+    """
+    poly = models.polytopic
+    info = dict(poly.fit_info or {})
+    if info.get("local_fit") != "joint" or not rom.ridge_by_filter:
+        raise ConfigError("choosing the ridge by filter error needs local_fit='joint' and "
+                          "ridge=LeaveOneOut(criterion='filter')")
+    order = np.argsort(train.params)
+    Z, params = train.snapshots[order], np.asarray(train.params, dtype=float)[order]
+    q = len(params)
+    if q < 3:
+        raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
+    if rom.coordinate is None:
+        powers = [poly.power]
+    else:
+        powers = []
+        for a in rom.coordinate.candidates(()):
+            try:
+                check_coordinate(a, params)
+            except ConfigError:
+                continue
+            powers.append(float(a))
+        if not powers:
+            raise ConfigError("no candidate parameter coordinate is defined on the training parameters")
+    ridge_grid = rom.ridge.candidates(RIDGE_GRID)
+    U = models.robust.U
+    xs = [z @ U for z in Z]
+    rng = np.random.default_rng([seed, 7919])
+    ys = [sensors.observe(z) + noise_std * rng.standard_normal((len(z), sensors.n_meas)) for z in Z]
+    ad = fp.adaptive
+    degree = int(info["degree"])
+    folds = list(range(1, q - 1))
+    x_true = np.stack([xs[i] for i in folds])
+    zz = np.stack([np.sum(Z[i] ** 2, axis=-1) for i in folds])
+    ys_folds = np.stack([ys[i] for i in folds])
+    kf = dataclasses.replace(rrom_kf(), id="known-p-kf")  # the KF on given operators, all folds in one batch
+    scores = {}
+    for a in powers:
+        scores[a] = {}
+        for lam in ridge_grid:
+            A = np.stack([fit_joint_operators([xs[j] for j in range(q) if j != i], np.delete(params, i), degree,
+                                              float(lam), at=[params[i]], power=a)[0][0] for i in folds])
+            kp = KFParams(A, ad.Q, ad.H, ad.R, ad.m0, ad.P0, params[folds])
+            with np.errstate(all="ignore"):
+                e = np.sum((x_true - eng.run(kf, kp, ys_folds, engine=engine).x) ** 2, axis=-1) / zz
+                score = float(e[:, e.shape[1] // 2 :].mean())
+            scores[a][float(lam)] = score if np.isfinite(score) else float("inf")  # the filter diverged
+    best_a, best = min(((a, lam) for a in powers for lam in scores[a]), key=lambda k: scores[k[0]][k[1]])
+    ops, new_info = fit_joint_operators(xs, params, degree, best, power=best_a)
+    new_info = {"local_fit": "joint", **new_info, "ridge_criterion": "loo-filter", "loo_filter_error": scores[best_a],
+                "loo_one_step_ridge": info.get("ridge")}
+    if len(powers) > 1:
+        new_info |= {"power_criterion": "loo-filter",
+                     "loo_filter_error_by_power": {f"{a:g}": min(scores[a].values()) for a in powers}}
+    refit = PolytopicROM(U=poly.U, operators=ops, params=poly.params, Q=_residual_cov(xs, list(ops)),
+                         weights=dataclasses.replace(poly.weights, power=best_a), fit_info=new_info)
+    return Models(models.robust, refit)
+
+
+def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruction: Reconstruction) -> dict:
+    """The reconstruction lifts of ``reconstruction`` (empty for ``kind="pod"``), keyed by estimator id.
+
+    The jKF, the mKF and the known-p KF share one lift polynomial in p; rROM-KF, which has no p,
+    gets the best p-independent one (``degree = 0``); both with or without the quadratic features as
+    ``reconstruction`` says.  Each is fitted (:func:`dualest.rom.fit_lift`, on one
+    :class:`dualest.rom.LiftSystem`) with its filter's steady-state posterior covariance as the
+    feature-error covariance: the robust model's for rROM-KF, the mean over the training p of the
+    known-p filter's on ``A(p)`` for the others.
+    """
+    if reconstruction.kind == "pod":
+        return {}
+    order = np.argsort(train.params)
+    params = np.asarray(train.params, dtype=float)[order]
+    deg, quad = reconstruction.degree, reconstruction.quadratic
+    max_degree = max(deg.candidates(LIFT_DEGREES)) if isinstance(deg, LeaveOneOut) else deg
+    any_quad = any(quad.candidates((False, True))) if isinstance(quad, LeaveOneOut) else quad
+    system = LiftSystem(train.snapshots[order], params, models.robust.U, max_degree, any_quad)
+    rob = fp.robust
+    S_rob = steady_state_cov(rob.A, rob.Q, rob.H, rob.R)
+    kp = known_p_params(fp.adaptive, models.polytopic.weights, params)
+    S_ad = np.mean([steady_state_cov(kp.A[i], kp.Q[i], kp.H[i], kp.R[i]) for i in range(len(params))], axis=0)
+    den = reconstruction.kind == "denoised"
+    lift_rob = fit_lift(system, None, None, 0, S_rob, quadratic=quad, denoise=den)
+    lift_ad = fit_lift(system, None, None, deg, S_ad, quadratic=quad, denoise=den)
+    return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "known-p-kf": lift_ad}

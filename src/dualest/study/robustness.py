@@ -1,0 +1,99 @@
+"""The study's targets re-evaluated over independent draws of the sensor noise."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .. import pipeline
+from ..data import References
+from ..estimators.spec import ADAPTIVE_IDS, LABELS
+from ..evaluate import metrics
+from ..evaluate.scoring import ReferenceStats, estimate_errors
+from ..sensors import PointSensors, noisy_measurements
+
+
+def measurements(refs: References, sensors: PointSensors, std: float, seed: int, draw: int = 0) -> np.ndarray:
+    """Noisy sensor readings of every reference run, each seeded by (seed, p index, ic) for
+    ``draw = 0`` (the study's measurements) and by (seed, p index, ic, draw) for the extra
+    noise draws of :func:`noise_draw_robustness`."""
+    p_vals = np.unique(refs.p)
+    ys = [
+        noisy_measurements(
+            refs.z(i), sensors, std,
+            np.random.SeedSequence([seed, int(np.searchsorted(p_vals, p)), int(j)] + ([int(draw)] if draw else [])),
+        )
+        for i, (p, j) in enumerate(zip(refs.p, refs.ic))
+    ]
+    return np.stack(ys)
+
+
+def noise_draw_robustness(
+    fp, specs, refs: References, sensors: PointSensors, stats: ReferenceStats, *, noise_std: float, seed: int,
+    n_draws: int, test_params: Sequence[float], min_ratio: float, engine: str,
+) -> dict:
+    """The study's targets re-evaluated over ``n_draws`` independent draws of the sensor noise.
+
+    Draw 0 is the study's own measurements; draws 1.. use the seeds (seed, p index, ic, draw).
+    The per-draw error ratio rROM-KF / estimator (second-half time average, mean over the initial
+    conditions) is one sample of a random variable: this gives its spread (min, median, max over
+    draws), the fraction of draws that reach ``min_ratio``, and the *pooled* ratio (mean error over
+    all draws and initial conditions), the better estimate of the expected errors' ratio.
+    The errors come from ``stats`` (:func:`dualest.pipeline.reference_stats` of ``refs``: formed once
+    for all draws, with the reconstruction lifts if any); the draws run on the study's engine.
+    """
+    p_vals = [float(p) for p in test_params]
+    names = ["rrom-kf", *ADAPTIVE_IDS, "known-p-kf"]
+    err = {n: [] for n in names}  # per draw: (n_p,) second-half mean over ICs
+    perr = {n: [] for n in ADAPTIVE_IDS}  # per draw: (n_p,) max |p_final - p|
+    for d in range(n_draws):
+        ys = measurements(refs, sensors, noise_std, seed, draw=d)
+        estimates = pipeline.run(fp, ys, specs, p_true=refs.p, engine=engine)
+        errs = estimate_errors(stats, estimates)
+        for n in names:
+            h = metrics.time_average(errs[n], "second_half")
+            err[n].append([h[refs.p == p].mean() for p in p_vals])
+        for n in ADAPTIVE_IDS:
+            pf = estimates[n].p[:, -1]
+            perr[n].append([np.abs(pf[refs.p == p] - p).max() for p in p_vals])
+    err = {n: np.asarray(v) for n, v in err.items()}
+    rob = err["rrom-kf"]
+    rows = []
+    for n in names[1:]:
+        ratio = rob / err[n]
+        pooled = rob.mean(0) / err[n].mean(0)
+        for j, p in enumerate(p_vals):
+            row = {
+                "estimator": n,
+                "label": LABELS[n],
+                "p": p,
+                "ratio_pooled": float(pooled[j]),
+                "ratio_min": float(ratio[:, j].min()),
+                "ratio_median": float(np.median(ratio[:, j])),
+                "ratio_max": float(ratio[:, j].max()),
+                "fraction_ratio_ok": float(np.mean(ratio[:, j] >= min_ratio)),
+            }
+            if n in perr:
+                row["p_final_abs_error_max"] = float(np.max(np.asarray(perr[n])[:, j]))
+            rows.append(row)
+    return {"n_draws": n_draws, "rows": rows,
+            "rrom_error_pooled": {f"{p:g}": float(v) for p, v in zip(p_vals, rob.mean(0))}}
+
+
+def robustness_markdown(rob: dict, min_ratio: float, label: str = "p") -> list[str]:
+    """summary.md section for :func:`noise_draw_robustness`'s result."""
+    L = ["", f"## Robustness to the noise draw ({rob['n_draws']} independent draws of the sensor noise, "
+         "the study's own is draw 0)", "",
+         "The targets above are judged on one draw of the noise; the ratio is a random variable. Per test "
+         f"{label}: the pooled ratio (mean rROM-KF error over all draws and initial conditions / the "
+         "estimator's), its range and median over draws, the fraction of draws reaching "
+         f"{min_ratio:g}x, and the largest final |{label}̂ - {label}| over all draws. `apROM-KF (true p)` is the "
+         "known-parameter ceiling.", "",
+         f"| estimator | {label} | pooled ratio | min / median / max over draws | draws >= {min_ratio:g}x | "
+         f"max abs {label} error |", "|---|---|---|---|---|---|"]
+    for r in rob["rows"]:
+        pe = f"{r['p_final_abs_error_max']:.2f}" if "p_final_abs_error_max" in r else "(known)"
+        L.append(f"| {LABELS[r['estimator']]} | {r['p']:g} | {r['ratio_pooled']:.1f} | {r['ratio_min']:.1f} / "
+                 f"{r['ratio_median']:.1f} / {r['ratio_max']:.1f} | {r['fraction_ratio_ok']:.0%} | {pe} |")
+    return L

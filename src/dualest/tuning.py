@@ -1,0 +1,266 @@
+"""Every modelling and filtering choice, as small typed parts, and the named presets.
+
+A :class:`Recipe` is the whole method: how the ROMs are fitted (:class:`RomChoice`) and how the
+filters are tuned (:class:`Tuning`).  Two presets name the recipes that matter:
+
+* ``paper`` — Mowlavi & Benosman exactly: local DMD operators blended by softmax weights
+  (``eps = 1e-2``), the robust ROM's residual covariance as process noise, a zero state prior,
+  ``U x`` reconstruction, the one-step parameter observation of the mKF;
+* ``recommended`` — the package's best recipe (what the cylinder study uses; rationale in
+  ``docs/design.md``): one joint least-squares fit of ``A(p)`` with piecewise-linear weights, its
+  ridge and parameter coordinate chosen by the leave-one-parameter-out error of the known-p Kalman
+  filter, the training mean as state prior, a lifted reconstruction chosen by leave-one-out, and the
+  mKF's recurrent sensitivity.
+
+Every part is a frozen dataclass; a setting that is chosen from the training data is a
+:class:`~dualest.choice.LeaveOneOut`, and an option that does not apply is refused, not ignored.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Literal
+
+from .choice import LeaveOneOut
+from .errors import ConfigError
+from .estimators.spec import MKFOptions, EstimatorSpec, dual_ukf, joint_ukf, known_p_kf, rrom_kf
+from .filters.unscented import MerweScaledSigmaPoints
+from .rom.coordinate import POWER_GRID, check_coordinate
+from .rom.joint import RIDGE_GRID
+from .rom.lift import LIFT_DEGREES
+from .rom.weights import LinearInterpWeights, SoftmaxWeights
+
+
+def _positive(owner: str, name: str, v) -> None:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+        raise ConfigError(f"{owner}.{name} must be a positive number, got {v!r}")
+
+
+def _one_of(owner: str, name: str, v, options) -> None:
+    if v not in options:
+        raise ConfigError(f"{owner}.{name} must be one of {options}, got {v!r}")
+
+
+@dataclass(frozen=True)
+class StatePrior:
+    """The initial state estimate, the same for every estimator.
+
+    ``start="zero"`` (the paper): ``x = 0`` with covariance ``cov_scale * E[x x^T]``, the second
+    moment of the training POD coefficients.  ``"training-mean"``: their mean, with
+    ``cov_scale`` times their covariance (with an uncentred POD the zero start leaves an error on the
+    mean-flow mode that the closed loop removes only slowly).
+    """
+
+    start: Literal["zero", "training-mean"] = "zero"
+    cov_scale: float = 1.0
+
+    def __post_init__(self):
+        _one_of("StatePrior", "start", self.start, ("zero", "training-mean"))
+        _positive("StatePrior", "cov_scale", self.cov_scale)
+
+
+@dataclass(frozen=True)
+class ProcessNoise:
+    """``Q = scale * C``, ``C`` a covariance of one-step residuals in the reduced coordinates.
+
+    ``source``: ``"robust"`` (the robust ROM's residuals on all training data, the same ``Q`` for
+    every estimator), ``"own"`` (each model's own residuals: the polytopic model's node operators on
+    their own trajectories) or ``"leave-one-out"`` (for the polytopic filters, the residuals of the
+    model fitted without each interior training trajectory; :func:`dualest.rom.leave_one_out_residual_cov`).
+    """
+
+    source: Literal["robust", "own", "leave-one-out"] = "robust"
+    scale: float = 1.0
+
+    def __post_init__(self):
+        _one_of("ProcessNoise", "source", self.source, ("robust", "own", "leave-one-out"))
+        _positive("ProcessNoise", "scale", self.scale)
+
+
+@dataclass(frozen=True)
+class ParameterModel:
+    """The filters' model of the unknown parameter p (a random walk, kept in the training range by clipping).
+
+    ``prior_mean``: ``None`` is the mean of the training parameters (the paper); ``prior_var``:
+    ``None`` is ``dp^2 / 12``, the variance of a uniform prior on the training range ``dp``;
+    ``walk_std_per_step``: the standard deviation of p's random walk per step, as a fraction of
+    ``dp`` (the variance per step is ``(walk_std_per_step * dp)^2``).
+    """
+
+    prior_mean: float | None = None
+    prior_var: float | None = None
+    walk_std_per_step: float = 1e-4
+
+    def __post_init__(self):
+        if self.prior_var is not None:
+            _positive("ParameterModel", "prior_var", self.prior_var)
+        if self.prior_mean is not None and not math.isfinite(self.prior_mean):
+            raise ConfigError(f"ParameterModel.prior_mean must be finite, got {self.prior_mean!r}")
+        _positive("ParameterModel", "walk_std_per_step", self.walk_std_per_step)
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """How a reduced estimate becomes a full state.
+
+    ``kind="pod"`` (the paper): ``U x``.  ``"lifted"``: ``U x + B^T f(x, p)``, a lift to the span of
+    the truncated POD modes fitted on the training snapshots (:func:`dualest.rom.fit_lift`; rROM-KF
+    gets the best p-independent one); ``degree`` is its degree in p and ``quadratic`` whether it
+    uses the products ``x_i x_j``, each a value or chosen by leave-one-out (the default).
+    ``"denoised"``: the lifted one, and the estimate also corrected inside span(U) by the same
+    regression.  ``degree``/``quadratic`` apply to the lifted kinds only.
+    """
+
+    kind: Literal["pod", "lifted", "denoised"] = "pod"
+    degree: int | LeaveOneOut | None = None
+    quadratic: bool | LeaveOneOut | None = None
+
+    def __post_init__(self):
+        _one_of("Reconstruction", "kind", self.kind, ("pod", "lifted", "denoised"))
+        if self.kind == "pod":
+            if self.degree is not None or self.quadratic is not None:
+                raise ConfigError("Reconstruction(kind='pod') takes no degree or quadratic (they are the lift's)")
+            return
+        if self.degree is None:
+            object.__setattr__(self, "degree", LeaveOneOut(LIFT_DEGREES, "reconstruction"))
+        if self.quadratic is None:
+            object.__setattr__(self, "quadratic", LeaveOneOut((False, True), "reconstruction"))
+        d = self.degree
+        if not (isinstance(d, LeaveOneOut) or (isinstance(d, int) and not isinstance(d, bool) and 1 <= d <= 3)):
+            raise ConfigError(f"Reconstruction.degree must be an integer in [1, 3] or a LeaveOneOut, got {d!r}")
+        if not isinstance(self.quadratic, (bool, LeaveOneOut)):
+            raise ConfigError(f"Reconstruction.quadratic must be True, False or a LeaveOneOut, got {self.quadratic!r}")
+
+
+@dataclass(frozen=True)
+class Tuning:
+    """How the filters are tuned: every choice, each in its own typed part."""
+
+    state_prior: StatePrior = field(default_factory=StatePrior)
+    process_noise: ProcessNoise = field(default_factory=ProcessNoise)
+    parameter: ParameterModel = field(default_factory=ParameterModel)
+    sigma_points: MerweScaledSigmaPoints = field(default_factory=MerweScaledSigmaPoints)
+    mkf: MKFOptions = field(default_factory=MKFOptions)
+    reconstruction: Reconstruction = field(default_factory=Reconstruction)
+
+    def __post_init__(self):
+        for name, cls in (("state_prior", StatePrior), ("process_noise", ProcessNoise), ("parameter", ParameterModel),
+                          ("sigma_points", MerweScaledSigmaPoints), ("mkf", MKFOptions),
+                          ("reconstruction", Reconstruction)):
+            if not isinstance(getattr(self, name), cls):
+                raise ConfigError(f"Tuning.{name} must be a {cls.__name__}, got {getattr(self, name)!r}")
+
+    def estimators(self, weights, known_p: bool = True) -> tuple[EstimatorSpec, ...]:
+        """The specs of the estimators tuned so, on a polytopic model with ``weights``: rROM-KF, the jKF,
+        the mKF and, with ``known_p``, the known-p reference."""
+        specs = (rrom_kf(), joint_ukf(weights, self.sigma_points), dual_ukf(weights, self.sigma_points, self.mkf))
+        return specs + ((known_p_kf(weights),) if known_p else ())
+
+
+@dataclass(frozen=True)
+class RomChoice:
+    """How the polytopic ROM is built (the robust ROM has no options beyond the POD rank).
+
+    ``weights``: a weight function object (:class:`~dualest.rom.SoftmaxWeights` with its ``eps``, or
+    :class:`~dualest.rom.LinearInterpWeights`), whose ``power`` is the parameter coordinate.
+    ``local_fit``: ``"dmd"`` (the paper: each node's own DMD, truncated at ``local_rank``) or
+    ``"joint"`` (one least-squares fit of ``A(p)`` of ``degree`` with ``ridge``, a number or a
+    :class:`~dualest.choice.LeaveOneOut` with criterion ``"one-step"`` or ``"filter"``).
+    ``coordinate``: ``None`` keeps the weights' ``power``; a ``LeaveOneOut`` (criterion ``"filter"``,
+    grid of powers, default :data:`dualest.rom.POWER_GRID`) chooses it with the ridge by the known-p
+    filter's leave-one-out error (needs the joint fit and a filter-chosen ridge).
+    """
+
+    weights: SoftmaxWeights | LinearInterpWeights = field(default_factory=SoftmaxWeights)
+    local_fit: Literal["dmd", "joint"] = "dmd"
+    local_rank: int | None = None
+    degree: int | None = None
+    ridge: float | LeaveOneOut | None = None
+    coordinate: LeaveOneOut | None = None
+
+    def __post_init__(self):
+        if not isinstance(self.weights, (SoftmaxWeights, LinearInterpWeights)):
+            raise ConfigError(f"RomChoice.weights must be SoftmaxWeights or LinearInterpWeights, got {self.weights!r}")
+        _one_of("RomChoice", "local_fit", self.local_fit, ("dmd", "joint"))
+        if self.local_fit == "dmd":
+            if self.degree is not None or self.ridge is not None or self.coordinate is not None:
+                raise ConfigError("RomChoice(local_fit='dmd') takes no degree, ridge or coordinate (the joint fit's)")
+            if self.local_rank is not None and not (isinstance(self.local_rank, int) and self.local_rank >= 1):
+                raise ConfigError(f"RomChoice.local_rank must be a positive integer, got {self.local_rank!r}")
+            return
+        if self.local_rank is not None:
+            raise ConfigError("RomChoice(local_fit='joint') takes no local_rank (the local DMD's truncation)")
+        if self.degree is None:
+            object.__setattr__(self, "degree", 1)
+        if self.ridge is None:
+            object.__setattr__(self, "ridge", LeaveOneOut(RIDGE_GRID, "one-step"))
+        if not (isinstance(self.degree, int) and self.degree >= 0):
+            raise ConfigError(f"RomChoice.degree must be a non-negative integer, got {self.degree!r}")
+        r = self.ridge
+        if isinstance(r, LeaveOneOut):
+            _one_of("RomChoice.ridge", "criterion", r.criterion, ("one-step", "filter"))
+        elif isinstance(r, bool) or not isinstance(r, (int, float)) or not (math.isfinite(r) and r >= 0):
+            raise ConfigError(f"RomChoice.ridge must be a number >= 0 or a LeaveOneOut, got {r!r}")
+        if self.coordinate is not None:
+            if not isinstance(self.coordinate, LeaveOneOut) or self.coordinate.criterion != "filter":
+                raise ConfigError("RomChoice.coordinate must be None or LeaveOneOut(criterion='filter')")
+            if not (isinstance(r, LeaveOneOut) and r.criterion == "filter"):
+                raise ConfigError("RomChoice.coordinate is chosen with the ridge by the known-p filter's leave-one-out "
+                                  "error: it needs ridge=LeaveOneOut(criterion='filter')")
+
+    @property
+    def ridge_by_filter(self) -> bool:
+        return isinstance(self.ridge, LeaveOneOut) and self.ridge.criterion == "filter"
+
+    def check_params(self, params) -> None:
+        """The coordinate ``p^a`` with ``a != 1`` needs positive parameters."""
+        check_coordinate(self.weights.power, params)
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """The whole method: the ROM fit and the filter tuning."""
+
+    rom: RomChoice = field(default_factory=RomChoice)
+    tuning: Tuning = field(default_factory=Tuning)
+
+    def estimators(self, weights, known_p: bool = True) -> tuple[EstimatorSpec, ...]:
+        """:meth:`Tuning.estimators` of this recipe's tuning."""
+        return self.tuning.estimators(weights, known_p)
+
+    def to_dict(self) -> dict:
+        """JSON-ready, with the weight function's kind (``asdict`` alone drops the class)."""
+        d = asdict(self)
+        d["rom"]["weights"] = {"kind": type(self.rom.weights).__name__, **d["rom"]["weights"]}
+        return d
+
+
+def paper() -> Recipe:
+    """The paper's recipe (module docstring)."""
+    return Recipe()
+
+
+def recommended() -> Recipe:
+    """The package's best recipe (module docstring; rationale and measurements in ``docs/design.md``)."""
+    return Recipe(
+        rom=RomChoice(weights=LinearInterpWeights(), local_fit="joint", degree=1,
+                      ridge=LeaveOneOut(RIDGE_GRID, "filter"), coordinate=LeaveOneOut(POWER_GRID, "filter")),
+        tuning=Tuning(state_prior=StatePrior("training-mean"), mkf=MKFOptions(sensitivity="recurrent"),
+                      reconstruction=Reconstruction("lifted")),
+    )
+
+
+PRESETS = {"paper": paper, "recommended": recommended}
+
+
+def preset(name: str) -> Recipe:
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise ConfigError(f"unknown preset {name!r}; expected one of {sorted(PRESETS)}") from None
+
+
+def with_coordinate(rom: RomChoice, power: float) -> RomChoice:
+    """``rom`` with its weights in the coordinate of ``power`` (and no coordinate left to choose)."""
+    return replace(rom, weights=replace(rom.weights, power=float(power)), coordinate=None)
