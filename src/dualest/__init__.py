@@ -17,4 +17,4 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402

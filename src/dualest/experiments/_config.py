@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, fields
 
-from .. import __version__
+from .._version import __version__
 from ..errors import ConfigError
 from ..tuning import Recipe
 

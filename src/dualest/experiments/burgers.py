@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..data import TrajectorySet, load_trajectories, save_trajectories
 from ._config import StudyConfig, check_recipe
 from ..errors import ConfigError, CorruptDataError

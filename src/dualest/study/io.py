@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
+from .._version import __version__
 from ..data import atomic_write_text
 from ..errors import OutputExistsError
 
