@@ -23,6 +23,7 @@ LAYERS = [
     {"tuning", "evaluate", "online"},
     {"pipeline"},
     {"selection"},
+    {"model"},
     {"study"},
     {"experiments", "plots"},
     {"cli", "__main__", ""},  # "" is the package root, dualest/__init__.py

@@ -15,7 +15,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from .. import pipeline, selection
+from .. import pipeline
+from ..model import fit
 from ..data import References, TrajectorySet
 from ..estimators import engine as eng
 from ..estimators.spec import ADAPTIVE_IDS, LABELS
@@ -54,37 +55,12 @@ def estimate_and_score(
     """Fit the ROMs of ``recipe``, choose what it leaves to the data, run its estimators on the reference
     runs' simulated sensor readings (on ``engine``, timed here) and score them.  ``sensors`` may be a
     function of the fitted models (a design on the POD basis)."""
-    import xarray as xr
-    from threadpoolctl import threadpool_limits
-
     eng.check_engine(engine)
-    timings = {}
-    t0 = time.perf_counter()
-    # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
-    # worker threads competing with XLA's made the fit 5-20x slower (measured).
-    with threadpool_limits(1, user_api="blas"):
-        models = pipeline.fit_roms(train, rank, recipe.rom)
-    timings["fit_roms_s"] = time.perf_counter() - t0
-    log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(train.params)} local models)")
-    if callable(sensors):
-        t0 = time.perf_counter()
-        sensors = sensors(models)
-        timings["sensor_design_s"] = time.perf_counter() - t0
-    tuning = recipe.tuning
-    fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
-    if recipe.rom.ridge_by_filter:
-        t0 = time.perf_counter()
-        models = selection.refit_by_filter(models, train, sensors, fp, noise_std, recipe.rom, seed, engine=engine)
-        fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
-        timings["ridge_by_filter_s"] = time.perf_counter() - t0
-        log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.2g} "
-            f"(one-step criterion: {models.polytopic.fit_info['loo_one_step_ridge']:.2g}), parameter coordinate "
-            f"power {models.polytopic.power:g} in {timings['ridge_by_filter_s']:.1f} s")
-    t0 = time.perf_counter()
-    lifts = selection.fit_lifts(models, train, fp, tuning.reconstruction)
-    if lifts:
-        timings["fit_lifts_s"] = time.perf_counter() - t0
-        log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")
+    design = sensors if callable(sensors) else None
+    model = fit(train, rank, None if design else sensors, noise_std, recipe, seed=seed, engine=engine,
+                sensor_design=design, log=log)
+    timings = dict(model.timings)
+    models, fp, lifts, sensors = model.models, model.params, model.lifts, model.sensors
     specs = recipe.estimators(models.polytopic.weights)
     ys = measurements(refs, sensors, noise_std, seed)
     timings["compile_s"] = eng.warmup(engine, specs)

@@ -1,0 +1,108 @@
+"""A fitted estimation model: a recipe applied to training data and a sensor layout, in one call.
+
+:func:`fit` runs every step a recipe asks for — the ROM fit, the filter parameters, the settings
+chosen by leave-one-parameter-out with the filters in the loop (ridge and parameter coordinate),
+the reconstruction lifts — and returns a :class:`Model`, whose :meth:`Model.run` estimates from
+measurement sequences and :meth:`Model.reconstruct` turns an estimate into full states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from . import pipeline, selection
+from .data import TrajectorySet
+from .errors import ConfigError
+from .estimators.params import Estimate, FilterParams
+from .estimators.spec import EstimatorSpec
+from .evaluate.scoring import reconstruct
+from .rom import Models
+from .sensors import PointSensors
+from .tuning import Recipe, preset
+
+
+@dataclass(frozen=True)
+class Model:
+    """What the estimators need: the ROMs, the filter parameters, the lifts and the estimator specs."""
+
+    models: Models
+    params: FilterParams
+    recipe: Recipe
+    sensors: PointSensors
+    noise_std: float
+    lifts: Mapping[str, object] = field(default_factory=dict)
+    timings: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def estimators(self) -> tuple[EstimatorSpec, ...]:
+        """The recipe's estimators on this model (the known-p reference included)."""
+        return self.recipe.estimators(self.models.polytopic.weights)
+
+    def spec(self, estimator_id: str) -> EstimatorSpec:
+        for s in self.estimators:
+            if s.id == estimator_id:
+                return s
+        raise ConfigError(f"unknown estimator {estimator_id!r}; expected one of {[s.id for s in self.estimators]}")
+
+    def run(self, ys, estimators: Sequence[str] | None = None, *, p_true=None, engine: str = "numba",
+            threads: int | None = None) -> dict[str, Estimate]:
+        """Estimates from ``ys (batch, time, m)`` by the estimators named (default: all but the known-p
+        reference, which runs only when ``p_true`` is given)."""
+        if estimators is None:
+            specs = [s for s in self.estimators if s.params != "known-p" or p_true is not None]
+        else:
+            specs = [self.spec(e) for e in estimators]
+        return pipeline.run(self.params, ys, specs, p_true=p_true, engine=engine, threads=threads)
+
+    def reconstruct(self, estimator_id: str, x, p=None) -> np.ndarray:
+        """Full states ``(..., space)`` of reduced estimates ``x (..., r)`` of ``estimator_id`` (at its ``p``)."""
+        return reconstruct(self.models.robust.U, x, p, self.lifts.get(estimator_id))
+
+
+def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float,
+        recipe: Recipe | str = "paper", *, seed: int = 0, engine: str = "numba", sensor_design=None,
+        log=lambda s: None) -> Model:
+    """Fit everything ``recipe`` (a :class:`~dualest.tuning.Recipe` or a preset name) asks for.
+
+    ``sensors`` may be ``None`` when ``sensor_design`` (a function of the fitted ROMs returning
+    :class:`~dualest.sensors.PointSensors`, e.g. a D-optimal design on the POD basis) is given.
+    ``seed`` seeds the simulated sensor noise of the filter-in-the-loop selections.
+    """
+    import time
+
+    from threadpoolctl import threadpool_limits
+
+    recipe = preset(recipe) if isinstance(recipe, str) else recipe
+    timings = {}
+    t0 = time.perf_counter()
+    # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
+    # worker threads competing with XLA's made the fit 5-20x slower (measured).
+    with threadpool_limits(1, user_api="blas"):
+        models = pipeline.fit_roms(train, rank, recipe.rom)
+    timings["fit_roms_s"] = time.perf_counter() - t0
+    log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(train.params)} local models)")
+    if sensor_design is not None:
+        t0 = time.perf_counter()
+        sensors = sensor_design(models)
+        timings["sensor_design_s"] = time.perf_counter() - t0
+    if sensors is None:
+        raise ConfigError("fit needs sensors (or a sensor_design)")
+    tuning = recipe.tuning
+    fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
+    if recipe.rom.ridge_by_filter:
+        t0 = time.perf_counter()
+        models = selection.refit_by_filter(models, train, sensors, fp, noise_std, recipe.rom, seed, engine=engine)
+        fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
+        timings["ridge_by_filter_s"] = time.perf_counter() - t0
+        log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.2g} "
+            f"(one-step criterion: {models.polytopic.fit_info['loo_one_step_ridge']:.2g}), parameter coordinate "
+            f"power {models.polytopic.power:g} in {timings['ridge_by_filter_s']:.1f} s")
+    t0 = time.perf_counter()
+    lifts = selection.fit_lifts(models, train, fp, tuning.reconstruction)
+    if lifts:
+        timings["fit_lifts_s"] = time.perf_counter() - t0
+        log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")
+    return Model(models, fp, recipe, sensors, float(noise_std), lifts, timings)
