@@ -46,6 +46,31 @@ def test_quick_reproduction_writes_everything_and_adaptive_beats_robust(quick_ru
     assert "apROM-mKF" in summary and "lower bound" in summary
 
 
+# Frozen numbers of the quick Burgers study (paper preset, seed 0, compiled engine): the digits that
+# must not drift.  A change that moves them changes the method's results: regenerate the studies and
+# update these numbers in the same commit, saying why.
+FROZEN_QUICK_CLAIMS = {  # (estimator, p): (rROM-KF / estimator relative MSE, max final |p_hat - p|)
+    ("jkf", 0.3): (18.6598, 0.000200),
+    ("mkf", 0.3): (8.5913, 0.021646),
+    ("jkf", 0.7): (18.7337, 0.001077),
+    ("mkf", 0.7): (13.1641, 0.002692),
+}
+FROZEN_QUICK_RROM = {0.3: 0.0160842867, 0.7: 0.0173748516}  # rROM-KF second-half relative MSE
+
+
+def test_quick_study_reproduces_its_frozen_numbers(quick_run):
+    _, out, _ = quick_run
+    results = json.loads((out / "results.json").read_text())
+    got = {(c["estimator"], c["p"]): c for c in results["claims"]}
+    assert set(got) == set(FROZEN_QUICK_CLAIMS)
+    for key, (ratio, p_err) in FROZEN_QUICK_CLAIMS.items():
+        assert got[key]["rel_mse_ratio_vs_rrom"] == pytest.approx(ratio, rel=1e-4), key
+        assert got[key]["p_final_abs_error_max"] == pytest.approx(p_err, abs=2e-6), key
+    rows = {(r["estimator"], r["p"]): r for r in results["rows"]}
+    for p, e in FROZEN_QUICK_RROM.items():
+        assert rows[("rrom-kf", p)]["rel_mse_mean_second_half"] == pytest.approx(e, rel=1e-8), p
+
+
 def test_rerun_uses_the_cache_and_refuses_to_overwrite(quick_run):
     base, out, cache = quick_run
     again = dualest("reproduce", "burgers", "--quick", "--out", str(out), "--cache-dir", str(cache))

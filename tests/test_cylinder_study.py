@@ -50,12 +50,12 @@ def test_estimators_run_and_find_re(quick_cylinder):
         # quadratic, does no better than the Re-dependent one at the true Re)
         llb = rows[("lifted bound", p)]["rel_mse_mean_second_half"]
         assert llb < lb
-        for name in ("rROM-KF", "apROM-jKF", "apROM-mKF", "apROM-KF (true p)"):
+        for name in ("rrom-kf", "jkf", "mkf", "known-p-kf"):
             e = rows[(name, p)]["rel_mse_mean_second_half"]
             assert 0.9 * llb <= e < 0.05, (name, p, e, llb)
         # the joint filter locates the test Re between its neighbours 60/80/100 (measured: 0.8 and 0.3 off)
-        assert abs(rows[("apROM-jKF", p)]["p_final_mean"] - p) < 4.0
-        assert 60.0 <= rows[("apROM-mKF", p)]["p_final_mean"] <= 100.0
+        assert abs(rows[("jkf", p)]["p_final_mean"] - p) < 4.0
+        assert 60.0 <= rows[("mkf", p)]["p_final_mean"] <= 100.0
 
 
 def test_parameter_coordinate_is_chosen_by_filter_error_and_reported(quick_cylinder):
