@@ -23,6 +23,7 @@ LAYERS = [
     {"tuning", "evaluate", "online"},
     {"pipeline"},
     {"selection"},
+    {"model_io"},
     {"model"},
     {"study"},
     {"experiments", "plots"},

@@ -13,7 +13,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from . import pipeline, selection
+from . import model_io, pipeline, selection
 from .data import TrajectorySet
 from .errors import ConfigError
 from .estimators.params import Estimate, FilterParams
@@ -56,6 +56,28 @@ class Model:
         else:
             specs = [self.spec(e) for e in estimators]
         return pipeline.run(self.params, ys, specs, p_true=p_true, engine=engine, threads=threads)
+
+    def info(self) -> dict:
+        """What is inside, as plain data (what ``dualest info`` prints)."""
+        rob, poly = self.models.robust, self.models.polytopic
+        lo, hi = poly.p_range
+        return {
+            "state_size": int(rob.U.shape[0]),
+            "rank": int(rob.rank),
+            "training_range": [lo, hi],
+            "nodes": [float(p) for p in poly.params],
+            "weights": type(poly.weights).__name__,
+            "parameter_coordinate_power": poly.power,
+            "polytopic_fit": {k: v for k, v in (poly.fit_info or {}).items() if not isinstance(v, dict)},
+            "sensors": {"indices": list(self.sensors.indices), "noise_std": self.noise_std},
+            "estimators": [s.id for s in self.estimators],
+            "lifts": {k: {"degree": v.degree, "quadratic": v.quadratic} for k, v in self.lifts.items()},
+            "recipe": self.recipe.to_dict(),
+        }
+
+    def save(self, path, provenance: dict | None = None):
+        """Write the model to one portable file (:mod:`dualest.model_io`); ``dualest.model.load`` reads it."""
+        return model_io.save(self, path, provenance)
 
     def reconstruct(self, estimator_id: str, x, p=None) -> np.ndarray:
         """Full states ``(..., space)`` of reduced estimates ``x (..., r)`` of ``estimator_id`` (at its ``p``)."""
@@ -106,3 +128,8 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
         timings["fit_lifts_s"] = time.perf_counter() - t0
         log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")
     return Model(models, fp, recipe, sensors, float(noise_std), lifts, timings)
+
+
+def load(path) -> Model:
+    """The :class:`Model` saved in ``path`` (by :meth:`Model.save`), its checksum verified."""
+    return Model(**model_io.load(path)[0])

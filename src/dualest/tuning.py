@@ -235,6 +235,36 @@ class Recipe:
         d["rom"]["weights"] = {"kind": type(self.rom.weights).__name__, **d["rom"]["weights"]}
         return d
 
+    @classmethod
+    def from_dict(cls, d: dict) -> "Recipe":
+        """The inverse of :meth:`to_dict` (e.g. of a saved model's recipe); unknown fields are errors."""
+        try:
+            rom = dict(d["rom"])
+            w = dict(rom["weights"])
+            kind = w.pop("kind")
+            weights = {"SoftmaxWeights": SoftmaxWeights, "LinearInterpWeights": LinearInterpWeights}[kind](**w)
+            rom["weights"] = weights
+            for k in ("ridge", "coordinate"):
+                if isinstance(rom.get(k), dict):
+                    rom[k] = _choice(rom[k])
+            t = dict(d["tuning"])
+            rec = dict(t["reconstruction"])
+            for k in ("degree", "quadratic"):
+                if isinstance(rec.get(k), dict):
+                    rec[k] = _choice(rec[k])
+            tuning = Tuning(
+                state_prior=StatePrior(**t["state_prior"]), process_noise=ProcessNoise(**t["process_noise"]),
+                parameter=ParameterModel(**t["parameter"]), sigma_points=MerweScaledSigmaPoints(**t["sigma_points"]),
+                mkf=MKFOptions(**t["mkf"]), reconstruction=Reconstruction(**rec),
+            )
+            return cls(RomChoice(**rom), tuning)
+        except (KeyError, TypeError) as exc:
+            raise ConfigError(f"not a recipe: {exc}") from None
+
+
+def _choice(d: dict) -> LeaveOneOut:
+    return LeaveOneOut(tuple(d.get("grid", ())), d.get("criterion", "one-step"))
+
 
 def paper() -> Recipe:
     """The paper's recipe (module docstring)."""

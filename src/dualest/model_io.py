@@ -1,0 +1,176 @@
+"""A fitted :class:`~dualest.model.Model` as one portable file: HDF5 with a versioned schema and a checksum.
+
+No pickle (loading a pickle runs code): every array is a dataset, every setting a JSON attribute.
+The file holds everything the estimators need — the POD basis, both ROMs' operators and residual
+covariances, the polytopic nodes and weight function (with its parameter coordinate), the filter
+parameters (priors, process and sensor noise), the sensors, the reconstruction lifts, the recipe —
+and the provenance (dualest version, date, a checksum of the training data).  It is written
+atomically (temporary file, then rename), and a file whose arrays do not match the stored SHA-256
+is refused on load.
+
+Layout (schema ``dualest.Model/1``)::
+
+    /                   attrs: format, created, dualest, recipe (JSON), noise_std, sensors (JSON),
+                        provenance (JSON), checksum (SHA-256 of every dataset, in name order)
+    /robust/            U, A, Q, singular_values
+    /polytopic/         operators, params, Q;  attrs: weights (JSON), fit_info (JSON)
+    /filter/robust/     the KFParams leaves;   /filter/adaptive/  the AdaptiveParams leaves
+    /lifts/<id>/        B, [E];  attrs: p_lo, p_hi, degree, quadratic, x_scale, shares (an id it equals)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from ._version import __version__
+from .errors import CorruptDataError, DataError
+from .estimators.params import AdaptiveParams, FilterParams, KFParams
+from .rom import LinearInterpWeights, Lift, LinearROM, Models, PolytopicROM, SoftmaxWeights
+from .sensors import PointSensors
+from .tuning import Recipe
+
+FORMAT = "dualest.Model/1"
+
+
+def _json(o) -> str:
+    def default(v):
+        if isinstance(v, np.generic):
+            return v.item()
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        raise TypeError(f"not JSON-serialisable: {type(v).__name__}")
+
+    return json.dumps(o, sort_keys=True, default=default)
+
+
+def _weights_dict(w) -> dict:
+    return {"kind": type(w).__name__, **{k: float(v) for k, v in vars(w).items()}}
+
+
+def _weights_from(d: dict):
+    d = dict(d)
+    cls = {"SoftmaxWeights": SoftmaxWeights, "LinearInterpWeights": LinearInterpWeights}[d.pop("kind")]
+    return cls(**d)
+
+
+def _checksum(h5) -> str:
+    sha = hashlib.sha256()
+    names = []
+    h5.visititems(lambda name, obj: names.append(name) if hasattr(obj, "dtype") else None)
+    for name in sorted(names):
+        a = np.ascontiguousarray(h5[name][()])
+        sha.update(name.encode())
+        sha.update(str(a.dtype).encode() + str(a.shape).encode())
+        sha.update(a.tobytes())
+    return sha.hexdigest()
+
+
+def save(model, path, provenance: dict | None = None) -> Path:
+    """Write ``model`` to ``path`` (atomically); returns the path."""
+    import h5py
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with h5py.File(tmp, "w") as f:
+            rob, poly = model.models.robust, model.models.polytopic
+            g = f.create_group("robust")
+            for k in ("U", "A", "Q", "singular_values"):
+                v = getattr(rob, k)
+                if v is not None:
+                    g[k] = np.asarray(v, dtype=float)
+            g = f.create_group("polytopic")
+            for k in ("operators", "params", "Q"):
+                g[k] = np.asarray(getattr(poly, k), dtype=float)
+            g.attrs["weights"] = _json(_weights_dict(poly.weights))
+            g.attrs["fit_info"] = _json(poly.fit_info or {})
+            for name, leaves in (("robust", model.params.robust), ("adaptive", model.params.adaptive)):
+                g = f.create_group(f"filter/{name}")
+                for k, v in leaves._asdict().items():
+                    g[k] = np.asarray(v, dtype=float)
+            seen = {}
+            for est_id, lift in model.lifts.items():
+                g = f.create_group(f"lifts/{est_id}")
+                if id(lift) in seen:
+                    g.attrs["shares"] = seen[id(lift)]
+                    continue
+                seen[id(lift)] = est_id
+                g["B"] = np.asarray(lift.B, dtype=float)
+                if lift.E is not None:
+                    g["E"] = np.asarray(lift.E, dtype=float)
+                g.attrs.update({"p_lo": lift.p_lo, "p_hi": lift.p_hi, "degree": int(lift.degree),
+                                "quadratic": bool(lift.quadratic), "x_scale": float(lift.x_scale)})
+            f.attrs.update({
+                "format": FORMAT,
+                "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                "dualest": __version__,
+                "recipe": _json(model.recipe.to_dict()),
+                "noise_std": float(model.noise_std),
+                "sensors": _json({"indices": list(model.sensors.indices), "n_state": model.sensors.n_state}),
+                "provenance": _json(provenance or {}),
+            })
+            f.attrs["checksum"] = _checksum(f)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    return path
+
+
+def load(path) -> tuple[dict, dict]:
+    """Read a model written by :func:`save`, verifying its format and checksum: the keyword arguments of
+    :class:`dualest.model.Model`, and the file's ``created``/``dualest``/``provenance`` attributes."""
+    import h5py
+
+    path = Path(path)
+    if not path.exists():
+        raise DataError(f"no such model file: {path}")
+    try:
+        with h5py.File(path, "r") as f:
+            fmt = f.attrs.get("format")
+            if fmt != FORMAT:
+                raise CorruptDataError(f"{path} is not a dualest model file (format={fmt!r}, expected {FORMAT!r})")
+            if _checksum(f) != f.attrs.get("checksum"):
+                raise CorruptDataError(f"checksum mismatch in {path}: the model file is corrupt")
+            rd = lambda g: {k: g[k][()] for k in g}  # noqa: E731
+            r = rd(f["robust"])
+            robust = LinearROM(U=r["U"], A=r["A"], Q=r["Q"], singular_values=r.get("singular_values"))
+            g = f["polytopic"]
+            poly = PolytopicROM(U=robust.U, operators=g["operators"][()], params=g["params"][()], Q=g["Q"][()],
+                                weights=_weights_from(json.loads(g.attrs["weights"])),
+                                fit_info=json.loads(g.attrs["fit_info"]))
+            fp = FilterParams(KFParams(**rd(f["filter/robust"])), AdaptiveParams(**rd(f["filter/adaptive"])))
+            lifts = {}
+            if "lifts" in f:
+                for est_id, g in f["lifts"].items():
+                    if "shares" in g.attrs:
+                        continue
+                    a = g.attrs
+                    lifts[est_id] = Lift(g["B"][()], float(a["p_lo"]), float(a["p_hi"]), int(a["degree"]),
+                                         bool(a["quadratic"]), float(a["x_scale"]), {},
+                                         g["E"][()] if "E" in g else None)
+                for est_id, g in f["lifts"].items():
+                    if "shares" in g.attrs:
+                        lifts[est_id] = lifts[str(g.attrs["shares"])]
+            s = json.loads(f.attrs["sensors"])
+            parts = {"models": Models(robust, poly), "params": fp,
+                     "recipe": Recipe.from_dict(json.loads(f.attrs["recipe"])),
+                     "sensors": PointSensors(tuple(s["indices"]), int(s["n_state"])),
+                     "noise_std": float(f.attrs["noise_std"]), "lifts": lifts}
+            info = {k: f.attrs[k] for k in ("created", "dualest")} | {"provenance": json.loads(f.attrs["provenance"])}
+    except (CorruptDataError, DataError):
+        raise
+    except Exception as exc:  # truncated, not HDF5, missing groups, ...
+        raise CorruptDataError(f"cannot read model file {path}: {exc}") from exc
+    return parts, info
