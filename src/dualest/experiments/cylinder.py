@@ -52,9 +52,9 @@ class CylinderStudy(StudyConfig):
     # docs/design.md and studies/cylinder/ablation.md): the paper's local DMD operators with softmax
     # weights lose to rROM-KF on this data.
     recipe: Recipe = field(default_factory=recommended)
-    # "d-optimal": chosen from the training data (after the ROM fit, on its POD basis; measured in
-    # studies/cylinder/ablation.md: pooled over noise draws it beat the hand-picked placement of the
-    # founding session, ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)), at Re 55 for both adaptive filters).
+    # "d-optimal": chosen from the training data (after the ROM fit, on its POD basis); pooled over
+    # noise draws it beats the hand-picked wake points ((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)) at every
+    # test Re (studies/cylinder/ablation.md).
     sensor_points: tuple[tuple[float, float], ...] | str = "d-optimal"
     n_sensors: int = 3  # for "d-optimal"
     sensor_region: tuple[tuple[float, float], tuple[float, float]] = ((0.8, 12.0), (-2.5, 2.5))  # x, y ranges

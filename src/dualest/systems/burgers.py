@@ -40,41 +40,9 @@ Discretisation
 :func:`semidiscrete_rhs` is the same semi-discrete system in physical space in
 plain numpy, for independent integrators (``scipy.integrate.solve_ivp``).
 
-Measured numbers (n = 256, dt = 0.05, scheme "rk5", float64, this code)
-----------------------------------------------------------------------
-* **Default ``substeps = 26``** (RK step ``h = dt/26 ~ 1.9e-3``), chosen by
-  measurement: max over 2001 snapshots (t in [0, 100], from u0 = 0 and from
-  u0 = 0.8 sin(2 pi x)) of ``||u_s - u_4s|| / ||u_4s||``:
-
-  ======== ========= ========= ========= ========= ========= =========
-  substeps 10        20        25        26        28        32
-  p = 0    7.9e-07   3.3e-08   1.1e-08   9.2e-09   6.4e-09   3.3e-09
-  p = 0.2  --        --        6.6e-11   --        3.7e-11   1.9e-11
-  p = 1    1.2e-11   3.9e-13   --        --        --        --
-  ======== ========= ========= ========= ========= ========= =========
-
-  26 is the smallest value below 1e-8 at p = 0 (nu = 0.01, steepest fronts;
-  the error falls like substeps^-5 and every larger p is far more accurate).
-  Stability is not the binding constraint: substeps = 1 (h = 0.05) ran stably
-  for 20 time units at p = 0, while dt/substeps = 0.5/3 blows up.
-  For reference, the spatial truncation at p = 0 is ~6e-8 (|u_hat_85| / |u_hat_1|
-  on the attractor), so the temporal error sits below the spatial one.
-* **Transient.**  All zero-mean initial conditions tried (0, 0.8 sin 2 pi x,
-  3 sin 2 pi x, -cos 4 pi x + 0.5 sin 6 pi x, a narrow Gaussian bump minus its
-  mean, random smooth fields of std 1 and 3) converge to one and the same
-  trajectory (the mean is conserved, so only initial conditions with the same
-  mean can synchronise; non-zero means were not studied).  Relative difference between trajectories below 1e-6 after
-  t ~ 5.0 time units at p = 0 and ~3.7 at p = 1 (worst case over the ICs);
-  below 1e-10 after ~7.5 and below 1e-13 (round-off) after ~9.6 time units for
-  every p in {0, 0.2, ..., 1}.  Discarding 10 time units (200 snapshots) is
-  therefore ample.
-* **Cost.**  One ``simulate_batch`` call of 6 parameters x 4001 snapshots
-  (6 x 104,000 RK5 steps, 12 real FFTs of length 256 per step) takes
-  13-14 s warm (first call incl. compile about the same) on the 2-core
-  development machine while it was shared (load average 3-4.5), i.e. ~130 us
-  per batched step; 6 x 2201 snapshots (200 discarded + the paper's 2001)
-  takes ~6.5 s.  About 75% of a step is the FFTs; batching 6 parameters is
-  ~2.5x faster than 6 separate calls.  The cost is linear in ``substeps``.
+The solver's settings were chosen by measurement (step-size convergence, the transient, the cost):
+``docs/validation.md``.  ``substeps = 26`` is the smallest value with a relative error below 1e-8
+at p = 0 (the steepest fronts), below the spatial truncation there.
 """
 
 from __future__ import annotations

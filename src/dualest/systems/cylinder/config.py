@@ -64,14 +64,8 @@ class CylinderConfig:
         ``convection_scheme``, ``laplacian_scheme`` (its last words also give
         the ``snGrad`` scheme).
 
-        Measured on the CI mesh at ``Re = 100`` (St error vs Williamson, lift
-        amplitude): PISO (1 outer corrector) at ``dt = 0.05``: -2.1%, 0.40;
-        2 outer correctors: -1.2%, 0.30 (for 1.7x the cost); PISO at
-        ``dt = 0.01``: -1.9%, 0.32.  The defaults therefore use 2 outer
-        correctors, which remove the splitting error of PISO at Courant numbers
-        near 2.  One non-orthogonal corrector is needed for stability at
-        ``Re = 50`` (without it the explicit non-orthogonal correction of the
-        pressure equation diverges within 2 time units).
+        The defaults (2 outer correctors, 1 non-orthogonal corrector) were chosen by measurement:
+        ``docs/validation.md``.
     Initial perturbation
         ``perturbation_circulation`` (counter-clockwise positive),
         ``perturbation_centre``, ``perturbation_radius``; see
