@@ -9,6 +9,7 @@ measurement sequences on one engine.
 
 from __future__ import annotations
 
+import warnings
 from typing import Sequence
 
 import jax.numpy as jnp
@@ -130,6 +131,11 @@ def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, en
         p_true = np.asarray(p_true, dtype=float)
         if p_true.shape != (ys.shape[0],):
             raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
+        lo, hi = float(np.min(fp.adaptive.centers)), float(np.max(fp.adaptive.centers))
+        out = np.flatnonzero((p_true < lo) | (p_true > hi))
+        if out.size and any(s.params == "known-p" for s in specs):
+            warnings.warn(f"true p {p_true[out].tolist()} (sequences {out.tolist()}) outside the training range "
+                          f"[{lo:g}, {hi:g}]: the known-p reference runs at the clipped value", stacklevel=2)
     ids = [s.id for s in specs]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"estimator identifiers must be distinct, got {ids}")

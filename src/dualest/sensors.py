@@ -23,7 +23,14 @@ class PointSensors:
     n_state: int
 
     def __post_init__(self):
-        idx = tuple(int(i) for i in self.indices)
+        try:
+            raw = [float(i) for i in self.indices]
+        except (TypeError, ValueError):
+            raise ConfigError(f"sensor indices must be integers, got {self.indices!r}") from None
+        if any(not (np.isfinite(v) and v == int(v)) for v in raw):
+            raise ConfigError(f"sensor indices must be integers (grid points), got {list(self.indices)}; give "
+                              "coordinates through the sensor-placement helpers to pick the nearest point")
+        idx = tuple(int(v) for v in raw)
         if len(idx) == 0:
             raise ConfigError("a sensor layout needs at least one sensor")
         if min(idx) < 0 or max(idx) >= self.n_state:
