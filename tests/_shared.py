@@ -1,0 +1,165 @@
+"""Shared test helpers: optional peers, small problem builders and closed-form oracles.
+
+Imported by test modules (``from _shared import ...``; ``tests/`` is on ``sys.path`` under
+pytest's default import mode, as ``from test_fast import ...`` in other tests relies on) and
+wrapped as fixtures in ``tests/conftest.py``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import dualest  # noqa: F401  (float64)
+from dualest import estimators as est
+
+# --------------------------------------------------------------------------- optional peers
+
+
+def in_ci() -> bool:
+    """CI runs with ``CI=true`` (see the workplace's CI notes)."""
+    return os.environ.get("CI", "").strip().lower() == "true"
+
+
+def require(module_name: str):
+    """Import an optional peer (filterpy, dynamax, pydmd, ...): skip the test locally when it is
+    missing, fail it in CI (``CI=true``), where a missing peer means a broken install step."""
+    if in_ci():
+        try:
+            return importlib.import_module(module_name)
+        except ImportError as exc:
+            pytest.fail(
+                f"optional test dependency {module_name!r} is not importable in CI ({exc}); "
+                "install the project's 'test' extra (pip install -e '.[test]')",
+                pytrace=False,
+            )
+    return pytest.importorskip(module_name)
+
+
+# --------------------------------------------------------------------------- problem builders
+
+
+def random_stable(rng, r: int, radius: float) -> np.ndarray:
+    """A random ``(r, r)`` matrix with spectral radius ``radius``."""
+    M = rng.standard_normal((r, r))
+    return radius * M / np.max(np.abs(np.linalg.eigvals(M)))
+
+
+def random_spd(rng, n: int, scale: float, floor: float = 1.0) -> np.ndarray:
+    """``scale * (G G^T / n + floor I)``: a random well-conditioned SPD matrix."""
+    G = rng.standard_normal((n, n))
+    return scale * (G @ G.T / n + floor * np.eye(n))
+
+
+def stable_kf_params(seed: int = 0, r: int = 4, m: int = 2, radius: float = 0.9, q: float = 0.05,
+                     rv: float = 0.1) -> est.KFParams:
+    """A random stable linear ROM ``x' = A x + w, y = H x + v`` as :class:`dualest.estimators.KFParams`
+    (correlated Q and R, prior ``N(m0, P0)``)."""
+    rng = np.random.default_rng(seed)
+    return est.KFParams(
+        A=jnp.asarray(random_stable(rng, r, radius)),
+        Q=jnp.asarray(random_spd(rng, r, q)),
+        H=jnp.asarray(rng.standard_normal((m, r))),
+        R=jnp.asarray(random_spd(rng, m, rv)),
+        m0=jnp.asarray(0.5 * rng.standard_normal(r)),
+        P0=jnp.asarray(random_spd(rng, r, 1.0)),
+        p=jnp.asarray(0.0),
+    )
+
+
+def adaptive_params(seed: int = 0, r: int = 3, m: int = 2, centers=(1.0, 1.7, 2.6, 4.0), radius: float = 0.97,
+                    q: float = 0.02, rv: float = 0.01, p0: float | None = None, p_var0: float = 0.3,
+                    q_p: float = 1e-3) -> est.AdaptiveParams:
+    """A random polytopic ROM with ``len(centers)`` nodes as :class:`dualest.estimators.AdaptiveParams`
+    (positive centers by default, so that any parameter coordinate p^a is defined)."""
+    rng = np.random.default_rng(seed)
+    c = np.asarray(centers, dtype=float)
+    ops = np.stack([random_stable(rng, r, radius) for _ in c])
+    return est.AdaptiveParams(
+        operators=jnp.asarray(ops),
+        centers=jnp.asarray(c),
+        Q=jnp.asarray(random_spd(rng, r, q)),
+        H=jnp.asarray(rng.standard_normal((m, r))),
+        R=jnp.asarray(random_spd(rng, m, rv)),
+        m0=jnp.asarray(0.3 * rng.standard_normal(r)),
+        P0=jnp.asarray(random_spd(rng, r, 1.0, floor=0.5)),
+        p0=jnp.asarray(float(np.mean(c)) if p0 is None else p0),
+        p_var0=jnp.asarray(p_var0),
+        q_p=jnp.asarray(q_p),
+    )
+
+
+def simulate_linear(A, Q, H, R, m0, P0, T: int, n_runs: int, seed: int):
+    """Exact samples of ``x_0 ~ N(m0, P0)``, ``x_k = A x_{k-1} + w``, ``y_k = H x_k + v`` (k = 1..T, the
+    estimators' convention: the prior is at step -1 ... here step 0, the first measurement at step 1).
+
+    Returns ``xs (n_runs, T, r)`` (the states measured) and ``ys (n_runs, T, m)``.
+    """
+    A, Q, H, R, m0, P0 = (np.asarray(a, dtype=float) for a in (A, Q, H, R, m0, P0))
+    rng = np.random.default_rng(seed)
+    r, m = A.shape[0], H.shape[0]
+    Lq, Lr, L0 = np.linalg.cholesky(Q), np.linalg.cholesky(R), np.linalg.cholesky(P0)
+    x = m0 + rng.standard_normal((n_runs, r)) @ L0.T
+    xs, ys = np.empty((n_runs, T, r)), np.empty((n_runs, T, m))
+    for k in range(T):
+        x = x @ A.T + rng.standard_normal((n_runs, r)) @ Lq.T
+        xs[:, k] = x
+        ys[:, k] = x @ H.T + rng.standard_normal((n_runs, m)) @ Lr.T
+    return xs, ys
+
+
+# --------------------------------------------------------------------------- closed forms
+
+
+def unit_coordinate(p, centers, power: float = 1.0):
+    """``u(p) = (h(p) - h(p_1)) / (h(p_q) - h(p_1))`` with ``h(p) = p^a`` (``log p`` for a = 0): the
+    parameter coordinate scaled to [0, 1] over the nodes (increasing for every a)."""
+    c = np.asarray(centers, dtype=float)
+    h = (lambda v: v) if power == 1.0 else (np.log if power == 0.0 else (lambda v: np.power(v, power)))
+    hp, hc = h(np.asarray(p, dtype=float)), h(c)
+    return (hp - hc[0]) / (hc[-1] - hc[0]), (hc - hc[0]) / (hc[-1] - hc[0])
+
+
+def closed_form_weights(p, centers, kind: str = "softmax", eps: float = 1e-2, power: float = 1.0,
+                        clip: bool = True) -> np.ndarray:
+    r"""The weight functions written from their definitions, in NumPy.
+
+    softmax: :math:`w_i = \mathrm{softmax}_i\,(1 / (\epsilon + |u(p) - u(p_i)|))`, where for a = 1
+    :math:`|u(p) - u(p_i)| = |p - p_i| / (p_{max} - p_{min})`; linear: the hat functions
+    ``interp(u(p), u(centers), e_i)``.  ``clip`` first clips p to the nodes' range (as the
+    estimators' ``A(clip(p))``).
+    """
+    c = np.asarray(centers, dtype=float)
+    p = float(p)
+    if clip:
+        p = min(max(p, c[0]), c[-1])
+    u, uc = unit_coordinate(p, c, power)
+    if kind == "softmax":
+        logits = 1.0 / (eps + np.abs(u - uc))
+        e = np.exp(logits - logits.max())
+        return e / e.sum()
+    if kind == "linear":
+        return np.array([np.interp(u, uc, row) for row in np.eye(len(c))])
+    raise ValueError(kind)
+
+
+def weight_kind(weights) -> tuple[str, float, float]:
+    """``(kind, eps, power)`` of a :class:`dualest.rom.SoftmaxWeights` / ``LinearInterpWeights``."""
+    from dualest.rom import LinearInterpWeights, SoftmaxWeights
+
+    if isinstance(weights, SoftmaxWeights):
+        return "softmax", float(weights.eps), float(weights.power)
+    if isinstance(weights, LinearInterpWeights):
+        return "linear", 0.0, float(weights.power)
+    raise TypeError(type(weights))
+
+
+def polytopic_np(params: est.AdaptiveParams, weights, p) -> np.ndarray:
+    """``A(clip(p)) = sum_i w_i A_i`` with the closed-form weights."""
+    kind, eps, power = weight_kind(weights)
+    w = closed_form_weights(p, np.asarray(params.centers), kind, eps, power)
+    return np.tensordot(w, np.asarray(params.operators), axes=1)

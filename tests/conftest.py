@@ -1,0 +1,40 @@
+"""Test-suite configuration.
+
+* Hypothesis: one settings profile, loaded for every test, with ``derandomize=True`` (examples
+  are derived from each test's source, so every ``@given`` test draws the same examples on every
+  run and every machine) and ``deadline=None`` (JAX compiles on first call).  A test's own
+  ``@settings(...)`` overrides only the values it names and inherits the rest from this profile.
+* ``require``: a fixture for optional peers (filterpy, dynamax, pydmd): a skip locally when the
+  package is missing, a failure in CI (``CI=true``).
+* Fixtures wrapping the small problem builders of ``tests/_shared.py``.
+"""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import settings
+
+import _shared
+
+settings.register_profile("dualest", derandomize=True, deadline=None)
+settings.load_profile("dualest")
+
+
+@pytest.fixture
+def require():
+    """``require("pydmd")`` -> the module; skips locally if it is missing, fails in CI."""
+    return _shared.require
+
+
+@pytest.fixture
+def make_kf_params():
+    """Builder of a random stable linear ROM with its :class:`dualest.estimators.KFParams`
+    (``make_kf_params(seed, r=4, m=2, ...)``)."""
+    return _shared.stable_kf_params
+
+
+@pytest.fixture
+def make_adaptive_params():
+    """Builder of a random polytopic ROM with q nodes as :class:`dualest.estimators.AdaptiveParams`
+    (``make_adaptive_params(seed, r=3, m=2, centers=(...), ...)``)."""
+    return _shared.adaptive_params
