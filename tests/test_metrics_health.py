@@ -1,0 +1,100 @@
+"""``metrics.nis_health`` and ``metrics.time_average`` on synthetic data with known answers.
+
+NIS samples are drawn (seeded NumPy) from the chi-square distribution a consistent filter gives,
+or from a scaled one; the second half is the steps ``K//2 .. K-1``.
+"""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from dualest import metrics
+
+
+def test_nis_per_dof_is_the_second_half_value():
+    """First half inconsistent (scaled by 5), second half consistent: nis_per_dof is the second
+    half's sum of NIS over its sum of dof, exactly, and near 1."""
+    rng = np.random.default_rng(0)
+    runs, K, m = 8, 1001, 3  # odd K: the half point matters
+    nis = rng.chisquare(m, (runs, K))
+    nis[:, : K // 2] *= 5.0
+    dof = np.full((runs, K), m)
+    dof[:, 7] = 0
+    nis[:, 7] = 0.0  # a step with no sensor
+    dof[:, K - 3] = 1  # fewer sensors late: the dof are summed, not assumed constant
+    nis[:, K - 3] = rng.chisquare(1, runs)
+    h = metrics.nis_health(nis, dof)
+    want = nis[:, K // 2 :].sum(-1) / dof[:, K // 2 :].sum(-1)
+    np.testing.assert_allclose(h["nis_per_dof"], want, rtol=1e-14)
+    assert np.all(np.abs(h["nis_per_dof"] - 1.0) < 0.15)  # chi2 mean: 1 per dof, first half excluded
+    # the step K // 2 belongs to the second half: a spike there moves the value by spike / dof sum
+    spiked = nis.copy()
+    spiked[:, K // 2] += 1e4
+    h2 = metrics.nis_health(spiked, dof)
+    np.testing.assert_allclose(h2["nis_per_dof"] - h["nis_per_dof"], 1e4 / dof[:, K // 2 :].sum(-1), rtol=1e-9)
+    spiked = nis.copy()
+    spiked[:, K // 2 - 1] += 1e4  # ... and the step before it does not
+    np.testing.assert_allclose(metrics.nis_health(spiked, dof)["nis_per_dof"], h["nis_per_dof"], rtol=1e-14)
+
+
+def test_inconsistent_windows_fraction_near_zero_when_consistent_and_near_one_when_scaled():
+    rng = np.random.default_rng(1)
+    runs, K, m = 50, 2000, 2  # 20 windows of 100 steps per run, 1000 windows in all
+    nis = rng.chisquare(m, (runs, K))
+    dof = np.full((runs, K), m)
+    h = metrics.nis_health(nis, dof, window=100)
+    # each window is outside the two-sided 99.9% interval with probability 0.001: ~1 of 1000
+    assert np.mean(h["inconsistent_windows"]) < 0.006
+    assert not h["diverging"].any()
+    for scale in (3.0, 1.0 / 3.0):  # over- and under-confident (two-sided)
+        hs = metrics.nis_health(scale * nis, dof, window=100)
+        assert np.mean(hs["inconsistent_windows"]) > 0.99, scale
+    # a window with no sensor reporting is never counted as inconsistent
+    nis2, dof2 = nis.copy(), dof.copy()
+    nis2[:, :100], dof2[:, :100] = 0.0, 0
+    assert np.mean(metrics.nis_health(nis2, dof2, window=100)["inconsistent_windows"]) < 0.006
+    # the fraction is per run: one run scaled by 3 in half of its windows
+    nis3 = nis.copy()
+    nis3[0, :1000] *= 3.0
+    frac = metrics.nis_health(nis3, dof, window=100)["inconsistent_windows"]
+    assert frac[0] >= 0.5 and frac[0] <= 0.55 and np.all(frac[1:] <= 0.1)
+
+
+def test_window_bounds_are_the_two_sided_chi2_quantiles():
+    """One window of 100 steps with dof 2: its sum is inconsistent iff outside chi2(200)'s 0.1% / 99.9% quantiles."""
+    lo, hi = chi2.ppf(0.001, 200), chi2.ppf(0.999, 200)
+    dof = np.full((4, 100), 2)
+    sums = np.array([lo * 0.999, lo * 1.001, hi * 0.999, hi * 1.001])
+    nis = np.repeat(sums[:, None] / 100, 100, axis=1)
+    np.testing.assert_array_equal(metrics.nis_health(nis, dof, window=100)["inconsistent_windows"], [1.0, 0.0, 0.0, 1.0])
+
+
+def test_diverging_flags_a_blown_up_last_window_only():
+    rng = np.random.default_rng(2)
+    runs, K, m = 4, 1000, 2
+    nis = rng.chisquare(m, (runs, K))
+    dof = np.full((runs, K), m)
+    nis[1, -100:] *= 1e4  # run 1 loses track at the end
+    nis[2, 300:400] *= 1e4  # run 2 has a bad window but recovers
+    nis[3, -1] = np.nan  # run 3 ends in NaN
+    h = metrics.nis_health(nis, dof, window=100)
+    np.testing.assert_array_equal(h["diverging"], [False, True, False, True])
+    # the threshold: 100 times the upper 99.9% bound of the last window's NIS per dof
+    bound = chi2.ppf(0.999, 200) / 200
+    ok = nis[:1].copy()
+    ok[0, -100:] = 0.9 * 100 * bound * m
+    bad = nis[:1].copy()
+    bad[0, -100:] = 1.1 * 100 * bound * m
+    assert not metrics.nis_health(ok, dof[:1], window=100)["diverging"][0]
+    assert metrics.nis_health(bad, dof[:1], window=100)["diverging"][0]
+
+
+@pytest.mark.parametrize("K, want", [(5, (3 + 4 + 5) / 3), (6, (4 + 5 + 6) / 3), (1, 1.0), (2, 2.0)])
+def test_second_half_average_starts_at_step_K_half(K, want):
+    e = np.arange(1.0, K + 1.0)
+    assert metrics.time_average(e, "second_half") == pytest.approx(want, rel=1e-15)
+    assert metrics.time_average(e, "all") == pytest.approx((K + 1) / 2, rel=1e-15)
+    batch = np.stack([e, 10 * e])  # over the last axis, per row
+    np.testing.assert_allclose(metrics.time_average(batch, "second_half"), [want, 10 * want], rtol=1e-15)
+    with pytest.raises(ValueError):
+        metrics.time_average(e, "first_half")
