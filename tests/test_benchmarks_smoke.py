@@ -15,10 +15,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_run_all_tiny_writes_its_sections_elsewhere(tmp_path):
-    pytest.importorskip("filterpy")
-    pytest.importorskip("dynamax")
-    pytest.importorskip("pydmd")
+def test_run_all_tiny_writes_its_sections_elsewhere(tmp_path, require):
+    require("filterpy")
+    require("dynamax")
+    require("pydmd")
     results = ROOT / "benchmarks" / "RESULTS.md"
     before = results.read_text() if results.exists() else None
     proc = subprocess.run(

@@ -51,8 +51,8 @@ def test_randomized_fit_is_close_on_low_rank_data():
     np.testing.assert_allclose(got.robust.singular_values, ref.robust.singular_values, rtol=1e-8)
 
 
-def test_local_dmd_eigenvalues_equal_pydmd():
-    pydmd = pytest.importorskip("pydmd")
+def test_local_dmd_eigenvalues_equal_pydmd(require):
+    pydmd = require("pydmd")
     ts = synthetic(n=800, q=3, T=121)
     _, info = fast_rom.fit_models(ts, 8, method="gram", return_info=True)
     order = np.argsort(ts.params)

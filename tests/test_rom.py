@@ -76,8 +76,8 @@ def test_rank_larger_than_data_is_a_clear_error():
         thin_svd(np.outer(np.arange(1, 6), np.ones(8)), 2)
 
 
-def test_dmd_eigenvalues_match_pydmd():
-    pydmd = pytest.importorskip("pydmd")
+def test_dmd_eigenvalues_match_pydmd(require):
+    pydmd = require("pydmd")
     rng = np.random.default_rng(3)
     Z, _ = _linear_trajectories(rng, q=1)
     Z = Z[0] + 1e-4 * rng.standard_normal(Z[0].shape)
