@@ -106,9 +106,19 @@ IDS = ["softmax", "softmax-log", "linear-log"]
 
 
 @lru_cache(maxsize=None)
-def _jax_step(weights, scheme, param_noise):
-    """The jitted JAX step, compiled once per (weights, scheme, noise) for the whole module."""
-    return jax.jit(est.aprom_mkf(weights, scheme, param_noise).step)
+def _jax_run(weights, scheme, param_noise):
+    """The JAX filter over a whole sequence, returning every step's carry and output (one compilation
+    per (weights, scheme, noise) for the whole module)."""
+    e = est.aprom_mkf(weights, scheme, param_noise)
+
+    def run(params, ys):
+        def body(c, y):
+            c, out = e.step(params, c, y)
+            return c, (c, out)
+
+        return jax.lax.scan(body, e.init(params), ys)[1]
+
+    return jax.jit(run)
 
 
 def _close(a, b, what):
@@ -123,26 +133,24 @@ def _close(a, b, what):
 def test_both_engines_follow_the_explicit_mkf_step(case, param_noise):
     weights, scheme = case
     params, ys = _problem()
-    e = est.aprom_mkf(weights, scheme, param_noise)
-    jstep = _jax_step(weights, scheme, param_noise)
+    carries, outs = _jax_run(weights, scheme, param_noise)(params, jnp.asarray(ys))
     fe = fast.aprom_mkf(weights, scheme, param_noise)
     prep = fe.prepare(params)
     # oracle, JAX and compiled each carry their own state (errors would accumulate, not cancel)
     x, P = np.asarray(params.m0), np.asarray(params.P0)
     p, v = float(params.p0), float(params.p_var0)
-    jc = e.init(params)
     fc = None
     moved = []
     for k, y in enumerate(ys):
         x, P, p_new, v, nis = explicit_mkf_step(params, weights, scheme, param_noise, x, P, p, v, y)
         moved.append(abs(p_new - p))
         p = p_new
-        jc, jout = jstep(params, jc, jnp.asarray(y))
         res = fe.run(prep, y[None, None], threads=1, carry=fc)
         fc = (res.final_mean, res.final_cov, res.final_param)
-        for name, (xm, Pm, pm, vm, nm) in {
-            "jax": (jc.state.mean, jc.state.cov, jc.param.mean[0], jc.param.cov[0, 0], jout.nis),
-            "fast": (res.final_mean[0], res.final_cov[0], res.final_param[0, 0], res.final_param[0, 1],
+        for name, (pm, vm, xm, Pm, nm) in {
+            "jax": (carries.param.mean[k, 0], carries.param.cov[k, 0, 0], carries.state.mean[k], carries.state.cov[k],
+                    outs.nis[k]),
+            "fast": (res.final_param[0, 0], res.final_param[0, 1], res.final_mean[0], res.final_cov[0],
                      res.estimates.nis[0, 0]),
         }.items():
             _close(pm, p, f"{name} p at step {k}")
@@ -163,10 +171,11 @@ def test_the_innovation_noise_includes_the_process_noise():
     w, scheme = SoftmaxWeights(1e-2), MerweScaledSigmaPoints()
     H, Q, R = (np.asarray(a) for a in (params.H, params.Q, params.R))
     with_q = params._replace(R=jnp.asarray(R + H @ Q @ H.T))
-    y = jnp.asarray(ys[0])
-    _, out_innov = _jax_step(w, scheme, "innovation")(params, est.mkf_init(params), y)
-    _, out_sens = _jax_step(w, scheme, "sensor")(with_q, est.mkf_init(with_q), y)
-    np.testing.assert_allclose(float(out_innov.p), float(out_sens.p), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(float(out_innov.p_var), float(out_sens.p_var), rtol=0, atol=1e-12)
+    y = jnp.asarray(ys)  # the whole sequence (the compiled shape); step 0 is compared
+    _, out_innov = _jax_run(w, scheme, "innovation")(params, y)
+    _, out_sens = _jax_run(w, scheme, "sensor")(with_q, y)
+    np.testing.assert_allclose(float(out_innov.p[0]), float(out_sens.p[0]), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(float(out_innov.p_var[0]), float(out_sens.p_var[0]), rtol=0, atol=1e-12)
     ref = fast.aprom_mkf(w, scheme, "innovation").filter(params, ys[:1])
-    np.testing.assert_allclose([ref.p[0], ref.p_var[0]], [float(out_sens.p), float(out_sens.p_var)], rtol=0, atol=1e-12)
+    np.testing.assert_allclose([ref.p[0], ref.p_var[0]], [float(out_sens.p[0]), float(out_sens.p_var[0])], rtol=0,
+                               atol=1e-12)
