@@ -13,9 +13,9 @@ import dataclasses
 import pytest
 
 from dualest.experiments.burgers import BurgersStudy, trajectory_key
-from dualest.pipeline import Tuning
+from dualest.tuning import MKFOptions, ProcessNoise, Tuning, recommended
 from dualest.systems.burgers import BurgersConfig
-from dualest.timestepping import TABLEAUS
+from dualest.systems.timestepping import TABLEAUS
 
 P = 0.3
 
@@ -58,19 +58,13 @@ DATA_CHANGES = {
 NON_DATA_CHANGES = {
     "name": "other",
     "rank": 6,
-    "local_rank": 5,
-    "weights": "linear",
-    "eps": 0.1,
-    "local_fit": "joint",
-    "degree": 2,
-    "ridge": 1e-3,
-    "param_power": "loo",
+    "recipe": dataclasses.replace(recommended(), tuning=Tuning(process_noise=ProcessNoise(scale=3.0),
+                                                               mkf=MKFOptions(param_noise="sensor"))),
     "n_sensors": 7,
     "noise_std": 0.2,
     "seed": 3,
     "noise_draws": 4,
     "p_tol": 0.05,
-    "tuning": Tuning(q_scale=3.0, mkf_param_noise="sensor"),
     "expected_min_error_ratio": 2.0,
     "expected_max_param_error": 0.5,
 }

@@ -20,6 +20,9 @@ import pytest
 
 from _shared import closed_form_weights
 from dualest import pipeline
+from dualest.estimators import known_p_params
+from dualest.rom import fit_models
+from dualest.tuning import ParameterModel, ProcessNoise, StatePrior, Tuning
 from dualest.data import TrajectorySet
 from dualest.sensors import PointSensors
 
@@ -42,7 +45,7 @@ def setup():
         coef = np.stack([np.cos(th * t), np.sin(th * t), 0.3 * np.cos(2 * th * t), 0.1 * np.sin(3 * th * t)], axis=1)
         snaps.append(coef @ modes.T + offset + 1e-3 * rng.standard_normal((T, n)))
     train = TrajectorySet(np.array(snaps), PARAMS, dt=0.1)
-    models = pipeline.fit_models(train, RANK)
+    models = fit_models(train, RANK)
     sensors = PointSensors((1, 4, 7, 10), n)
     return train, models, sensors
 
@@ -62,8 +65,9 @@ def _assert(a, b, what, tol=1e-12):
 @pytest.mark.parametrize("process_noise", ["robust", "own"])
 def test_every_field_has_its_closed_form(setup, state_prior, process_noise):
     train, models, sensors = setup
-    tuning = pipeline.Tuning(process_noise=process_noise, q_scale=2.5, p0_scale=3.0, state_prior=state_prior,
-                             param_walk_std=1e-3)
+    tuning = Tuning(process_noise=ProcessNoise(process_noise, scale=2.5),
+                    state_prior=StatePrior("training-mean" if state_prior == "mean" else "zero", cov_scale=3.0),
+                    parameter=ParameterModel(walk_std_per_step=1e-3))
     fp = pipeline.filter_params(models, train, sensors, STD, tuning)
     U = models.robust.U
     X = train.snapshots.reshape(-1, train.n_space) @ U  # every training snapshot, (N, r)
@@ -98,8 +102,8 @@ def test_every_field_has_its_closed_form(setup, state_prior, process_noise):
     _assert(ad.p_var0, DP**2 / 12.0, "adaptive.p_var0")
     _assert(ad.q_p, (1e-3 * DP) ** 2, "adaptive.q_p")
 
-    # the oracle's KFParams at two true parameters
-    kp = fp.oracle(np.array([2.6, 4.2]))
+    # the known-p reference's KFParams at two true parameters
+    kp = known_p_params(fp.adaptive, models.polytopic.weights, np.array([2.6, 4.2]))
     for b, p in enumerate((2.6, 4.2)):
         w = closed_form_weights(p, np.sort(PARAMS), "softmax", 1e-2)
         _assert(kp.A[b], np.tensordot(w, np.asarray(models.polytopic.operators), 1), f"oracle.A at {p}")
@@ -113,10 +117,10 @@ def test_every_field_has_its_closed_form(setup, state_prior, process_noise):
 
 def test_the_parameter_prior_overrides(setup):
     train, models, sensors = setup
-    tuning = pipeline.Tuning(param_var0=0.04, param_prior_mean=4.5, param_walk_std=2e-2)
+    tuning = Tuning(parameter=ParameterModel(prior_mean=4.5, prior_var=0.04, walk_std_per_step=2e-2))
     ad = pipeline.filter_params(models, train, sensors, STD, tuning).adaptive
     _assert(ad.p0, 4.5, "p0")
     _assert(ad.p_var0, 0.04, "p_var0")
     _assert(ad.q_p, (2e-2 * DP) ** 2, "q_p")
     with pytest.raises(Exception, match="outside the training range"):
-        pipeline.filter_params(models, train, sensors, STD, pipeline.Tuning(param_prior_mean=5.5))
+        pipeline.filter_params(models, train, sensors, STD, Tuning(parameter=ParameterModel(prior_mean=5.5)))

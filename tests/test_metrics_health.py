@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from dualest import metrics
+from dualest.evaluate import metrics
 
 
 def test_nis_per_dof_is_the_second_half_value():
