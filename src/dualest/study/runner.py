@@ -16,7 +16,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from .. import pipeline
-from ..model import fit
+from ..model import Model, fit
 from ..data import References, TrajectorySet
 from ..estimators import engine as eng
 from ..estimators.spec import ADAPTIVE_IDS, LABELS
@@ -59,8 +59,20 @@ def estimate_and_score(
     design = sensors if callable(sensors) else None
     model = fit(train, rank, None if design else sensors, noise_std, recipe, seed=seed, engine=engine,
                 sensor_design=design, log=log)
+    return score_model(model, refs, train.params, train.dt, seed=seed, p_tol=p_tol, engine=engine,
+                       test_params=test_params, noise_draws=noise_draws, min_ratio=min_ratio, log=log)
+
+
+def score_model(model: Model, refs: References, train_params, dt: float, *, seed: int, p_tol: float,
+                engine: str = "numba", test_params: Sequence[float] = (), noise_draws: int = 1,
+                min_ratio: float = 3.0, log: Callable[[str], None] = lambda s: None) -> StudyOutput:
+    """A twin experiment with a fitted ``model``: sensor readings simulated (seeded, the model's noise) from
+    the reference runs' true fields, every estimator run on ``engine`` (timed here), each scored against
+    the truth.  ``train_params`` and ``dt`` label the results (which p were trained on; time axis)."""
     timings = dict(model.timings)
-    models, fp, lifts, sensors = model.models, model.params, model.lifts, model.sensors
+    models, fp, lifts, sensors, recipe = model.models, model.params, model.lifts, model.sensors, model.recipe
+    noise_std, rank = model.noise_std, models.robust.rank
+    train_params = np.asarray(train_params, dtype=float)
     specs = recipe.estimators(models.polytopic.weights)
     ys = measurements(refs, sensors, noise_std, seed)
     timings["compile_s"] = eng.warmup(engine, specs)
@@ -75,8 +87,8 @@ def estimate_and_score(
     U = models.robust.U
     stats = reference_stats(refs, U, lifts)
     errs = estimate_errors(stats, estimates)
-    rows = summarize(errs, estimates, refs.p, train.dt, p_tol, sensors.n_meas)
-    series = _series(refs, train, errs, estimates, lifts, U, sensors, test_params)
+    rows = summarize(errs, estimates, refs.p, dt, p_tol, sensors.n_meas)
+    series = _series(refs, train_params, dt, errs, estimates, lifts, U, sensors, test_params)
     results = {
         "rows": rows,
         "timings": timings,
@@ -84,11 +96,11 @@ def estimate_and_score(
             "rank": rank,
             "polytopic_fit": models.polytopic.fit_info,
             "singular_values": models.robust.singular_values.tolist(),
-            "train_params": train.params.tolist(),
+            "train_params": train_params.tolist(),
             "Q_trace_robust": float(np.trace(models.robust.Q)),
             "Q_trace_own_polytopic": float(np.trace(models.polytopic.Q)),
             "Q_trace_used_adaptive": float(np.trace(np.asarray(fp.adaptive.Q))),
-            "eigen_angles": model_eigen_angles(models, fp, np.union1d(train.params, np.unique(refs.p))),
+            "eigen_angles": model_eigen_angles(models, fp, np.union1d(train_params, np.unique(refs.p))),
             "lift": {n: {"degree": lift.degree, "quadratic": lift.quadratic,
                          "loo_errors": {lift_label(*k): v for k, v in lift.loo_errors.items()}}
                      for n, lift in lifts.items()},
@@ -106,7 +118,7 @@ def estimate_and_score(
     return StudyOutput(results, series)
 
 
-def _series(refs, train, errs, estimates, lifts, U, sensors, test_params):
+def _series(refs, train_params, dt, errs, estimates, lifts, U, sensors, test_params):
     """The time series the figures are drawn from (estimators named by their display labels)."""
     import xarray as xr
 
@@ -133,7 +145,7 @@ def _series(refs, train, errs, estimates, lifts, U, sensors, test_params):
             "tavg_mean_second_half": (("estimator", "p"), tavg["second_half"][0]),
             "tavg_std_second_half": (("estimator", "p"), tavg["second_half"][1]),
             "is_test": (("p",), np.isin(p_vals, np.asarray(test_params))),
-            "is_train": (("p",), np.isin(p_vals, train.params)),
+            "is_train": (("p",), np.isin(p_vals, train_params)),
             "sensor_index": (("sensor",), np.asarray(sensors.indices)),
         },
         coords={
@@ -141,9 +153,9 @@ def _series(refs, train, errs, estimates, lifts, U, sensors, test_params):
             "adaptive": [LABELS[n] for n in ADAPTIVE_IDS],
             "filter": [LABELS[n] for n in estimates],
             "p": p_vals,
-            "time": np.arange(refs.n_steps) * train.dt,
+            "time": np.arange(refs.n_steps) * dt,
         },
-        attrs={"dt": train.dt, "n_initial_conditions": int(len(np.unique(refs.ic)))},
+        attrs={"dt": dt, "n_initial_conditions": int(len(np.unique(refs.ic)))},
     )
 
 
