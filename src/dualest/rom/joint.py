@@ -4,11 +4,15 @@
 coordinate (:func:`dualest.rom.coordinate.param_coordinate`) scaled to [-1, 1], ridge on
 ``B_{m >= 1}``.  With ``d = 1`` and piecewise-linear weights in the same coordinate the
 polytopic model equals ``A(p)`` exactly between the nodes.
+
+Several trajectories may share a parameter value (other initial conditions): the model's nodes
+are the distinct parameter values (:func:`training_nodes`), every trajectory contributes its own
+snapshot pairs, and leave-one-out leaves out every trajectory of a node.
 """
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -18,6 +22,38 @@ from ..choice import LeaveOneOut
 from .coordinate import _check_power, check_coordinate, param_coordinate
 
 RIDGE_GRID = tuple(float(10.0**e) for e in np.arange(-10.0, -0.9, 0.5))
+
+
+class TrainingNodes(NamedTuple):
+    """The nodes of a polytopic model and the trajectories at each.
+
+    ``order`` sorts the trajectories by parameter (stable: trajectories of one node keep their
+    order); ``index`` and ``groups`` refer to the trajectories in that sorted order.
+    """
+
+    values: np.ndarray  # (q,) the distinct training parameters, increasing
+    order: np.ndarray  # (trajectories,) a stable sort of the trajectories by parameter
+    index: np.ndarray  # (trajectories,) the node of each sorted trajectory
+    groups: list  # q index arrays: the sorted trajectories at each node
+
+
+def training_nodes(params, min_nodes: int = 2) -> TrainingNodes:
+    """The distinct training parameter values (the polytopic model's nodes) and which trajectories
+    lie at each; ``params`` has one finite value per trajectory, in any order, repeats allowed."""
+    params = np.asarray(params, dtype=float)
+    if params.ndim != 1:
+        raise DataError(f"training parameters must be one value per trajectory (1-D), got shape {params.shape}")
+    bad = np.flatnonzero(~np.isfinite(params))
+    if bad.size:
+        raise DataError(f"the parameter of training trajectory {bad[0]} is {params[bad[0]]}: training parameters "
+                        "must be finite")
+    order = np.argsort(params, kind="stable")
+    values, index = np.unique(params[order], return_inverse=True)
+    if len(values) < min_nodes:
+        raise DataError(f"need at least {min_nodes} distinct training parameter values, got {len(values)} "
+                        f"({values.tolist()}) over {len(params)} trajectories")
+    index = index.reshape(-1)
+    return TrainingNodes(values, order, index, [np.flatnonzero(index == k) for k in range(len(values))])
 
 
 def fit_joint_operators(
@@ -38,36 +74,43 @@ def fit_joint_operators(
         + \lambda s \sum_{m \ge 1} \|B_m\|_F^2, \qquad
         A(p) = \sum_{m=0}^{d} c(p)^m B_m, \quad c(p) = \frac{2 g(p) - p_1 - p_q}{p_q - p_1},
 
-    with ``xs[i]`` the ``(time, r)`` reduced trajectory at ``params[i]`` and
+    with ``xs[i]`` the ``(time, r)`` reduced trajectory at ``params[i]`` (several trajectories may
+    share a parameter value; the sum runs over every trajectory's own snapshot pairs),
+    :math:`p_1, p_q` the smallest and largest training parameter,
     :math:`s = \mathrm{tr}(\sum_i X_i^T X_i) / r` (over the trajectories fitted)
     making :math:`\lambda` scale-free, and :math:`g` the parameter coordinate
     :func:`param_coordinate` of ``power`` (1: ``g(p) = p``, the default).
-    ``ridge=LeaveOneOut()`` picks :math:`\lambda` from its grid (default :data:`RIDGE_GRID`) by the mean relative
-    one-step error on each interior training parameter of the model fitted
-    without it (the error a test parameter between the nodes would see).
+    ``ridge=LeaveOneOut()`` picks :math:`\lambda` from its grid (default :data:`RIDGE_GRID`) by the mean,
+    over the interior nodes (distinct training parameters), of the relative one-step error on that
+    node's trajectories (pooled: squared residuals over squared states) of the model fitted without
+    any of them (the error a test parameter between the nodes would see).
     ``d = 0`` is the robust ROM's least-squares operator on every node.
 
-    Returns ``(operators (q, r, r), info)``; ``info`` holds the degree, the
-    ridge used and the leave-one-out error per ridge tried.  ``at`` (optional)
-    evaluates the fitted model at these parameters instead of ``params``.
+    Returns ``(operators (q, r, r), info)``, one operator per node (the distinct values of
+    ``params``, increasing); ``info`` holds the degree, the ridge used and the leave-one-out error
+    per ridge tried.  ``at`` (optional) evaluates the fitted model at these parameters instead.
     """
-    params = np.asarray(params, dtype=float)
-    q = len(params)
+    nodes = training_nodes(params)
+    if len(xs) != len(nodes.order):
+        raise DataError(f"need one parameter per trajectory: {len(nodes.order)} parameters vs {len(xs)} trajectories")
+    xs = [np.asarray(xs[j], dtype=float) for j in nodes.order]
+    q = len(nodes.values)
     if not isinstance(degree, (int, np.integer)) or not 0 <= degree < q:
-        raise ConfigError(f"joint fit degree must be an integer in [0, {q - 1}] for {q} training parameters, got {degree}")
+        raise ConfigError(f"joint fit degree must be an integer in [0, {q - 1}] for {q} distinct training parameters, "
+                          f"got {degree}")
     power = _check_power(power)
-    check_coordinate(power, params)
-    lo, hi = params[0], params[-1]
+    check_coordinate(power, nodes.values)
+    lo, hi = nodes.values[0], nodes.values[-1]
 
     def coord(p):
         return (2.0 * param_coordinate(np.asarray(p, dtype=float), lo, hi, power) - lo - hi) / (hi - lo)
 
-    c = coord(params)
+    c_nodes = coord(nodes.values)
     r = xs[0].shape[1]
     nb = degree + 1
     # Per-trajectory normal equations with the polynomial features [x, c x, c^2 x, ...].
     Gs, Cs, traces = [], [], []
-    for ci, x in zip(c, xs):
+    for ci, x in zip(c_nodes[nodes.index], xs):
         X, Y = x[:-1], x[1:]
         XX, XY = X.T @ X, X.T @ Y
         pw = ci ** np.arange(2 * degree + 1)
@@ -91,7 +134,8 @@ def fit_joint_operators(
         if ridge.criterion != "one-step":
             raise ConfigError(f"the joint fit chooses its ridge by one-step error; {ridge.criterion!r} is chosen by dualest.selection")
         if q < 3:
-            raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
+            raise DataError(f"choosing the ridge by leave-one-out needs at least three training parameters "
+                            f"(distinct values), got {q}")
         if degree == 0:
             lam = 0.0
         else:
@@ -99,9 +143,10 @@ def fit_joint_operators(
             for lam_ in ridge.candidates(RIDGE_GRID):
                 errs = []
                 for i in range(1, q - 1):
-                    A = at_(solve(lam_, [j for j in range(q) if j != i]), c[i])
-                    X, Y = xs[i][:-1], xs[i][1:]
-                    errs.append(np.sum((Y - X @ A.T) ** 2) / np.sum(Y**2))
+                    A = at_(solve(lam_, np.flatnonzero(nodes.index != i)), c_nodes[i])
+                    held = [xs[j] for j in nodes.groups[i]]
+                    res = sum(np.sum((x[1:] - x[:-1] @ A.T) ** 2) for x in held)
+                    errs.append(res / sum(np.sum(x[1:] ** 2) for x in held))
                 scores[float(lam_)] = float(np.mean(errs))
             lam = min(scores, key=scores.get)
             info["loo_one_step_error"] = scores
@@ -112,7 +157,7 @@ def fit_joint_operators(
             lam = float("nan")
         if not (np.isfinite(lam) and lam >= 0):
             raise ConfigError(f"ridge must be a number >= 0 or a LeaveOneOut, got {ridge!r}")
-    B = solve(lam, range(q))
+    B = solve(lam, range(len(xs)))
     info["ridge"] = float(lam)
-    c_out = c if at is None else coord(np.asarray(at, dtype=float).reshape(-1))
+    c_out = c_nodes if at is None else coord(np.asarray(at, dtype=float).reshape(-1))
     return np.stack([at_(B, ci) for ci in c_out]), info
