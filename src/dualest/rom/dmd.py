@@ -1,4 +1,4 @@
-"""Exact dynamic mode decomposition of one trajectory, in its own POD basis."""
+"""Exact dynamic mode decomposition of one or several trajectories, in their own POD basis."""
 
 from __future__ import annotations
 
@@ -13,10 +13,11 @@ from .pod import ThinSVD, thin_svd
 
 @dataclass(frozen=True)
 class DMD:
-    """Exact-DMD result for one trajectory, in its own POD basis.
+    """Exact-DMD result for one or several trajectories, in their own POD basis.
 
-    ``operator = U_i^T Y V_i Sigma_i^-1`` is the ``(rank, rank)`` reduced operator
-    (PyDMD's ``Atilde``); ``eigenvalues`` are its eigenvalues (the DMD eigenvalues).
+    ``X_i Y_i`` are the trajectories' snapshot pairs (each trajectory's own, concatenated),
+    ``X_i = U_i Sigma_i V_i^T``; ``operator = U_i^T Y_i V_i Sigma_i^-1`` is the ``(rank, rank)``
+    reduced operator (PyDMD's ``Atilde``); ``eigenvalues`` are its eigenvalues (the DMD eigenvalues).
     """
 
     svd: ThinSVD
@@ -46,9 +47,18 @@ def _split_xy(trajectories: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarra
     return np.concatenate(Xs), np.concatenate(Ys)
 
 
-def dmd(trajectory: np.ndarray, rank: int, svd_method: str = "auto") -> DMD:
-    """Exact DMD of one ``(time, space)`` trajectory with a rank-``rank`` SVD of X."""
-    Xt, Yt = _split_xy([trajectory])
+def _as_trajectories(trajectories) -> list:
+    """One ``(time, space)`` trajectory, or a sequence / ``(trajectory, time, space)`` array of them, as a list."""
+    if isinstance(trajectories, (list, tuple)) and len(trajectories) and np.ndim(trajectories[0]) == 2:
+        return list(trajectories)
+    Z = np.asarray(trajectories, dtype=float)
+    return list(Z) if Z.ndim == 3 else [Z]
+
+
+def dmd(trajectories, rank: int, svd_method: str = "auto") -> DMD:
+    """Exact DMD with a rank-``rank`` SVD of X, the snapshot pairs of one ``(time, space)`` trajectory or of
+    several (a sequence of them or a ``(trajectory, time, space)`` array; never a pair across two)."""
+    Xt, Yt = _split_xy(_as_trajectories(trajectories))
     svd = thin_svd(Xt, rank, svd_method)
     YV_over_s = (Yt.T @ svd.V) / svd.s
     return DMD(svd=svd, operator=svd.U.T @ YV_over_s, YV_over_s=YV_over_s)

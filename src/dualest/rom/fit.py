@@ -1,6 +1,10 @@
 """Fitting the ROMs from training trajectories (``(trajectory, time, space)`` arrays).
 
-Fitting never mutates anything: ``fit_*`` return new frozen objects.
+Each trajectory has its own parameter; several may share one (other initial conditions).  The
+polytopic model's nodes are the distinct parameter values, sorted
+(:func:`dualest.rom.joint.training_nodes`); every trajectory contributes its own snapshot pairs
+(never a pair across two trajectories), and leaving a parameter out leaves out every trajectory
+at that value.  Fitting never mutates anything: ``fit_*`` return new frozen objects.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import numpy as np
 from ..choice import LeaveOneOut
 from ..errors import ConfigError, DataError
 from .dmd import _split_xy, dmd
-from .joint import fit_joint_operators
+from .joint import fit_joint_operators, training_nodes
 from .models import LinearROM, PolytopicROM, _residual_cov
 from .pod import ThinSVD, thin_svd
 from .weights import SoftmaxWeights, WeightFunction
@@ -34,8 +38,10 @@ def _check_training(trajectories: np.ndarray, params=None) -> np.ndarray:
         params = np.asarray(params, dtype=float)
         if params.shape != (Z.shape[0],):
             raise DataError(f"need one parameter per trajectory: {params.shape} vs {Z.shape[0]} trajectories")
-        if np.any(np.diff(params) <= 0):
-            raise DataError(f"training parameters must be strictly increasing (sorted, no duplicates): {params}")
+        bad = np.flatnonzero(~np.isfinite(params))
+        if bad.size:
+            raise DataError(f"the parameter of training trajectory {bad[0]} is {params[bad[0]]}: training "
+                            "parameters must be finite")
     return Z
 
 
@@ -71,27 +77,31 @@ def fit_polytopic_rom(
     degree: int = 1,
     ridge: float | LeaveOneOut = LeaveOneOut(),
 ) -> PolytopicROM:
-    """apROM: local operators per training parameter, on the global POD basis.
+    """apROM: local operators per training parameter value, on the global POD basis.
 
-    ``local_fit="dmd"`` (the paper): each operator is the projection of that
-    trajectory's own exact DMD; ``local_rank`` is the truncation of each local
+    ``params`` holds one parameter per trajectory, in any order; several trajectories may share
+    one.  The nodes are the distinct values, increasing (``PolytopicROM.params``), one operator each.
+    ``local_fit="dmd"`` (the paper): each node's operator is the projection of the exact DMD of
+    all that node's trajectories' snapshot pairs; ``local_rank`` is the truncation of each local
     SVD of ``X^(i)`` (default: ``rank``).  ``local_fit="joint"``: the operators
     of :func:`fit_joint_operators` (``degree``, ``ridge``) on all trajectories.
-    ``basis`` reuses a POD basis already computed (e.g. the rROM's).
+    ``basis`` reuses a POD basis already computed (e.g. the rROM's); otherwise the POD is of the
+    trajectories sorted by parameter.  ``Q`` pools every trajectory's one-step residuals under its
+    node's operator.
     """
     Z = _check_training(trajectories, params)
-    params = np.asarray(params, dtype=float)
-    if len(params) < 2:
-        raise DataError("the polytopic ROM needs at least two training parameters")
+    nodes = training_nodes(params)
     if local_fit not in LOCAL_FITS:
         raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
+    Z = Z[nodes.order]
+    params = np.asarray(params, dtype=float)[nodes.order]
     U = fit_pod(Z, rank, svd_method).U if basis is None else np.asarray(basis)
     if U.shape != (Z.shape[2], rank):
         raise DataError(f"basis must be (space, rank) = {(Z.shape[2], rank)}, got {U.shape}")
     xs = [z @ U for z in Z]
     if local_fit == "dmd":
         local_rank = rank if local_rank is None else local_rank
-        ops = np.stack([dmd(z, local_rank, svd_method).project(U) for z in Z])
+        ops = np.stack([dmd(Z[g], local_rank, svd_method).project(U) for g in nodes.groups])
         info = {"local_fit": "dmd", "local_rank": int(local_rank)}
     else:
         ops, info = fit_joint_operators(xs, params, degree, ridge, power=getattr(weights, "power", 1.0))
@@ -99,43 +109,54 @@ def fit_polytopic_rom(
     return PolytopicROM(
         U=U,
         operators=ops,
-        params=params,
-        Q=_residual_cov(xs, list(ops)),
+        params=nodes.values,
+        Q=_residual_cov(xs, [ops[k] for k in nodes.index]),
         weights=weights if weights is not None else SoftmaxWeights(),
         fit_info=info,
     )
 
 
-def leave_one_out_residual_cov(rom: PolytopicROM, trajectories) -> np.ndarray:
+def leave_one_out_residual_cov(rom: PolytopicROM, trajectories, params=None) -> np.ndarray:
     """Covariance of one-step residuals of the polytopic model at parameters it was not fit on.
 
-    For each interior training parameter ``p_i``, the model fitted without
-    trajectory ``i`` predicts it one step ahead; the residuals are pooled.  For
-    local DMD operators that model blends the *other* local operators (same
-    weight function); for the joint fit it is the joint fit (same degree and
-    ridge) on the other trajectories.  This measures the model error between
-    training parameters (at twice the training spacing, so it is conservative).
+    ``params`` holds one parameter per trajectory (any order, repeats allowed; their distinct
+    values must be the model's nodes); ``None``: one trajectory per node, in the order of
+    ``rom.params``.  For each interior node ``p_i``, the model fitted without any trajectory at
+    ``p_i`` predicts each of them one step ahead; the residuals are pooled.  For local DMD
+    operators that model blends the *other* local operators (same weight function); for the joint
+    fit it is the joint fit (same degree and ridge) on the other trajectories.  This measures the
+    model error between training parameters (at twice the training spacing, so it is conservative).
     """
-    Z = _check_training(trajectories, rom.params)
+    params = rom.params if params is None else params
+    Z = _check_training(trajectories, params)
+    nodes = training_nodes(params)
+    if not np.array_equal(nodes.values, rom.params):
+        raise DataError(f"the trajectories' parameter values {nodes.values.tolist()} are not the model's nodes "
+                        f"{np.asarray(rom.params).tolist()}")
     q = len(rom.params)
     if q < 3:
         raise DataError("leave-one-out residuals need at least three training parameters")
     joint = (rom.fit_info or {}).get("local_fit") == "joint"
+    Z = Z[nodes.order]
+    params = np.asarray(params, dtype=float)[nodes.order]
     all_xs = [z @ rom.U for z in Z]
     xs, As = [], []
     for i in range(1, q - 1):
-        keep = np.array([j for j in range(q) if j != i])
         if joint:
+            keep = np.flatnonzero(nodes.index != i)
             A, _ = fit_joint_operators(
-                [all_xs[j] for j in keep], rom.params[keep], rom.fit_info["degree"], float(rom.fit_info["ridge"]),
+                [all_xs[j] for j in keep], params[keep], rom.fit_info["degree"], float(rom.fit_info["ridge"]),
                 at=[rom.params[i]], power=rom.power,
             )
-            As.append(A[0])
+            A = A[0]
         else:
+            keep = np.array([j for j in range(q) if j != i])
             lo, hi = rom.params[keep][0], rom.params[keep][-1]
             w = np.asarray(rom.weights(rom.params[i], jnp.asarray(rom.params[keep]), hi - lo))
-            As.append(np.tensordot(w, rom.operators[keep], axes=1))
-        xs.append(all_xs[i])
+            A = np.tensordot(w, rom.operators[keep], axes=1)
+        for j in nodes.groups[i]:
+            xs.append(all_xs[j])
+            As.append(A)
     return _residual_cov(xs, As)
 
 
@@ -173,14 +194,14 @@ def fit_models(
         raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
     if not isinstance(rank, (int, np.integer)) or rank < 1:
         raise ConfigError(f"rank must be a positive integer, got {rank!r}")
+    order = training_nodes(train.params).order  # the parameters are finite, with at least two distinct values
     tall = method in ("gram", "randomized") or (method == "auto" and train.n_space > train.n_time * train.n_traj)
     if tall:
         return fit_tall(train, rank, weights=weights, local_fit=local_fit, local_rank=local_rank, degree=degree,
                         ridge=ridge, method="gram" if method == "auto" else method, return_info=return_info)
     if return_info:
         raise ConfigError("return_info needs method 'gram' or 'randomized'")
-    order = np.argsort(train.params)
-    Z = train.snapshots[order]
+    Z = train.snapshots[order]  # sorted by parameter (stably): the fit does not depend on the order of the nodes
     robust = fit_robust_rom(Z, rank, method)
     poly = fit_polytopic_rom(Z, train.params[order], rank, local_rank=local_rank, weights=weights, svd_method=method,
                              basis=robust.U, local_fit=local_fit, degree=degree, ridge=ridge)

@@ -8,6 +8,7 @@ from typing import NamedTuple, Sequence
 import jax.numpy as jnp
 import numpy as np
 
+from ..errors import DataError
 from .coordinate import check_coordinate
 from .weights import SoftmaxWeights, WeightFunction
 
@@ -34,9 +35,9 @@ class LinearROM:
 class PolytopicROM:
     """``x_{k+1} = sum_i w_i(p) A_i x_k + w_k`` on the global POD basis ``U``.
 
-    ``operators`` is ``(q, r, r)``, ``params`` the sorted training parameters
-    ``(q,)``; ``Q`` pools the local one-step residuals (each local model on its
-    own trajectory).
+    ``operators`` is ``(q, r, r)``, one per node; ``params`` ``(q,)`` are the nodes, the distinct
+    training parameter values in increasing order (several training trajectories may share one);
+    ``Q`` pools the local one-step residuals (every training trajectory under its node's operator).
     """
 
     U: np.ndarray
@@ -47,6 +48,12 @@ class PolytopicROM:
     fit_info: dict | None = None  # how the operators were fitted (e.g. the chosen ridge), for the results
 
     def __post_init__(self):
+        params = np.asarray(self.params)
+        if params.ndim != 1 or not np.all(np.isfinite(params)) or np.any(np.diff(params) <= 0):
+            raise DataError(f"the polytopic ROM's nodes must be distinct finite parameter values in increasing "
+                            f"order, got {params.tolist()}")
+        if np.shape(self.operators)[:1] != params.shape:
+            raise DataError(f"need one operator per node: {np.shape(self.operators)[0]} operators for {len(params)} nodes")
         check_coordinate(self.power, self.params)
 
     @property
