@@ -16,7 +16,8 @@ for N snapshots of size n) holds every inner product the fit needs:
 * global POD: :math:`G_{XX} = V \Sigma^2 V^T` (top r eigenpairs), :math:`U = X^T V \Sigma^{-1}`;
 * reduced coordinates of every snapshot without another pass: :math:`Z U = G_{Z X} V \Sigma^{-1}`;
 * robust operator :math:`A_r = (Y U)^T V \Sigma^{-1}`; residual covariances from :math:`Z U`;
-* local SVDs from the diagonal blocks :math:`G_{X_i X_i} = V_i \Sigma_i^2 V_i^T`, and
+* local SVDs from the diagonal blocks :math:`G_{X_i X_i} = V_i \Sigma_i^2 V_i^T` (node i's block:
+  the X rows of all the trajectories at that parameter value), and
   :math:`U_i^T U = \Sigma_i^{-1} V_i^T (X_i U)`, so :math:`A_r^{(i)} = ((Y_i U)^T V_i \Sigma_i^{-1})(\Sigma_i^{-1} V_i^T (X_i U))`;
 * each local DMD's own operator :math:`\tilde A_i = \Sigma_i^{-1} V_i^T G_{X_i Y_i} V_i \Sigma_i^{-1}`
   (PyDMD's ``Atilde``; its eigenvalues are the DMD eigenvalues).
@@ -35,8 +36,8 @@ Alg. 4.4): :math:`k = r + p` Gaussian probes, ``power_iters`` subspace
 iterations with re-orthonormalisation, then an exact SVD of the small
 :math:`k \times N` projection.  Its error in :math:`\sigma_j` is governed by
 :math:`(\sigma_{k+1} / \sigma_j)^{2 q + 1}`; deterministic (seeded).  Local SVDs
-use each trajectory's own Gram block (one ``dsyrk`` per trajectory, 1/q of the
-full Gram).  About ``2 power_iters + 3`` passes with k columns: far fewer flops
+use each node's own Gram block (one ``dsyrk`` per node, over the snapshots of
+its trajectories).  About ``2 power_iters + 3`` passes with k columns: far fewer flops
 than the full Gram when :math:`k \ll N`.
 
 """
@@ -51,7 +52,7 @@ from scipy.linalg import blas
 
 from ..choice import LeaveOneOut
 from ..errors import ConfigError, DataError
-from .joint import fit_joint_operators
+from .joint import fit_joint_operators, training_nodes
 from .models import LinearROM, Models, PolytopicROM, _residual_cov
 from .pod import mode_signs, top_eigh
 
@@ -62,7 +63,7 @@ class FitInfo(NamedTuple):
     method: str
     singular_values: np.ndarray  # (r,)
     local_singular_values: np.ndarray  # (q, local_rank)
-    local_dmd_eigenvalues: np.ndarray  # (q, local_rank) complex, of each trajectory's own DMD operator
+    local_dmd_eigenvalues: np.ndarray  # (q, local_rank) complex, of each node's own DMD operator
 
 
 def _gram(M: np.ndarray) -> np.ndarray:
@@ -108,44 +109,48 @@ def fit_tall(train, rank: int, *, weights, local_fit: str = "dmd", local_rank: i
         raise ConfigError(f"unknown tall ROM fit method {method!r}; expected 'gram' or 'randomized'")
     local_rank = rank if local_rank is None else local_rank
     local_dmd = local_fit == "dmd" or return_info  # the local SVDs: the paper's operators, or diagnostics
-    order = np.argsort(train.params)
-    params = np.asarray(train.params, dtype=float)[order]
-    if len(params) < 2 or np.any(np.diff(params) <= 0):
-        raise DataError(f"training parameters must be at least two distinct values, got {train.params}")
-    Z = np.ascontiguousarray(np.asarray(train.snapshots, dtype=float)[order])
-    q, T, n = Z.shape
+    nodes = training_nodes(train.params)
+    Z = np.ascontiguousarray(np.asarray(train.snapshots, dtype=float)[nodes.order])
+    params = np.asarray(train.params, dtype=float)[nodes.order]
+    m, T, n = Z.shape  # m trajectories at len(nodes.values) nodes
     if T < 2:
         raise DataError("each training trajectory needs at least two snapshots")
-    Zf = Z.reshape(q * T, n)
-    xi = np.concatenate([np.arange(i * T, i * T + T - 1) for i in range(q)])  # rows of X in Zf
+    Zf = Z.reshape(m * T, n)
+    xi = np.concatenate([np.arange(i * T, i * T + T - 1) for i in range(m)])  # rows of X in Zf
     if method == "gram":
         G = _gram(Zf)
         s, V = top_eigh(G[np.ix_(xi, xi)], rank, "the training snapshots")
         U = np.zeros((n, rank))
-        for i in range(q):
+        for i in range(m):
             U += Z[i, :-1].T @ V[i * (T - 1) : (i + 1) * (T - 1)]
         U /= s
         ZU = (G[:, xi] @ V) / s  # reduced coordinates of every snapshot
-        blocks = [G[i * T : (i + 1) * T, i * T : (i + 1) * T] for i in range(q)]
     else:
         U, s, V = _randomized_pod(Z, rank, oversample, power_iters, seed)
         ZU = Zf @ U
-        blocks = [_gram(Z[i]) for i in range(q)] if local_dmd else []
     signs = mode_signs(U)
     U, V, ZU = U * signs, V * signs, ZU * signs
-    xs = ZU.reshape(q, T, rank)
+    xs = ZU.reshape(m, T, rank)
     YU = xs[:, 1:].reshape(-1, rank)
     A = (YU.T @ V) / s
-    robust = LinearROM(U=U, A=A, Q=_residual_cov(list(xs), [A] * q), singular_values=s)
+    robust = LinearROM(U=U, A=A, Q=_residual_cov(list(xs), [A] * m), singular_values=s)
     ops, loc_s, loc_eigs = [], [], []
-    for i in range(q if local_dmd else 0):
-        Gi = blocks[i]
-        si, Vi = top_eigh(Gi[:-1, :-1], local_rank, f"trajectory {i}")
-        left = (xs[i, 1:].T @ Vi) / si  # U^T Y_i V_i S_i^-1   (r, lr)
-        right = (Vi.T @ xs[i, :-1]) / si[:, None]  # U_i^T U = S_i^-1 V_i^T X_i U   (lr, r)
+    for k, g in enumerate(nodes.groups if local_dmd else []):
+        # the node's Gram block: the snapshots of all its trajectories, ordered trajectory by trajectory
+        if method == "gram":
+            rows = (g[:, None] * T + np.arange(T)).reshape(-1)
+            Gk = G[np.ix_(rows, rows)]
+        else:
+            Gk = _gram(Z[g].reshape(-1, n))
+        lx = (np.arange(len(g))[:, None] * T + np.arange(T - 1)).reshape(-1)  # rows of X_k in the block
+        what = f"trajectory {g[0]}" if len(g) == 1 else f"the {len(g)} trajectories at p = {nodes.values[k]:g}"
+        sk, Vk = top_eigh(Gk[np.ix_(lx, lx)], local_rank, what)
+        Xk, Yk = xs[g, :-1].reshape(-1, rank), xs[g, 1:].reshape(-1, rank)
+        left = (Yk.T @ Vk) / sk  # U^T Y_k V_k S_k^-1   (r, lr)
+        right = (Vk.T @ Xk) / sk[:, None]  # U_k^T U = S_k^-1 V_k^T X_k U   (lr, r)
         ops.append(left @ right)
-        Atilde = (Vi.T @ Gi[:-1, 1:] @ Vi) / np.outer(si, si)  # U_i^T Y_i^T V_i S_i^-1
-        loc_s.append(si)
+        Atilde = (Vk.T @ Gk[np.ix_(lx, lx + 1)] @ Vk) / np.outer(sk, sk)  # U_k^T Y_k V_k S_k^-1
+        loc_s.append(sk)
         loc_eigs.append(np.linalg.eigvals(Atilde))
     wf = weights
     if local_fit == "joint":
@@ -155,7 +160,8 @@ def fit_tall(train, rank: int, *, weights, local_fit: str = "dmd", local_rank: i
         ops = np.stack(ops)
         fit_info = {"local_fit": "dmd", "local_rank": int(local_rank)}
     poly = PolytopicROM(
-        U=U, operators=ops, params=params, Q=_residual_cov(list(xs), list(ops)), weights=wf, fit_info=fit_info,
+        U=U, operators=ops, params=nodes.values, Q=_residual_cov(list(xs), [ops[k] for k in nodes.index]),
+        weights=wf, fit_info=fit_info,
     )
     models = Models(robust, poly)
     if return_info:
