@@ -11,6 +11,7 @@ import scipy.linalg
 from ..choice import LeaveOneOut
 from ..errors import ConfigError, DataError
 from .fit import _check_training
+from .joint import training_nodes
 
 
 @dataclass(frozen=True)
@@ -78,17 +79,22 @@ class LiftSystem:
     (degree ``degree``, with the quadratic features if ``quadratic``): per trajectory the
     normal matrix, ``F^T R`` and sums, plus the snapshot moments the feature-error covariance
     needs.  Every smaller candidate is a slice of it, so :func:`fit_lift` forms the full-size
-    products once for all degrees and for several feature covariances (rROM-KF's and apROM's)."""
+    products once for all degrees and for several feature covariances (rROM-KF's and apROM's).
+
+    ``params`` holds one parameter per trajectory, in any order, repeats allowed; the trajectories
+    are kept sorted by parameter (stably), ``params`` then being theirs, ``nodes`` the distinct
+    values and ``groups`` the trajectories at each node (what leave-one-out leaves out together)."""
 
     def __init__(self, trajectories, params, U: np.ndarray, degree: int, quadratic: bool):
         Z = _check_training(trajectories, params)
-        self.params = np.asarray(params, dtype=float)
+        nodes = training_nodes(params)
+        Z = Z[nodes.order]
+        self.params = np.asarray(params, dtype=float)[nodes.order]
+        self.nodes, self.groups = nodes.values, nodes.groups
         self.U = np.asarray(U, dtype=float)
-        q, r = len(self.params), self.U.shape[1]
-        if q < 2:
-            raise DataError("the lift needs at least two training parameters")
+        r = self.U.shape[1]
         self.r, self.degree, self.quadratic = r, int(degree), bool(quadratic)
-        self.lo, self.hi = float(self.params[0]), float(self.params[-1])
+        self.lo, self.hi = float(self.nodes[0]), float(self.nodes[-1])
         xs = [z @ self.U for z in Z]
         self.x_scale = float(np.sqrt(np.mean([np.mean(np.sum(x * x, axis=-1)) for x in xs]))) or 1.0
         shell = self.shell(np.zeros((0, Z.shape[2])), self.degree, self.quadratic)
@@ -146,12 +152,19 @@ class LiftSystem:
                 C[m * r1 : m * r1 + r, nl:] = blk.T
         return mu, C
 
+    def node_sums(self, k: int):
+        """The normal matrix ``G``, ``F^T R``, ``|R|^2``, snapshot count and ``|Z|^2`` summed over node k's trajectories."""
+        g = self.groups[k]
+        return (sum(self.G[j] for j in g), sum(self.FtR[j] for j in g), sum(self.rr[j] for j in g),
+                sum(self.n[j] for j in g), sum(self.zz[j] for j in g))
+
     def cross(self):
-        """``T T^T``, ``T F_i^T`` and ``F_i F_i^T`` (``F_i = F^T R`` of trajectory i, ``T`` their
-        sum): every full-size product leave-one-out needs, formed once."""
+        """``T T^T``, ``T F_i^T`` and ``F_i F_i^T`` (``F_i = F^T R`` summed over node i's trajectories,
+        ``T`` the sum over all): every full-size product leave-one-out needs, formed once."""
         if self._cross is None:
             T = sum(self.FtR)
-            self._cross = (T @ T.T, [T @ f.T for f in self.FtR], [f @ f.T for f in self.FtR])
+            Fs = [self.node_sums(k)[1] for k in range(len(self.nodes))]
+            self._cross = (T @ T.T, [T @ f.T for f in Fs], [f @ f.T for f in Fs])
         return self._cross
 
 
@@ -203,9 +216,11 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
     ``trajectories`` may be a :class:`LiftSystem` already formed (then ``params`` and ``U`` are
     ignored).  ``degree=LeaveOneOut(grid)`` (default grid :data:`LIFT_DEGREES`) and/or
     ``quadratic=LeaveOneOut()`` choose the degree in p and whether to add the quadratic features by leave-one-parameter-out: for each interior
-    training parameter, the lift fitted without its trajectory reconstructs it, and the expected
-    relative MSE is averaged; degrees that leave fewer than ``degree + 1`` parameters in such a
-    fit are skipped.  The errors per candidate are in ``Lift.loo_errors``.
+    node (distinct training parameter), the lift fitted without any of its trajectories reconstructs
+    them, and the expected relative MSE (pooled over the node's trajectories) is averaged over the
+    nodes; degrees that leave fewer than ``degree + 1`` distinct parameters in such a fit are
+    skipped.  The errors per candidate are in ``Lift.loo_errors``.  ``params`` holds one parameter
+    per trajectory (any order; several trajectories may share one).
 
     For ``degree = 0``, no quadratic features and ``feature_cov = None`` every row of ``B`` is a
     multiple of the mean POD residual (:math:`U^T Z^T (I - U U^T) Z = 0` for the POD basis of the
@@ -216,7 +231,7 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
         if isinstance(v, str):
             raise ConfigError(f"lift {name} must be a value or a LeaveOneOut, got {v!r}")
     system = trajectories if isinstance(trajectories, LiftSystem) else None
-    q = len(system.params if system is not None else np.asarray(params))
+    q = len(system.nodes if system is not None else training_nodes(params).values)
     if isinstance(degree, LeaveOneOut):
         degs = [d for d in degree.candidates(LIFT_DEGREES) if d + 1 <= q - 1] if q >= 3 else []
         degs = degs or [1]
@@ -250,7 +265,8 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
             ix = np.ix_(cols, cols)
             errs = []
             for i in range(1, q - 1):
-                keep = [j for j in range(q) if j != i]
+                keep = [j for k, g in enumerate(system.groups) if k != i for j in g]  # trajectories
+                G_i, _, rr_i, n_i, zz_i = system.node_sums(i)  # the held-out node, all its trajectories
                 A, L = _solve_lift(system, keep, cols, mu, C, ridge)
                 # B = A^-1 L K with K = T - F_i (rows cols); the held-out error is
                 # ||R_i - F~_i B||^2 + N_i tr(B^T C B) = rr - 2 tr(B^T L F_i) + tr((G~_i + N_i C) B B^T)
@@ -259,20 +275,19 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
                 Ainv_L = np.linalg.solve(A, L)
                 BBt = Ainv_L @ KK @ Ainv_L.T
                 BFt = Ainv_L @ KF @ L.T  # B (L F_i)^T
-                n_i = system.n[i]
-                Gt = _expected_normal(system.G[i][ix], n_i, mu[cols], C[ix], r)
-                e = system.rr[i] - 2.0 * np.trace(BFt) + np.sum(Gt * BBt)
-                if denoise:  # + E||e + E^T f~||^2 with E fitted without trajectory i
+                Gt = _expected_normal(G_i[ix], n_i, mu[cols], C[ix], r)
+                e = rr_i - 2.0 * np.trace(BFt) + np.sum(Gt * BBt)
+                if denoise:  # + E||e + E^T f~||^2 with E fitted without node i
                     Cx = C[np.ix_(cols, rr_)]
                     Ei = -np.linalg.solve(A, sum(system.n[j] for j in keep) * Cx)
                     e += n_i * np.trace(S) + 2.0 * n_i * np.sum(Ei * Cx) + np.sum(Ei * (Gt @ Ei))
-                errs.append(e / system.zz[i])
+                errs.append(e / zz_i)
             loo[(d, qd)] = float(np.mean(errs))
         best = min(loo, key=loo.get)
     else:
         best = cands[0]
     cols = system.columns(*best)
-    A, L = _solve_lift(system, range(q), cols, mu, C, ridge)
+    A, L = _solve_lift(system, range(len(system.n)), cols, mu, C, ridge)
     B = scipy.linalg.solve(A, L @ sum(f[cols] for f in system.FtR), assume_a="pos")
     E = -scipy.linalg.solve(A, sum(system.n) * C[np.ix_(cols, rr_)], assume_a="pos") if denoise else None
     return system.shell(B, best[0], best[1], loo, E)
