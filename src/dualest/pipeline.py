@@ -82,8 +82,7 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
     elif pn.source == "own":
         Q_adaptive = models.polytopic.Q
     else:
-        order = np.argsort(train.params)
-        Q_adaptive = leave_one_out_residual_cov(models.polytopic, train.snapshots[order])
+        Q_adaptive = leave_one_out_residual_cov(models.polytopic, train.snapshots, train.params)
     robust = KFParams(
         A=jnp.asarray(models.robust.A), Q=pn.scale * jnp.asarray(models.robust.Q), H=H, R=R, m0=m0,
         P0=jnp.asarray(P0), p=jnp.asarray(np.nan),

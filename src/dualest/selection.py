@@ -21,7 +21,7 @@ from .estimators.spec import rrom_kf
 from .filters.riccati import steady_state_cov
 from .rom import LiftSystem, Models, PolytopicROM, fit_joint_operators, fit_lift
 from .rom.coordinate import check_coordinate
-from .rom.joint import RIDGE_GRID
+from .rom.joint import RIDGE_GRID, training_nodes
 from .rom.lift import LIFT_DEGREES
 from .rom.models import _residual_cov
 from .sensors import PointSensors
@@ -33,10 +33,11 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     """The joint fit's ridge, and with ``rom.coordinate`` its parameter coordinate, chosen by leave-one-p-out
     *filter* error.
 
-    For each candidate (coordinate power a, ridge) and each interior training p, the joint operators
-    fitted without that trajectory give ``A(p)``; the known-p Kalman filter with the study's ``Q``,
-    ``H``, ``R`` and prior runs on that trajectory's noisy sensor readings (seeded), and its
-    second-half relative MSE in the POD coordinates is averaged.  The one-step criterion of
+    For each candidate (coordinate power a, ridge) and each interior node (distinct training p), the
+    joint operators fitted without any trajectory at that p give ``A(p)``; the known-p Kalman filter
+    with the study's ``Q``, ``H``, ``R`` and prior runs on each of that node's trajectories' noisy
+    sensor readings (seeded), and its second-half relative MSE in the POD coordinates is averaged
+    over all the held-out trajectories.  The one-step criterion of
     :func:`dualest.rom.fit_joint_operators` can pick a ridge for which the filters diverge; this one
     scores what the filters do.  Powers for which the training parameters are not all positive are
     skipped.  Returns the models with the polytopic operators refitted (and its weight function in
@@ -47,9 +48,9 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     if info.get("local_fit") != "joint" or not rom.ridge_by_filter:
         raise ConfigError("choosing the ridge by filter error needs local_fit='joint' and "
                           "ridge=LeaveOneOut(criterion='filter')")
-    order = np.argsort(train.params)
-    Z, params = train.snapshots[order], np.asarray(train.params, dtype=float)[order]
-    q = len(params)
+    nodes = training_nodes(train.params)
+    Z, params = train.snapshots[nodes.order], np.asarray(train.params, dtype=float)[nodes.order]
+    q = len(nodes.values)
     if q < 3:
         raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
     if rom.coordinate is None:
@@ -58,7 +59,7 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
         powers = []
         for a in rom.coordinate.candidates(()):
             try:
-                check_coordinate(a, params)
+                check_coordinate(a, nodes.values)
             except ConfigError:
                 continue
             powers.append(float(a))
@@ -71,18 +72,21 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     ys = [sensors.observe(z) + noise_std * rng.standard_normal((len(z), sensors.n_meas)) for z in Z]
     ad = fp.adaptive
     degree = int(info["degree"])
-    folds = list(range(1, q - 1))
-    x_true = np.stack([xs[i] for i in folds])
-    zz = np.stack([np.sum(Z[i] ** 2, axis=-1) for i in folds])
-    ys_folds = np.stack([ys[i] for i in folds])
+    folds = list(range(1, q - 1))  # the interior nodes
+    held = [j for i in folds for j in nodes.groups[i]]  # their trajectories, fold by fold
+    fold_of = [k for k, i in enumerate(folds) for _ in nodes.groups[i]]
+    keeps = {i: np.flatnonzero(nodes.index != i) for i in folds}  # the trajectories each fold is fitted on
+    x_true = np.stack([xs[j] for j in held])
+    zz = np.stack([np.sum(Z[j] ** 2, axis=-1) for j in held])
+    ys_folds = np.stack([ys[j] for j in held])
     kf = dataclasses.replace(rrom_kf(), id="known-p-kf")  # the KF on given operators, all folds in one batch
     scores = {}
     for a in powers:
         scores[a] = {}
         for lam in ridge_grid:
-            A = np.stack([fit_joint_operators([xs[j] for j in range(q) if j != i], np.delete(params, i), degree,
-                                              float(lam), at=[params[i]], power=a)[0][0] for i in folds])
-            kp = KFParams(A, ad.Q, ad.H, ad.R, ad.m0, ad.P0, params[folds])
+            A = [fit_joint_operators([xs[j] for j in keeps[i]], params[keeps[i]], degree, float(lam),
+                                     at=[nodes.values[i]], power=a)[0][0] for i in folds]
+            kp = KFParams(np.stack([A[k] for k in fold_of]), ad.Q, ad.H, ad.R, ad.m0, ad.P0, params[held])
             with np.errstate(all="ignore"):
                 e = np.sum((x_true - eng.run(kf, kp, ys_folds, engine=engine).x) ** 2, axis=-1) / zz
                 score = float(e[:, e.shape[1] // 2 :].mean())
@@ -94,8 +98,8 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     if len(powers) > 1:
         new_info |= {"power_criterion": "loo-filter",
                      "loo_filter_error_by_power": {f"{a:g}": min(scores[a].values()) for a in powers}}
-    refit = PolytopicROM(U=poly.U, operators=ops, params=poly.params, Q=_residual_cov(xs, list(ops)),
-                         weights=dataclasses.replace(poly.weights, power=best_a), fit_info=new_info)
+    refit = PolytopicROM(U=poly.U, operators=ops, params=poly.params,
+                         Q=_residual_cov(xs, [ops[k] for k in nodes.index]), weights=dataclasses.replace(poly.weights, power=best_a), fit_info=new_info)
     return Models(models.robust, refit)
 
 
@@ -106,17 +110,17 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     gets the best p-independent one (``degree = 0``); both with or without the quadratic features as
     ``reconstruction`` says.  Each is fitted (:func:`dualest.rom.fit_lift`, on one
     :class:`dualest.rom.LiftSystem`) with its filter's steady-state posterior covariance as the
-    feature-error covariance: the robust model's for rROM-KF, the mean over the training p of the
-    known-p filter's on ``A(p)`` for the others.
+    feature-error covariance: the robust model's for rROM-KF, the mean over the nodes (distinct
+    training p) of the known-p filter's on ``A(p)`` for the others.  Every training trajectory
+    contributes; leave-one-out leaves out all the trajectories of a node together.
     """
     if reconstruction.kind == "pod":
         return {}
-    order = np.argsort(train.params)
-    params = np.asarray(train.params, dtype=float)[order]
     deg, quad = reconstruction.degree, reconstruction.quadratic
     max_degree = max(deg.candidates(LIFT_DEGREES)) if isinstance(deg, LeaveOneOut) else deg
     any_quad = any(quad.candidates((False, True))) if isinstance(quad, LeaveOneOut) else quad
-    system = LiftSystem(train.snapshots[order], params, models.robust.U, max_degree, any_quad)
+    system = LiftSystem(train.snapshots, train.params, models.robust.U, max_degree, any_quad)
+    params = system.nodes
     rob = fp.robust
     S_rob = steady_state_cov(rob.A, rob.Q, rob.H, rob.R)
     kp = known_p_params(fp.adaptive, models.polytopic.weights, params)
