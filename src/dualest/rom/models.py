@@ -53,7 +53,8 @@ class PolytopicROM:
             raise DataError(f"the polytopic ROM's nodes must be distinct finite parameter values in increasing "
                             f"order, got {params.tolist()}")
         if np.shape(self.operators)[:1] != params.shape:
-            raise DataError(f"need one operator per node: {np.shape(self.operators)[0]} operators for {len(params)} nodes")
+            raise DataError(f"need one operator per node: {np.shape(self.operators)[0]} operators for "
+                            f"{len(params)} nodes")
         check_coordinate(self.power, self.params)
 
     @property

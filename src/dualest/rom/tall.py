@@ -143,7 +143,7 @@ def fit_tall(train, rank: int, *, weights, local_fit: str = "dmd", local_rank: i
         else:
             Gk = _gram(Z[g].reshape(-1, n))
         lx = (np.arange(len(g))[:, None] * T + np.arange(T - 1)).reshape(-1)  # rows of X_k in the block
-        what = f"trajectory {g[0]}" if len(g) == 1 else f"the {len(g)} trajectories at p = {nodes.values[k]:g}"
+        what = f"the training trajectories {nodes.order[g].tolist()} (at p = {nodes.values[k]:g})"
         sk, Vk = top_eigh(Gk[np.ix_(lx, lx)], local_rank, what)
         Xk, Yk = xs[g, :-1].reshape(-1, rank), xs[g, 1:].reshape(-1, rank)
         left = (Yk.T @ Vk) / sk  # U^T Y_k V_k S_k^-1   (r, lr)
