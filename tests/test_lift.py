@@ -117,8 +117,8 @@ def test_lift_input_errors():
         fit_lift(Z, params, U, 3)
     with pytest.raises(DataError, match="feature_cov"):
         fit_lift(Z, params, U, 1, np.eye(3))
-    with pytest.raises(DataError, match="strictly increasing"):
-        fit_lift(Z, params[::-1], U, 1)
+    with pytest.raises(DataError, match="finite"):
+        fit_lift(Z, np.array([1.0, np.nan, 3.0]), U, 1)
 
 
 def test_tuning_rejects_unknown_prior_and_reconstruction():

@@ -175,10 +175,10 @@ def test_linear_weights_interpolate():
 def test_bad_training_input_is_rejected():
     rng = np.random.default_rng(0)
     Z = rng.standard_normal((3, 10, 5))
-    with pytest.raises(DataError, match="strictly increasing"):
-        fit_polytopic_rom(Z, [0.0, 0.0, 1.0], 2)
-    with pytest.raises(DataError, match="strictly increasing"):
-        fit_polytopic_rom(Z, [0.5, 0.0, 1.0], 2)
+    with pytest.raises(DataError, match="finite"):
+        fit_polytopic_rom(Z, [0.0, np.nan, 1.0], 2)
+    with pytest.raises(DataError, match="distinct"):
+        fit_polytopic_rom(Z, [1.0, 1.0, 1.0], 2)
     bad = Z.copy()
     bad[1, 3, 2] = np.nan
     with pytest.raises(DataError, match="non-finite"):

@@ -105,7 +105,7 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
     with threadpool_limits(1, user_api="blas"):
         models = pipeline.fit_roms(train, rank, recipe.rom)
     timings["fit_roms_s"] = time.perf_counter() - t0
-    log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(train.params)} local models)")
+    log(f"ROMs fitted in {timings['fit_roms_s']:.2f} s (r = {rank}, {len(models.polytopic.params)} local models)")
     if sensor_design is not None:
         t0 = time.perf_counter()
         sensors = sensor_design(models)
