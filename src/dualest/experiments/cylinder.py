@@ -47,6 +47,9 @@ class CylinderStudy(StudyConfig):
     train_params: tuple[float, ...] = (50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
     test_params: tuple[float, ...] = (55.0, 65.0, 75.0, 85.0, 95.0)
     n_initial_conditions: int = 5
+    # The first snapshot of each training window (the windows run to the last snapshot); the
+    # reference runs keep their own windows.
+    train_start: int = 0
     rank: int = 20
     # The package's recipe (dualest.tuning.recommended; why, and what each choice is worth, in
     # docs/design.md and studies/cylinder/ablation.md): the paper's local DMD operators with softmax
@@ -74,8 +77,11 @@ class CylinderStudy(StudyConfig):
             raise ConfigError("test_params must not repeat training parameters")
         if any(not self.train_params[0] <= p <= self.train_params[-1] for p in self.test_params):
             raise ConfigError(f"test Re {self.test_params} must lie in the training range")
-        if self.rank < 1 or self.rank > self.fom.n_snapshots - 1:
-            raise ConfigError(f"rank must be in [1, {self.fom.n_snapshots - 1}], got {self.rank}")
+        if isinstance(self.train_start, bool) or not isinstance(self.train_start, int) or not (
+                0 <= self.train_start < self.fom.n_snapshots - 1):
+            raise ConfigError(f"train_start must be an integer in [0, {self.fom.n_snapshots - 2}], got {self.train_start!r}")
+        if self.rank < 1 or self.rank > self.fom.n_snapshots - 1 - self.train_start:
+            raise ConfigError(f"rank must be in [1, {self.fom.n_snapshots - 1 - self.train_start}], got {self.rank}")
         if not self.noise_std > 0:
             raise ConfigError(f"noise_std must be positive, got {self.noise_std}")
         if isinstance(self.sensor_points, str):
@@ -200,6 +206,7 @@ def split(study: CylinderStudy, data: TrajectorySet, runs):
 
     p_index = {float(p): i for i, p in enumerate(data.params)}
     train = data.select([p_index[float(p)] for p in study.train_params])
+    train = train.window(study.train_start, train.n_time - study.train_start)
     periods = {float(r.Re): 1.0 / (r.strouhal * study.fom.sample_interval) for r in runs}
     offsets = {
         p: [int(round(j * periods[float(p)] / study.n_initial_conditions)) for j in range(study.n_initial_conditions)]
