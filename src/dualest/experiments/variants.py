@@ -129,7 +129,7 @@ def config_diff(before, after) -> dict[str, tuple[Any, Any]]:
     whose values differ between two configs: ``{path: (before, after)}``, :data:`ABSENT` for a field
     that one side's part does not have."""
     a, b = _flat(before, ""), _flat(after, "")
-    keys = list(a) + [k for k in b if k not in a]
+    keys = list(b) + [k for k in a if k not in b]
     return {k: (a.get(k, ABSENT), b.get(k, ABSENT)) for k in keys if a.get(k, ABSENT) != b.get(k, ABSENT)}
 
 
