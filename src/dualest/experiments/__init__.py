@@ -1,14 +1,18 @@
 """The experiment registry: each paper study as a named config with its runner.
 
 ``REGISTRY[name]`` has ``full()`` and ``quick()`` configs, ``run(config, out, ...)``
-and a one-line ``description``.  The CLI dispatches over it and the tests run
-every entry at its quick size.
+and a one-line ``description``; for ablations, its named ``variants`` of the config,
+``ablation_data(config, cache_dir, log)`` (the data loaded once, see
+:class:`~dualest.experiments.variants.AblationData`) and the parameter's ``param_label``.
+The CLI dispatches over it and the tests run every entry at its quick size.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any, Callable
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+from .variants import AblationData, Variant
 
 
 @dataclass(frozen=True)
@@ -18,6 +22,9 @@ class Entry:
     quick: Callable[[], Any]
     run: Callable[..., dict]
     default_preset: str
+    variants: Mapping[str, Variant] = field(default_factory=dict)
+    ablation_data: Callable[..., AblationData] | None = None
+    param_label: str = "p"
 
 
 def _burgers() -> Entry:
@@ -29,6 +36,8 @@ def _burgers() -> Entry:
         burgers.BurgersStudy.quick,
         burgers.run,
         "paper",
+        variants=burgers.VARIANTS,
+        ablation_data=burgers.ablation_data,
     )
 
 
@@ -41,6 +50,9 @@ def _cylinder() -> Entry:
         cylinder.CylinderStudy.quick,
         cylinder.run,
         "recommended",
+        variants=cylinder.VARIANTS,
+        ablation_data=cylinder.ablation_data,
+        param_label="Re",
     )
 
 

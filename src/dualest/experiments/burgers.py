@@ -284,3 +284,48 @@ def summary_markdown(study: BurgersStudy, results: dict) -> str:
         label="p",
         bound_note="the steepest fronts, nu = 0.01, are poorly captured by the global basis",
     )
+
+
+# ------------------------------------------------------------------ ablation variants
+
+from .variants import AblationData, Variant, compose, set_rom, set_tuning, variant_dict  # noqa: E402
+
+
+def ablation_data(study: BurgersStudy, cache_dir: Path | None, log=print) -> AblationData:
+    """The data of ``study`` loaded once; its ``inputs(config)`` are what :func:`run` estimates on
+    (the split and the equally spaced sensors) for any config with the same data."""
+    from ..sensors import equally_spaced
+
+    data, _ = load_or_generate(study, cache_dir, log)
+    key = study.data_config()
+
+    def inputs(config: BurgersStudy):
+        if config.data_config() != key:
+            raise ConfigError(f"{config.name}: this config needs other data than {study.name}'s")
+        train, refs = split(config, data)
+        return train, refs, equally_spaced(config.solver.n, config.n_sensors)
+
+    return AblationData(inputs)
+
+
+def _linear_weights(s: BurgersStudy) -> BurgersStudy:
+    from ..rom import LinearInterpWeights
+
+    return set_rom(s, weights=LinearInterpWeights(power=s.recipe.rom.weights.power))
+
+
+def _leave_one_out_q(s: BurgersStudy) -> BurgersStudy:
+    return set_tuning(s, "process_noise", source="leave-one-out")
+
+
+VARIANTS: dict[str, Variant] = variant_dict(
+    Variant("leave-one-out-q", "process noise of the polytopic filters from the leave-one-out residuals of the "
+            "polytopic model instead of the robust ROM's residuals", _leave_one_out_q),
+    Variant("linear-weights", "piecewise-linear weights between neighbouring training p instead of softmax "
+            "(eps = 1e-2)", _linear_weights),
+    Variant("linear-weights-leave-one-out-q", "piecewise-linear weights and leave-one-out process noise",
+            compose(_linear_weights, _leave_one_out_q)),
+    Variant("recurrent-mkf", "the mKF's parameter filter also sees p through the state estimate's derivative "
+            "d x_hat / d p (recurrent sensitivity)", lambda s: set_tuning(s, "mkf", sensitivity="recurrent")),
+)
+"""What the Burgers ablation compares with the study's own config (the paper's recipe)."""

@@ -360,3 +360,122 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
             f"{r['settled_time']:.1f} | {r['wall_time_s']:.0f} s |"
         )
     return text + "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------ ablation variants
+
+from dataclasses import replace  # noqa: E402
+
+from .variants import AblationData, Variant, compose, set_recipe, set_rom, set_tuning, variant_dict  # noqa: E402
+
+
+def ablation_data(study: CylinderStudy, cache_dir: Path | None, log=print, n_jobs: int | None = None) -> AblationData:
+    """The OpenFOAM data of ``study`` loaded once; its ``inputs(config)`` are what :func:`run` estimates
+    on for any config with the same cases: the split and the sensors (D-optimal ones designed from
+    that config's own fitted model)."""
+    if cache_dir is None:
+        raise ConfigError("the cylinder study needs a cache folder for its OpenFOAM cases")
+    data, runs, _ = load_or_generate(study, Path(cache_dir), log, n_jobs)
+    xy = data.coords["cell_centres"]
+
+    def inputs(config: CylinderStudy):
+        if (config.fom, config.all_params) != (study.fom, study.all_params):
+            raise ConfigError(f"{config.name}: this config needs other OpenFOAM cases than {study.name}'s")
+        train, refs = split(config, data, runs)
+        return train, refs, sensors_for(config, xy, train)
+
+    return AblationData(inputs, lambda indices: str(sensor_xy(indices, xy)))
+
+
+def _coordinate(power: float):
+    """The parameter coordinate fixed to ``Re^power`` (0: log Re) instead of chosen by leave-one-Re-out."""
+    from ..tuning import with_coordinate
+
+    return lambda s: replace(s, recipe=replace(s.recipe, rom=with_coordinate(s.recipe.rom, power)))
+
+
+def _softmax(s: CylinderStudy) -> CylinderStudy:
+    return set_rom(s, weights=SoftmaxWeights(power=s.recipe.rom.weights.power))
+
+
+def _pod(s: CylinderStudy) -> CylinderStudy:
+    from ..tuning import Reconstruction
+
+    return set_tuning(s, "reconstruction", Reconstruction("pod"))
+
+
+def _zero_prior(s: CylinderStudy) -> CylinderStudy:
+    return set_tuning(s, "state_prior", start="zero")
+
+
+def _one_step_ridge(s: CylinderStudy) -> CylinderStudy:
+    from ..choice import LeaveOneOut
+    from ..rom import RIDGE_GRID
+
+    return set_rom(s, ridge=LeaveOneOut(RIDGE_GRID, "one-step"))
+
+
+def _leave_one_out_q(s: CylinderStudy) -> CylinderStudy:
+    return set_tuning(s, "process_noise", source="leave-one-out")
+
+
+def _sensors(points):
+    return lambda s: replace(s, sensor_points=points)
+
+
+def _late(s: CylinderStudy) -> CylinderStudy:
+    return replace(s, train_start=10)
+
+
+_linear_re = _coordinate(1.0)
+
+
+def _paper(s: CylinderStudy) -> CylinderStudy:
+    from ..tuning import paper
+
+    return set_recipe(s, paper())
+
+
+VARIANTS: dict[str, Variant] = variant_dict(
+    Variant("paper", "the paper's recipe (dualest.tuning.paper): local DMD operators, softmax weights, robust "
+            "process noise, the one-step mKF, x = 0 state prior, POD reconstruction U x", _paper),
+    Variant("paper-leave-one-out-q", "the paper's recipe with leave-one-out process noise for the polytopic filters",
+            compose(_paper, _leave_one_out_q)),
+    Variant("linear-re", "the parameter coordinate fixed to Re (weights and joint fit affine in Re) instead of "
+            "chosen by leave-one-Re-out", _linear_re),
+    Variant("linear-re-softmax", "linear in Re, with softmax weights (eps = 1e-2) instead of piecewise-linear ones",
+            compose(_linear_re, _softmax)),
+    Variant("linear-re-paper-mkf", "linear in Re, with the paper's one-step mKF instead of the recurrent sensitivity",
+            compose(_linear_re, lambda s: set_tuning(s, "mkf", sensitivity="none"))),
+    Variant("linear-re-zero-prior-pod", "linear in Re, with the paper's x = 0 state prior and POD reconstruction U x",
+            compose(_linear_re, _zero_prior, _pod)),
+    Variant("linear-re-pod", "linear in Re, with the POD reconstruction U x instead of the lifted one",
+            compose(_linear_re, _pod)),
+    Variant("linear-re-zero-prior", "linear in Re, with the x = 0 state prior instead of the training mean",
+            compose(_linear_re, _zero_prior)),
+    Variant("inverse-re", "the parameter coordinate fixed to 1/Re (a Galerkin model's) instead of chosen by "
+            "leave-one-Re-out", _coordinate(-1.0)),
+    Variant("linear-lift", "a lift without the quadratic features x_i x_j (its degree still chosen by leave-one-Re-out)",
+            lambda s: set_tuning(s, "reconstruction", quadratic=False)),
+    Variant("denoised-quadratic", "the denoised reconstruction, with the quadratic features x_i x_j (its degree "
+            "chosen by leave-one-Re-out)",
+            lambda s: set_tuning(s, "reconstruction", kind="denoised", quadratic=True)),
+    Variant("lift-degree-2", "a lift of degree 2 in Re instead of the degree chosen by leave-one-Re-out",
+            lambda s: set_tuning(s, "reconstruction", degree=2)),
+    Variant("leave-one-out-q", "process noise of the polytopic filters from the leave-one-out residuals of the "
+            "polytopic model instead of the robust ROM's residuals", _leave_one_out_q),
+    Variant("hand-picked-sensors", "sensors at (2, 0.6), (4, -0.6), (6, 0) instead of the D-optimal design",
+            _sensors(((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)))),
+    Variant("near-sensors", "sensors nearer the cylinder, at (1.5, 0.5), (3, -0.5), (4.5, 0.5), instead of the "
+            "D-optimal design", _sensors(((1.5, 0.5), (3.0, -0.5), (4.5, 0.5)))),
+    Variant("far-sensors", "sensors further downstream, at (3, 0.8), (6, -0.8), (9, 0.8), instead of the D-optimal "
+            "design", _sensors(((3.0, 0.8), (6.0, -0.8), (9.0, 0.8)))),
+    Variant("late-windows", "training windows from snapshot 10 instead of 0 (2.5 time units later)",
+            _late),
+    Variant("late-windows-log-re-one-step-ridge", "training windows from snapshot 10, the coordinate fixed to log Re, "
+            "the ridge chosen by the one-step prediction error instead of the known-Re filter's error",
+            compose(_late, _coordinate(0.0), _one_step_ridge)),
+    Variant("late-windows-linear-re", "training windows from snapshot 10, the coordinate fixed to Re",
+            compose(_late, _linear_re)),
+)
+"""What the cylinder ablation compares with the study's own config (the recommended recipe)."""
