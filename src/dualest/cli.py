@@ -3,6 +3,8 @@
     dualest list
     dualest reproduce burgers [--out DIR] [--quick] [--preset paper|recommended] [--engine numba|jax]
                               [--overwrite] [--no-cache] [--cache-dir DIR]
+    dualest ablate burgers [--quick] [--out FILE] [--variants NAME,NAME] [--engine numba|jax]
+                           [--overwrite] [--cache-dir DIR]
 
 Simulated data is cached under the cache folder (``--cache-dir``, else
 ``$DUALEST_CACHE_DIR``, else ``$XDG_CACHE_HOME/dualest`` or ``~/.cache/dualest``),
@@ -73,6 +75,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--engine", choices=ENGINES, default="numba",
                     help="estimator engine for the whole study (default: numba, the compiled kernels; jax: the reference)")
     rp.add_argument("--jobs", type=int, default=None, help="parallel full-order simulations (default: one per core)")
+    ab = sub.add_parser("ablate", help="run a study's own config and its named variants on the same data, one table")
+    ab.add_argument("study", help="study name (see `dualest list`)")
+    ab.add_argument("--quick", action="store_true", help="the study's quick size")
+    ab.add_argument("--out", type=Path, default=None, help="markdown file (default: results/<config name>-ablation.md)")
+    ab.add_argument("--overwrite", action="store_true", help="replace --out if it exists")
+    ab.add_argument("--cache-dir", type=Path, default=None, help="data cache folder")
+    ab.add_argument("--engine", choices=ENGINES, default="numba", help="estimator engine (default: numba)")
+    ab.add_argument("--variants", default=None, help="comma-separated variant names (default: all of the study's)")
     return ap
 
 
@@ -84,6 +94,8 @@ def main(argv: list[str] | None = None) -> int:
             for name, entry in _studies().items():
                 print(f"{name:12s} {entry.description}")
             return 0
+        if args.command == "ablate":
+            return _ablate(args)
         return _reproduce(args, ap)
     except DualestError as exc:
         print(f"dualest: error: {exc}", file=sys.stderr)
@@ -121,6 +133,25 @@ def _reproduce(args, ap) -> int:
                             figures=not args.no_figures, engine=args.engine, n_jobs=args.jobs)
     ok = all(c["ratio_ok"] and c["param_ok"] for c in results.get("claims", []))
     console.print(f"[bold]{out / 'summary.md'}[/bold]: targets {'met' if ok else 'NOT all met'}")
+    return 0
+
+
+def _ablate(args) -> int:
+    """``dualest ablate``: :func:`dualest.experiments.ablations.run_ablation` of the named study."""
+    from rich.console import Console
+
+    from .experiments.ablations import resolve, run_ablation
+
+    name, entry = resolve(args.study)
+    variants = None if args.variants is None else [v.strip() for v in args.variants.split(",") if v.strip()]
+    out = args.out or Path("results") / f"{(entry.quick() if args.quick else entry.full()).name}-ablation.md"
+    cache = args.cache_dir or default_cache_dir()
+    cache.mkdir(parents=True, exist_ok=True)
+    _enable_compilation_cache(cache)
+    console = Console(stderr=True)
+    run_ablation(name, args.quick, cache, out, args.engine, variants=variants, overwrite=args.overwrite,
+                 log=console.log)
+    console.print(f"[bold]{out}[/bold]")
     return 0
 
 
