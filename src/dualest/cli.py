@@ -141,9 +141,11 @@ def _ablate(args) -> int:
     from rich.console import Console
 
     from .experiments.ablations import resolve, run_ablation
+    from .experiments.variants import select
 
     name, entry = resolve(args.study)
     variants = None if args.variants is None else [v.strip() for v in args.variants.split(",") if v.strip()]
+    select(entry.variants, variants)  # bad names fail here, before any folder is made
     out = args.out or Path("results") / f"{(entry.quick() if args.quick else entry.full()).name}-ablation.md"
     cache = args.cache_dir or default_cache_dir()
     cache.mkdir(parents=True, exist_ok=True)

@@ -106,15 +106,6 @@ def set_tuning(config, part: str, value=None, **changes):
     return replace(config, recipe=replace(config.recipe, tuning=replace(tuning, **{part: new})))
 
 
-def _flat(obj, prefix: str) -> dict[str, Any]:
-    if is_dataclass(obj) and not isinstance(obj, type):
-        out = {f"{prefix}type": type(obj).__name__} if prefix else {}
-        for f in fields(obj):
-            out |= _flat(getattr(obj, f.name), f"{prefix}{f.name}.")
-        return out
-    return {prefix[:-1]: obj}
-
-
 class _Absent:
     def __repr__(self):
         return "(absent)"
@@ -124,13 +115,29 @@ ABSENT = _Absent()
 """A field's value in :func:`config_diff` on the side whose part has no such field (its class changed)."""
 
 
+def _is_part(v) -> bool:
+    return is_dataclass(v) and not isinstance(v, type)
+
+
+def _diff(a, b, path: str, out: dict) -> None:
+    if _is_part(a) and _is_part(b):
+        if type(a) is not type(b):
+            out[f"{path}.type"] = (type(a).__name__, type(b).__name__)
+        names = [f.name for f in fields(b)] + [f.name for f in fields(a) if f.name not in {g.name for g in fields(b)}]
+        for n in names:
+            _diff(getattr(a, n, ABSENT), getattr(b, n, ABSENT), f"{path}.{n}" if path else n, out)
+    elif a is not b and a != b:
+        out[path] = (a, b)
+
+
 def config_diff(before, after) -> dict[str, tuple[Any, Any]]:
-    """The fields (dotted paths into nested dataclasses; ``<part>.type`` where a part's class changed)
-    whose values differ between two configs: ``{path: (before, after)}``, :data:`ABSENT` for a field
-    that one side's part does not have."""
-    a, b = _flat(before, ""), _flat(after, "")
-    keys = list(b) + [k for k in a if k not in b]
-    return {k: (a.get(k, ABSENT), b.get(k, ABSENT)) for k in keys if a.get(k, ABSENT) != b.get(k, ABSENT)}
+    """The fields whose values differ between two configs, ``{path: (before, after)}``: dotted paths into
+    nested dataclasses, in the changed config's field order; where a part's class changed,
+    ``<part>.type`` and its fields (:data:`ABSENT` for a field one class lacks); a part replaced by a
+    plain value (``None``) or the reverse is one entry."""
+    out: dict[str, tuple[Any, Any]] = {}
+    _diff(before, after, "", out)
+    return out
 
 
 def diff_text(diff: Mapping[str, tuple[Any, Any]]) -> str:
