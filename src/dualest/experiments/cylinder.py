@@ -47,6 +47,9 @@ class CylinderStudy(StudyConfig):
     train_params: tuple[float, ...] = (50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
     test_params: tuple[float, ...] = (55.0, 65.0, 75.0, 85.0, 95.0)
     n_initial_conditions: int = 5
+    # The first snapshot of each training window (the windows run to the last snapshot); the
+    # reference runs keep their own windows.
+    train_start: int = 0
     rank: int = 20
     # The package's recipe (dualest.tuning.recommended; why, and what each choice is worth, in
     # docs/design.md and studies/cylinder/ablation.md): the paper's local DMD operators with softmax
@@ -74,8 +77,11 @@ class CylinderStudy(StudyConfig):
             raise ConfigError("test_params must not repeat training parameters")
         if any(not self.train_params[0] <= p <= self.train_params[-1] for p in self.test_params):
             raise ConfigError(f"test Re {self.test_params} must lie in the training range")
-        if self.rank < 1 or self.rank > self.fom.n_snapshots - 1:
-            raise ConfigError(f"rank must be in [1, {self.fom.n_snapshots - 1}], got {self.rank}")
+        if isinstance(self.train_start, bool) or not isinstance(self.train_start, int) or not (
+                0 <= self.train_start < self.fom.n_snapshots - 1):
+            raise ConfigError(f"train_start must be an integer in [0, {self.fom.n_snapshots - 2}], got {self.train_start!r}")
+        if self.rank < 1 or self.rank > self.fom.n_snapshots - 1 - self.train_start:
+            raise ConfigError(f"rank must be in [1, {self.fom.n_snapshots - 1 - self.train_start}], got {self.rank}")
         if not self.noise_std > 0:
             raise ConfigError(f"noise_std must be positive, got {self.noise_std}")
         if isinstance(self.sensor_points, str):
@@ -200,6 +206,7 @@ def split(study: CylinderStudy, data: TrajectorySet, runs):
 
     p_index = {float(p): i for i, p in enumerate(data.params)}
     train = data.select([p_index[float(p)] for p in study.train_params])
+    train = train.window(study.train_start, train.n_time - study.train_start)
     periods = {float(r.Re): 1.0 / (r.strouhal * study.fom.sample_interval) for r in runs}
     offsets = {
         p: [int(round(j * periods[float(p)] / study.n_initial_conditions)) for j in range(study.n_initial_conditions)]
@@ -353,3 +360,122 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
             f"{r['settled_time']:.1f} | {r['wall_time_s']:.0f} s |"
         )
     return text + "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------ ablation variants
+
+from dataclasses import replace  # noqa: E402
+
+from .variants import AblationData, Variant, compose, set_recipe, set_rom, set_tuning, variant_dict  # noqa: E402
+
+
+def ablation_data(study: CylinderStudy, cache_dir: Path | None, log=print, n_jobs: int | None = None) -> AblationData:
+    """The OpenFOAM data of ``study`` loaded once; its ``inputs(config)`` are what :func:`run` estimates
+    on for any config with the same cases: the split and the sensors (D-optimal ones designed from
+    that config's own fitted model)."""
+    if cache_dir is None:
+        raise ConfigError("the cylinder study needs a cache folder for its OpenFOAM cases")
+    data, runs, _ = load_or_generate(study, Path(cache_dir), log, n_jobs)
+    xy = data.coords["cell_centres"]
+
+    def inputs(config: CylinderStudy):
+        if (config.fom, config.all_params) != (study.fom, study.all_params):
+            raise ConfigError(f"{config.name}: this config needs other OpenFOAM cases than {study.name}'s")
+        train, refs = split(config, data, runs)
+        return train, refs, sensors_for(config, xy, train)
+
+    return AblationData(inputs, lambda indices: str(sensor_xy(indices, xy)))
+
+
+def _coordinate(power: float):
+    """The parameter coordinate fixed to ``Re^power`` (0: log Re) instead of chosen by leave-one-Re-out."""
+    from ..tuning import with_coordinate
+
+    return lambda s: replace(s, recipe=replace(s.recipe, rom=with_coordinate(s.recipe.rom, power)))
+
+
+def _softmax(s: CylinderStudy) -> CylinderStudy:
+    return set_rom(s, weights=SoftmaxWeights(power=s.recipe.rom.weights.power))
+
+
+def _pod(s: CylinderStudy) -> CylinderStudy:
+    from ..tuning import Reconstruction
+
+    return set_tuning(s, "reconstruction", Reconstruction("pod"))
+
+
+def _zero_prior(s: CylinderStudy) -> CylinderStudy:
+    return set_tuning(s, "state_prior", start="zero")
+
+
+def _one_step_ridge(s: CylinderStudy) -> CylinderStudy:
+    from ..choice import LeaveOneOut
+    from ..rom import RIDGE_GRID
+
+    return set_rom(s, ridge=LeaveOneOut(RIDGE_GRID, "one-step"))
+
+
+def _leave_one_out_q(s: CylinderStudy) -> CylinderStudy:
+    return set_tuning(s, "process_noise", source="leave-one-out")
+
+
+def _sensors(points):
+    return lambda s: replace(s, sensor_points=points)
+
+
+def _late(s: CylinderStudy) -> CylinderStudy:
+    return replace(s, train_start=10)
+
+
+_linear_re = _coordinate(1.0)
+
+
+def _paper(s: CylinderStudy) -> CylinderStudy:
+    from ..tuning import paper
+
+    return set_recipe(s, paper())
+
+
+VARIANTS: dict[str, Variant] = variant_dict(
+    Variant("paper", "the paper's recipe (dualest.tuning.paper): local DMD operators, softmax weights, robust "
+            "process noise, the one-step mKF, x = 0 state prior, POD reconstruction U x", _paper),
+    Variant("paper-leave-one-out-q", "the paper's recipe with leave-one-out process noise for the polytopic filters",
+            compose(_paper, _leave_one_out_q)),
+    Variant("linear-re", "the parameter coordinate fixed to Re (weights and joint fit affine in Re) instead of "
+            "chosen by leave-one-Re-out", _linear_re),
+    Variant("linear-re-softmax", "linear in Re, with softmax weights (eps = 1e-2) instead of piecewise-linear ones",
+            compose(_linear_re, _softmax)),
+    Variant("linear-re-paper-mkf", "linear in Re, with the paper's one-step mKF instead of the recurrent sensitivity",
+            compose(_linear_re, lambda s: set_tuning(s, "mkf", sensitivity="none"))),
+    Variant("linear-re-zero-prior-pod", "linear in Re, with the paper's x = 0 state prior and POD reconstruction U x",
+            compose(_linear_re, _zero_prior, _pod)),
+    Variant("linear-re-pod", "linear in Re, with the POD reconstruction U x instead of the lifted one",
+            compose(_linear_re, _pod)),
+    Variant("linear-re-zero-prior", "linear in Re, with the x = 0 state prior instead of the training mean",
+            compose(_linear_re, _zero_prior)),
+    Variant("inverse-re", "the parameter coordinate fixed to 1/Re (a Galerkin model's) instead of chosen by "
+            "leave-one-Re-out", _coordinate(-1.0)),
+    Variant("linear-lift", "a lift without the quadratic features x_i x_j (its degree still chosen by leave-one-Re-out)",
+            lambda s: set_tuning(s, "reconstruction", quadratic=False)),
+    Variant("denoised-quadratic", "the denoised reconstruction, with the quadratic features x_i x_j (its degree "
+            "chosen by leave-one-Re-out)",
+            lambda s: set_tuning(s, "reconstruction", kind="denoised", quadratic=True)),
+    Variant("lift-degree-2", "a lift of degree 2 in Re instead of the degree chosen by leave-one-Re-out",
+            lambda s: set_tuning(s, "reconstruction", degree=2)),
+    Variant("leave-one-out-q", "process noise of the polytopic filters from the leave-one-out residuals of the "
+            "polytopic model instead of the robust ROM's residuals", _leave_one_out_q),
+    Variant("hand-picked-sensors", "sensors at (2, 0.6), (4, -0.6), (6, 0) instead of the D-optimal design",
+            _sensors(((2.0, 0.6), (4.0, -0.6), (6.0, 0.0)))),
+    Variant("near-sensors", "sensors nearer the cylinder, at (1.5, 0.5), (3, -0.5), (4.5, 0.5), instead of the "
+            "D-optimal design", _sensors(((1.5, 0.5), (3.0, -0.5), (4.5, 0.5)))),
+    Variant("far-sensors", "sensors further downstream, at (3, 0.8), (6, -0.8), (9, 0.8), instead of the D-optimal "
+            "design", _sensors(((3.0, 0.8), (6.0, -0.8), (9.0, 0.8)))),
+    Variant("late-windows", "training windows from snapshot 10 instead of 0 (2.5 time units later)",
+            _late),
+    Variant("late-windows-log-re-one-step-ridge", "training windows from snapshot 10, the coordinate fixed to log Re, "
+            "the ridge chosen by the one-step prediction error instead of the known-Re filter's error",
+            compose(_late, _coordinate(0.0), _one_step_ridge)),
+    Variant("late-windows-linear-re", "training windows from snapshot 10, the coordinate fixed to Re",
+            compose(_late, _linear_re)),
+)
+"""What the cylinder ablation compares with the study's own config (the recommended recipe)."""
