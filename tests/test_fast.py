@@ -44,7 +44,7 @@ def compare(e_jax, params, ys, tol=TOL):
     res = fast.from_estimator(e_jax).run(params, ys[None], threads=1)
     out = fast.FastResult(est.Estimate(*(None if f is None else f[0] for f in res.estimates)), *res[1:])
     for f in est.Estimate._fields:
-        if getattr(out.estimates, f) is None:  # fields the compiled path does not produce (innovation)
+        if getattr(out.estimates, f) is None:  # a field the engine does not produce
             continue
         assert_close(getattr(out.estimates, f), getattr(ref, f), tol, f"{e_jax.name}.{f}")
     if isinstance(final, est.JointCarry):
@@ -100,7 +100,7 @@ def test_fast_run_estimators_matches_the_pipeline(burgers):
     assert set(out) == set(ref)
     for name in ref:
         for f in est.Estimate._fields:
-            if getattr(out[name], f) is None:  # not produced by the compiled path (innovation)
+            if getattr(out[name], f) is None:  # a field the engine does not produce
                 continue
             assert_close(getattr(out[name], f), getattr(ref[name], f), TOL, f"{name}.{f}")
 
@@ -191,7 +191,7 @@ def test_batched_parameters_and_threads_equal_vmap():
         one = fe.filter_batch(bp, Ys, threads=1)
         many = fe.filter_batch(bp, Ys, threads=3)
         for f in est.Estimate._fields:
-            if getattr(one, f) is None:  # not produced by the compiled path (innovation)
+            if getattr(one, f) is None:  # a field the engine does not produce
                 continue
             assert_close(getattr(one, f), getattr(ref, f), TOL, f)
             np.testing.assert_array_equal(getattr(one, f), getattr(many, f))

@@ -18,6 +18,7 @@ import pytest
 import dualest  # noqa: F401
 from dualest import estimators as est
 from dualest import fast, online, pipeline
+from dualest._numba.weights import _dweights_into, _weights_into
 from dualest.errors import ConfigError, DataError
 from dualest.filters.unscented import MerweScaledSigmaPoints
 from dualest.rom import LinearInterpWeights, SoftmaxWeights
@@ -65,13 +66,13 @@ def test_weight_derivative_is_what_jax_jacfwd_gives(weights):
     points = [-1.5, -1.0, -1.0 + 1e-12, -0.5, 0.2, 0.2 - 1e-12, 0.55, 0.9, 1.5, 2.0 - 1e-12, 2.0, 2.5]
     w, dw = np.empty(4), np.empty(4)
     for p in points:
-        fast._weights_into(p, centers, kind, eps, power, w)
-        fast._dweights_into(p, centers, kind, eps, power, w, dw)
+        _weights_into(p, centers, kind, eps, power, w)
+        _dweights_into(p, centers, kind, eps, power, w, dw)
         ref = np.asarray(jw(jnp.float64(p)))
         np.testing.assert_allclose(dw, ref, rtol=1e-12, atol=1e-14, err_msg=f"p = {p}")
     if isinstance(weights, LinearInterpWeights):  # the hat weights are linear up to hi: the clip halves it there
-        fast._weights_into(2.0, centers, kind, eps, power, w)
-        fast._dweights_into(2.0, centers, kind, eps, power, w, dw)
+        _weights_into(2.0, centers, kind, eps, power, w)
+        _dweights_into(2.0, centers, kind, eps, power, w, dw)
         np.testing.assert_allclose(dw, [0.0, 0.0, -0.5 / 1.1, 0.5 / 1.1], rtol=1e-14)
 
 

@@ -53,7 +53,7 @@ def test_online_steps_equal_the_batch_filter_step_by_step(case, engine):
         ref_carry, _ = jstep(ref_carry, jnp.asarray(y))
         assert state.k == k
         for f in est.Estimate._fields:
-            if getattr(out, f) is None or getattr(batch, f) is None:  # innovation: JAX path only
+            if getattr(out, f) is None or getattr(batch, f) is None:  # a field an engine does not produce
                 continue
             assert_close(getattr(out, f), getattr(batch, f)[k], 1e-9, f"step {k} {f}")
         mean, cov = carry_gaussian(state.carry, engine)

@@ -10,6 +10,7 @@ import pytest
 import dualest  # noqa: F401  (float64)
 from dualest import estimators as est
 from dualest import fast
+from dualest._numba.weights import _dweights_into, _weights_into
 from dualest.errors import ConfigError
 from dualest.filters.unscented import MerweScaledSigmaPoints
 from dualest.rom import LinearInterpWeights, PolytopicROM, SoftmaxWeights, fit_joint_operators, param_coordinate
@@ -55,9 +56,9 @@ def test_compiled_weights_and_derivative_are_jax(weights):
     jd = jax.jit(jax.jacfwd(lambda p: weights(jnp.clip(p, centers[0], centers[-1]), jnp.asarray(centers), 3.0)))
     w, dw = np.empty(4), np.empty(4)
     for p in [0.5, 1.0, 1.0 + 1e-12, 1.5, 2.2, 2.2 - 1e-12, 2.55, 2.9, 3.5, 4.0 - 1e-12, 4.0, 4.5]:
-        fast._weights_into(p, centers, kind, eps, power, w)
+        _weights_into(p, centers, kind, eps, power, w)
         np.testing.assert_allclose(w, np.asarray(jw(jnp.float64(p))), rtol=1e-12, atol=1e-14, err_msg=f"p = {p}")
-        fast._dweights_into(p, centers, kind, eps, power, w, dw)
+        _dweights_into(p, centers, kind, eps, power, w, dw)
         np.testing.assert_allclose(dw, np.asarray(jd(jnp.float64(p))), rtol=1e-11, atol=1e-14, err_msg=f"p = {p}")
 
 

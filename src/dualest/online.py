@@ -20,8 +20,8 @@ The estimate is reduced (``e.x``, r values); its full state is
 ``dualest.pipeline.reconstruct(U, e.x, e.p, lift)`` (``lift=None`` for the paper's ``U x``, or one
 of ``pipeline.fit_lifts`` for a study with ``Tuning(reconstruction="lifted")``).
 
-Engines: ``"fast"`` (default) runs the compiled kernel of :mod:`dualest.fast`
-for one step (a few microseconds of work plus Python call overhead);
+Engines: ``"fast"`` (default) runs the compiled step of :mod:`dualest._numba`
+(:func:`dualest._numba.step`: a few microseconds of work plus Python call overhead);
 ``"jax"`` calls ``jax.jit(estimator.step)`` once per measurement (the
 reference, dominated by JAX dispatch: 100+ us per call on a CPU).
 
@@ -36,8 +36,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from . import _numba, fast
 from . import estimators as est
-from . import fast
 from .errors import ConfigError, DataError
 
 __all__ = ["OnlineFilter", "OnlineState", "init", "step"]
@@ -51,18 +51,19 @@ class OnlineFilter(NamedTuple):
     kind: str
     m: int
     r: int
-    prepared: Any  # fast.Prepared ("fast") or the jitted step ("jax")
+    prepared: Any  # _numba.Prepared ("fast") or the jitted step ("jax")
     params: Any
 
 
 class OnlineState(NamedTuple):
     """Filter state after ``k + 1`` measurements (``k = -1``: the prior).
 
-    ``carry`` is ``(mean, cov)`` (jKF: over ``[p; x]``, the parameter first, as
-    :class:`dualest.estimators.JointCarry`) or, for the mKF,
-    ``(mean, cov, [p, var p], sensitivity)`` (``sensitivity (r,)`` = ``d x_hat / d p``,
-    zero unless the mKF's sensitivity is "recurrent") — NumPy arrays with a
-    leading axis of one for the fast engine, the estimator's JAX carry for the JAX engine.
+    ``carry`` is, for the fast engine, a :class:`dualest._numba.Carry` ``(mean, cov)``
+    (jKF: over ``[p; x]``, the parameter first, as :class:`dualest.estimators.JointCarry`)
+    or, for the mKF, a :class:`dualest._numba.MKFCarry` ``(mean, cov, [p, var p], sensitivity)``
+    (``sensitivity`` = ``d x_hat / d p``, zero unless the mKF's sensitivity is "recurrent"),
+    NumPy arrays with a leading axis of one (a plain tuple of such arrays is accepted too);
+    for the JAX engine, the estimator's JAX carry.
     """
 
     filter: OnlineFilter
@@ -86,9 +87,10 @@ def init(estimator, params, engine: str = "fast") -> OnlineState:
     """Validate ``params`` once, and return the prior state (no measurement used yet)."""
     if engine == "fast":
         fe = fast.from_estimator(estimator)
-        prep = fe.prepare(params, batch=1)
+        prep = _numba.prepare(fe.kind, params, weights=fe.weights, scheme=fe.scheme, param_noise=fe.param_noise,
+                              sensitivity=fe.sensitivity, batch=1)
         flt = OnlineFilter(fe.name, "fast", fe.kind, prep.m, prep.r, prep, params)
-        return OnlineState(flt, fast._init_carry(prep), -1)
+        return OnlineState(flt, _numba.init_carry(prep), -1)
     if engine == "jax":
         import jax
 
@@ -103,14 +105,20 @@ def init(estimator, params, engine: str = "fast") -> OnlineState:
     raise ConfigError(f"engine must be 'fast' or 'jax', got {engine!r}")
 
 
-def _check_y(y, m: int, k: int) -> np.ndarray:
-    try:
-        y = np.array(y, dtype=float).reshape(-1) if np.ndim(y) <= 1 else np.array(y, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise DataError(f"measurement {k}: must be numeric ({exc})") from None
+_F8 = np.dtype(np.float64)
+
+
+def _check_y(y, m: int, k: int, check_inf: bool = True) -> np.ndarray:
+    """``y`` as a float array of shape ``(m,)``; infinite values are checked unless ``check_inf`` is False
+    (the compiled step checks them itself, before computing anything)."""
+    if y.__class__ is not np.ndarray or y.dtype != _F8 or y.ndim != 1:
+        try:
+            y = np.array(y, dtype=float).reshape(-1) if np.ndim(y) <= 1 else np.array(y, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"measurement {k}: must be numeric ({exc})") from None
     if y.shape != (m,):
         raise DataError(f"measurement {k}: expected shape ({m},) for {m} sensors, got {y.shape}")
-    if np.isinf(y).any():
+    if check_inf and np.isinf(y).any():
         raise DataError(
             f"measurement {k}: infinite value at sensor {int(np.argmax(np.isinf(y)))} "
             "(use NaN to mark a missing sensor value)"
@@ -122,34 +130,18 @@ def step(state: OnlineState, y) -> tuple[OnlineState, est.Estimate]:
     """One predict/update with the measurement ``y (m,)``; returns the new state and its estimate.
 
     The estimate's fields are those of :class:`dualest.estimators.Estimate` for
-    this step (``x (r,)``, ``x_var (r,)``, scalars ``p, p_var, nis, n_reported``).
+    this step (``x (r,)``, ``x_var (r,)``, ``innovation (m,)``, scalars ``p, p_var, nis, n_reported``).
     """
     flt = state.filter
-    y = _check_y(y, flt.m, state.k + 1)
+    k = state.k + 1
     if flt.engine == "jax":
-        carry, e = flt.prepared(state.carry, y)
-        return OnlineState(flt, carry, state.k + 1), e
-    prep = flt.prepared
-    r = flt.r
-    ys = y.reshape(1, 1, flt.m)
-    X, XV = np.empty((1, 1, r)), np.empty((1, 1, r))
-    NIS, NR = np.empty((1, 1)), np.empty((1, 1), np.int64)
-    if prep.kind == "kf":
-        XF, PF = np.empty((1, r)), np.empty((1, r, r))
-        fast._kf_run(0, 1, *prep.args, *state.carry, ys, X, XV, NIS, NR, XF, PF)
-        e = est.Estimate(X[0, 0], XV[0, 0], float(prep.leaves["p"][0]), 0.0, float(NIS[0, 0]), int(NR[0, 0]))
-        return OnlineState(flt, (XF, PF), state.k + 1), e
-    PP, PV = np.empty((1, 1)), np.empty((1, 1))
-    if prep.kind == "jkf":
-        XF, PF = np.empty((1, r + 1)), np.empty((1, r + 1, r + 1))
-        fast._jkf_run(0, 1, *prep.args, *state.carry, *prep.tail, ys, X, XV, PP, PV, NIS, NR, XF, PF)
-        carry = (XF, PF)
-    else:
-        XF, PF, SF, DF = np.empty((1, r)), np.empty((1, r, r)), np.empty((1, 2)), np.empty((1, r))
-        c = state.carry
-        D0 = c[3] if len(c) > 3 else np.zeros((1, r))  # a (mean, cov, param) carry: s starts at zero
-        fast._mkf_run(0, 1, *prep.args, c[0], c[1], c[2], D0, *prep.tail, ys, X, XV, PP, PV, NIS, NR,
-                      XF, PF, SF, DF)
-        carry = (XF, PF, SF, DF)
-    e = est.Estimate(X[0, 0], XV[0, 0], float(PP[0, 0]), float(PV[0, 0]), float(NIS[0, 0]), int(NR[0, 0]))
-    return OnlineState(flt, carry, state.k + 1), e
+        carry, e = flt.prepared(state.carry, _check_y(y, flt.m, k))
+        return OnlineState(flt, carry, k), e
+    y = _check_y(y, flt.m, k, check_inf=False)
+    try:
+        carry, e = _numba.step(flt.prepared, state.carry, y)
+    except DataError as exc:
+        if str(exc).startswith("infinite value"):
+            raise DataError(f"measurement {k}: {exc}") from None
+        raise
+    return OnlineState(flt, carry, k), e

@@ -1,0 +1,97 @@
+r"""Compiled (numba) engine of the paper's estimators: the maths of :mod:`dualest.estimators`, faster.
+
+:mod:`dualest.estimators` is the reference: pure JAX ``init``/``step`` pairs run
+by ``lax.scan``.  This package runs *the same filters* (same equations, same
+:class:`~dualest.estimators.KFParams` / :class:`~dualest.estimators.AdaptiveParams`
+pytrees, same sigma points, clip rule, missing-sensor rule and outputs, the
+innovations included) as explicit compiled loops, for three uses where the JAX
+path is slow on a CPU:
+
+* one trajectory (a tight loop instead of ``lax.scan``'s per-step overhead);
+* many trajectories (threads across trajectories, the kernels release the GIL; ``vmap``
+  gains little on a CPU);
+* one step at a time from Python (:mod:`dualest.online`), where a jitted JAX
+  step costs 100+ us of dispatch per call and a compiled one a few us.
+
+Equivalence with :mod:`dualest.estimators` is tested to ~1e-9 (means,
+covariances, p, innovations) in ``tests/test_fast.py`` and
+``tests/test_numba_engine.py``.  Only the order of floating-point operations
+differs, through the reformulations documented in :mod:`.jkf` (the joint UKF's
+transition), :mod:`.linalg` (the measurement update) and :mod:`.mkf` (the modular
+filter and its recurrent sensitivity).
+
+API (module-level functions over plain NamedTuples, all picklable)::
+
+    prep = prepare("jkf", params, weights=SoftmaxWeights())   # validate once
+    res = run(prep, ys)                        # ys (batch, time, m): res.estimates, res.final
+    carry = init_carry(prep)                   # or res.final of a one-sequence run
+    carry, e = step(prep, carry, y)            # one measurement y (m,) of one sequence
+
+Modules: :mod:`.weights` (weight functions and parameter coordinate), :mod:`.linalg`
+(Cholesky, the masked Joseph update), :mod:`.kf`, :mod:`.jkf`, :mod:`.mkf` (one step of
+each filter and its workspace), :mod:`.structs` (the kernels' argument tuples),
+:mod:`.prepare` (validation), :mod:`.run` (whole trajectories, threads, single steps).
+
+Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
+:class:`dualest.rom.LinearInterpWeights`; sigma points:
+:class:`dualest.filters.unscented.MerweScaledSigmaPoints` (any alpha, beta,
+kappa, jitter).  Anything else raises :class:`~dualest.errors.ConfigError`
+(use the JAX estimators).
+
+Threads: a batch is cut into chunks that ``threads`` worker threads (default: one
+per CPU) take as they finish.  Kernels are compiled on first use and cached on
+disk (numba ``cache=True``, next to these files or under ``NUMBA_CACHE_DIR``);
+:func:`warmup` compiles them all and returns the seconds.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .prepare import KINDS, Prepared, check_options, init_carry, prepare, sigma_spec, weight_spec
+from .run import Result, run, step
+from .structs import Carry, MKFCarry
+from .weights import WeightArgs
+
+__all__ = [
+    "prepare",
+    "init_carry",
+    "run",
+    "step",
+    "warmup",
+    "Prepared",
+    "Carry",
+    "MKFCarry",
+    "Result",
+    "WeightArgs",
+    "weight_spec",
+    "sigma_spec",
+    "check_options",
+    "KINDS",
+]
+
+
+def warmup(kinds=("kf", "jkf", "mkf")) -> float:
+    """Compile (or load from numba's disk cache) the run and step kernels of ``kinds``; returns the seconds.
+
+    ``"mkf"`` covers both sensitivities and both parameter noises (runtime flags).
+    Compilation happens once per process (and once per machine with the disk cache);
+    a call for kernels already loaded costs microseconds.
+    """
+    from .. import estimators as est
+    from ..rom import SoftmaxWeights
+
+    t0 = time.perf_counter()
+    r, m, q = 2, 1, 2
+    kp = est.KFParams(np.eye(r), np.eye(r), np.ones((m, r)), np.eye(m), np.zeros(r), np.eye(r), np.asarray(0.0))
+    ap = est.AdaptiveParams(np.stack([np.eye(r)] * q), np.array([0.0, 1.0]), np.eye(r), np.ones((m, r)), np.eye(m),
+                            np.zeros(r), np.eye(r), np.asarray(0.5), np.asarray(0.1), np.asarray(1e-6))
+    ys = np.zeros((1, 2, m))
+    for kind in kinds:
+        check_options(kind)
+        prep = prepare(kind, kp if kind == "kf" else ap, weights=SoftmaxWeights())
+        run(prep, ys, threads=1)
+        step(prep, init_carry(prep), ys[0, 0])
+    return time.perf_counter() - t0

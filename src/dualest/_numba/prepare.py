@@ -1,0 +1,261 @@
+"""Validation and layout of an estimator's parameters for the kernels: :func:`prepare`, carries, measurements."""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import ConfigError, DataError
+from ..filters.unscented import MerweScaledSigmaPoints
+from ..rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
+from .structs import AdaptiveModel, Carry, KFModel, MKFCarry, MKFFlags, SigmaArgs
+from .weights import W_LINEAR, W_SOFTMAX, WeightArgs
+
+KINDS = ("kf", "jkf", "mkf")
+
+# Expected number of dimensions of each parameter leaf without a batch axis.
+_KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
+_AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0}
+
+
+class Prepared(NamedTuple):
+    """An estimator's parameters, validated and laid out for the kernels (from :func:`prepare`).
+
+    ``model`` holds every parameter leaf with a leading batch axis of 1 (shared by all
+    trajectories) or ``batch``; ``one`` is the model of a single trajectory (``batch`` 1 only,
+    else None), which :func:`dualest._numba.step` uses as it is; ``prior`` is the initial
+    carry with a leading axis of ``batch``; ``p`` (KFs only, ``(batch,)``) the parameter the
+    model stands for, reported as the estimate's p.  Plain arrays and NamedTuples: a
+    Prepared pickles, and is never modified by the functions that take it.
+    """
+
+    kind: str
+    r: int
+    m: int
+    batch: int
+    model: KFModel | AdaptiveModel
+    one: KFModel | AdaptiveModel | None
+    weights: WeightArgs | None
+    sigma: SigmaArgs | None
+    flags: MKFFlags | None
+    prior: Carry | MKFCarry
+    p: np.ndarray | None
+
+
+def weight_spec(weights) -> WeightArgs:
+    """The kernel arguments of a supported weight function; ConfigError for any other."""
+    if isinstance(weights, SoftmaxWeights):
+        return WeightArgs(W_SOFTMAX, float(weights.eps), float(weights.power))
+    if isinstance(weights, LinearInterpWeights):
+        return WeightArgs(W_LINEAR, 0.0, float(weights.power))
+    raise ConfigError(
+        f"the compiled estimators support SoftmaxWeights and LinearInterpWeights, not {type(weights).__name__}; "
+        "use dualest.estimators for other weight functions"
+    )
+
+
+def sigma_spec(scheme, n: int) -> SigmaArgs:
+    """The constants of a :class:`MerweScaledSigmaPoints` scheme for dimension ``n``; ConfigError for another scheme."""
+    if type(scheme) is not MerweScaledSigmaPoints:
+        raise ConfigError(
+            f"the compiled estimators support MerweScaledSigmaPoints, not {type(scheme).__name__}; "
+            "use dualest.estimators for other sigma-point schemes"
+        )
+    return _sigma_spec_cached(scheme, n)
+
+
+@lru_cache(maxsize=64)
+def _sigma_spec_cached(scheme, n: int) -> SigmaArgs:
+    # The same float64 arithmetic as MerweScaledSigmaPoints.weights, in NumPy (no JAX dispatch per call).
+    lam = scheme._lambda(n)
+    c = 0.5 / (n + lam)
+    w0 = lam / (n + lam)
+    Wm = np.full(2 * n + 1, c)
+    Wc = np.full(2 * n + 1, c)
+    Wm[0] = w0
+    Wc[0] = w0 + 1.0 - scheme.alpha**2 + scheme.beta
+    return SigmaArgs(float(n + lam), Wm, Wc, float(scheme.jitter))
+
+
+def check_options(kind: str, param_noise: str = "innovation", sensitivity: str = "none") -> None:
+    """ConfigError for an unknown estimator kind or mKF option."""
+    if kind not in KINDS:
+        raise ConfigError(f"unknown estimator kind {kind!r} (expected one of {KINDS})")
+    if kind == "mkf":
+        if param_noise not in ("innovation", "sensor"):
+            raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
+        if sensitivity not in ("none", "recurrent"):
+            raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
+
+
+def _batched_leaves(params, ndims: dict, B: int | None) -> dict:
+    """Each leaf as a writable C-contiguous float64 array with a leading batch axis of size 1 or ``B``."""
+    out = {}
+    for name, nd in ndims.items():
+        try:
+            a = np.array(getattr(params, name), dtype=float, order="C")  # copy: one compiled signature
+        except AttributeError:
+            raise DataError(f"params has no field {name!r} (expected {sorted(ndims)})") from None
+        if a.ndim == nd:
+            a = a[None]
+        elif a.ndim == nd + 1:
+            if B is not None and a.shape[0] not in (1, B):
+                raise DataError(f"params.{name} has a batch axis of {a.shape[0]}, but there are {B} sequences")
+        else:
+            raise DataError(f"params.{name} must have {nd} (or {nd + 1}, batched) dimensions, got shape {a.shape}")
+        if not np.isfinite(a).all() and name != "p":
+            raise DataError(f"params.{name} contains non-finite values")
+        out[name] = a
+    sizes = {a.shape[0] for a in out.values()} - {1}
+    if len(sizes) > 1:
+        raise DataError(f"the params' batch axes differ: {sorted(sizes)} (each must be 1 or the number of sequences)")
+    r = out["m0"].shape[1]
+    m = out["H"].shape[1]
+    for name, shape in {"Q": (r, r), "H": (m, r), "R": (m, m), "P0": (r, r)}.items():
+        if out[name].shape[1:] != shape:
+            raise DataError(f"params.{name} must be {shape} for r = {r}, m = {m}; got {out[name].shape[1:]}")
+    if "A" in out and out["A"].shape[1:] != (r, r):
+        raise DataError(f"params.A must be {(r, r)}, got {out['A'].shape[1:]}")
+    if "operators" in out:
+        if out["operators"].shape[2:] != (r, r) or out["operators"].shape[1] != out["centers"].shape[1]:
+            raise DataError(
+                f"params.operators must be (q, {r}, {r}) with q = len(centers) = {out['centers'].shape[1]}, "
+                f"got {out['operators'].shape[1:]}"
+            )
+        if out["centers"].shape[1] < 2 or np.any(np.diff(out["centers"], axis=1) <= 0):
+            raise DataError("params.centers must hold at least two strictly increasing training parameters")
+    return out
+
+
+def _transposed(a: np.ndarray) -> np.ndarray:
+    """Each trailing ``(r, r)`` matrix transposed, C-contiguous."""
+    return np.ascontiguousarray(np.swapaxes(a, -1, -2))
+
+
+def _rows(a: np.ndarray, B: int) -> np.ndarray:
+    """``a`` with its leading axis of 1 or ``B`` repeated to ``B`` rows: a new C-contiguous float64 array."""
+    return np.array(np.broadcast_to(a, (B,) + a.shape[1:]), dtype=float, order="C")
+
+
+def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = "innovation",
+            sensitivity: str = "none", batch: int | None = None) -> Prepared:
+    """Validate ``params`` for an estimator of ``kind`` ("kf", "jkf" or "mkf") and lay it out for the kernels.
+
+    ``params``: a :class:`dualest.estimators.KFParams` ("kf") or
+    :class:`~dualest.estimators.AdaptiveParams`, each leaf shared or with a leading batch
+    axis (of ``batch`` when given).  ``weights`` (jKF, mKF): a
+    :class:`dualest.rom.SoftmaxWeights` or :class:`~dualest.rom.LinearInterpWeights`;
+    ``scheme``: a :class:`~dualest.filters.unscented.MerweScaledSigmaPoints` (default one if
+    None); ``param_noise`` / ``sensitivity``: the mKF's options, as in
+    :func:`dualest.estimators.aprom_mkf`.  Raises :class:`~dualest.errors.DataError` for
+    malformed parameters and :class:`~dualest.errors.ConfigError` for unsupported options.
+    """
+    check_options(kind, param_noise, sensitivity)
+    if kind == "kf":
+        lv = _batched_leaves(params, _KF_NDIM, batch)
+        Bp = max(a.shape[0] for a in lv.values())
+        model = KFModel(lv["A"], _transposed(lv["A"]), lv["Q"], lv["H"], lv["R"])
+        one = KFModel(*(a[0] for a in model)) if Bp == 1 else None
+        prior = Carry(_rows(lv["m0"], Bp), _rows(lv["P0"], Bp))
+        return Prepared("kf", lv["m0"].shape[1], lv["H"].shape[1], Bp, model, one, None, None, None, prior,
+                        _rows(lv["p"], Bp))
+    if weights is None:
+        raise ConfigError(f"the {kind} estimator needs a weight function (weights=...)")
+    wa = weight_spec(weights)
+    scheme = MerweScaledSigmaPoints() if scheme is None else scheme
+    lv = _batched_leaves(params, _AD_NDIM, batch)
+    check_coordinate(wa.power, lv["centers"])
+    r, m = lv["m0"].shape[1], lv["H"].shape[1]
+    Bp = max(a.shape[0] for a in lv.values())
+    model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lv["Q"], lv["q_p"], lv["H"],
+                          lv["R"])
+    one = None
+    if Bp == 1:
+        one = AdaptiveModel(*(a[0] for a in model))._replace(q_p=float(model.q_p[0]))
+    if kind == "jkf":
+        M0 = np.zeros((Bp, r + 1))
+        C0 = np.zeros((Bp, r + 1, r + 1))
+        M0[:, 0] = lv["p0"]
+        M0[:, 1:] = lv["m0"]
+        C0[:, 0, 0] = lv["p_var0"]
+        C0[:, 1:, 1:] = lv["P0"]
+        return Prepared("jkf", r, m, Bp, model, one, wa, sigma_spec(scheme, r + 1), None, Carry(M0, C0), None)
+    param = np.empty((Bp, 2))
+    param[:, 0] = lv["p0"]
+    param[:, 1] = lv["p_var0"]
+    prior = MKFCarry(_rows(lv["m0"], Bp), _rows(lv["P0"], Bp), param, np.zeros((Bp, r)))
+    flags = MKFFlags(param_noise == "innovation", sensitivity == "recurrent")
+    return Prepared("mkf", r, m, Bp, model, one, wa, sigma_spec(scheme, 1), flags, prior, None)
+
+
+def init_carry(prep: Prepared) -> Carry | MKFCarry:
+    """The prior (``k = -1``) as new arrays with a leading axis of ``prep.batch``, as the JAX ``init``
+    (:func:`dualest.estimators.kf_init`, ``jkf_init``: ``[p; x]``, ``mkf_init``)."""
+    return prep.prior.__class__(*(a.copy() for a in prep.prior))
+
+
+def state_dim(prep: Prepared) -> int:
+    """Dimension of the carry's mean: ``r + 1`` for the jKF (``[p; x]``), ``r`` otherwise."""
+    return prep.r + 1 if prep.kind == "jkf" else prep.r
+
+
+def as_carry(prep: Prepared, carry, B: int) -> Carry | MKFCarry:
+    """A user-given carry for ``prep``, checked: a :class:`Carry` / :class:`MKFCarry` (or a plain tuple
+    of its arrays) with leading axes of 1 or ``B``; the mKF's may omit the sensitivity (then zero).
+
+    ``(mean, cov)`` must be ``(1 or B, n)``, ``(1 or B, n, n)`` with ``n = r + 1`` for the
+    jKF (state ``[p; x]``) and ``n = r`` otherwise.  The arrays are returned as they are
+    when they already are C-contiguous float64 (the kernels only read them).
+    """
+    n = state_dim(prep)
+    if prep.kind != "mkf" and len(carry) != 2:
+        raise DataError(f"a {prep.kind} carry is (mean, cov), got {len(carry)} arrays")
+    if prep.kind == "mkf" and len(carry) not in (3, 4):
+        raise DataError(f"an mKF carry is (mean, cov, [p, var p], sensitivity), got {len(carry)} arrays")
+    mean = np.ascontiguousarray(carry[0], dtype=float)
+    cov = np.ascontiguousarray(carry[1], dtype=float)
+    if mean.ndim == 1:
+        mean = mean[None]
+    if cov.ndim == 2:
+        cov = cov[None]
+    if mean.ndim != 2 or mean.shape[1] != n or cov.shape[1:] != (n, n) or cov.ndim != 3:
+        raise DataError(f"the carry's mean and cov must be (batch, {n}) and (batch, {n}, {n}), "
+                        f"got shapes {np.shape(carry[0])} and {np.shape(carry[1])}")
+    for name, a in (("mean", mean), ("cov", cov)):
+        if a.shape[0] not in (1, B):
+            raise DataError(f"the carry's {name} has a batch axis of {a.shape[0]}, but there are {B} sequences")
+    if prep.kind != "mkf":
+        return Carry(mean, cov)
+    param = np.ascontiguousarray(carry[2], dtype=float)
+    if param.ndim == 1:
+        param = param[None]
+    if param.ndim != 2 or param.shape[1] != 2 or param.shape[0] not in (1, B):
+        raise DataError(f"the mKF carry's [p, var p] must be (1 or {B}, 2), got shape {np.shape(carry[2])}")
+    if len(carry) == 4 and not prep.flags.recurrent and np.asarray(carry[3]).any():
+        raise DataError("a nonzero sensitivity in the carry needs the mKF's sensitivity 'recurrent'")
+    if len(carry) == 3:
+        return MKFCarry(mean, cov, param, np.zeros((1, prep.r)))
+    sens = np.ascontiguousarray(carry[3], dtype=float)
+    if sens.ndim == 1:
+        sens = sens[None]
+    if sens.ndim != 2 or sens.shape[1] != prep.r:
+        raise DataError(f"the mKF sensitivity must be (batch, {prep.r}), got shape {np.shape(carry[3])}")
+    if sens.shape[0] not in (1, B):
+        raise DataError(f"the mKF sensitivity has a batch axis of {sens.shape[0]}, but there are {B} sequences")
+    return MKFCarry(mean, cov, param, sens)
+
+
+def check_ys(ys, m: int) -> np.ndarray:
+    """Measurements ``(batch, time, m)`` as a C-contiguous float64 array; DataError if malformed or infinite."""
+    try:
+        ys = np.array(ys, dtype=float, order="C")
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"measurements must be numeric arrays ({exc})") from None
+    if ys.ndim != 3 or ys.shape[2] != m or ys.shape[1] < 1:
+        raise DataError(f"measurements must have shape (batch, time, {m}) for {m} sensors, got {ys.shape}")
+    if np.isinf(ys).any():
+        k = tuple(int(i) for i in np.argwhere(np.isinf(ys))[0])
+        raise DataError(f"infinite measurement at index {k} (use NaN to mark a missing sensor value)")
+    return ys

@@ -1,0 +1,306 @@
+"""Whole trajectories and single steps: the run kernels, their threads, and :func:`run` / :func:`step`.
+
+The run kernels filter trajectories ``rows[0] .. rows[1] - 1`` of a batch in place on a
+carry with one row per trajectory and write the per-step estimates into an
+:class:`~dualest._numba.structs.Outputs`; they release the GIL, so that threads share a
+batch (each trajectory is independent, so the numbers do not depend on the threads).
+The ``*_once`` kernels are one step of one trajectory called from Python: they copy the
+given carry into a new one, step it and write the step's arrays, so that the given
+carry is never modified.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit, typeof
+
+from .. import estimators as est
+from ..errors import DataError
+from .jkf import jkf_step, jkf_work
+from .kf import kf_step, kf_work
+from .mkf import mkf_step, mkf_work
+from .prepare import Prepared, _rows, as_carry, check_ys, init_carry
+from .structs import Carry, MKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
+
+
+class Result(NamedTuple):
+    """Output of :func:`run`: ``estimates``, an :class:`dualest.estimators.Estimate` of NumPy arrays with
+    leading axes ``(batch, time)`` (``innovation`` included), and ``final``, the last posterior
+    (a :class:`~dualest._numba.structs.Carry` or :class:`~dualest._numba.structs.MKFCarry`, one row per sequence)."""
+
+    estimates: est.Estimate
+    final: Carry | MKFCarry
+
+
+# =========================================================================== kernels
+
+
+@njit(cache=True)
+def _record(out, b, t, mean, P, off, nis, k):
+    """The step's x, x_var (the state entries from ``off``), nis and number of sensors into ``out``."""
+    r = out.x.shape[2]
+    for i in range(r):
+        out.x[b, t, i] = mean[off + i]
+        out.x_var[b, t, i] = P[off + i, off + i]
+    out.nis[b, t] = nis
+    out.n_reported[b, t] = k
+
+
+@njit(cache=True, nogil=True)
+def kf_run(rows, mdl, carry, ys, out):
+    """The KF over trajectories ``rows`` of ``ys (B, T, m)``; ``mdl`` a batched :class:`KFModel`."""
+    wk = kf_work(carry.mean.shape[1], ys.shape[2])
+    for b in range(rows[0], rows[1]):
+        mb = kf_model_at(mdl, b)
+        c = Carry(carry.mean[b], carry.cov[b])
+        for t in range(ys.shape[1]):
+            nis, k = kf_step(mb, c, ys[b, t], wk, out.innovation[b, t])
+            _record(out, b, t, c.mean, c.cov, 0, nis, k)
+
+
+@njit(cache=True, nogil=True)
+def jkf_run(rows, mdl, wa, sig, carry, ys, out):
+    """The joint UKF over trajectories ``rows``; ``mdl`` a batched :class:`AdaptiveModel`, ``carry`` over ``[p; x]``."""
+    wk = jkf_work(carry.mean.shape[1] - 1, ys.shape[2], mdl.ops.shape[1])
+    for b in range(rows[0], rows[1]):
+        mb = adaptive_model_at(mdl, b)
+        c = Carry(carry.mean[b], carry.cov[b])
+        for t in range(ys.shape[1]):
+            nis, k = jkf_step(mb, wa, sig, c, ys[b, t], wk, out.innovation[b, t])
+            _record(out, b, t, c.mean, c.cov, 1, nis, k)
+            out.p[b, t] = c.mean[0]
+            out.p_var[b, t] = c.cov[0, 0]
+
+
+@njit(cache=True, nogil=True)
+def mkf_run(rows, mdl, wa, sig, fl, carry, ys, out):
+    """The mKF over trajectories ``rows``; ``carry`` an :class:`MKFCarry` (its sensitivity stays as given
+    unless ``fl.recurrent``)."""
+    wk = mkf_work(carry.mean.shape[1], ys.shape[2], mdl.ops.shape[1])
+    for b in range(rows[0], rows[1]):
+        mb = adaptive_model_at(mdl, b)
+        c = MKFCarry(carry.mean[b], carry.cov[b], carry.param[b], carry.sensitivity[b])
+        for t in range(ys.shape[1]):
+            nis, k = mkf_step(mb, wa, sig, fl, c, ys[b, t], wk, out.innovation[b, t])
+            _record(out, b, t, c.mean, c.cov, 0, nis, k)
+            out.p[b, t] = c.param[0]
+            out.p_var[b, t] = c.param[1]
+
+
+@njit(cache=True)
+def _first_inf(y):
+    for s in range(y.shape[0]):
+        if np.isinf(y[s]):
+            return s
+    return -1
+
+
+@njit(cache=True)
+def _copy_into(src, dst):
+    """``dst[...] = src`` for C-contiguous arrays of the same size."""
+    s = src.reshape(-1)
+    d = dst.reshape(-1)
+    for i in range(s.shape[0]):
+        d[i] = s[i]
+
+
+@njit(cache=True)
+def _step_out(mean, P, off, out):
+    for i in range(out.x.shape[0]):
+        out.x[i] = mean[off + i]
+        out.x_var[i] = P[off + i, off + i]
+
+
+@njit(cache=True)
+def kf_once(mdl, old, new, y, out):
+    """One KF step of one trajectory from ``old`` into ``new`` (Carry, rows of 1); returns ``(nis, k)``,
+    ``k = -1 - s`` if sensor ``s`` is infinite (nothing computed)."""
+    bad = _first_inf(y)
+    if bad >= 0:
+        return 0.0, -1 - bad
+    _copy_into(old.mean, new.mean)
+    _copy_into(old.cov, new.cov)
+    c = Carry(new.mean[0], new.cov[0])
+    nis, k = kf_step(mdl, c, y, kf_work(c.mean.shape[0], y.shape[0]), out.innovation)
+    _step_out(c.mean, c.cov, 0, out)
+    return nis, k
+
+
+@njit(cache=True)
+def jkf_once(mdl, wa, sig, old, new, y, out):
+    """One joint-UKF step of one trajectory (as :func:`kf_once`); returns ``(p, var p, nis, k)``."""
+    bad = _first_inf(y)
+    if bad >= 0:
+        return 0.0, 0.0, 0.0, -1 - bad
+    _copy_into(old.mean, new.mean)
+    _copy_into(old.cov, new.cov)
+    c = Carry(new.mean[0], new.cov[0])
+    wk = jkf_work(c.mean.shape[0] - 1, y.shape[0], mdl.ops.shape[0])
+    nis, k = jkf_step(mdl, wa, sig, c, y, wk, out.innovation)
+    _step_out(c.mean, c.cov, 1, out)
+    return c.mean[0], c.cov[0, 0], nis, k
+
+
+@njit(cache=True)
+def mkf_once(mdl, wa, sig, fl, old, new, y, out):
+    """One mKF step of one trajectory (as :func:`kf_once`); returns ``(p, var p, nis, k)``."""
+    bad = _first_inf(y)
+    if bad >= 0:
+        return 0.0, 0.0, 0.0, -1 - bad
+    _copy_into(old.mean, new.mean)
+    _copy_into(old.cov, new.cov)
+    _copy_into(old.param, new.param)
+    _copy_into(old.sensitivity, new.sensitivity)
+    c = MKFCarry(new.mean[0], new.cov[0], new.param[0], new.sensitivity[0])
+    wk = mkf_work(c.mean.shape[0], y.shape[0], mdl.ops.shape[0])
+    nis, k = mkf_step(mdl, wa, sig, fl, c, y, wk, out.innovation)
+    _step_out(c.mean, c.cov, 0, out)
+    return c.param[0], c.param[1], nis, k
+
+
+# =========================================================================== threads
+
+_POOL: ThreadPoolExecutor | None = None
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    global _POOL
+    with _POOL_LOCK:
+        if _POOL is None or _POOL._max_workers < workers:
+            _POOL = ThreadPoolExecutor(max_workers=max(workers, os.cpu_count() or 1), thread_name_prefix="dualest-nb")
+        return _POOL
+
+
+def _launch(kernel, B: int, args: tuple, threads: int) -> None:
+    """Run ``kernel(rows, *args)`` over ``range(B)``: inline, or on ``threads`` threads that take chunks of
+    rows from a shared queue as they finish (robust to cores shared with other jobs)."""
+    if threads <= 1 or B <= 1:
+        kernel((0, B), *args)
+        return
+    threads = min(threads, B)
+    n_chunks = min(B, 4 * threads)
+    edges = np.linspace(0, B, n_chunks + 1).astype(int)
+    chunks = deque((int(b0), int(b1)) for b0, b1 in zip(edges[:-1], edges[1:]) if b1 > b0)
+
+    def worker():
+        while True:
+            try:
+                rows = chunks.popleft()
+            except IndexError:
+                return
+            kernel(rows, *args)
+
+    for f in [_pool(threads).submit(worker) for _ in range(threads)]:
+        f.result()
+
+
+# =========================================================================== Python API
+
+
+def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
+    """Filter every sequence of ``ys (batch, time, m)`` (NaN = missing sensor) from ``carry`` (default: the prior).
+
+    ``carry``: a :class:`~dualest._numba.structs.Carry` / ``MKFCarry`` (or tuple of its arrays,
+    see :func:`dualest._numba.prepare.as_carry`) with leading axes of 1 or batch, e.g. the
+    ``final`` of a previous run; ``threads``: threads across sequences (default: one per CPU).
+    """
+    ys = check_ys(ys, prep.m)
+    B, T = ys.shape[:2]
+    if prep.batch not in (1, B):
+        raise DataError(f"the parameters have a batch axis of {prep.batch}, but there are {B} sequences")
+    start = prep.prior if carry is None else as_carry(prep, carry, B)
+    final = start.__class__(*(_rows(a, B) for a in start))
+    r = prep.r
+    out = Outputs(np.empty((B, T, r)), np.empty((B, T, r)), np.empty((B, T)), np.zeros((B, T)), np.empty((B, T)),
+                  np.empty((B, T), np.int64), np.empty((B, T, prep.m)))
+    threads = (os.cpu_count() or 1) if threads is None else int(threads)
+    if prep.kind == "kf":
+        _launch(kf_run, B, (prep.model, final, ys, out), threads)
+        out.p[:] = _rows(prep.p, B)[:, None]
+    elif prep.kind == "jkf":
+        _launch(jkf_run, B, (prep.model, prep.weights, prep.sigma, final, ys, out), threads)
+    else:
+        _launch(mkf_run, B, (prep.model, prep.weights, prep.sigma, prep.flags, final, ys, out), threads)
+    return Result(est.Estimate(*out), final)
+
+
+_F8 = np.dtype(np.float64)
+_ONCE = {"kf": kf_once, "jkf": jkf_once, "mkf": mkf_once}
+_ENTRY: dict = {}
+
+
+def _settings(prep: Prepared) -> tuple:
+    if prep.kind == "kf":
+        return (prep.one,)
+    if prep.kind == "jkf":
+        return (prep.one, prep.weights, prep.sigma)
+    return (prep.one, prep.weights, prep.sigma, prep.flags)
+
+
+def _entry(prep: Prepared):
+    """The compiled one-step function of ``prep.kind``, called without numba's per-call type dispatch.
+
+    Every argument :func:`step` passes has the types of the canonical ones used here
+    (:func:`step` checks the carry and the measurement, :func:`dualest._numba.prepare` builds
+    the rest), so one signature serves every call; it is compiled (or loaded from the disk
+    cache) on first use.
+    """
+    ent = _ENTRY.get(prep.kind)
+    if ent is None:
+        old = init_carry(prep)
+        new = init_carry(prep)
+        out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m))
+        args = (*_settings(prep), old, new, np.zeros(prep.m), out)
+        ent = _ONCE[prep.kind].compile(tuple(typeof(a) for a in args))
+        _ENTRY[prep.kind] = ent
+    return ent
+
+
+def _fits(a, like) -> bool:
+    return (a.__class__ is np.ndarray and a.dtype == _F8 and a.shape == like.shape and a.flags.c_contiguous)
+
+
+def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
+    """One predict/update of one sequence with the measurement ``y (m,)`` (NaN = missing sensor).
+
+    ``prep`` must hold the parameters of one sequence (``prep.batch == 1``) and ``carry`` have
+    rows of one (as :func:`dualest._numba.init_carry` gives them).  Returns a new carry (the
+    given one is not modified) and the step's :class:`dualest.estimators.Estimate`:
+    ``x (r,)``, ``x_var (r,)``, ``innovation (m,)`` and Python scalars ``p``, ``p_var``, ``nis``,
+    ``n_reported``.  Raises :class:`~dualest.errors.DataError` for an infinite or misshaped ``y``.
+    """
+    one = prep.one
+    if one is None:
+        raise DataError(f"step takes the parameters of one sequence; these have a batch axis of {prep.batch}")
+    prior = prep.prior
+    if y.__class__ is not np.ndarray or y.dtype != _F8 or y.ndim != 1 or not y.flags.c_contiguous:
+        y = np.ascontiguousarray(y, dtype=float)
+    if y.ndim != 1 or y.shape[0] != prep.m:
+        raise DataError(f"expected shape ({prep.m},) for {prep.m} sensors, got {y.shape}")
+    if carry.__class__ is not prior.__class__ or not (_fits(carry[0], prior[0]) and _fits(carry[1], prior[1])) or (
+            prep.kind == "mkf" and not (_fits(carry[2], prior[2]) and _fits(carry[3], prior[3]))):
+        carry = as_carry(prep, carry, 1)
+    ent = _ENTRY.get(prep.kind) or _entry(prep)
+    out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m))
+    mean, cov = carry[0], carry[1]
+    if prep.kind == "kf":
+        new = Carry(np.empty(mean.shape), np.empty(cov.shape))
+        nis, k = ent(one, carry, new, y, out)
+        p, p_var = float(prep.p[0]), 0.0
+    elif prep.kind == "jkf":
+        new = Carry(np.empty(mean.shape), np.empty(cov.shape))
+        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, carry, new, y, out)
+    else:
+        new = MKFCarry(np.empty(mean.shape), np.empty(cov.shape), np.empty(carry[2].shape),
+                       np.empty(carry[3].shape))
+        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, prep.flags, carry, new, y, out)
+    if k < 0:
+        raise DataError(f"infinite value at sensor {-1 - k} (use NaN to mark a missing sensor value)")
+    return new, est.Estimate(out.x, out.x_var, p, p_var, nis, k, out.innovation)

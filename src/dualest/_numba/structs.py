@@ -1,0 +1,118 @@
+"""The NamedTuples the compiled kernels take: models, sigma points, flags, filter carries, outputs.
+
+numba compiles a NamedTuple argument to a struct of its fields, so grouping the
+kernels' arguments costs nothing at run time and makes every access a named one.
+The model tuples are used in two forms: with a leading batch axis of 1 (shared) or
+B (one entry per trajectory) on every leaf, as built by :func:`dualest._numba.prepare`
+and taken by the run kernels, and without it (one trajectory, ``q_p`` a float), as
+selected by :func:`kf_model_at` / :func:`adaptive_model_at` and taken by the steps.
+Every array is float64 and C-contiguous (one compiled signature per kernel).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+
+class KFModel(NamedTuple):
+    """Linear model of the KFs: ``x_k = A x_{k-1} + w``, ``w ~ N(0, Q)``, ``y = H x + v``, ``v ~ N(0, R)``."""
+
+    A: np.ndarray  # (r, r)
+    AT: np.ndarray  # (r, r): A transposed, contiguous (the prediction's inner loops run along its rows)
+    Q: np.ndarray  # (r, r)
+    H: np.ndarray  # (m, r)
+    R: np.ndarray  # (m, m)
+
+
+class AdaptiveModel(NamedTuple):
+    """Polytopic model of the jKF and mKF: ``A(p) = sum_j w_j(clip p) ops[j]``, random walk ``q_p`` of p."""
+
+    ops: np.ndarray  # (q, r, r) local operators
+    opsT: np.ndarray  # (q, r, r): each one transposed, contiguous
+    centers: np.ndarray  # (q,) strictly increasing training parameters
+    Q: np.ndarray  # (r, r)
+    q_p: np.ndarray | float  # (batch,) or, for one trajectory, a float
+    H: np.ndarray  # (m, r)
+    R: np.ndarray  # (m, m)
+
+
+class SigmaArgs(NamedTuple):
+    """Van der Merwe points for dimension ``n``: ``c = n + lambda``, weights ``Wm, Wc`` (2n + 1), diagonal ``jitter``."""
+
+    c: float
+    Wm: np.ndarray
+    Wc: np.ndarray
+    jitter: float
+
+
+class MKFFlags(NamedTuple):
+    """Runtime options of the mKF: the parameter filter's observation noise is the state filter's predicted
+    innovation covariance (``innovation_noise``, else R), and the recurrent sensitivity (``recurrent``)."""
+
+    innovation_noise: bool
+    recurrent: bool
+
+
+class Carry(NamedTuple):
+    """State of a KF (over x, ``n = r``) or of the jKF (over ``[p; x]``, ``n = r + 1``, the parameter first).
+
+    Batched: ``mean (batch, n)``, ``cov (batch, n, n)``; in a step kernel, one trajectory's rows.
+    """
+
+    mean: np.ndarray
+    cov: np.ndarray
+
+
+class MKFCarry(NamedTuple):
+    """State of the mKF: the state filter ``mean (batch, r)``, ``cov (batch, r, r)``, the parameter
+    filter ``param (batch, 2) = [p, var p]`` and ``sensitivity (batch, r) = d x_hat / d p`` (zero unless
+    the sensitivity is "recurrent").  In a step kernel, one trajectory's rows."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    param: np.ndarray
+    sensitivity: np.ndarray
+
+
+class Outputs(NamedTuple):
+    """Per-step estimates written by the run kernels, each with leading axes ``(batch, time)``
+    (the fields of :class:`dualest.estimators.Estimate`)."""
+
+    x: np.ndarray  # (B, T, r)
+    x_var: np.ndarray  # (B, T, r)
+    p: np.ndarray  # (B, T)
+    p_var: np.ndarray  # (B, T)
+    nis: np.ndarray  # (B, T)
+    n_reported: np.ndarray  # (B, T) int64
+    innovation: np.ndarray  # (B, T, m)
+
+
+class StepOut(NamedTuple):
+    """The array outputs of one step called from Python (the scalars are returned)."""
+
+    x: np.ndarray  # (r,)
+    x_var: np.ndarray  # (r,)
+    innovation: np.ndarray  # (m,)
+
+
+@njit(cache=True)
+def bi(arr, b):
+    """Index of trajectory ``b`` along a leading batch axis of size 1 (shared) or B."""
+    return np.int64(b) if arr.shape[0] > 1 else np.int64(0)
+
+
+@njit(cache=True)
+def kf_model_at(mdl, b):
+    """Trajectory ``b``'s :class:`KFModel` of a batched one."""
+    return KFModel(mdl.A[bi(mdl.A, b)], mdl.AT[bi(mdl.AT, b)], mdl.Q[bi(mdl.Q, b)], mdl.H[bi(mdl.H, b)],
+                   mdl.R[bi(mdl.R, b)])
+
+
+@njit(cache=True)
+def adaptive_model_at(mdl, b):
+    """Trajectory ``b``'s :class:`AdaptiveModel` of a batched one (``q_p`` a float)."""
+    return AdaptiveModel(mdl.ops[bi(mdl.ops, b)], mdl.opsT[bi(mdl.opsT, b)], mdl.centers[bi(mdl.centers, b)],
+                         mdl.Q[bi(mdl.Q, b)], mdl.q_p[bi(mdl.q_p, b)], mdl.H[bi(mdl.H, b)], mdl.R[bi(mdl.R, b)])
