@@ -38,6 +38,7 @@ import numpy as np
 
 from . import _numba, fast
 from . import estimators as est
+from ._numba.runner import MeasurementError
 from .errors import ConfigError, DataError
 
 __all__ = ["OnlineFilter", "OnlineState", "init", "step"]
@@ -105,20 +106,14 @@ def init(estimator, params, engine: str = "fast") -> OnlineState:
     raise ConfigError(f"engine must be 'fast' or 'jax', got {engine!r}")
 
 
-_F8 = np.dtype(np.float64)
-
-
-def _check_y(y, m: int, k: int, check_inf: bool = True) -> np.ndarray:
-    """``y`` as a float array of shape ``(m,)``; infinite values are checked unless ``check_inf`` is False
-    (the compiled step checks them itself, before computing anything)."""
-    if y.__class__ is not np.ndarray or y.dtype != _F8 or y.ndim != 1:
-        try:
-            y = np.array(y, dtype=float).reshape(-1) if np.ndim(y) <= 1 else np.array(y, dtype=float)
-        except (TypeError, ValueError) as exc:
-            raise DataError(f"measurement {k}: must be numeric ({exc})") from None
+def _check_y(y, m: int, k: int) -> np.ndarray:
+    try:
+        y = np.array(y, dtype=float).reshape(-1) if np.ndim(y) <= 1 else np.array(y, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"measurement {k}: must be numeric ({exc})") from None
     if y.shape != (m,):
         raise DataError(f"measurement {k}: expected shape ({m},) for {m} sensors, got {y.shape}")
-    if check_inf and np.isinf(y).any():
+    if np.isinf(y).any():
         raise DataError(
             f"measurement {k}: infinite value at sensor {int(np.argmax(np.isinf(y)))} "
             "(use NaN to mark a missing sensor value)"
@@ -137,11 +132,8 @@ def step(state: OnlineState, y) -> tuple[OnlineState, est.Estimate]:
     if flt.engine == "jax":
         carry, e = flt.prepared(state.carry, _check_y(y, flt.m, k))
         return OnlineState(flt, carry, k), e
-    y = _check_y(y, flt.m, k, check_inf=False)
-    try:
+    try:  # the compiled step checks y (shape, numbers, no infinity) before it computes anything
         carry, e = _numba.step(flt.prepared, state.carry, y)
-    except DataError as exc:
-        if str(exc).startswith("infinite value"):
-            raise DataError(f"measurement {k}: {exc}") from None
-        raise
+    except MeasurementError as exc:
+        raise DataError(f"measurement {k}: {exc}") from None
     return OnlineState(flt, carry, k), e

@@ -30,7 +30,7 @@ API (module-level functions over plain NamedTuples, all picklable)::
 Modules: :mod:`.weights` (weight functions and parameter coordinate), :mod:`.linalg`
 (Cholesky, the masked Joseph update), :mod:`.kf`, :mod:`.jkf`, :mod:`.mkf` (one step of
 each filter and its workspace), :mod:`.structs` (the kernels' argument tuples),
-:mod:`.prepare` (validation), :mod:`.run` (whole trajectories, threads, single steps).
+:mod:`.prepare` (validation), :mod:`.runner` (whole trajectories, threads, single steps).
 
 Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
 :class:`dualest.rom.LinearInterpWeights`; sigma points:
@@ -51,7 +51,7 @@ import time
 import numpy as np
 
 from .prepare import KINDS, Prepared, check_options, init_carry, prepare, sigma_spec, weight_spec
-from .run import Result, run, step
+from .runner import Result, run, step
 from .structs import Carry, MKFCarry
 from .weights import WeightArgs
 

@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit, typeof
 
 from .. import estimators as est
+from ..estimators import Estimate
 from ..errors import DataError
 from .jkf import jkf_step, jkf_work
 from .kf import kf_step, kf_work
@@ -102,15 +103,6 @@ def _first_inf(y):
 
 
 @njit(cache=True)
-def _copy_into(src, dst):
-    """``dst[...] = src`` for C-contiguous arrays of the same size."""
-    s = src.reshape(-1)
-    d = dst.reshape(-1)
-    for i in range(s.shape[0]):
-        d[i] = s[i]
-
-
-@njit(cache=True)
 def _step_out(mean, P, off, out):
     for i in range(out.x.shape[0]):
         out.x[i] = mean[off + i]
@@ -118,29 +110,26 @@ def _step_out(mean, P, off, out):
 
 
 @njit(cache=True)
-def kf_once(mdl, old, new, y, out):
-    """One KF step of one trajectory from ``old`` into ``new`` (Carry, rows of 1); returns ``(nis, k)``,
-    ``k = -1 - s`` if sensor ``s`` is infinite (nothing computed)."""
+def kf_once(mdl, carry, y, out):
+    """One KF step of one trajectory in place on ``carry`` (a :class:`Carry` of one row) with the measurement
+    ``y``; writes ``out`` (a :class:`StepOut`) and returns ``(nis, k)``, ``k = -1 - s`` if sensor ``s`` is
+    infinite (then nothing is computed)."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, -1 - bad
-    _copy_into(old.mean, new.mean)
-    _copy_into(old.cov, new.cov)
-    c = Carry(new.mean[0], new.cov[0])
+    c = Carry(carry.mean[0], carry.cov[0])
     nis, k = kf_step(mdl, c, y, kf_work(c.mean.shape[0], y.shape[0]), out.innovation)
     _step_out(c.mean, c.cov, 0, out)
     return nis, k
 
 
 @njit(cache=True)
-def jkf_once(mdl, wa, sig, old, new, y, out):
+def jkf_once(mdl, wa, sig, carry, y, out):
     """One joint-UKF step of one trajectory (as :func:`kf_once`); returns ``(p, var p, nis, k)``."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, 0.0, 0.0, -1 - bad
-    _copy_into(old.mean, new.mean)
-    _copy_into(old.cov, new.cov)
-    c = Carry(new.mean[0], new.cov[0])
+    c = Carry(carry.mean[0], carry.cov[0])
     wk = jkf_work(c.mean.shape[0] - 1, y.shape[0], mdl.ops.shape[0])
     nis, k = jkf_step(mdl, wa, sig, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 1, out)
@@ -148,16 +137,13 @@ def jkf_once(mdl, wa, sig, old, new, y, out):
 
 
 @njit(cache=True)
-def mkf_once(mdl, wa, sig, fl, old, new, y, out):
-    """One mKF step of one trajectory (as :func:`kf_once`); returns ``(p, var p, nis, k)``."""
+def mkf_once(mdl, wa, sig, fl, carry, y, out):
+    """One mKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MKFCarry`); returns
+    ``(p, var p, nis, k)``."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, 0.0, 0.0, -1 - bad
-    _copy_into(old.mean, new.mean)
-    _copy_into(old.cov, new.cov)
-    _copy_into(old.param, new.param)
-    _copy_into(old.sensitivity, new.sensitivity)
-    c = MKFCarry(new.mean[0], new.cov[0], new.param[0], new.sensitivity[0])
+    c = MKFCarry(carry.mean[0], carry.cov[0], carry.param[0], carry.sensitivity[0])
     wk = mkf_work(c.mean.shape[0], y.shape[0], mdl.ops.shape[0])
     nis, k = mkf_step(mdl, wa, sig, fl, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 0, out)
@@ -254,17 +240,32 @@ def _entry(prep: Prepared):
     """
     ent = _ENTRY.get(prep.kind)
     if ent is None:
-        old = init_carry(prep)
-        new = init_carry(prep)
         out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m))
-        args = (*_settings(prep), old, new, np.zeros(prep.m), out)
+        args = (*_settings(prep), init_carry(prep), np.zeros(prep.m), out)
         ent = _ONCE[prep.kind].compile(tuple(typeof(a) for a in args))
         _ENTRY[prep.kind] = ent
     return ent
 
 
-def _fits(a, like) -> bool:
-    return (a.__class__ is np.ndarray and a.dtype == _F8 and a.shape == like.shape and a.flags.c_contiguous)
+class MeasurementError(DataError):
+    """A measurement given to :func:`step` that is not ``m`` finite numbers or NaN."""
+
+
+_tuple_new = tuple.__new__  # builds a NamedTuple without its Python-level __new__ (a third of a microsecond each)
+_S8 = (8,)
+
+
+def _as_y(y, m: int) -> np.ndarray:
+    try:
+        y = np.ascontiguousarray(y, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise MeasurementError(f"must be numeric ({exc})") from None
+    if y.shape != (m,):
+        raise MeasurementError(f"expected shape ({m},) for {m} sensors, got {y.shape}")
+    return y
+
+
+_nd = np.ndarray
 
 
 def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
@@ -274,33 +275,51 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
     rows of one (as :func:`dualest._numba.init_carry` gives them).  Returns a new carry (the
     given one is not modified) and the step's :class:`dualest.estimators.Estimate`:
     ``x (r,)``, ``x_var (r,)``, ``innovation (m,)`` and Python scalars ``p``, ``p_var``, ``nis``,
-    ``n_reported``.  Raises :class:`~dualest.errors.DataError` for an infinite or misshaped ``y``.
+    ``n_reported``.  Raises :class:`MeasurementError` (a :class:`~dualest.errors.DataError`) for a
+    misshaped, non-numeric or infinite ``y``, before any computation.
+
+    Built for a per-measurement loop: the parameters are not validated again, arrays are
+    checked by type, shape and strides only (anything else goes through
+    :func:`~dualest._numba.prepare.as_carry`), and the compiled step is called without
+    numba's type dispatch (see :func:`_entry`).
     """
     one = prep.one
     if one is None:
         raise DataError(f"step takes the parameters of one sequence; these have a batch axis of {prep.batch}")
+    if y.__class__ is not _nd or y.dtype is not _F8 or y.strides != _S8 or y.shape[0] != prep.m:
+        y = _as_y(y, prep.m)
+    kind = prep.kind
     prior = prep.prior
-    if y.__class__ is not np.ndarray or y.dtype != _F8 or y.ndim != 1 or not y.flags.c_contiguous:
-        y = np.ascontiguousarray(y, dtype=float)
-    if y.ndim != 1 or y.shape[0] != prep.m:
-        raise DataError(f"expected shape ({prep.m},) for {prep.m} sensors, got {y.shape}")
-    if carry.__class__ is not prior.__class__ or not (_fits(carry[0], prior[0]) and _fits(carry[1], prior[1])) or (
-            prep.kind == "mkf" and not (_fits(carry[2], prior[2]) and _fits(carry[3], prior[3]))):
-        carry = as_carry(prep, carry, 1)
-    ent = _ENTRY.get(prep.kind) or _entry(prep)
-    out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m))
-    mean, cov = carry[0], carry[1]
-    if prep.kind == "kf":
-        new = Carry(np.empty(mean.shape), np.empty(cov.shape))
-        nis, k = ent(one, carry, new, y, out)
-        p, p_var = float(prep.p[0]), 0.0
-    elif prep.kind == "jkf":
-        new = Carry(np.empty(mean.shape), np.empty(cov.shape))
-        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, carry, new, y, out)
+    if carry.__class__ is prior.__class__:
+        mean, cov = carry[0], carry[1]
+        pm, pc = prior[0], prior[1]
+        ok = (mean.__class__ is _nd and cov.__class__ is _nd and mean.dtype is _F8 and cov.dtype is _F8
+              and mean.shape == pm.shape and cov.shape == pc.shape and mean.strides == pm.strides
+              and cov.strides == pc.strides)
+        if ok and kind == "mkf":
+            par, sen = carry[2], carry[3]
+            pp, ps = prior[2], prior[3]
+            ok = (par.__class__ is _nd and sen.__class__ is _nd and par.dtype is _F8 and sen.dtype is _F8
+                  and par.shape == pp.shape and sen.shape == ps.shape and par.strides == pp.strides
+                  and sen.strides == ps.strides)
     else:
-        new = MKFCarry(np.empty(mean.shape), np.empty(cov.shape), np.empty(carry[2].shape),
-                       np.empty(carry[3].shape))
-        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, prep.flags, carry, new, y, out)
+        ok = False
+    if not ok:
+        carry = as_carry(prep, carry, 1)
+    ent = _ENTRY.get(kind) or _entry(prep)
+    r = prep.r
+    x, x_var, inn = np.empty(r), np.empty(r), np.empty(prep.m)
+    out = _tuple_new(StepOut, (x, x_var, inn))
+    if kind == "jkf":
+        new = _tuple_new(Carry, (carry[0].copy(), carry[1].copy()))
+        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, new, y, out)
+    elif kind == "mkf":
+        new = _tuple_new(MKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy(), carry[3].copy()))
+        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, prep.flags, new, y, out)
+    else:
+        new = _tuple_new(Carry, (carry[0].copy(), carry[1].copy()))
+        nis, k = ent(one, new, y, out)
+        p, p_var = prep.p.item(0), 0.0
     if k < 0:
-        raise DataError(f"infinite value at sensor {-1 - k} (use NaN to mark a missing sensor value)")
-    return new, est.Estimate(out.x, out.x_var, p, p_var, nis, k, out.innovation)
+        raise MeasurementError(f"infinite value at sensor {-1 - k} (use NaN to mark a missing sensor value)")
+    return new, _tuple_new(Estimate, (x, x_var, p, p_var, nis, k, inn))
