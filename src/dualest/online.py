@@ -38,7 +38,6 @@ import numpy as np
 
 from . import _numba, fast
 from . import estimators as est
-from ._numba.runner import MeasurementError
 from .errors import ConfigError, DataError
 
 __all__ = ["OnlineFilter", "OnlineState", "init", "step"]
@@ -134,6 +133,6 @@ def step(state: OnlineState, y) -> tuple[OnlineState, est.Estimate]:
         return OnlineState(flt, carry, k), e
     try:  # the compiled step checks y (shape, numbers, no infinity) before it computes anything
         carry, e = _numba.step(flt.prepared, state.carry, y)
-    except MeasurementError as exc:
+    except _numba.MeasurementError as exc:
         raise DataError(f"measurement {k}: {exc}") from None
     return OnlineState(flt, carry, k), e

@@ -38,6 +38,13 @@ Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
 kappa, jitter).  Anything else raises :class:`~dualest.errors.ConfigError`
 (use the JAX estimators).
 
+Reference counting: a step and everything it calls (the functions decorated with
+``njit(..., _nrt=False)``) allocate nothing and return no array, so they are compiled
+without numba's reference counting, whose increment and decrement of every array taken
+out of an argument tuple would otherwise cost 5-10 % of a step.  Their arrays are owned
+by their callers (the run and one-step kernels of :mod:`.runner`, which allocate the
+workspaces); a function that allocates or returns an array keeps the default.
+
 Threads: a batch is cut into chunks that ``threads`` worker threads (default: one
 per CPU) take as they finish.  Kernels are compiled on first use and cached on
 disk (numba ``cache=True``, next to these files or under ``NUMBA_CACHE_DIR``);
@@ -51,7 +58,7 @@ import time
 import numpy as np
 
 from .prepare import KINDS, Prepared, check_options, init_carry, prepare, sigma_spec, weight_spec
-from .runner import Result, run, step
+from .runner import MeasurementError, Result, run, step
 from .structs import Carry, MKFCarry
 from .weights import WeightArgs
 
@@ -65,6 +72,7 @@ __all__ = [
     "Carry",
     "MKFCarry",
     "Result",
+    "MeasurementError",
     "WeightArgs",
     "weight_spec",
     "sigma_spec",

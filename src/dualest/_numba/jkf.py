@@ -74,7 +74,7 @@ def jkf_work(r, m, q):
                    mean=np.empty(n), upd=update_work(m, n, n))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def jkf_step(mdl, wa, sig, c, y, wk, inn):
     """Joint UKF step in place on ``c = Carry(mean (r + 1,), cov)`` (see the module docstring).
 

@@ -24,7 +24,7 @@ def kf_work(r, m):
     return KFWork(mean=np.empty(r), AP=np.empty((r, r)), upd=update_work(m, r, r))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def kf_step(mdl, c, y, wk, inn):
     """KF predict with :class:`~dualest._numba.structs.KFModel` ``mdl`` (``A``, its transpose ``AT``, ``Q``),
     then the exact update, in place on ``c = Carry(mean (r,), cov (r, r))``.

@@ -55,7 +55,7 @@ def update_work(m, n, cols):
     )
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def chol_into(A, L, n):
     """Lower Cholesky factor of the leading ``n x n`` block of ``A`` into ``L``; NaN if not PD (as JAX)."""
     for j in range(n):
@@ -73,7 +73,7 @@ def chol_into(A, L, n):
             L[i, j] = s / d
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def mix_into(w, ops, A):
     """``A = sum_j w_j ops[j]`` (the polytopic operator for weights ``w``)."""
     q, r = ops.shape[0], ops.shape[1]
@@ -87,7 +87,7 @@ def mix_into(w, ops, A):
                 A[a, b] += wj * ops[j, a, b]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def reported_into(y, idx):
     """Indices of the finite entries of ``y`` into ``idx``; returns their number."""
     k = 0
@@ -98,7 +98,7 @@ def reported_into(y, idx):
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def linear_update(mean, P, off, H, R, y, wk, inn):
     """Exact Kalman update (Joseph form) of ``N(mean, P)`` in place, on the finite entries of ``y``.
 

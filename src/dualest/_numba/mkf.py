@@ -68,7 +68,7 @@ def mkf_work(r, m, q):
                    Rp=np.empty((m, m)), HA=np.empty((m, r)), HAP=np.empty((m, r)), kf=kfw, rec=rec)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
     """Modular (dual) step in place on ``st = MKFCarry(mean, cov, param = [p, var p], sensitivity)``
     of one trajectory; returns ``(nis, n_reported)`` of the state update, whose innovation goes to ``inn (m,)``.

@@ -134,7 +134,7 @@ def _transposed(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(np.swapaxes(a, -1, -2))
 
 
-def _rows(a: np.ndarray, B: int) -> np.ndarray:
+def batch_rows(a: np.ndarray, B: int) -> np.ndarray:
     """``a`` with its leading axis of 1 or ``B`` repeated to ``B`` rows: a new C-contiguous float64 array."""
     return np.array(np.broadcast_to(a, (B,) + a.shape[1:]), dtype=float, order="C")
 
@@ -158,9 +158,9 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
         Bp = max(a.shape[0] for a in lv.values())
         model = KFModel(lv["A"], _transposed(lv["A"]), lv["Q"], lv["H"], lv["R"])
         one = KFModel(*(a[0] for a in model)) if Bp == 1 else None
-        prior = Carry(_rows(lv["m0"], Bp), _rows(lv["P0"], Bp))
+        prior = Carry(batch_rows(lv["m0"], Bp), batch_rows(lv["P0"], Bp))
         return Prepared("kf", lv["m0"].shape[1], lv["H"].shape[1], Bp, model, one, None, None, None, prior,
-                        _rows(lv["p"], Bp))
+                        batch_rows(lv["p"], Bp))
     if weights is None:
         raise ConfigError(f"the {kind} estimator needs a weight function (weights=...)")
     wa = weight_spec(weights)
@@ -185,7 +185,7 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     param = np.empty((Bp, 2))
     param[:, 0] = lv["p0"]
     param[:, 1] = lv["p_var0"]
-    prior = MKFCarry(_rows(lv["m0"], Bp), _rows(lv["P0"], Bp), param, np.zeros((Bp, r)))
+    prior = MKFCarry(batch_rows(lv["m0"], Bp), batch_rows(lv["P0"], Bp), param, np.zeros((Bp, r)))
     flags = MKFFlags(param_noise == "innovation", sensitivity == "recurrent")
     return Prepared("mkf", r, m, Bp, model, one, wa, sigma_spec(scheme, 1), flags, prior, None)
 

@@ -4,9 +4,8 @@ The run kernels filter trajectories ``rows[0] .. rows[1] - 1`` of a batch in pla
 carry with one row per trajectory and write the per-step estimates into an
 :class:`~dualest._numba.structs.Outputs`; they release the GIL, so that threads share a
 batch (each trajectory is independent, so the numbers do not depend on the threads).
-The ``*_once`` kernels are one step of one trajectory called from Python: they copy the
-given carry into a new one, step it and write the step's arrays, so that the given
-carry is never modified.
+The ``*_once`` kernels are one step of one trajectory called from Python, in place on a
+copy of the given carry that :func:`step` makes (so that the given one is never modified).
 """
 
 from __future__ import annotations
@@ -26,7 +25,7 @@ from ..errors import DataError
 from .jkf import jkf_step, jkf_work
 from .kf import kf_step, kf_work
 from .mkf import mkf_step, mkf_work
-from .prepare import Prepared, _rows, as_carry, check_ys, init_carry
+from .prepare import Prepared, batch_rows, as_carry, check_ys, init_carry
 from .structs import Carry, MKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
 
 
@@ -42,7 +41,7 @@ class Result(NamedTuple):
 # =========================================================================== kernels
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _record(out, b, t, mean, P, off, nis, k):
     """The step's x, x_var (the state entries from ``off``), nis and number of sensors into ``out``."""
     r = out.x.shape[2]
@@ -94,7 +93,7 @@ def mkf_run(rows, mdl, wa, sig, fl, carry, ys, out):
             out.p_var[b, t] = c.param[1]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _first_inf(y):
     for s in range(y.shape[0]):
         if np.isinf(y[s]):
@@ -102,49 +101,47 @@ def _first_inf(y):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _step_out(mean, P, off, out):
     for i in range(out.x.shape[0]):
         out.x[i] = mean[off + i]
         out.x_var[i] = P[off + i, off + i]
 
 
-@njit(cache=True)
-def kf_once(mdl, carry, y, out):
+@njit(cache=True, _nrt=False)
+def kf_once(mdl, carry, y, out, wk):
     """One KF step of one trajectory in place on ``carry`` (a :class:`Carry` of one row) with the measurement
-    ``y``; writes ``out`` (a :class:`StepOut`) and returns ``(nis, k)``, ``k = -1 - s`` if sensor ``s`` is
-    infinite (then nothing is computed)."""
+    ``y`` and the workspace ``wk``; writes ``out`` (a :class:`StepOut`) and returns ``(nis, k)``,
+    ``k = -1 - s`` if sensor ``s`` is infinite (then nothing is computed)."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, -1 - bad
     c = Carry(carry.mean[0], carry.cov[0])
-    nis, k = kf_step(mdl, c, y, kf_work(c.mean.shape[0], y.shape[0]), out.innovation)
+    nis, k = kf_step(mdl, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 0, out)
     return nis, k
 
 
-@njit(cache=True)
-def jkf_once(mdl, wa, sig, carry, y, out):
+@njit(cache=True, _nrt=False)
+def jkf_once(mdl, wa, sig, carry, y, out, wk):
     """One joint-UKF step of one trajectory (as :func:`kf_once`); returns ``(p, var p, nis, k)``."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, 0.0, 0.0, -1 - bad
     c = Carry(carry.mean[0], carry.cov[0])
-    wk = jkf_work(c.mean.shape[0] - 1, y.shape[0], mdl.ops.shape[0])
     nis, k = jkf_step(mdl, wa, sig, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 1, out)
     return c.mean[0], c.cov[0, 0], nis, k
 
 
-@njit(cache=True)
-def mkf_once(mdl, wa, sig, fl, carry, y, out):
+@njit(cache=True, _nrt=False)
+def mkf_once(mdl, wa, sig, fl, carry, y, out, wk):
     """One mKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MKFCarry`); returns
     ``(p, var p, nis, k)``."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, 0.0, 0.0, -1 - bad
     c = MKFCarry(carry.mean[0], carry.cov[0], carry.param[0], carry.sensitivity[0])
-    wk = mkf_work(c.mean.shape[0], y.shape[0], mdl.ops.shape[0])
     nis, k = mkf_step(mdl, wa, sig, fl, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 0, out)
     return c.param[0], c.param[1], nis, k
@@ -202,14 +199,14 @@ def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
     if prep.batch not in (1, B):
         raise DataError(f"the parameters have a batch axis of {prep.batch}, but there are {B} sequences")
     start = prep.prior if carry is None else as_carry(prep, carry, B)
-    final = start.__class__(*(_rows(a, B) for a in start))
+    final = start.__class__(*(batch_rows(a, B) for a in start))
     r = prep.r
     out = Outputs(np.empty((B, T, r)), np.empty((B, T, r)), np.empty((B, T)), np.zeros((B, T)), np.empty((B, T)),
                   np.empty((B, T), np.int64), np.empty((B, T, prep.m)))
     threads = (os.cpu_count() or 1) if threads is None else int(threads)
     if prep.kind == "kf":
         _launch(kf_run, B, (prep.model, final, ys, out), threads)
-        out.p[:] = _rows(prep.p, B)[:, None]
+        out.p[:] = batch_rows(prep.p, B)[:, None]
     elif prep.kind == "jkf":
         _launch(jkf_run, B, (prep.model, prep.weights, prep.sigma, final, ys, out), threads)
     else:
@@ -235,16 +232,36 @@ def _entry(prep: Prepared):
 
     Every argument :func:`step` passes has the types of the canonical ones used here
     (:func:`step` checks the carry and the measurement, :func:`dualest._numba.prepare` builds
-    the rest), so one signature serves every call; it is compiled (or loaded from the disk
-    cache) on first use.
+    the model, :func:`_workspace` the scratch), so one signature serves every call; it is
+    compiled (or loaded from the disk cache) on first use.
     """
     ent = _ENTRY.get(prep.kind)
     if ent is None:
         out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m))
-        args = (*_settings(prep), init_carry(prep), np.zeros(prep.m), out)
+        args = (*_settings(prep), init_carry(prep), np.zeros(prep.m), out, _workspace(prep))
         ent = _ONCE[prep.kind].compile(tuple(typeof(a) for a in args))
         _ENTRY[prep.kind] = ent
     return ent
+
+
+_LOCAL = threading.local()
+
+
+def _workspace(prep: Prepared):
+    """This thread's scratch for one step of ``prep``'s kind and sizes (a step overwrites it and keeps nothing
+    in it, so that reusing it across calls and carries is safe; one per thread, so that threads may step
+    at the same time)."""
+    cache = _LOCAL.__dict__.setdefault("work", {})
+    q = 0 if prep.kind == "kf" else prep.one.ops.shape[0]
+    key = (prep.kind, prep.r, prep.m, q)
+    wk = cache.get(key)
+    if wk is None:
+        if prep.kind == "kf":
+            wk = kf_work(prep.r, prep.m)
+        else:
+            wk = (jkf_work if prep.kind == "jkf" else mkf_work)(prep.r, prep.m, q)
+        cache[key] = wk
+    return wk
 
 
 class MeasurementError(DataError):
@@ -306,19 +323,24 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
         ok = False
     if not ok:
         carry = as_carry(prep, carry, 1)
-    ent = _ENTRY.get(kind) or _entry(prep)
+    last = _LOCAL.__dict__.get("last")  # (prep, entry, workspace) of this thread's previous call
+    if last is not None and last[0] is prep:
+        ent, wk = last[1], last[2]
+    else:
+        ent, wk = _entry(prep), _workspace(prep)
+        _LOCAL.last = (prep, ent, wk)
     r = prep.r
     x, x_var, inn = np.empty(r), np.empty(r), np.empty(prep.m)
     out = _tuple_new(StepOut, (x, x_var, inn))
     if kind == "jkf":
         new = _tuple_new(Carry, (carry[0].copy(), carry[1].copy()))
-        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, new, y, out)
+        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, new, y, out, wk)
     elif kind == "mkf":
         new = _tuple_new(MKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy(), carry[3].copy()))
-        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, prep.flags, new, y, out)
+        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, prep.flags, new, y, out, wk)
     else:
         new = _tuple_new(Carry, (carry[0].copy(), carry[1].copy()))
-        nis, k = ent(one, new, y, out)
+        nis, k = ent(one, new, y, out, wk)
         p, p_var = prep.p.item(0), 0.0
     if k < 0:
         raise MeasurementError(f"infinite value at sensor {-1 - k} (use NaN to mark a missing sensor value)")

@@ -7,7 +7,7 @@ both in the coordinate ``g(p)`` of :func:`dualest.rom.param_coordinate` (``power
 ``1`` for p itself, ``0`` for ``log p``, ``a`` for ``sign(a) p^a``), and, for the
 recurrent mKF, their derivative in p as ``jax.jacfwd`` takes it.  Every function works
 on scalars and preallocated arrays, without allocation, so that it can run inside a
-filter step.
+filter step (compiled without reference counting, see :mod:`dualest._numba`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ class WeightArgs(NamedTuple):
     power: float
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _hat_interval(p, centers):
     """Index ``j`` of the interval ``[c_{j-1}, c_j]`` that ``jnp.interp`` uses at ``p``: ``clip(searchsorted_right, 1, q - 1)``."""
     q = centers.shape[0]
@@ -41,7 +41,7 @@ def _hat_interval(p, centers):
     return 1 if j < 1 else j
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _rising(v, power):
     """:func:`dualest.rom._rising_power`: ``log v`` or ``sign(a) v^a`` (``v`` for a = 1)."""
     if power == 1.0:
@@ -51,7 +51,7 @@ def _rising(v, power):
     return v**power if power > 0.0 else -(v**power)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _drising(v, power):
     if power == 1.0:
         return 1.0
@@ -60,7 +60,7 @@ def _drising(v, power):
     return abs(power) * v ** (power - 1.0)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _weights_into(p, centers, kind, eps, power, w):
     """``w = weights(clip(p, c_0, c_{q-1}), centers, c_{q-1} - c_0)`` (softmax or hat functions, in the
     coordinate of ``power``, :func:`_rising`: increasing, so the clip and the interval are the same in p)."""
@@ -99,7 +99,7 @@ def _weights_into(p, centers, kind, eps, power, w):
         w[j] = t
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _dweights_into(p, centers, kind, eps, power, w, dw):
     """``dw = d/dp weights(clip(p, c_0, c_{q-1}))`` as ``jax.jacfwd`` gives it; ``w`` must hold the weights at ``p``.
 
