@@ -19,7 +19,7 @@ LAYERS = [
     {"_version", "errors", "choice"},
     {"data", "sensors", "systems"},
     {"rom", "filters"},
-    {"estimators", "_numba", "fast"},
+    {"estimators"},
     {"tuning", "evaluate", "online"},
     {"pipeline"},
     {"selection"},

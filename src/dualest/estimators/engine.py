@@ -16,6 +16,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from . import jax_engine as jx
+from . import numba as nb
 from .params import AdaptiveParams, Estimate, FilterParams, KFParams, known_p_params
 from .spec import EstimatorSpec
 
@@ -80,11 +81,17 @@ def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", t
     if engine == "jax":
         out = _jax_batch(spec, _batch_axes(params))(params, jax.numpy.asarray(ys))
         return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(out))
-    from .. import fast
+    prep = prepare(spec, params, batch=np.shape(ys)[0])
+    return nb.run(prep, ys, threads=threads).estimates
 
-    fe = fast.FastEstimator(spec.id, spec.kind, spec.weights, spec.sigma_points,
-                            *(() if spec.mkf is None else (spec.mkf.param_noise, spec.mkf.sensitivity)))
-    return fe.filter_batch(params, ys, threads=threads)
+
+def prepare(spec: EstimatorSpec, params, batch: int | None = None):
+    """``params`` validated and laid out for the compiled kernels of ``spec`` (the same checks serve the JAX
+    engine's online use)."""
+    kw = {} if spec.kind == "kf" else {"weights": spec.weights, "scheme": spec.sigma_points}
+    if spec.mkf is not None:
+        kw |= {"param_noise": spec.mkf.param_noise, "sensitivity": spec.mkf.sensitivity}
+    return nb.prepare(spec.kind, params, batch=batch, **kw)
 
 
 def warmup(engine: str, specs) -> float:
@@ -93,7 +100,5 @@ def warmup(engine: str, specs) -> float:
 
     t0 = time.perf_counter()
     if check_engine(engine) == "numba":
-        from .. import fast
-
-        fast.warmup(tuple(sorted({s.kind for s in specs})))
+        nb.warmup(tuple(sorted({s.kind for s in specs})))
     return time.perf_counter() - t0

@@ -3,7 +3,7 @@
 numba compiles a NamedTuple argument to a struct of its fields, so grouping the
 kernels' arguments costs nothing at run time and makes every access a named one.
 The model tuples are used in two forms: with a leading batch axis of 1 (shared) or
-B (one entry per trajectory) on every leaf, as built by :func:`dualest._numba.prepare`
+B (one entry per trajectory) on every leaf, as built by :func:`dualest.estimators.numba.prepare`
 and taken by the run kernels, and without it (one trajectory, ``q_p`` a float), as
 selected by :func:`kf_model_at` / :func:`adaptive_model_at` and taken by the steps.
 Every array is float64 and C-contiguous (one compiled signature per kernel).

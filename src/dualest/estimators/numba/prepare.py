@@ -7,9 +7,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import ConfigError, DataError
-from ..filters.unscented import MerweScaledSigmaPoints
-from ..rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
+from ...errors import ConfigError, DataError
+from ...filters.unscented import MerweScaledSigmaPoints
+from ...rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
 from .structs import AdaptiveModel, Carry, KFModel, MKFCarry, MKFFlags, SigmaArgs
 from .weights import W_LINEAR, W_SOFTMAX, WeightArgs
 
@@ -25,7 +25,7 @@ class Prepared(NamedTuple):
 
     ``model`` holds every parameter leaf with a leading batch axis of 1 (shared by all
     trajectories) or ``batch``; ``one`` is the model of a single trajectory (``batch`` 1 only,
-    else None), which :func:`dualest._numba.step` uses as it is; ``prior`` is the initial
+    else None), which :func:`dualest.estimators.numba.step` uses as it is; ``prior`` is the initial
     carry with a leading axis of ``batch``; ``p`` (KFs only, ``(batch,)``) the parameter the
     model stands for, reported as the estimate's p.  Plain arrays and NamedTuples: a
     Prepared pickles, and is never modified by the functions that take it.

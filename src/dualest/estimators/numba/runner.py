@@ -2,7 +2,7 @@
 
 The run kernels filter trajectories ``rows[0] .. rows[1] - 1`` of a batch in place on a
 carry with one row per trajectory and write the per-step estimates into an
-:class:`~dualest._numba.structs.Outputs`; they release the GIL, so that threads share a
+:class:`~dualest.estimators.numba.structs.Outputs`; they release the GIL, so that threads share a
 batch (each trajectory is independent, so the numbers do not depend on the threads).
 The ``*_once`` kernels are one step of one trajectory called from Python, in place on a
 copy of the given carry that :func:`step` makes (so that the given one is never modified).
@@ -19,9 +19,9 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, typeof
 
-from .. import estimators as est
-from ..estimators import Estimate
-from ..errors import DataError
+from .. import params as est
+from ..params import Estimate
+from ...errors import DataError
 from .jkf import jkf_step, jkf_work
 from .kf import kf_step, kf_work
 from .mkf import mkf_step, mkf_work
@@ -32,7 +32,7 @@ from .structs import Carry, MKFCarry, Outputs, StepOut, adaptive_model_at, kf_mo
 class Result(NamedTuple):
     """Output of :func:`run`: ``estimates``, an :class:`dualest.estimators.Estimate` of NumPy arrays with
     leading axes ``(batch, time)`` (``innovation`` included), and ``final``, the last posterior
-    (a :class:`~dualest._numba.structs.Carry` or :class:`~dualest._numba.structs.MKFCarry`, one row per sequence)."""
+    (a :class:`~dualest.estimators.numba.structs.Carry` or :class:`~dualest.estimators.numba.structs.MKFCarry`, one row per sequence)."""
 
     estimates: est.Estimate
     final: Carry | MKFCarry
@@ -190,8 +190,8 @@ def _launch(kernel, B: int, args: tuple, threads: int) -> None:
 def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
     """Filter every sequence of ``ys (batch, time, m)`` (NaN = missing sensor) from ``carry`` (default: the prior).
 
-    ``carry``: a :class:`~dualest._numba.structs.Carry` / ``MKFCarry`` (or tuple of its arrays,
-    see :func:`dualest._numba.prepare.as_carry`) with leading axes of 1 or batch, e.g. the
+    ``carry``: a :class:`~dualest.estimators.numba.structs.Carry` / ``MKFCarry`` (or tuple of its arrays,
+    see :func:`dualest.estimators.numba.prepare.as_carry`) with leading axes of 1 or batch, e.g. the
     ``final`` of a previous run; ``threads``: threads across sequences (default: one per CPU).
     """
     ys = check_ys(ys, prep.m)
@@ -231,7 +231,7 @@ def _entry(prep: Prepared):
     """The compiled one-step function of ``prep.kind``, called without numba's per-call type dispatch.
 
     Every argument :func:`step` passes has the types of the canonical ones used here
-    (:func:`step` checks the carry and the measurement, :func:`dualest._numba.prepare` builds
+    (:func:`step` checks the carry and the measurement, :func:`dualest.estimators.numba.prepare` builds
     the model, :func:`_workspace` the scratch), so one signature serves every call; it is
     compiled (or loaded from the disk cache) on first use.
     """
@@ -289,7 +289,7 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
     """One predict/update of one sequence with the measurement ``y (m,)`` (NaN = missing sensor).
 
     ``prep`` must hold the parameters of one sequence (``prep.batch == 1``) and ``carry`` have
-    rows of one (as :func:`dualest._numba.init_carry` gives them).  Returns a new carry (the
+    rows of one (as :func:`dualest.estimators.numba.init_carry` gives them).  Returns a new carry (the
     given one is not modified) and the step's :class:`dualest.estimators.Estimate`:
     ``x (r,)``, ``x_var (r,)``, ``innovation (m,)`` and Python scalars ``p``, ``p_var``, ``nis``,
     ``n_reported``.  Raises :class:`MeasurementError` (a :class:`~dualest.errors.DataError`) for a
@@ -297,7 +297,7 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
 
     Built for a per-measurement loop: the parameters are not validated again, arrays are
     checked by type, shape and strides only (anything else goes through
-    :func:`~dualest._numba.prepare.as_carry`), and the compiled step is called without
+    :func:`~dualest.estimators.numba.prepare.as_carry`), and the compiled step is called without
     numba's type dispatch (see :func:`_entry`).
     """
     one = prep.one

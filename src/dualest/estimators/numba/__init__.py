@@ -88,8 +88,8 @@ def warmup(kinds=("kf", "jkf", "mkf")) -> float:
     Compilation happens once per process (and once per machine with the disk cache);
     a call for kernels already loaded costs microseconds.
     """
-    from .. import estimators as est
-    from ..rom import SoftmaxWeights
+    from .. import params as est
+    from ...rom import SoftmaxWeights
 
     t0 = time.perf_counter()
     r, m, q = 2, 1, 2

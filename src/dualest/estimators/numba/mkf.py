@@ -12,7 +12,7 @@ without it the paper's arithmetic is unchanged): the carry holds also
 :math:`s_{k-1} = \partial \hat x_{k-1} / \partial p`, the parameter filter observes
 :math:`\sum_j w_j(p) (H A_j \hat x_{k-1} + (p - \hat p_{k-1}) H A_j s_{k-1})`,
 then with :math:`g = A'(\hat p_k) \hat x_{k-1}` (:math:`A' = \sum_j w_j' A_j`, the
-derivative ``jax.jacfwd`` takes of the clipped weights, see :func:`dualest._numba.weights._dweights_into`)
+derivative ``jax.jacfwd`` takes of the clipped weights, see :func:`dualest.estimators.numba.weights._dweights_into`)
 the KF uses :math:`Q + \mathrm{var}(p)\, g g^T`, and
 :math:`s_k = (I - K H)(A(\hat p_k) s_{k-1} + g)` with the update's gain on the
 reported rows, as :func:`dualest.estimators.mkf_step`.
@@ -73,10 +73,10 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
     """Modular (dual) step in place on ``st = MKFCarry(mean, cov, param = [p, var p], sensitivity)``
     of one trajectory; returns ``(nis, n_reported)`` of the state update, whose innovation goes to ``inn (m,)``.
 
-    ``mdl``: one trajectory's :class:`~dualest._numba.structs.AdaptiveModel`; ``wa``: its
-    :class:`~dualest._numba.weights.WeightArgs`; ``sig``: the
-    :class:`~dualest._numba.structs.SigmaArgs` of dimension 1; ``fl``: the
-    :class:`~dualest._numba.structs.MKFFlags`; ``wk``: an :class:`MKFWork`.
+    ``mdl``: one trajectory's :class:`~dualest.estimators.numba.structs.AdaptiveModel`; ``wa``: its
+    :class:`~dualest.estimators.numba.weights.WeightArgs`; ``sig``: the
+    :class:`~dualest.estimators.numba.structs.SigmaArgs` of dimension 1; ``fl``: the
+    :class:`~dualest.estimators.numba.structs.MKFFlags`; ``wk``: an :class:`MKFWork`.
     ``fl.recurrent`` False: the paper's mKF (``st.sensitivity`` and ``wk.rec`` untouched and unused).
     ``fl.recurrent`` True: the recurrent sensitivity of :func:`dualest.estimators.mkf_step`.
     """

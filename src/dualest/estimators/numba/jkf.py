@@ -78,10 +78,10 @@ def jkf_work(r, m, q):
 def jkf_step(mdl, wa, sig, c, y, wk, inn):
     """Joint UKF step in place on ``c = Carry(mean (r + 1,), cov)`` (see the module docstring).
 
-    ``mdl``: one trajectory's :class:`~dualest._numba.structs.AdaptiveModel` (``opsT[j] = ops[j].T``,
+    ``mdl``: one trajectory's :class:`~dualest.estimators.numba.structs.AdaptiveModel` (``opsT[j] = ops[j].T``,
     contiguous, so that every inner loop is an axpy along a row); ``wa``: its
-    :class:`~dualest._numba.weights.WeightArgs`; ``sig``: the
-    :class:`~dualest._numba.structs.SigmaArgs` of dimension ``r + 1`` (``W_i = W_1`` for every
+    :class:`~dualest.estimators.numba.weights.WeightArgs`; ``sig``: the
+    :class:`~dualest.estimators.numba.structs.SigmaArgs` of dimension ``r + 1`` (``W_i = W_1`` for every
     ``i >= 1``, used as such); ``wk``: a :class:`JKFWork`; ``inn (m,)`` receives the innovation
     ``y - H x_pred``.  Returns ``(nis, n_reported)``.
     """

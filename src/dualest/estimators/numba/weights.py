@@ -1,13 +1,13 @@
 """Compiled weight functions of the polytopic operator and their parameter coordinate (numpy/numba only).
 
-The kernels of :mod:`dualest._numba` evaluate ``A(p) = sum_j w_j(p) A_j`` with the
+The kernels of :mod:`dualest.estimators.numba` evaluate ``A(p) = sum_j w_j(p) A_j`` with the
 weights of :class:`dualest.rom.SoftmaxWeights` (``kind`` :data:`W_SOFTMAX`) or
 :class:`dualest.rom.LinearInterpWeights` (hat functions, ``kind`` :data:`W_LINEAR`),
 both in the coordinate ``g(p)`` of :func:`dualest.rom.param_coordinate` (``power``:
 ``1`` for p itself, ``0`` for ``log p``, ``a`` for ``sign(a) p^a``), and, for the
 recurrent mKF, their derivative in p as ``jax.jacfwd`` takes it.  Every function works
 on scalars and preallocated arrays, without allocation, so that it can run inside a
-filter step (compiled without reference counting, see :mod:`dualest._numba`).
+filter step (compiled without reference counting, see :mod:`dualest.estimators.numba`).
 """
 
 from __future__ import annotations

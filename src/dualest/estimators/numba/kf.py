@@ -26,7 +26,7 @@ def kf_work(r, m):
 
 @njit(cache=True, _nrt=False)
 def kf_step(mdl, c, y, wk, inn):
-    """KF predict with :class:`~dualest._numba.structs.KFModel` ``mdl`` (``A``, its transpose ``AT``, ``Q``),
+    """KF predict with :class:`~dualest.estimators.numba.structs.KFModel` ``mdl`` (``A``, its transpose ``AT``, ``Q``),
     then the exact update, in place on ``c = Carry(mean (r,), cov (r, r))``.
 
     ``inn (m,)`` receives the innovation; returns ``(nis, n_reported)``.
