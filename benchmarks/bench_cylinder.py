@@ -6,8 +6,8 @@ per-stage timings the run reports.  The cold run (11 OpenFOAM cases on the produ
 kept in the record (with its date), so the two figures the issue asks for stay side by side.
 Writes benchmarks/results/reproduce_cylinder.json and the matching section of RESULTS.md.
 
-    python benchmarks/bench_cylinder.py --cache-dir DIR          # cached runs (DIR holds the cases)
-    python benchmarks/bench_cylinder.py --cold --cache-dir NEW   # also a cold run into an empty NEW
+    python -m benchmarks.bench_cylinder --cache-dir DIR          # cached runs (DIR holds the cases)
+    python -m benchmarks.bench_cylinder --cold --cache-dir NEW   # also a cold run into an empty NEW
 """
 
 from __future__ import annotations
@@ -24,8 +24,7 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 RECORD = HERE / "results" / "reproduce_cylinder.json"
-sys.path.insert(0, str(HERE))
-from _common import run_reproduce, write_section  # noqa: E402
+from ._common import run_reproduce, write_section
 
 
 def run_once(out: Path, cache: Path) -> tuple[float, dict]:
@@ -90,7 +89,7 @@ def render(rec: dict) -> str:
     return "\n".join([
         "## `dualest reproduce cylinder` (full size), wall time of the CLI",
         "",
-        f"Measured {rec['date']} by `python benchmarks/bench_cylinder.py` on {rec['machine']['cpus']} CPUs "
+        f"Measured {rec['date']} by `python -m benchmarks.bench_cylinder` on {rec['machine']['cpus']} CPUs "
         f"({rec['machine']['platform']}, Python {rec['machine']['python']}); 1-minute load average before/after the "
         f"cached runs: {rec['load_average_before'][0]:.1f} / {rec['load_average_after'][0]:.1f}.",
         "",

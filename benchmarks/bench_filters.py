@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from _common import fmt, interleave, stats
+from ._common import fmt, interleave, stats
 
 R_SIZES = ((10, 4), (20, 6))
 Q_LOCAL = 6
@@ -73,7 +73,7 @@ def flops_jkf(r: int, m: int, q: int) -> dict:
 
     "naive": the JAX/filterpy form, a polytopic operator and softmax weights for each of
     the 2n + 1 sigma points, then the unscented transform over all of them.
-    "restructured": the compiled kernel (:mod:`dualest.fast`, state ``[p; x]``): weights
+    "restructured": the compiled kernel (:mod:`dualest.estimators.numba`, state ``[p; x]``): weights
     at 3 parameters, ``b_j = A_j m_x``, ``c_j = A_j l_0``, ``A(m_p)``, ``G = A(m_p) L_x``
     (triangular), and the unscented transform with the pairs summed in closed form.
     """
@@ -134,15 +134,18 @@ def case1(T: int, B: int, repeats: int, n_calls: int, sizes=R_SIZES, log=print) 
     import jax.numpy as jnp
 
     from dualest import estimators as est
-    from dualest import fast, online
+    from dualest import online
+    from dualest.estimators import numba as nb
 
     rows = []
     for r, m in sizes:
         params, kparams, w, ys = problem(r, m, T, B)
         jys1, jysB = jnp.asarray(ys[0]), jnp.asarray(ys)
-        for name, e, p in (("apROM-jKF", est.aprom_jkf(w), params), ("apROM-mKF", est.aprom_mkf(w), params),
-                           ("rROM-KF", est.rrom_kf(), kparams)):
-            fe = fast.from_estimator(e)
+        for name, spec, p in (("apROM-jKF", est.joint_ukf(w), params), ("apROM-mKF", est.dual_ukf(w), params),
+                              ("rROM-KF", est.rrom_kf(), kparams)):
+            e = est.build(spec)
+            prep1, prepB = est.engine.prepare(spec, p, batch=1), est.engine.prepare(spec, p, batch=B)
+            ys1 = np.ascontiguousarray(ys[:1])
             jp = jax.tree_util.tree_map(jnp.asarray, p)
             f1 = jax.jit(e.filter)
             fB = jax.jit(jax.vmap(e.filter, in_axes=(None, 0)))
@@ -151,22 +154,22 @@ def case1(T: int, B: int, repeats: int, n_calls: int, sizes=R_SIZES, log=print) 
             fB.lower(jp, jysB).compile()
             jax_compile = time.perf_counter() - t0
             t0 = time.perf_counter()
-            fast.warmup((fe.kind,))
+            nb.warmup((spec.kind,))
             fast_compile = time.perf_counter() - t0
             ts = interleave(
                 {
                     "jax_single": lambda: f1(jp, jys1).x.block_until_ready(),
-                    "fast_single": lambda: fe.filter(p, ys[0]),
+                    "fast_single": lambda: nb.run(prep1, ys1, threads=1),
                     "jax_batch": lambda: fB(jp, jysB).x.block_until_ready(),
-                    "fast_batch_2threads": lambda: fe.filter_batch(p, ys, threads=2),
-                    "fast_batch_1thread": lambda: fe.filter_batch(p, ys, threads=1),
+                    "fast_batch_2threads": lambda: nb.run(prepB, ys, threads=2),
+                    "fast_batch_1thread": lambda: nb.run(prepB, ys, threads=1),
                 },
                 repeats,
             )
             lat = {"jax_online": [], "fast_online": []}
             for _ in range(2):  # alternate blocks of calls
-                lat["jax_online"] += _online_latency(online.init(e, jp, engine="jax"), ys[0], n_calls, True)
-                lat["fast_online"] += _online_latency(online.init(e, p, engine="fast"), ys[0], n_calls, False)
+                lat["jax_online"] += _online_latency(online.init(spec, jp, engine="jax"), ys[0], n_calls, True)
+                lat["fast_online"] += _online_latency(online.init(spec, p, engine="numba"), ys[0], n_calls, False)
             for blk in lat.values():
                 del blk[: min(5, len(blk) // 4)]  # first calls of a block: dispatch caches warming
             row = {
@@ -274,12 +277,14 @@ def case2(T: int, B: int, repeats: int, log=print) -> dict:
     import jax.numpy as jnp
 
     from dualest import estimators as est
-    from dualest import fast
+    from dualest.estimators import numba as nb
 
     r, m = R_SIZES[0]
     params, _, w, ys = problem(r, m, T, B)
-    e = est.aprom_jkf(w)
-    fe = fast.from_estimator(e)
+    spec = est.joint_ukf(w)
+    e = est.build(spec)
+    prep1, prepB = est.engine.prepare(spec, params, batch=1), est.engine.prepare(spec, params, batch=B)
+    ys1 = np.ascontiguousarray(ys[:1])
     jp = jax.tree_util.tree_map(jnp.asarray, params)
     f1 = jax.jit(e.filter)
     t0 = time.perf_counter()
@@ -287,9 +292,9 @@ def case2(T: int, B: int, repeats: int, log=print) -> dict:
     dyn(jnp.asarray(ys[0])).block_until_ready()
     dyn_compile = time.perf_counter() - t0
     f1(jp, jnp.asarray(ys[0])).x.block_until_ready()
-    fast.warmup(("jkf",))
+    nb.warmup(("jkf",))
     # Same estimates?
-    ours = fe.filter(params, ys[0])
+    ours = jax.tree_util.tree_map(lambda a: a[0], nb.run(prep1, ys1, threads=1).estimates)
     ref = f1(jp, jnp.asarray(ys[0]))
     fp_x = filterpy_jkf(params, w, ys[0])
     dx = np.asarray(dyn(jnp.asarray(ys[0])))
@@ -310,8 +315,8 @@ def case2(T: int, B: int, repeats: int, log=print) -> dict:
             "filterpy": lambda: filterpy_jkf(params, w, ys[0]),
             "dynamax": lambda: dyn(jy1).block_until_ready(),
             "dualest_jax": lambda: f1(jp, jy1).x.block_until_ready(),
-            "dualest_fast": lambda: fe.filter(params, ys[0]),
-            "dualest_fast_batch": lambda: fe.filter_batch(params, ys, threads=2),
+            "dualest_fast": lambda: nb.run(prep1, ys1, threads=1),
+            "dualest_fast_batch": lambda: nb.run(prepB, ys, threads=2),
         },
         repeats,
     )

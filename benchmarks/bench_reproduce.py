@@ -5,8 +5,8 @@ wall times (median and spread over repeats) plus the per-stage timings the run
 itself reports.  Writes benchmarks/results/reproduce_burgers.json and the
 matching section of benchmarks/RESULTS.md.
 
-    python benchmarks/bench_reproduce.py            # full size (the issue's target)
-    python benchmarks/bench_reproduce.py --quick    # tiny size (CI smoke check)
+    python -m benchmarks.bench_reproduce            # full size (the issue's target)
+    python -m benchmarks.bench_reproduce --quick    # tiny size (CI smoke check)
 """
 
 from __future__ import annotations
@@ -22,8 +22,7 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-import _common  # noqa: E402
+from . import _common
 
 
 def run_once(out: Path, cache: Path, quick: bool) -> tuple[float, dict]:
@@ -86,7 +85,7 @@ def render(rec: dict) -> str:
         [
             "## `dualest reproduce burgers` (full size), wall time of the CLI",
             "",
-            f"Measured {rec['date']} by `python benchmarks/bench_reproduce.py` on {rec['machine']['cpus']} CPUs "
+            f"Measured {rec['date']} by `python -m benchmarks.bench_reproduce` on {rec['machine']['cpus']} CPUs "
             f"({rec['machine']['platform']}, Python {rec['machine']['python']}); {len(rec['cold_s'])} repeats each, "
             "cold and cached runs interleaved in one invocation. 1-minute load average before/after: "
             f"{rec['load_average_before'][0]:.1f} / {rec['load_average_after'][0]:.1f} (other jobs shared the cores "

@@ -4,7 +4,7 @@ Case 4 (data): :func:`dualest.experiments.burgers.generate` for the whole
 Burgers training set (6 parameters; the first call includes JAX compilation).
 
 Case 3 (ROM fit): POD + robust ROM + all local DMD operators
-(:func:`dualest.pipeline.fit_models`, and :func:`dualest.fast_rom.fit_models`
+(:func:`dualest.rom.fit_models` by the SVD of each snapshot matrix, and by one Gram matrix
 with the method of snapshots ``"gram"`` and the randomized global POD) against
 PyDMD's ``DMD`` doing the same work on the same data: one global
 ``DMD(svd_rank=r).fit(X, Y)`` on the snapshot pairs of all trajectories plus one
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from _common import fmt, interleave, stats, time_it
+from ._common import fmt, interleave, stats, time_it
 
 
 def synthetic_ns(n: int, q: int, T: int, K: int = 20, noise: float = 1e-3, seed: int = 0):
@@ -63,12 +63,12 @@ def rom_case(label: str, train, rank: int, repeats: int, pydmd_repeats: int, met
              exact_svd: bool = True) -> dict:
     import warnings
 
-    from dualest import fast_rom, pipeline
+    from dualest.rom import fit_models
 
     Z = np.asarray(train.snapshots)
-    fns = {"pipeline.fit_models": lambda: pipeline.fit_models(train, rank)}
+    fns = {"fit_models[svd]": lambda: fit_models(train, rank, method="svd")}
     for m in methods:
-        fns[f"fast_rom[{m}]"] = (lambda m=m: fast_rom.fit_models(train, rank, method=m))
+        fns[f"fit_models[{m}]"] = (lambda m=m: fit_models(train, rank, method=m))
     ts = interleave(fns, repeats, warmup=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # PyDMD warns about the condition number
@@ -86,13 +86,13 @@ def rom_case(label: str, train, rank: int, repeats: int, pydmd_repeats: int, met
         t0 = time.perf_counter()
         sv = scipy.linalg.svdvals(X, check_finite=False)[:rank]
         acc["lapack_svdvals_s"] = time.perf_counter() - t0
-    for m in ["pipeline"] + list(methods):
-        if m == "pipeline":
-            models = pipeline.fit_models(train, rank)
+    for m in ["svd"] + list(methods):
+        if m == "svd":
+            models = fit_models(train, rank, method="svd")
             s = models.robust.singular_values
             loc_eigs = None
         else:
-            models, info = fast_rom.fit_models(train, rank, method=m, return_info=True)
+            models, info = fit_models(train, rank, method=m, return_info=True)
             s = info.singular_values
             loc_eigs = info.local_dmd_eigenvalues
         eig = np.linalg.eigvals(models.robust.A)

@@ -8,7 +8,7 @@ sigma-point jitter.  This times, in one process and one jitted lax.scan each,
 * KF update, Joseph form + symmetrise (ours) vs the plain ``(I - K H) P`` form;
 * apROM-jKF step with ``jitter = 0`` (default) vs ``jitter = 1e-9``.
 
-    python benchmarks/bench_safeguards.py [--tiny]
+    python -m benchmarks.bench_safeguards [--tiny]
 """
 
 from __future__ import annotations
@@ -88,8 +88,8 @@ def main(argv=None) -> int:
         m0=jnp.zeros(r), P0=jnp.eye(r), p0=jnp.asarray(0.5), p_var0=jnp.asarray(1 / 12), q_p=jnp.asarray(1e-8),
     )
     w = SoftmaxWeights()
-    j0 = jax.jit(est.aprom_jkf(w, MerweScaledSigmaPoints()).filter)
-    j9 = jax.jit(est.aprom_jkf(w, MerweScaledSigmaPoints(jitter=1e-9)).filter)
+    j0 = jax.jit(est.build(est.joint_ukf(w, MerweScaledSigmaPoints())).filter)
+    j9 = jax.jit(est.build(est.joint_ukf(w, MerweScaledSigmaPoints(jitter=1e-9))).filter)
     res = {
         "kf_joseph": timeit(joseph, ys, repeats=repeats),
         "kf_plain": timeit(plain, ys, repeats=repeats),
@@ -113,7 +113,7 @@ def write_section(rec):
     u = rec["us_per_step_median"]
     body = "\n".join([
         start,
-        "## Cost of the covariance safeguards (`python benchmarks/bench_safeguards.py`)",
+        "## Cost of the covariance safeguards (`python -m benchmarks.bench_safeguards`)",
         "",
         f"{rec['steps']} steps in one jitted `lax.scan`, r = 10, 4 sensors, median of {rec['repeats']} runs, "
         "same process (shared 2-core machine; compare the ratios).",

@@ -1,14 +1,14 @@
 """Run every performance benchmark and write its sections of benchmarks/RESULTS.md.
 
-    python benchmarks/run_all.py              # full size (minutes; writes RESULTS.md + results/*.json)
-    python benchmarks/run_all.py --tiny       # CI smoke size (seconds; writes nothing unless --out)
-    python benchmarks/run_all.py --tiny --out /tmp/b   # smoke size, results under /tmp/b
+    python -m benchmarks.run_all              # full size (minutes; writes RESULTS.md + results/*.json)
+    python -m benchmarks.run_all --tiny       # CI smoke size (seconds; writes nothing unless --out)
+    python -m benchmarks.run_all --tiny --out /tmp/b   # smoke size, results under /tmp/b
 
 Cases (see bench_filters.py and bench_rom.py): (1) per-step cost of the
 estimators, JAX vs compiled, single / batched / online; (2) the joint UKF in
 filterpy and dynamax side by side; (3) ROM fitting vs PyDMD at the Burgers and
 the Navier-Stokes sizes; (4) Burgers training-set generation.  Case (5), the
-whole ``dualest reproduce burgers``, is benchmarks/bench_reproduce.py (its own
+whole ``dualest reproduce burgers``, is benchmarks/benchmarks.bench_reproduce (its own
 section of RESULTS.md).  BLAS/OpenMP pools are pinned to one thread
 (threadpoolctl) for the whole run; the batched compiled filters use 2 threads
 of their own.
@@ -22,9 +22,8 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
 
-from _common import fmt, machine, pin_blas, write_json, write_section  # noqa: E402
+from ._common import fmt, machine, pin_blas, write_json, write_section
 
 TARGETS = {
     "single": 50.0,  # x filterpy
@@ -54,7 +53,7 @@ def render(rec: dict) -> dict[str, str]:
     f = rec.get("filters")
     r = rec.get("rom")
     head = (
-        f"Measured {rec['date']} by `python benchmarks/run_all.py{' --tiny' if rec['tiny'] else ''}` "
+        f"Measured {rec['date']} by `python -m benchmarks.run_all{' --tiny' if rec['tiny'] else ''}` "
         f"({rec['wall_s']:.0f} s) on {m['cpus']} CPUs ({m['cpu']}; {m['platform']}), Python {m['python']}; "
         + ", ".join(f"{k} {v}" for k, v in m["versions"].items() if v)
         + f". 1-minute load average at start {m['load_average_at_start'][0]:.2f}"
@@ -145,7 +144,7 @@ def render(rec: dict) -> dict[str, str]:
             "ROM section below.",
         ]
     lines += ["", "Whole `dualest reproduce burgers`, cold and cached: see the `reproduce_burgers` section "
-              "(written by `benchmarks/bench_reproduce.py`)."]
+              "(written by `python -m benchmarks.bench_reproduce`)."]
     sections["perf_summary"] = "\n".join(lines)
 
     if f:
@@ -211,8 +210,8 @@ def render(rec: dict) -> dict[str, str]:
                 if k == "lapack_svdvals_s":
                     continue
                 lines.append(f"- {case['label']}, {k}: " + ", ".join(f"{kk} = {vv:.2e}" for kk, vv in a.items()))
-        lines += ["", "The method of snapshots (`fast_rom` \"gram\", and `dualest.rom.thin_svd(method=\"gram\")` that "
-                  "`pipeline.fit_models` uses for tall data) computes singular values with relative error about "
+        lines += ["", "The method of snapshots (`dualest.rom.fit_models(method=\"gram\")`, and "
+                  "`dualest.rom.thin_svd(method=\"gram\")` for tall data) computes singular values with relative error about "
                   "eps * s_1^2 / s_j^2; above, the measured error against LAPACK's SVD at s_r / s_1 as listed. The "
                   "randomized POD (10 extra probes, 2 power iterations) has the errors listed above on this data; on "
                   "data without a gap after mode r its error grows as (s_{k+1}/s_j)^5."]
@@ -247,12 +246,12 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     rec = {"date": time.strftime("%Y-%m-%d %H:%M"), "tiny": args.tiny, "repeats": repeats, "machine": machine()}
     if args.only in (None, "filters"):
-        import bench_filters
+        from . import bench_filters
 
         print("== filters", flush=True)
         rec["filters"] = bench_filters.run(args.tiny, repeats, log=lambda s: print(s, flush=True))
     if args.only in (None, "rom"):
-        import bench_rom
+        from . import bench_rom
 
         print("== rom / data", flush=True)
         rec["rom"] = bench_rom.run(args.tiny, repeats, log=lambda s: print(s, flush=True))

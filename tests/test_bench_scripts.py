@@ -8,14 +8,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_bench_safeguards_tiny():
-    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_safeguards.py"), "--tiny", "--no-write"],
-                         capture_output=True, text=True, timeout=600)
+    res = subprocess.run([sys.executable, "-m", "benchmarks.bench_safeguards", "--tiny", "--no-write"],
+                         capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "kf_joseph" in res.stdout
 
 
 def test_bench_reproduce_quick():
-    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "bench_reproduce.py"), "--quick", "--repeats", "1",
-                          "--no-write"], capture_output=True, text=True, timeout=900)
+    res = subprocess.run([sys.executable, "-m", "benchmarks.bench_reproduce", "--quick", "--repeats", "1",
+                          "--no-write"], capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "cached_s" in res.stdout

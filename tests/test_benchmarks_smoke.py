@@ -22,8 +22,8 @@ def test_run_all_tiny_writes_its_sections_elsewhere(tmp_path, require):
     results = ROOT / "benchmarks" / "RESULTS.md"
     before = results.read_text() if results.exists() else None
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "run_all.py"), "--tiny", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=900, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        [sys.executable, "-m", "benchmarks.run_all", "--tiny", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=900, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     md = (tmp_path / "RESULTS.md").read_text()
@@ -39,8 +39,7 @@ def test_run_all_tiny_writes_its_sections_elsewhere(tmp_path, require):
 
 
 def test_sections_replace_only_their_own_block(tmp_path):
-    sys.path.insert(0, str(ROOT / "benchmarks"))
-    from _common import write_section
+    from benchmarks._common import write_section
 
     md = tmp_path / "RESULTS.md"
     md.write_text("# R\n\n<!-- other:start -->\nkeep me\n<!-- other:end -->\n")
