@@ -1,6 +1,9 @@
 """Data containers: trajectory sets and their atomic, checksummed files (:mod:`.trajectories`),
-reference windows (:mod:`.windows`)."""
+a user's own data read into them (:mod:`.xarray_io`: netCDF / zarr with named dims;
+:mod:`.openfoam`: OpenFOAM case folders), checks of a training set (:mod:`.checks`: start-up
+transients), reference windows (:mod:`.windows`)."""
 
+from .checks import Settling, check, transient_report
 from .trajectories import (
     TrajectorySet,
     atomic_write_bytes,
@@ -8,8 +11,11 @@ from .trajectories import (
     checksum,
     load_trajectories,
     save_trajectories,
+    transposition_hint,
 )
 from .windows import References
+from .xarray_io import read_dataset
 
-__all__ = ["References", "TrajectorySet", "atomic_write_bytes", "atomic_write_text", "checksum", "load_trajectories",
-           "save_trajectories"]
+__all__ = ["References", "Settling", "TrajectorySet", "atomic_write_bytes", "atomic_write_text", "check", "checksum",
+           "load_trajectories", "read_dataset", "save_trajectories", "transient_report",
+           "transposition_hint"]

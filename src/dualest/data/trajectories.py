@@ -2,9 +2,21 @@
 
 Shape convention: ``snapshots`` is ``(trajectory, time, space)``; one trajectory
 is ``(time, space)``.  ``params[i]`` is the physical parameter of trajectory
-``i`` and ``dt`` the time between consecutive snapshots.  Anything describing
-the space axis (a 1-D grid, cell centres of a mesh, ...) goes in ``coords``,
-a mapping of names to arrays, stored as-is.
+``i`` (several trajectories may share one), ``dt`` the time between
+consecutive snapshots and ``t0[i]`` the time of the first snapshot of
+trajectory ``i`` (snapshot ``k`` is at ``t0[i] + k * dt``).  Anything
+describing the space axis (a 1-D grid, cell centres of a mesh, ...) goes in
+``coords``, a mapping of names to arrays, stored as-is.
+
+Named space.  A field on a 2-D or 3-D grid is stored flattened (C order) in
+the space axis.  A set built from named dimensions
+(:meth:`TrajectorySet.from_xarray`, :func:`~dualest.data.read_dataset`,
+:func:`~dualest.data.read_openfoam_cases`) keeps what is needed to undo the
+flattening: the names ``space_dims`` and sizes ``space_shape`` of the spatial
+dimensions, and, for each entry of ``coords`` that lies on them, its
+dimensions in ``coord_dims``.  :meth:`TrajectorySet.unflatten` turns any
+``(..., space)`` array (snapshots, a reconstruction, a POD mode) back into an
+:class:`xarray.DataArray` with those dimensions and coordinates.
 
 On disk a :class:`TrajectorySet` is one netCDF-4 file (through xarray and
 h5netcdf) holding the snapshots, the parameters, the coordinates and, as
@@ -13,21 +25,41 @@ and a SHA-256 checksum of the snapshot bytes.  Files are written atomically
 (temporary file in the same folder, then ``os.replace``) and the checksum is
 verified when they are read, so a half-written or corrupted file is never
 loaded silently: :func:`load_trajectories` raises :class:`CorruptDataError`.
+
+The file layout (``format`` attribute ``dualest.TrajectorySet/2``) is one an
+xarray user can read directly: the snapshot variable has the dimensions
+``(trajectory, time, *space_dims)`` (``(trajectory, time, space)`` for a set
+without named dimensions), the parameter is the coordinate ``param`` along
+``trajectory``, the times are the coordinate ``time`` (with a ``t0``
+coordinate along ``trajectory`` when the trajectories start at different
+times; ``time`` then holds the offsets ``k * dt``) and every entry of
+``coords`` is an xarray coordinate.  Files of the earlier layout
+(``dualest.TrajectorySet/1``: grid arrays as data variables ``coord_<name>``)
+are still read.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import tempfile
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from ..errors import CorruptDataError, DataError
+
+FORMAT = "dualest.TrajectorySet/2"
+_FORMAT_V1 = "dualest.TrajectorySet/1"
+FORMATS = (FORMAT, _FORMAT_V1)
+
+# names the file layout uses itself; a coordinate of the set cannot take them
+_RESERVED = ("trajectory", "time", "param", "t0", "snapshots", "space")
 
 
 @dataclass(frozen=True)
@@ -36,10 +68,23 @@ class TrajectorySet:
 
     Attributes:
         snapshots: ``(trajectory, time, space)`` array.
-        params: ``(trajectory,)`` physical parameter of each trajectory.
+        params: ``(trajectory,)`` physical parameter of each trajectory (finite;
+            several trajectories may share a value).
         dt: time between consecutive snapshots.
         coords: arrays describing the space axis (e.g. ``{"x": grid}``).
         provenance: JSON-serialisable description of what produced the data.
+        t0: time of the first snapshot, one per trajectory (a scalar applies to all).
+        space_dims: names of the spatial dimensions flattened (C order) into the
+            space axis; empty for a set built from a bare array.
+        space_shape: their sizes (product ``n_space``).
+        coord_dims: for each entry of ``coords`` that lies on spatial
+            dimensions, the names of those dimensions.
+
+    Built from a bare array (no ``space_dims``), the set warns
+    (:class:`UserWarning`) when the array looks like ``(trajectory, space,
+    time)`` passed in the wrong order; see :func:`transposition_hint` for the
+    rule.  A set built from named dimensions never warns: its axes were
+    matched by name.
     """
 
     snapshots: np.ndarray
@@ -47,25 +92,56 @@ class TrajectorySet:
     dt: float
     coords: Mapping[str, np.ndarray] = field(default_factory=dict)
     provenance: Mapping[str, Any] = field(default_factory=dict)
+    t0: Any = 0.0
+    space_dims: tuple[str, ...] = ()
+    space_shape: tuple[int, ...] = ()
+    coord_dims: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         snaps = np.asarray(self.snapshots)
-        params = np.asarray(self.params, dtype=float)
         if snaps.ndim != 3:
             raise DataError(
                 f"snapshots must have shape (trajectory, time, space), got shape {snaps.shape}"
             )
+        try:
+            params = np.asarray(self.params, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"params must be numbers, got {self.params!r}") from exc
         if params.shape != (snaps.shape[0],):
             raise DataError(
                 f"params must have shape ({snaps.shape[0]},) to match snapshots, got {params.shape}"
             )
+        bad = np.flatnonzero(~np.isfinite(params))
+        if bad.size:
+            listed = ", ".join(f"trajectory {i} ({params[i]})" for i in bad[:5])
+            raise DataError(
+                f"params must be finite numbers: {listed}" + (f" and {bad.size - 5} more" if bad.size > 5 else "")
+            )
         if not np.isfinite(snaps).all():
-            bad = np.argwhere(~np.isfinite(snaps))[0]
-            raise DataError(f"snapshots contain non-finite values (first at index {tuple(bad)})")
+            first = np.argwhere(~np.isfinite(snaps))[0]
+            raise DataError(f"snapshots contain non-finite values (first at index {tuple(int(i) for i in first)})")
         if not (np.isfinite(self.dt) and self.dt > 0):
             raise DataError(f"dt must be a positive finite number, got {self.dt}")
+        try:
+            t0 = np.broadcast_to(np.asarray(self.t0, dtype=float), (snaps.shape[0],)).copy()
+        except (TypeError, ValueError) as exc:
+            raise DataError(f"t0 must be a number or one per trajectory ({snaps.shape[0]}), got {self.t0!r}") from exc
+        if not np.isfinite(t0).all():
+            raise DataError(f"t0 must be finite, got {t0}")
+        space_dims, space_shape, coord_dims = _check_layout(
+            snaps.shape[2], self.space_dims, self.space_shape, self.coords, self.coord_dims
+        )
         object.__setattr__(self, "snapshots", snaps)
         object.__setattr__(self, "params", params)
+        object.__setattr__(self, "dt", float(self.dt))
+        object.__setattr__(self, "t0", t0)
+        object.__setattr__(self, "space_dims", space_dims)
+        object.__setattr__(self, "space_shape", space_shape)
+        object.__setattr__(self, "coord_dims", coord_dims)
+        if not space_dims:
+            hint = transposition_hint(snaps.shape[1], snaps.shape[2], self.coords)
+            if hint:
+                warnings.warn(hint, UserWarning, stacklevel=3)
 
     @property
     def n_traj(self) -> int:
@@ -79,10 +155,25 @@ class TrajectorySet:
     def n_space(self) -> int:
         return self.snapshots.shape[2]
 
+    @property
+    def times(self) -> np.ndarray:
+        """``(trajectory, time)`` time of every snapshot, ``t0[i] + k * dt``."""
+        return self.t0[:, None] + self.dt * np.arange(self.n_time)
+
+    def _derive(self, snapshots: np.ndarray, params: np.ndarray, t0: np.ndarray) -> "TrajectorySet":
+        """Same metadata, other arrays cut from this set's (valid already: not checked again)."""
+        new = object.__new__(TrajectorySet)
+        for f in fields(self):
+            object.__setattr__(new, f.name, getattr(self, f.name))
+        object.__setattr__(new, "snapshots", snapshots)
+        object.__setattr__(new, "params", params)
+        object.__setattr__(new, "t0", t0)
+        return new
+
     def select(self, index) -> "TrajectorySet":
         """Sub-set of trajectories (``index`` as for a NumPy array), same metadata."""
         idx = np.atleast_1d(np.arange(self.n_traj)[index])
-        return TrajectorySet(self.snapshots[idx], self.params[idx], self.dt, self.coords, self.provenance)
+        return self._derive(self.snapshots[idx], self.params[idx], self.t0[idx])
 
     def window(self, start: int, length: int) -> "TrajectorySet":
         """The snapshots ``start .. start+length-1`` of every trajectory."""
@@ -90,9 +181,367 @@ class TrajectorySet:
             raise DataError(
                 f"window [{start}, {start + length}) is outside the {self.n_time} snapshots"
             )
-        return TrajectorySet(
-            self.snapshots[:, start : start + length], self.params, self.dt, self.coords, self.provenance
+        return self._derive(
+            self.snapshots[:, start : start + length], self.params, self.t0 + start * self.dt
         )
+
+    # ------------------------------------------------------------------ named dimensions
+
+    @classmethod
+    def from_xarray(
+        cls,
+        obj,
+        var: str | None = None,
+        param: str = "param",
+        time: str = "time",
+        trajectory: str = "trajectory",
+        *,
+        provenance: Mapping[str, Any] | None = None,
+    ) -> "TrajectorySet":
+        """A set from an :class:`xarray.Dataset` or :class:`xarray.DataArray` with named dims.
+
+        The data variable has the dimensions ``trajectory``, ``time`` and any
+        number of spatial ones, in any order: it is transposed by name to
+        ``(trajectory, time, *space)`` (spatial dims in the order they appear)
+        and the spatial dims are flattened in C order; the names, sizes and the
+        coordinates on them are kept (:meth:`unflatten`).  ``var=None`` picks
+        the only data variable with both a ``trajectory`` and a ``time``
+        dimension.  The parameter is the coordinate (or a data variable of a
+        Dataset) ``param`` along ``trajectory``; the time coordinate ``time``
+        must be equally spaced (numbers, or datetimes/timedeltas counted in
+        seconds); ``dt`` and ``t0`` come from it.  Coordinates on other
+        dimensions than the spatial ones are not kept (their names are listed
+        in ``provenance["dropped_coordinates"]``); ``provenance`` adds entries
+        to the recorded provenance.
+
+        Raises :class:`DataError` naming what is missing and what is there.
+        """
+        import xarray as xr
+
+        ds = None
+        if isinstance(obj, xr.Dataset):
+            ds = obj
+            da, name = _pick_variable(ds, var, time, trajectory)
+        elif isinstance(obj, xr.DataArray):
+            name = obj.name if obj.name is not None else "<unnamed DataArray>"
+            if var is not None and var != obj.name:
+                raise DataError(f"var={var!r} was given but the DataArray is named {obj.name!r}")
+            da = obj
+        else:
+            raise DataError(f"expected an xarray Dataset or DataArray, got {type(obj).__name__}")
+        for dim, kw in ((trajectory, "trajectory"), (time, "time")):
+            if dim not in da.dims:
+                raise DataError(
+                    f"variable {name!r} has no {dim!r} dimension (its dimensions: {_dims_text(da)}); "
+                    f"name yours with {kw}=<dimension>"
+                )
+        space_dims = tuple(str(d) for d in da.dims if d not in (trajectory, time))
+        if not space_dims:
+            raise DataError(
+                f"variable {name!r} has no spatial dimension besides {trajectory!r} and {time!r}; "
+                f"for a single point add one, e.g. obj.expand_dims('space', axis=-1)"
+            )
+        if not np.issubdtype(da.dtype, np.number) or np.issubdtype(da.dtype, np.complexfloating):
+            raise DataError(f"variable {name!r} must hold real numbers, its dtype is {da.dtype}")
+        n_traj = da.sizes[trajectory]
+        params = _parameter(ds, da, param, trajectory, n_traj)
+        dt, t0, time_note = _time_step(da, time)
+        da = da.transpose(trajectory, time, *space_dims)
+        values = np.asarray(da.values)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            first = tuple(int(i) for i in np.argwhere(bad)[0])
+            where = [f"{trajectory}={first[0]} ({param}={params[first[0]]:g})",
+                     f"{time}={_coord_text(da, time, first[1])}"]
+            where += [f"{d}={_coord_text(da, d, i)}" for d, i in zip(space_dims, first[2:])]
+            raise DataError(
+                f"variable {name!r} has {int(bad.sum())} non-finite value(s), the first at " + ", ".join(where)
+            )
+        coords, coord_dims, dropped = {}, {}, []
+        for cname, c in da.coords.items():
+            if cname in (param, time):
+                continue
+            if c.dims and set(c.dims) <= set(space_dims):
+                coords[str(cname)] = np.asarray(c.values)
+                coord_dims[str(cname)] = tuple(str(d) for d in c.dims)
+            else:
+                dropped.append(str(cname))
+        prov: dict[str, Any] = {"variable": str(name), "parameter": param}
+        if time_note:
+            prov["time_origin"] = time_note
+        if dropped:
+            prov["dropped_coordinates"] = sorted(dropped)
+        if da.attrs:
+            prov["attrs"] = _jsonable(dict(da.attrs))
+        prov.update(provenance or {})
+        shape = tuple(int(da.sizes[d]) for d in space_dims)
+        return cls(
+            snapshots=values.reshape(n_traj, da.sizes[time], -1),
+            params=params,
+            dt=dt,
+            coords=coords,
+            provenance=prov,
+            t0=t0,
+            space_dims=space_dims,
+            space_shape=shape,
+            coord_dims=coord_dims,
+        )
+
+    def unflatten(self, values, dims: Sequence[str] | None = None):
+        """An :class:`xarray.DataArray` of a ``(..., space)`` array with the spatial dims restored.
+
+        The last axis (``n_space`` long) becomes the set's spatial dimensions
+        with their coordinates (``"space"`` for a set without named
+        dimensions, with the 1-D entries of ``coords`` that are ``n_space``
+        long).  The leading axes are named by ``dims``; by default the last one
+        is ``"time"`` when it has ``n_time`` entries, the one before it
+        ``"trajectory"`` when it has ``n_traj``, others ``dim_0, dim_1, ...``.
+        A ``trajectory`` axis gets the ``param`` coordinate and a ``time`` axis
+        with ``n_time`` entries the ``time`` coordinate (when every trajectory
+        starts at the same ``t0``).
+        """
+        import xarray as xr
+
+        v = np.asarray(values)
+        if v.ndim < 1 or v.shape[-1] != self.n_space:
+            raise DataError(f"unflatten needs an array whose last axis has {self.n_space} entries, got shape {v.shape}")
+        lead = v.shape[:-1]
+        if dims is None:
+            names = [f"dim_{i}" for i in range(len(lead))]
+            if lead and lead[-1] == self.n_time:
+                names[-1] = "time"
+                if len(lead) >= 2 and lead[-2] == self.n_traj:
+                    names[-2] = "trajectory"
+            dims = tuple(names)
+        else:
+            dims = tuple(dims)
+            if len(dims) != len(lead):
+                raise DataError(f"dims names {len(dims)} leading axes, the array has {len(lead)} ({v.shape})")
+        sdims = self.space_dims or ("space",)
+        sshape = self.space_shape or (self.n_space,)
+        clash = set(dims) & set(sdims)
+        if clash:
+            raise DataError(f"leading dims {sorted(clash)} clash with the spatial dimensions {sdims}")
+        coords: dict[str, Any] = {}
+        if self.space_dims:
+            for cname, cdims in self.coord_dims.items():
+                coords[cname] = (cdims, np.asarray(self.coords[cname]))
+        else:
+            for cname, c in self.coords.items():
+                c = np.asarray(c)
+                if c.ndim == 1 and c.shape[0] == self.n_space:
+                    coords[cname] = ("space", c)
+        for d, n in zip(dims, lead):
+            if d == "trajectory" and n == self.n_traj:
+                coords["param"] = ("trajectory", self.params)
+            if d == "time" and n == self.n_time and np.all(self.t0 == self.t0[0]):
+                coords["time"] = ("time", self.times[0])
+        return xr.DataArray(v.reshape(*lead, *sshape), dims=(*dims, *sdims), coords=coords)
+
+
+def _check_layout(n_space, space_dims, space_shape, coords, coord_dims):
+    """Validated ``(space_dims, space_shape, coord_dims)``; :class:`DataError` if inconsistent."""
+    sdims = tuple(str(d) for d in space_dims)
+    try:
+        sshape = tuple(int(n) for n in space_shape)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"space_shape must be integers, got {space_shape!r}") from exc
+    cdims = {str(k): tuple(str(d) for d in v) for k, v in dict(coord_dims).items()}
+    if not sdims:
+        if sshape or cdims:
+            raise DataError("space_shape and coord_dims need space_dims (the names of the spatial dimensions)")
+        return sdims, sshape, cdims
+    if len(set(sdims)) != len(sdims):
+        raise DataError(f"space_dims must be distinct, got {sdims}")
+    if len(sshape) != len(sdims):
+        raise DataError(f"space_shape {sshape} must have one size per space dim {sdims}")
+    if math.prod(sshape) != n_space:
+        raise DataError(f"space_shape {sshape} has {math.prod(sshape)} points, the snapshots have {n_space}")
+    size = dict(zip(sdims, sshape))
+    for name, dims in cdims.items():
+        if name not in coords:
+            raise DataError(f"coord_dims names {name!r}, which is not in coords ({sorted(coords)})")
+        unknown = [d for d in dims if d not in size]
+        if unknown:
+            raise DataError(f"coordinate {name!r} lies on {unknown}, which are not space dims {sdims}")
+        want = tuple(size[d] for d in dims)
+        got = np.shape(coords[name])
+        if got != want:
+            raise DataError(f"coordinate {name!r} on {dims} must have shape {want}, got {got}")
+    return sdims, sshape, cdims
+
+
+#: Largest number of field components per mesh point that :func:`transposition_hint` allows
+#: for (a symmetric tensor has 6, a full tensor 9).
+MAX_COMPONENTS = 9
+
+
+def transposition_hint(n_time: int, n_space: int, coords: Mapping[str, Any] = {}) -> str | None:
+    """Why a bare ``(trajectory, time, space)`` array may be ``(trajectory, space, time)``; ``None`` if not.
+
+    Shapes alone cannot tell a transposed array (the Burgers set has more
+    snapshots than grid points, the cylinder set far fewer), so the rule only
+    fires on evidence that the axes are swapped:
+
+    1. fewer than 3 snapshots per trajectory but more space entries than that:
+       no dynamics can be learnt from it, and the usual cause is a
+       ``(trajectory, space, time)`` array of one or two sensors;
+    2. a coordinate array in ``coords`` (which describes the space axis) whose
+       length ``L`` does not divide the space axis but does divide the time
+       axis, ``n_time = k L`` with ``k <= 9`` components per point: the grid
+       fits the time axis and not the space axis.
+
+    Neither fires on the study sets: Burgers ``(8, 2500, 256)`` with a grid of
+    256 points, cylinder ``(11, 401, 36000)`` with ``(18000, 2)`` cell centres.
+    """
+    if n_time < 3 and n_space > n_time:
+        return (
+            f"only {n_time} snapshot(s) per trajectory for {n_space} space entries: if the array is "
+            f"(trajectory, space, time), swap its last two axes (np.swapaxes(a, 1, 2)) or build the set "
+            f"from named dimensions with TrajectorySet.from_xarray"
+        )
+    if n_time != n_space:
+        for name, c in coords.items():
+            shape = np.shape(c)
+            if not shape or shape[0] < 2:
+                continue
+            L = shape[0]
+            if n_space % L and n_time % L == 0 and n_time // L <= MAX_COMPONENTS:
+                return (
+                    f"coordinate {name!r} has {L} points, which fits the time axis ({n_time} snapshots) but not "
+                    f"the space axis ({n_space} entries): if the array is (trajectory, space, time), swap its "
+                    f"last two axes (np.swapaxes(a, 1, 2)) or build the set from named dimensions with "
+                    f"TrajectorySet.from_xarray"
+                )
+    return None
+
+
+# ---------------------------------------------------------------------- xarray helpers
+
+
+def _dims_text(da) -> str:
+    return "(" + ", ".join(f"{d}: {n}" for d, n in da.sizes.items()) + ")"
+
+
+def _pick_variable(ds, var, time, trajectory):
+    """The data variable ``var`` of ``ds`` (or the only one with both dims) and its name."""
+    listing = ", ".join(f"{v} {_dims_text(ds[v])}" for v in ds.data_vars) or "none"
+    if var is not None:
+        if var in ds.data_vars:
+            return ds[var], var
+        if var in ds.coords:
+            raise DataError(f"{var!r} is a coordinate, not a data variable; data variables: {listing}")
+        raise DataError(f"no data variable {var!r}; data variables: {listing}")
+    found = [v for v in ds.data_vars if trajectory in ds[v].dims and time in ds[v].dims]
+    if len(found) == 1:
+        return ds[found[0]], found[0]
+    if not found:
+        raise DataError(
+            f"no data variable has both a {trajectory!r} and a {time!r} dimension; data variables: {listing} "
+            f"(name the dimensions with trajectory=, time=, or rename them)"
+        )
+    raise DataError(
+        f"several data variables have {trajectory!r} and {time!r} dimensions: {', '.join(map(str, found))}; "
+        f"choose one with var="
+    )
+
+
+def _parameter(ds, da, param, trajectory, n_traj) -> np.ndarray:
+    """The ``(n_traj,)`` values of the parameter ``param`` (coordinate or Dataset variable)."""
+    if param in da.coords:
+        p = da.coords[param]
+    elif ds is not None and param in ds.variables:
+        p = ds[param]
+    else:
+        pool = ds.variables if ds is not None else da.coords
+        along = [str(k) for k, v in pool.items() if v.dims == (trajectory,)]
+        raise DataError(
+            f"no parameter {param!r}: variables and coordinates along {trajectory!r}: "
+            f"{', '.join(along) if along else 'none'} (choose one with param=, or add one with "
+            f"obj.assign_coords({param}=({trajectory!r}, values)))"
+        )
+    if p.dims == ():
+        values = np.full(n_traj, p.values)
+    elif p.dims == (trajectory,):
+        values = np.asarray(p.values)
+    else:
+        raise DataError(f"parameter {param!r} must lie along {trajectory!r} only, its dimensions are {p.dims}")
+    if not np.issubdtype(values.dtype, np.number):
+        raise DataError(f"parameter {param!r} must hold numbers, its dtype is {values.dtype}")
+    return values.astype(float)
+
+
+def _time_step(da, time) -> tuple[float, float, str | None]:
+    """``(dt, t0, origin)`` from the time coordinate (``origin``: a datetime's start, else ``None``)."""
+    if time not in da.coords:
+        raise DataError(
+            f"dimension {time!r} has no coordinate, so the time step is unknown; assign one, e.g. "
+            f"obj.assign_coords({time}=t0 + dt * np.arange({da.sizes[time]}))"
+        )
+    tv = np.asarray(da.coords[time].values)
+    origin = None
+    if np.issubdtype(tv.dtype, np.datetime64):
+        origin = str(tv[0])
+        tv = (tv - tv[0]) / np.timedelta64(1, "s")
+    elif np.issubdtype(tv.dtype, np.timedelta64):
+        tv = tv / np.timedelta64(1, "s")
+    elif not np.issubdtype(tv.dtype, np.number):
+        raise DataError(f"coordinate {time!r} must hold numbers or datetimes, its dtype is {tv.dtype}")
+    dt = uniform_step(tv, f"time coordinate {time!r}")
+    return dt, float(tv[0]), origin
+
+
+def uniform_step(times, what: str = "times", atol: float = 0.0) -> float:
+    """The step of equally spaced ``times``; :class:`DataError` naming the largest deviation if not.
+
+    A step may deviate from the mean step ``(t[-1] - t[0]) / (n - 1)`` by
+    ``max(atol, 1e-6 dt + 4 eps |t|max)`` (``eps`` of the times' own float
+    type): rounding, not a missing or extra snapshot.
+    """
+    raw = np.asarray(times)
+    t = raw.astype(float)
+    if t.ndim != 1 or t.size < 2:
+        raise DataError(f"{what} has {t.size} value(s); need at least 2 equally spaced times to know the step")
+    if not np.isfinite(t).all():
+        raise DataError(f"{what} has non-finite values")
+    d = np.diff(t)
+    if np.any(d <= 0):
+        k = int(np.flatnonzero(d <= 0)[0])
+        raise DataError(f"{what} must increase: t[{k + 1}] = {t[k + 1]:g} comes after t[{k}] = {t[k]:g}")
+    dt = (t[-1] - t[0]) / (t.size - 1)
+    eps = np.finfo(raw.dtype).eps if np.issubdtype(raw.dtype, np.floating) else np.finfo(float).eps
+    tol = max(atol, 1e-6 * dt + 4 * eps * float(np.max(np.abs(t))))
+    dev = np.abs(d - dt)
+    k = int(np.argmax(dev))
+    if dev[k] > tol:
+        raise DataError(
+            f"{what} is not equally spaced: the largest deviation from the mean step {dt:g} is {dev[k]:g} "
+            f"({dev[k] / dt:.2%} of it), between t[{k}] = {t[k]:g} and t[{k + 1}] = {t[k + 1]:g}; "
+            f"resample, or keep an equally spaced part"
+        )
+    return float(dt)
+
+
+def _coord_text(da, dim, i) -> str:
+    if dim in da.coords and da.coords[dim].ndim == 1:
+        return f"{da.coords[dim].values[i]!s} (index {i})"
+    return str(i)
+
+
+def _jsonable(obj):
+    """``obj`` with NumPy scalars and arrays turned into Python numbers and lists."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+# ---------------------------------------------------------------------- files
 
 
 def checksum(array: np.ndarray) -> str:
@@ -128,34 +577,57 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def save_trajectories(ts: TrajectorySet, path: str | os.PathLike, dtype=np.float64) -> Path:
-    """Save atomically to a netCDF-4 file (compressed, chunked per trajectory)."""
+def to_dataset(ts: TrajectorySet, dtype=np.float64):
+    """The :class:`xarray.Dataset` of the file layout (see the module docstring), with its checksum."""
     import xarray as xr
 
-    path = Path(path)
     snaps = np.ascontiguousarray(ts.snapshots, dtype=dtype)
-    data_vars = {
-        "snapshots": (("trajectory", "time", "space"), snaps),
-        "params": (("trajectory",), ts.params),
-    }
+    clash = sorted(set(ts.coords) & set(_RESERVED))
+    if clash:
+        raise DataError(f"coordinate names {clash} are used by the file layout itself; rename them")
+    if ts.space_dims:
+        sdims = ts.space_dims
+        data = snaps.reshape(ts.n_traj, ts.n_time, *ts.space_shape)
+    else:
+        sdims = ("space",)
+        data = snaps
+    coords: dict[str, Any] = {"param": ("trajectory", ts.params)}
+    if np.all(ts.t0 == ts.t0[0]):
+        coords["time"] = ("time", ts.times[0])
+    else:
+        coords["time"] = ("time", ts.dt * np.arange(ts.n_time), {"description": "time since t0 of the trajectory"})
+        coords["t0"] = ("trajectory", ts.t0)
     for name, arr in ts.coords.items():
         arr = np.asarray(arr)
-        dims = tuple(f"{name}_dim{i}" for i in range(arr.ndim))
-        data_vars[f"coord_{name}"] = (dims, arr)
+        if name in ts.coord_dims:
+            dims = ts.coord_dims[name]
+        elif not ts.space_dims and arr.ndim >= 1 and arr.shape[0] == ts.n_space:
+            dims = ("space", *(f"{name}_dim{i}" for i in range(1, arr.ndim)))
+        else:
+            dims = tuple(f"{name}_dim{i}" for i in range(arr.ndim))
+        coords[name] = (dims, arr)
     ds = xr.Dataset(
-        data_vars,
+        {"snapshots": (("trajectory", "time", *sdims), data)},
+        coords=coords,
         attrs={
             "dt": float(ts.dt),
             "provenance": json.dumps(ts.provenance, sort_keys=True, default=str),
             "snapshots_sha256": checksum(snaps),
-            "format": "dualest.TrajectorySet/1",
+            "format": FORMAT,
         },
     )
+    return ds, snaps
+
+
+def save_trajectories(ts: TrajectorySet, path: str | os.PathLike, dtype=np.float64) -> Path:
+    """Save atomically to a netCDF-4 file (compressed, chunked per trajectory)."""
+    path = Path(path)
+    ds, snaps = to_dataset(ts, dtype)
     encoding = {
         "snapshots": {
             "zlib": True,
             "complevel": 4,
-            "chunksizes": (1, min(snaps.shape[1], 1024), snaps.shape[2]),
+            "chunksizes": (1, min(snaps.shape[1], 1024), *ds["snapshots"].shape[2:]),
         }
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -173,7 +645,11 @@ def save_trajectories(ts: TrajectorySet, path: str | os.PathLike, dtype=np.float
 
 
 def load_trajectories(path: str | os.PathLike) -> TrajectorySet:
-    """Load a file written by :func:`save_trajectories`, verifying its checksum."""
+    """Load a file written by :func:`save_trajectories`, verifying its checksum.
+
+    Only files of the package's own layout (either version) are accepted; a
+    dataset of one's own is read with :func:`~dualest.data.read_dataset`.
+    """
     import xarray as xr
 
     path = Path(path)
@@ -182,22 +658,52 @@ def load_trajectories(path: str | os.PathLike) -> TrajectorySet:
     try:
         with xr.open_dataset(path, engine="h5netcdf") as ds:
             ds.load()
-            snaps = ds["snapshots"].values
-            params = ds["params"].values
-            coords = {
-                name[len("coord_") :]: ds[name].values for name in ds.data_vars if name.startswith("coord_")
-            }
-            attrs = dict(ds.attrs)
     except Exception as exc:  # unreadable, truncated, not netCDF, ...
         raise CorruptDataError(f"cannot read dataset {path}: {exc}") from exc
-    if attrs.get("format") != "dualest.TrajectorySet/1":
-        raise CorruptDataError(f"{path} is not a dualest trajectory file (format={attrs.get('format')!r})")
+    if ds.attrs.get("format") not in FORMATS:
+        raise CorruptDataError(
+            f"{path} is not a dualest trajectory file (format={ds.attrs.get('format')!r}); "
+            f"to read a dataset of your own use dualest.data.read_dataset"
+        )
+    return from_own_dataset(ds, path)
+
+
+def from_own_dataset(ds, path) -> TrajectorySet:
+    """The set held by a loaded Dataset of the package's layout; checks its checksum."""
+    attrs = dict(ds.attrs)
+    try:
+        snaps = np.asarray(ds["snapshots"].values)
+        if attrs["format"] == _FORMAT_V1:
+            params = ds["params"].values
+            coords = {n[len("coord_"):]: ds[n].values for n in ds.data_vars if n.startswith("coord_")}
+            t0, sdims, coord_dims = 0.0, (), {}
+        else:
+            params = ds["param"].values
+            t0 = ds["t0"].values if "t0" in ds.coords else float(ds["time"].values[0])
+            sdims = tuple(str(d) for d in ds["snapshots"].dims[2:])
+            if sdims == ("space",):
+                sdims = ()
+            coords, coord_dims = {}, {}
+            for name, c in ds.coords.items():
+                if name in ("param", "time", "t0"):
+                    continue
+                coords[str(name)] = c.values
+                if sdims and c.dims and set(c.dims) <= set(sdims):
+                    coord_dims[str(name)] = tuple(str(d) for d in c.dims)
+        dt = float(attrs["dt"])
+        provenance = json.loads(attrs.get("provenance", "{}"))
+    except (KeyError, ValueError, IndexError) as exc:
+        raise CorruptDataError(f"{path} does not have the {attrs.get('format')} layout: {exc!r}") from exc
     if checksum(snaps) != attrs.get("snapshots_sha256"):
         raise CorruptDataError(f"checksum mismatch in {path}: the file is corrupt")
     return TrajectorySet(
-        snapshots=snaps,
+        snapshots=snaps.reshape(snaps.shape[0], snaps.shape[1], -1),
         params=params,
-        dt=float(attrs["dt"]),
+        dt=dt,
         coords=coords,
-        provenance=json.loads(attrs.get("provenance", "{}")),
+        provenance=provenance,
+        t0=t0,
+        space_dims=sdims,
+        space_shape=snaps.shape[2:] if sdims else (),
+        coord_dims=coord_dims,
     )
