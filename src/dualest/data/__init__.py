@@ -4,6 +4,7 @@ a user's own data read into them (:mod:`.xarray_io`: netCDF / zarr with named di
 transients), reference windows (:mod:`.windows`)."""
 
 from .checks import Settling, check, transient_report
+from .openfoam import read_openfoam_cases
 from .trajectories import (
     TrajectorySet,
     atomic_write_bytes,
@@ -17,5 +18,5 @@ from .windows import References
 from .xarray_io import read_dataset
 
 __all__ = ["References", "Settling", "TrajectorySet", "atomic_write_bytes", "atomic_write_text", "check", "checksum",
-           "load_trajectories", "read_dataset", "save_trajectories", "transient_report",
+           "load_trajectories", "read_dataset", "read_openfoam_cases", "save_trajectories", "transient_report",
            "transposition_hint"]

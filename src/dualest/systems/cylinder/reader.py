@@ -25,6 +25,7 @@ from .foam import _foam_run, _time_dirs, require_openfoam
 __all__ = [
     "cell_centres",
     "lift_coefficient",
+    "mesh_cell_centres",
     "probe_velocity",
     "read_snapshots",
     "snapshot_times",
@@ -84,7 +85,12 @@ def read_snapshots(
 
 
 def cell_centres(case: str | os.PathLike[str], *, nice: int | None = 19) -> FloatArray:
-    """Cell centres ``(ncells, 2)`` (x, y) in the order used by :func:`read_snapshots`."""
+    """Cell centres ``(ncells, 2)`` (x, y) in the order used by :func:`read_snapshots`.
+
+    Reads ``0/C``, running ``postProcess -func writeCellCentres`` in the case
+    first if it is missing (which writes ``0/C`` and its components into the
+    case); :func:`mesh_cell_centres` computes them without writing anything.
+    """
     from foamlib import FoamFieldFile
 
     case = Path(case)
@@ -93,6 +99,91 @@ def cell_centres(case: str | os.PathLike[str], *, nice: int | None = 19) -> Floa
         require_openfoam()
         _foam_run(case, "postProcess", ["-func", "writeCellCentres", "-time", "0"], nice=nice)
     return np.asarray(FoamFieldFile(c_file).internal_field, dtype=float)[:, :2].copy()
+
+
+def mesh_cell_centres(case: str | os.PathLike[str]) -> FloatArray:
+    """Cell centres ``(ncells, 3)`` computed from ``constant/polyMesh``; reads only, runs nothing.
+
+    The same construction as OpenFOAM's ``primitiveMesh`` (what
+    ``writeCellCentres`` writes): a face's centre and area vector come from
+    the triangles joining each edge to the mean of its points (a triangle is
+    used as is); a cell's centre is the volume-weighted mean of the centroids
+    of the pyramids joining each face to the mean of the cell's face centres.
+    Equal to OpenFOAM's to rounding.  The mesh files (ASCII or binary) are read
+    with foamlib; nothing is written into the case and OpenFOAM need not be
+    installed.  Cells are in OpenFOAM order, as in :func:`read_snapshots`.
+    """
+    from foamlib import FoamFile
+
+    mesh = Path(case) / "constant" / "polyMesh"
+    missing = [n for n in ("points", "faces", "owner", "neighbour") if not (mesh / n).is_file()]
+    if missing:
+        raise FileNotFoundError(f"no {', '.join(missing)} in {mesh}")
+    points = np.asarray(FoamFile(mesh / "points")[None], dtype=float).reshape(-1, 3)
+    owner = np.asarray(FoamFile(mesh / "owner")[None], dtype=np.int64).ravel()
+    neighbour = np.asarray(FoamFile(mesh / "neighbour")[None], dtype=np.int64).ravel()
+    offsets, labels = _face_lists(FoamFile(mesh / "faces")[None])
+    n_faces = offsets.size - 1
+    if owner.size != n_faces:
+        raise ValueError(f"{mesh}: {owner.size} owners for {n_faces} faces")
+
+    # faces: triangles (edge, mean of the face's points); a triangle face as it is
+    sizes = np.diff(offsets)
+    face_of = np.repeat(np.arange(n_faces), sizes)
+    p = points[labels]
+    mean = np.stack([np.bincount(face_of, p[:, k], n_faces) for k in range(3)], axis=1) / sizes[:, None]
+    nxt = np.arange(labels.size) + 1
+    wrap = nxt == offsets[face_of + 1]
+    nxt[wrap] = offsets[face_of[wrap]]
+    q = points[labels[nxt]]
+    m = mean[face_of]
+    c = p + q + m
+    n = np.cross(q - p, m - p)
+    a = np.linalg.norm(n, axis=1)
+    sum_n = np.stack([np.bincount(face_of, n[:, k], n_faces) for k in range(3)], axis=1)
+    sum_a = np.bincount(face_of, a, n_faces)
+    sum_ac = np.stack([np.bincount(face_of, a * c[:, k], n_faces) for k in range(3)], axis=1)
+    tiny = sum_a < np.finfo(float).tiny ** 0.5
+    f_ctr = np.where(tiny[:, None], mean, sum_ac / np.where(tiny, 1.0, sum_a)[:, None] / 3.0)
+    f_area = 0.5 * sum_n
+    tri = sizes == 3
+    if tri.any():
+        t0, t1, t2 = (points[labels[offsets[:-1][tri] + j]] for j in range(3))
+        f_ctr[tri] = (t0 + t1 + t2) / 3.0
+        f_area[tri] = 0.5 * np.cross(t1 - t0, t2 - t0)
+
+    # cells: pyramids from each face to the mean of the cell's face centres
+    n_cells = int(owner.max()) + 1 if owner.size else 0
+    n_int = neighbour.size
+    cells = np.concatenate([owner, neighbour])
+    ctrs = np.concatenate([f_ctr, f_ctr[:n_int]])
+    count = np.bincount(cells, minlength=n_cells)
+    est = np.stack([np.bincount(cells, ctrs[:, k], n_cells) for k in range(3)], axis=1) / count[:, None]
+    sign = np.concatenate([np.ones(n_faces), -np.ones(n_int)])
+    areas = np.concatenate([f_area, f_area[:n_int]]) * sign[:, None]
+    vol3 = np.einsum("ij,ij->i", areas, ctrs - est[cells])
+    pc = 0.75 * ctrs + 0.25 * est[cells]
+    vols = np.bincount(cells, vol3, n_cells)
+    centres = np.stack([np.bincount(cells, vol3 * pc[:, k], n_cells) for k in range(3)], axis=1)
+    ok = np.abs(vols) > np.finfo(float).tiny
+    centres[ok] /= vols[ok, None]
+    centres[~ok] = est[~ok]
+    return centres
+
+
+def _face_lists(faces: object) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``(offsets, labels)`` of a ``faces`` file as foamlib reads it (compact binary or ASCII list)."""
+    if isinstance(faces, tuple) and len(faces) == 2:  # faceCompactList: offsets, then labels
+        return np.asarray(faces[0], dtype=np.int64), np.asarray(faces[1], dtype=np.int64)
+    arr = faces if isinstance(faces, np.ndarray) and faces.ndim == 2 else None
+    if arr is not None:  # every face with the same number of points
+        sizes = np.full(arr.shape[0], arr.shape[1])
+        labels = arr.astype(np.int64).ravel()
+    else:
+        lists = [np.asarray(f, dtype=np.int64).ravel() for f in faces]  # type: ignore[union-attr]
+        sizes = np.array([f.size for f in lists])
+        labels = np.concatenate(lists) if lists else np.zeros(0, dtype=np.int64)
+    return np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64), labels
 
 
 def _read_table(path: Path) -> FloatArray:
