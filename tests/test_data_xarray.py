@@ -109,7 +109,6 @@ def test_file_round_trip_restores_the_field_with_coordinates(field, store, tmp_p
         path = tmp_path / "user3.nc"
         ds.to_netcdf(path, engine="scipy")
     elif store == "zarr":
-        pytest.importorskip("zarr")
         path = tmp_path / "user.zarr"
         ds.to_zarr(path, zarr_format=2)
     else:
@@ -141,6 +140,38 @@ def test_own_file_shows_the_grid_to_an_xarray_user(tmp_path):
     with xr.open_dataset(path2, engine="h5netcdf") as ds:
         assert ds["snapshots"].dims == ("trajectory", "time", "y", "x")
         np.testing.assert_array_equal(ds["x"].values, SPACES["2d"]["x"])
+
+
+def test_own_layout_is_a_user_layout_too(tmp_path):
+    """A file of the package's layout opened with xarray reads back through from_xarray as well."""
+    ts = TrajectorySet.from_xarray(_field(SPACES["3d"]))
+    path = save_trajectories(ts, tmp_path / "own.nc")
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        again = TrajectorySet.from_xarray(ds)
+    np.testing.assert_array_equal(again.snapshots, ts.snapshots)
+    assert again.space_dims == ts.space_dims and again.coord_dims == ts.coord_dims
+    # the same layout in a zarr store is recognised and its checksum verified
+    from dualest.data.trajectories import to_dataset
+
+    ds, _ = to_dataset(ts)
+    ds.to_zarr(tmp_path / "own.zarr", zarr_format=2)
+    back = read_dataset(tmp_path / "own.zarr")
+    np.testing.assert_array_equal(back.snapshots, ts.snapshots)
+    ds.attrs["snapshots_sha256"] = "0" * 64
+    ds.to_zarr(tmp_path / "bad.zarr", zarr_format=2)
+    with pytest.raises(CorruptDataError, match="checksum"):
+        read_dataset(tmp_path / "bad.zarr")
+
+
+def test_zarr_store_without_zarr_says_what_to_install(tmp_path, monkeypatch):
+    import sys
+
+    from dualest.errors import MissingDependencyError
+
+    (tmp_path / "store.zarr").mkdir()
+    monkeypatch.setitem(sys.modules, "zarr", None)  # import zarr now raises ImportError
+    with pytest.raises(MissingDependencyError, match="pip install zarr"):
+        read_dataset(tmp_path / "store.zarr")
 
 
 def test_trajectories_with_their_own_start_times_round_trip(tmp_path):
@@ -277,7 +308,6 @@ def test_read_dataset_errors(tmp_path):
     with pytest.raises(CorruptDataError, match="cannot read .*junk.nc"):
         read_dataset(tmp_path / "junk.nc")
     (tmp_path / "empty").mkdir()
-    pytest.importorskip("zarr")
     with pytest.raises(CorruptDataError, match="as a zarr store"):
         read_dataset(tmp_path / "empty")
     # a plain netCDF file is read, not refused as corrupt; the loader of own files names the reader
@@ -382,8 +412,7 @@ def test_check_warns_naming_the_trajectory_and_time():
 
 
 def test_check_is_silent_on_settled_coarsely_sampled_and_non_oscillating_sets():
-    t = 0.25 * np.arange(401)  # the cylinder's sampling: 24 snapshots per period
-    for dt in (0.25, 0.5, 1.0):  # down to 6 snapshots per period
+    for dt in (0.25, 0.5, 1.0):  # the cylinder's sampling (24 snapshots per period) down to 6
         t = dt * np.arange(401)
         ts = TrajectorySet(np.stack([_wave(np.ones_like(t), t + ph) for ph in (0.0, 1.3, 2.9)]), [1, 2, 3], dt)
         with warnings.catch_warnings():
