@@ -133,6 +133,38 @@ def test_cell_centres_equal_openfoams_ascii_and_binary(cases, tmp_path):
     np.testing.assert_allclose(mesh_cell_centres(asc), mine, rtol=0, atol=1e-8)
 
 
+PYRAMIDS = """FoamFile { version 2.0; format ascii; class dictionary; object blockMeshDict; }
+convertToMeters 1;
+vertices ((0 0 0) (1 0 0) (1 1 0) (0 1 0) (0 0 1) (1 0 1) (1 1 1) (0 1 1) (0.3 0.5 2.0));
+blocks (hex (0 1 2 3 4 5 6 7) (2 2 2) simpleGrading (1 1 2)
+        hex (4 5 6 7 8 8 8 8) (2 2 2) simpleGrading (1 1 1));
+edges ();
+boundary (walls { type wall; faces ((0 3 2 1) (0 1 5 4) (1 2 6 5) (2 3 7 6) (3 0 4 7)); });
+mergePatchPairs ();
+"""
+
+
+def test_cell_centres_of_pyramids_with_triangle_faces(cases, tmp_path):
+    """A block collapsed to an apex: pyramid cells, triangle faces, a skewed mesh."""
+    _, a, _, _, _ = cases
+    case = tmp_path / "pyramids"
+    (case / "constant").mkdir(parents=True)
+    shutil.copytree(a / "system", case / "system")
+    (case / "system" / "blockMeshDict").write_text(PYRAMIDS)
+    (case / "0").mkdir()
+    _foam_run(case, "blockMesh")
+    from foamlib import FoamFieldFile, FoamFile
+
+    from dualest.systems.cylinder.reader import _face_lists
+
+    offsets, _ = _face_lists(FoamFile(case / "constant" / "polyMesh" / "faces")[None])
+    assert sorted(set(np.diff(offsets).tolist())) == [3, 4]  # triangles and quadrilaterals
+    _foam_run(case, "postProcess", ["-func", "writeCellCentres", "-time", "0"])
+    ref = np.asarray(FoamFieldFile(case / "0" / "C").internal_field, dtype=float)
+    assert ref.shape == (16, 3)
+    np.testing.assert_allclose(mesh_cell_centres(case), ref, rtol=0, atol=1e-12)
+
+
 def test_reading_leaves_every_case_file_unchanged(cases):
     _, a, b, c, _ = cases
     before = {case: _tree_hash(case) for case in (a, b, c)}

@@ -422,3 +422,19 @@ def test_check_is_silent_on_settled_coarsely_sampled_and_non_oscillating_sets():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert [r.status for r in check(steady)] == ["undetermined"] * 2
+
+
+def test_layout_fields_are_checked():
+    z = np.zeros((1, 4, 6))
+    with pytest.raises(DataError, match=r"space_shape \(2, 2\) has 4 points, the snapshots have 6"):
+        TrajectorySet(z, [0.0], 0.1, space_dims=("y", "x"), space_shape=(2, 2))
+    with pytest.raises(DataError, match=r"coordinate 'x' on \('x',\) must have shape \(3,\)"):
+        TrajectorySet(z, [0.0], 0.1, {"x": np.arange(4.0)}, space_dims=("y", "x"), space_shape=(2, 3),
+                      coord_dims={"x": ("x",)})
+    with pytest.raises(DataError, match=r"need space_dims"):
+        TrajectorySet(z, [0.0], 0.1, space_shape=(6,))
+    ts = TrajectorySet(z, [0.0], 0.1, {"x": np.arange(3.0)}, space_dims=("y", "x"), space_shape=(2, 3),
+                       coord_dims={"x": ("x",)})
+    with pytest.raises(DataError, match="last axis has 6 entries"):
+        ts.unflatten(np.zeros((4, 5)))
+    assert ts.unflatten(np.zeros((4, 6)), dims=("step",)).dims == ("step", "y", "x")

@@ -153,7 +153,7 @@ def mesh_cell_centres(case: str | os.PathLike[str]) -> FloatArray:
         f_area[tri] = 0.5 * np.cross(t1 - t0, t2 - t0)
 
     # cells: pyramids from each face to the mean of the cell's face centres
-    n_cells = int(owner.max()) + 1 if owner.size else 0
+    n_cells = int(max(owner.max(initial=-1), neighbour.max(initial=-1))) + 1
     n_int = neighbour.size
     cells = np.concatenate([owner, neighbour])
     ctrs = np.concatenate([f_ctr, f_ctr[:n_int]])
