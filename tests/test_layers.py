@@ -20,13 +20,14 @@ LAYERS = [
     {"data", "sensors", "systems"},
     {"rom", "filters"},
     {"estimators"},
-    {"tuning", "evaluate", "online"},
+    {"tuning", "evaluate", "online", "plots"},
     {"pipeline"},
     {"selection"},
     {"model_io"},
     {"model"},
+    {"estimates_io"},
     {"study"},
-    {"experiments", "plots"},
+    {"experiments"},
     {"cli", "__main__", ""},  # "" is the package root, dualest/__init__.py
 ]
 

@@ -22,7 +22,10 @@ import os
 import sys
 from pathlib import Path
 
-from .errors import DualestError
+import numpy as np
+
+from ._version import __version__
+from .errors import ConfigError, DualestError, OutputExistsError
 from .estimators.engine import ENGINES
 from .tuning import PRESETS, preset
 
@@ -83,7 +86,120 @@ def build_parser() -> argparse.ArgumentParser:
     ab.add_argument("--cache-dir", type=Path, default=None, help="data cache folder")
     ab.add_argument("--engine", choices=ENGINES, default="numba", help="estimator engine (default: numba)")
     ab.add_argument("--variants", default=None, help="comma-separated variant names (default: all of the study's)")
+    _add_model_verbs(sub)
+    ap.add_argument("--version", action="version", version=f"dualest {__version__}")
     return ap
+
+
+def _add_model_verbs(sub) -> None:
+    fp = sub.add_parser("fit", help="fit a model to your trajectories and save it to one file")
+    fp.add_argument("data", type=Path, help="netCDF file or zarr store: a variable with dims (trajectory, time, *space), "
+                                            "a parameter coordinate along trajectory")
+    fp.add_argument("-o", "--output", type=Path, required=True, help="model file to write (HDF5)")
+    fp.add_argument("--var", default=None, help="the data variable (default: the only one with trajectory and time dims)")
+    fp.add_argument("--param", default="param", help="the parameter coordinate along trajectory (default: param)")
+    fp.add_argument("--rank", type=int, default=10, help="POD rank (default 10)")
+    fp.add_argument("--preset", choices=sorted(PRESETS), default="recommended",
+                    help="'recommended' (the package's best, default) or 'paper' (the paper's recipe exactly)")
+    fp.add_argument("--sensors", required=True,
+                    help="grid indices (0,64,128), 1D coordinates (x=0.0,1.57), a CSV file of points with a header "
+                         "naming the coordinates, or d-optimal:N[,region=x0:x1/y0:y1][,min-dist=D]")
+    fp.add_argument("--noise-std", type=float, required=True, help="standard deviation of the sensor noise")
+    fp.add_argument("--seed", type=int, default=0, help="seed of the simulated readings the selections use")
+    fp.add_argument("--overwrite", action="store_true", help="replace an existing model file")
+    ep = sub.add_parser("estimate", help="estimate state and parameter from measurements with a saved model")
+    ep.add_argument("model", type=Path)
+    ep.add_argument("measurements", type=Path, help="netCDF (variable y: (stream, time, sensor) or (time, sensor)) "
+                                                    "or CSV (a time column and one column per sensor); NaN = missing")
+    ep.add_argument("-o", "--output", type=Path, required=True, help="estimates file to write (netCDF)")
+    ep.add_argument("--estimator", action="append", default=None,
+                    help="estimator id (rrom-kf, jkf, mkf; repeat the option for several; default: all three)")
+    ep.add_argument("--field-steps", default="", help="steps at which to write the full field, e.g. -1 or 0,100,-1")
+    ep.add_argument("--overwrite", action="store_true")
+    vp = sub.add_parser("evaluate", help="twin experiment: a saved model on held-out trajectories")
+    vp.add_argument("model", type=Path)
+    vp.add_argument("testdata", type=Path, help="held-out trajectories, same layout as the training data")
+    vp.add_argument("--out", type=Path, required=True, help="output folder (results.json, summary.md, figures/)")
+    vp.add_argument("--var", default=None)
+    vp.add_argument("--param", default="param")
+    vp.add_argument("--seed", type=int, default=0, help="seed of the simulated sensor noise")
+    vp.add_argument("--no-figures", action="store_true")
+    vp.add_argument("--overwrite", action="store_true")
+    ip = sub.add_parser("info", help="what a saved model holds")
+    ip.add_argument("model", type=Path)
+
+
+def _fit(args) -> int:
+    from .data import read_dataset
+    from .data.points import parse_sensors
+    from .model import fit
+
+    if args.output.exists() and not args.overwrite:
+        raise OutputExistsError(f"{args.output} exists; pass --overwrite to replace it")
+    data = read_dataset(args.data, var=args.var, param=args.param)
+    sensors = parse_sensors(args.sensors, data)
+    design = None if not callable(sensors) else (lambda models: sensors(models, args.noise_std))
+    model = fit(data, args.rank, None if design else sensors, args.noise_std, args.preset, seed=args.seed,
+                sensor_design=design, log=lambda m: print(m, file=sys.stderr))
+    model.save(args.output, provenance={"data": str(args.data), "data_sha256": _sha256(data.snapshots),
+                                        "n_trajectories": data.n_traj, "params": data.params.tolist()})
+    print(f"{args.output}: rank {args.rank}, {len(model.models.polytopic.params)} nodes in "
+          f"[{model.models.polytopic.params[0]:g}, {model.models.polytopic.params[-1]:g}], sensors "
+          f"{list(model.sensors.indices)}, preset {args.preset}")
+    return 0
+
+
+def _sha256(a) -> str:
+    from .data import checksum
+
+    return checksum(a)
+
+
+def _estimate(args) -> int:
+    from .estimates_io import estimates_dataset, read_measurements, write_dataset
+    from .model import load
+
+    if args.output.exists() and not args.overwrite:
+        raise OutputExistsError(f"{args.output} exists; pass --overwrite to replace it")
+    model = load(args.model)
+    ys, times = read_measurements(args.measurements, model.sensors.n_meas)
+    ids = args.estimator or ["rrom-kf", "jkf", "mkf"]
+    est = model.run(ys, ids)
+    try:
+        steps = [int(v) for v in args.field_steps.split(",") if v.strip()]
+    except ValueError:
+        raise ConfigError(f"--field-steps must be integers, got {args.field_steps!r}") from None
+    write_dataset(estimates_dataset(model, est, times, steps), args.output)
+    last = {k: e.p[:, -1] for k, e in est.items() if model.spec(k).estimates_p}
+    print(f"{args.output}: {ys.shape[0]} stream(s) x {ys.shape[1]} steps; final p per stream: "
+          + "; ".join(f"{k} " + ", ".join(f"{v:.4g}" for v in p) for k, p in last.items()))
+    return 0
+
+
+def _evaluate(args) -> int:
+    from .data import read_dataset
+    from .model import load
+    from .study.twin import evaluate_model
+
+    model = load(args.model)
+    test = read_dataset(args.testdata, var=args.var, param=args.param)
+    res = evaluate_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite, figures=not args.no_figures,
+                         log=lambda m: print(m, file=sys.stderr))
+    print(f"{args.out / 'summary.md'}: {len(res['rows'])} rows")
+    return 0
+
+
+def _info(args) -> int:
+    import json
+
+    from .model_io import load as load_parts
+
+    parts, meta = load_parts(args.model)
+    from .model import Model
+
+    info = Model(**parts).info()
+    print(json.dumps({**meta, **info}, indent=1, default=str))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -96,6 +212,9 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "ablate":
             return _ablate(args)
+        verbs = {"fit": _fit, "estimate": _estimate, "evaluate": _evaluate, "info": _info}
+        if args.command in verbs:
+            return verbs[args.command](args)
         return _reproduce(args, ap)
     except DualestError as exc:
         print(f"dualest: error: {exc}", file=sys.stderr)

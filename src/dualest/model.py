@@ -35,6 +35,7 @@ class Model:
     noise_std: float
     lifts: Mapping[str, object] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
+    layout: Mapping[str, object] = field(default_factory=dict)  # the training data's grid (see grid())
 
     @property
     def estimators(self) -> tuple[EstimatorSpec, ...]:
@@ -56,6 +57,16 @@ class Model:
         else:
             specs = [self.spec(e) for e in estimators]
         return pipeline.run(self.params, ys, specs, p_true=p_true, engine=engine, threads=threads)
+
+    def grid(self) -> TrajectorySet:
+        """A three-snapshot stand-in of the training data with its grid (spatial dims, coordinates), for
+        :meth:`~dualest.data.TrajectorySet.unflatten` and the sensor helpers of :mod:`dualest.data.points`."""
+        lay = dict(self.layout)
+        n = int(self.models.robust.U.shape[0])
+        lo, _ = self.models.polytopic.p_range
+        return TrajectorySet(np.zeros((1, 3, n)), [lo], 1.0, dict(lay.get("coords", {})),
+                             space_dims=tuple(lay.get("space_dims", ())), space_shape=tuple(lay.get("space_shape", ())),
+                             coord_dims=dict(lay.get("coord_dims", {})))
 
     def info(self) -> dict:
         """What is inside, as plain data (what ``dualest info`` prints)."""
@@ -127,7 +138,9 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
     if lifts:
         timings["fit_lifts_s"] = time.perf_counter() - t0
         log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")
-    return Model(models, fp, recipe, sensors, float(noise_std), lifts, timings)
+    layout = {"coords": {k: np.asarray(v) for k, v in train.coords.items()}, "space_dims": tuple(train.space_dims),
+              "space_shape": tuple(train.space_shape), "coord_dims": dict(train.coord_dims)}
+    return Model(models, fp, recipe, sensors, float(noise_std), lifts, timings, layout)
 
 
 def load(path) -> Model:

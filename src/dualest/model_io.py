@@ -16,6 +16,7 @@ Layout (schema ``dualest.Model/1``)::
     /polytopic/         operators, params, Q;  attrs: weights (JSON), fit_info (JSON)
     /filter/robust/     the KFParams leaves;   /filter/adaptive/  the AdaptiveParams leaves
     /lifts/<id>/        B, [E];  attrs: p_lo, p_hi, degree, quadratic, x_scale, shares (an id it equals)
+    /layout/            the training data's grid: attrs space (JSON: space_dims, space_shape, coord_dims), coords/
 """
 
 from __future__ import annotations
@@ -109,6 +110,15 @@ def save(model, path, provenance: dict | None = None) -> Path:
                     g["E"] = np.asarray(lift.E, dtype=float)
                 g.attrs.update({"p_lo": lift.p_lo, "p_hi": lift.p_hi, "degree": int(lift.degree),
                                 "quadratic": bool(lift.quadratic), "x_scale": float(lift.x_scale)})
+            lay = dict(model.layout)
+            g = f.create_group("layout")
+            g.attrs["space"] = _json({"space_dims": list(lay.get("space_dims", ())),
+                                      "space_shape": list(lay.get("space_shape", ())),
+                                      "coord_dims": {k: list(v) for k, v in dict(lay.get("coord_dims", {})).items()}})
+            for k, v in dict(lay.get("coords", {})).items():
+                v = np.asarray(v)
+                if v.dtype.kind in "fiub":
+                    g[f"coords/{k}"] = v
             f.attrs.update({
                 "format": FORMAT,
                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -163,11 +173,18 @@ def load(path) -> tuple[dict, dict]:
                 for est_id, g in f["lifts"].items():
                     if "shares" in g.attrs:
                         lifts[est_id] = lifts[str(g.attrs["shares"])]
+            layout = {}
+            if "layout" in f:
+                sp = json.loads(f["layout"].attrs["space"])
+                coords = {k: v[()] for k, v in f["layout/coords"].items()} if "coords" in f["layout"] else {}
+                layout = {"coords": coords, "space_dims": tuple(sp["space_dims"]),
+                          "space_shape": tuple(sp["space_shape"]),
+                          "coord_dims": {k: tuple(v) for k, v in sp["coord_dims"].items() if k in coords}}
             s = json.loads(f.attrs["sensors"])
             parts = {"models": Models(robust, poly), "params": fp,
                      "recipe": Recipe.from_dict(json.loads(f.attrs["recipe"])),
                      "sensors": PointSensors(tuple(s["indices"]), int(s["n_state"])),
-                     "noise_std": float(f.attrs["noise_std"]), "lifts": lifts}
+                     "noise_std": float(f.attrs["noise_std"]), "lifts": lifts, "layout": layout}
             info = {k: f.attrs[k] for k in ("created", "dualest")} | {"provenance": json.loads(f.attrs["provenance"])}
     except (CorruptDataError, DataError):
         raise

@@ -204,3 +204,70 @@ def cylinder_figures(series_path: Path, folder: Path) -> list[Path]:
     paths += param_vs_time(ds, folder, label="Re")
     paths += error_vs_param(ds, folder, label="Re")
     return paths
+
+
+def field_final(ds, folder: Path, n_rows: int = 3) -> list[Path]:
+    """The state at the final time on any grid: truth and each estimate, per test parameter.
+
+    A 1D grid (one point coordinate) is drawn as lines against it; a 2D one (two coordinates) as a
+    colour map of the first component (the magnitude of a vector field); anything else against the
+    state index.  The grid comes from ``point_coord_*`` and ``point_index`` in the series."""
+    import matplotlib.tri as mtri
+
+    plt = _plt()
+    ps = _test_params(ds)
+    ps = ps[np.linspace(0, len(ps) - 1, min(n_rows, len(ps))).round().astype(int)]
+    names = [str(f) for f in ds["filter"].values if "true p" not in str(f)]
+    coord_vars = [v for v in ds.data_vars if str(v).startswith("point_coord_")]
+    index = ds["point_index"].values if "point_index" in ds else None
+
+    def per_point(v):
+        if index is None:
+            return v
+        vals = v[index]
+        return vals[:, 0] if vals.shape[1] == 1 else np.linalg.norm(vals, axis=1)
+
+    if len(coord_vars) == 2:
+        x, y = (ds[v].values for v in coord_vars)
+        tri = mtri.Triangulation(x, y)
+        cols = ["truth", *names]
+        fig, axes = plt.subplots(len(ps), len(cols), figsize=(3.2 * len(cols), 2.6 * len(ps)), squeeze=False)
+        for row, p in zip(axes, ps):
+            fields = [ds["final_truth"].sel(p=p).values] + [ds["final_estimate"].sel(filter=f, p=p).values for f in names]
+            lo, hi = per_point(fields[0]).min(), per_point(fields[0]).max()
+            for ax, title, f in zip(row, cols, fields):
+                ax.tripcolor(tri, per_point(f), shading="gouraud", vmin=lo, vmax=hi, cmap="viridis", rasterized=True)
+                ax.set_aspect("equal")
+                ax.set_title(f"{title}, p = {p:g}", fontsize=8)
+                ax.set_xticks([])
+                ax.set_yticks([])
+        return _save(fig, folder, "field_final")
+    fig, axes = plt.subplots(1, len(ps), figsize=(3.6 * len(ps), 2.8), squeeze=False)
+    for ax, p in zip(axes[0], ps):
+        truth = ds["final_truth"].sel(p=p).values
+        if len(coord_vars) == 1:
+            xs = ds[coord_vars[0]].values
+            order = np.argsort(xs)
+            xs, label = xs[order], coord_vars[0][len("point_coord_"):]
+        else:
+            order, xs, label = None, np.arange(per_point(truth).size), "point"
+        pick = (lambda a: a) if order is None else (lambda a: a[order])
+        ax.plot(xs, pick(per_point(truth)), "k", lw=1.5, label="truth")
+        for f in names:
+            v = ds["final_estimate"].sel(filter=f, p=p).values
+            ax.plot(xs, pick(per_point(v)), color=COLORS.get(f), lw=1, label=f)
+        ax.set_title(f"p = {p:g}")
+        ax.set_xlabel(label)
+    axes[0][0].legend(fontsize=7)
+    return _save(fig, folder, "field_final")
+
+
+def twin_figures(series_path: Path, folder: Path) -> list[Path]:
+    """The figures of a twin experiment on a user's model and data (any grid)."""
+    import xarray as xr
+
+    with xr.open_dataset(series_path, engine="h5netcdf") as ds:
+        ds = ds.load()
+    folder = Path(folder)
+    return (field_final(ds, folder) + error_vs_time(ds, folder) + param_vs_time(ds, folder)
+            + error_vs_param(ds, folder))

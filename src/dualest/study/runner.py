@@ -34,6 +34,8 @@ from .robustness import measurements, noise_draw_robustness
 class StudyOutput:
     results: dict
     series: Any  # xarray.Dataset
+    errors: dict | None = None  # estimator id -> (runs, time) relative MSE
+    estimates: dict | None = None  # estimator id -> Estimate (runs, time, ...)
 
 
 def estimate_and_score(
@@ -115,7 +117,7 @@ def score_model(model: Model, refs: References, train_params, dt: float, *, seed
         )
         timings["noise_draws_s"] = time.perf_counter() - t0
         log(f"{noise_draws} noise draws re-run in {timings['noise_draws_s']:.1f} s")
-    return StudyOutput(results, series)
+    return StudyOutput(results, series, errs, estimates)
 
 
 def _series(refs, train_params, dt, errs, estimates, lifts, U, sensors, test_params):

@@ -1,0 +1,97 @@
+"""Evaluating a fitted model on held-out trajectories: a twin experiment with simulated sensor readings.
+
+:func:`evaluate_model` simulates the model's sensors (with its noise, seeded) on each test
+trajectory's true fields, runs every estimator, and writes ``results.json`` (one row per test
+trajectory and estimator), ``series.nc``, ``summary.md`` and the figures into a folder.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..data import References, TrajectorySet
+from ..errors import DataError
+from ..estimators.spec import ADAPTIVE_IDS, LABELS
+from ..evaluate import metrics
+from .io import environment, prepare_out_dir, write_results
+from .runner import score_model
+
+
+def _refs(test: TrajectorySet) -> References:
+    ic = np.zeros(test.n_traj, dtype=int)
+    for p in np.unique(test.params):
+        sel = np.flatnonzero(test.params == p)
+        ic[sel] = np.arange(len(sel))
+    return References(test.snapshots, test.params, np.arange(test.n_traj), np.zeros(test.n_traj, dtype=int), ic,
+                      test.n_time)
+
+
+def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: str = "numba", overwrite: bool = False,
+                   figures: bool = True, log=lambda s: None) -> dict:
+    """The twin experiment of ``model`` on ``test`` into the folder ``out``; returns the results dict."""
+    from ..data.points import grid_points
+    from ..plots import twin_figures
+
+    if test.n_space != model.sensors.n_state:
+        raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
+    t_start = time.perf_counter()
+    out = prepare_out_dir(Path(out), overwrite)
+    lo, hi = model.models.polytopic.p_range
+    res = score_model(model, _refs(test), model.models.polytopic.params, test.dt, seed=seed, p_tol=0.01 * (hi - lo),
+                      engine=engine, test_params=np.unique(test.params), log=log)
+    errs, est = res.errors, res.estimates
+    rows = []
+    K = test.n_time
+    for i, p in enumerate(test.params):
+        rob = metrics.time_average(errs["rrom-kf"][i], "second_half")
+        for name in est:
+            e = float(metrics.time_average(errs[name][i], "second_half"))
+            row = {"estimator": name, "label": LABELS[name], "trajectory": i, "param": float(p),
+                   "rel_mse_second_half": e, "ratio_vs_rrom": float(rob / e) if e > 0 else float("inf")}
+            if name in ADAPTIVE_IDS:
+                ph = est[name].p[i]
+                row["param_final"] = float(ph[-1])
+                row["param_std_final"] = float(np.sqrt(max(est[name].p_var[i, -1], 0.0)))
+                row["param_error_max_last10"] = float(np.max(np.abs(ph[K - max(1, K // 10):] - p)))
+                row["param_at_range_end_fraction"] = float(np.mean((ph <= lo) | (ph >= hi)))
+            rows.append(row)
+    series = res.series
+    grid = grid_points(test)
+    for j, name in enumerate(grid.names):
+        series[f"point_coord_{name}"] = (("point",), grid.coords[:, j])
+    series["point_index"] = (("point", "component"), grid.index)
+    results = {"kind": "twin experiment", "environment": environment(engine), "rows": rows,
+               "by_parameter": res.results["rows"], "rom": res.results["rom"], "sensors": res.results["sensors"],
+               "noise_std": model.noise_std, "seed": seed, "recipe": model.recipe.to_dict(),
+               "timings": res.results["timings"]}
+    write_results(out, results, series, "")
+    if figures:
+        twin_figures(out / "series.nc", out / "figures")
+    results["timings"]["total_s"] = time.perf_counter() - t_start
+    write_results(out, results, series, _summary(results, lo, hi))
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
+
+
+def _summary(results: dict, lo: float, hi: float) -> str:
+    L = ["# Twin experiment", "",
+         f"Sensor readings simulated from each test trajectory's true fields (noise std {results['noise_std']:g}, "
+         f"seed {results['seed']}); the model's training range is [{lo:g}, {hi:g}]. Second-half relative MSE of "
+         "the full-state estimate, and its ratio rROM-KF / estimator; for the adaptive filters the final parameter "
+         "estimate, its standard deviation, and the largest error over the last 10% of the steps.", "",
+         "| trajectory | p | estimator | relative MSE | rROM-KF / estimator | final p̂ ± std | max abs p error (last 10%) |",
+         "|---|---|---|---|---|---|---|"]
+    for r in results["rows"]:
+        pe = (f"{r['param_final']:.4g} ± {r['param_std_final']:.2g} | {r['param_error_max_last10']:.3g}"
+              if "param_final" in r else "| ")
+        L.append(f"| {r['trajectory']} | {r['param']:g} | {r['label']} | {r['rel_mse_second_half']:.3e} | "
+                 f"{r['ratio_vs_rrom']:.2f} | {pe} |")
+    flagged = [r for r in results["rows"] if r.get("param_at_range_end_fraction", 0) > 0.1]
+    if flagged:
+        L += ["", "Parameter estimates that spend more than 10% of the steps at an end of the training range (the "
+              "truth may lie outside it): " + ", ".join(f"{r['label']} on trajectory {r['trajectory']}" for r in flagged)
+              + "."]
+    return "\n".join(L) + "\n"
