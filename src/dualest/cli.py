@@ -137,6 +137,15 @@ def _fit(args) -> int:
     if args.output.exists() and not args.overwrite:
         raise OutputExistsError(f"{args.output} exists; pass --overwrite to replace it")
     data = read_dataset(args.data, var=args.var, param=args.param)
+    import warnings
+
+    from .data import check
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check(data)  # training runs still in their start-up transient
+    for w in caught:
+        print(f"dualest: warning: {w.message}", file=sys.stderr)
     sensors = parse_sensors(args.sensors, data)
     design = None if not callable(sensors) else (lambda models: sensors(models, args.noise_std))
     model = fit(data, args.rank, None if design else sensors, args.noise_std, args.preset, seed=args.seed,

@@ -1,0 +1,108 @@
+"""`dualest fit / estimate / evaluate / info` on a user's files: a flattened 2D field, CSV readings, and the
+mistakes a user makes (each one line, exit code 2)."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+
+def dualest(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "dualest", *args], capture_output=True, text=True, timeout=600,
+                          cwd=cwd, env={**os.environ})
+
+
+def _field(c, nx=12, ny=10, T=300, phase=0.0):
+    """A 2D wave travelling in x at speed c, modulated in y: (time, x, y)."""
+    x = np.linspace(0, 2 * np.pi, nx, endpoint=False)
+    y = np.linspace(-1, 1, ny)
+    t = 0.1 * np.arange(T)
+    u = np.sin(x[None, :, None] - c * t[:, None, None] + phase) * np.exp(-y[None, None, :] ** 2)
+    u += 0.3 * np.cos(2 * (x[None, :, None] - c * t[:, None, None]) + phase) * y[None, None, :]
+    return x, y, t, u
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cli2d")
+    speeds = [0.5, 0.75, 1.0, 1.25, 1.5]
+    x, y, t, _ = _field(1.0)
+    u = np.stack([_field(c, phase=ph)[3] for c in speeds for ph in (0.0, 1.0)])
+    xr.Dataset({"u": (("trajectory", "time", "x", "y"), u)},
+               coords={"speed": ("trajectory", np.repeat(speeds, 2)), "time": t, "x": x, "y": y}
+               ).to_netcdf(d / "train.nc", engine="h5netcdf")
+    test = np.stack([_field(c, phase=0.5)[3] for c in (0.6, 1.1)])
+    xr.Dataset({"u": (("trajectory", "time", "x", "y"), test)},
+               coords={"speed": ("trajectory", [0.6, 1.1]), "time": t, "x": x, "y": y}
+               ).to_netcdf(d / "test.nc", engine="h5netcdf")
+    (d / "points.csv").write_text("x,y\n0.5,0.0\n2.0,0.5\n4.0,-0.5\n")
+    res = dualest("fit", str(d / "train.nc"), "-o", str(d / "model.h5"), "--param", "speed", "--rank", "4",
+                  "--sensors", str(d / "points.csv"), "--noise-std", "0.01", "--preset", "paper")
+    assert res.returncode == 0, res.stderr
+    return d, test
+
+
+def test_fit_info_estimate_evaluate_on_a_flattened_2d_field(files):
+    d, test = files
+    info = json.loads(dualest("info", str(d / "model.h5")).stdout)
+    assert info["state_size"] == 120 and info["nodes"] == [0.5, 0.75, 1.0, 1.25, 1.5]
+    idx = info["sensors"]["indices"]
+    assert len(idx) == 3  # one value per point: a scalar field
+    rng = np.random.default_rng(0)
+    flat = test.reshape(2, 300, -1)
+    ys = flat[:, :, idx] + 0.01 * rng.standard_normal((2, 300, 3))
+    with open(d / "readings.csv", "w") as fh:  # the first stream as a CSV, a missing reading included
+        fh.write("time,s0,s1,s2\n")
+        for k, row in enumerate(ys[0]):
+            cells = ["" if (k == 5 and j == 1) else f"{v:.6f}" for j, v in enumerate(row)]
+            fh.write(f"{0.1 * k:.1f}," + ",".join(cells) + "\n")
+    res = dualest("estimate", str(d / "model.h5"), str(d / "readings.csv"), "-o", str(d / "est.nc"), "--field-steps",
+                  "-1", "--estimator", "jkf")
+    assert res.returncode == 0, res.stderr
+    with xr.open_dataset(d / "est.nc", engine="h5netcdf") as ds:
+        assert ds["field"].dims == ("estimator", "stream", "field_time", "x", "y")
+        assert list(ds["estimator"].values) == ["jkf"] and int(ds["n_reported"][0, 0, 5]) == 2
+        assert abs(float(ds["p"][0, 0, -1]) - 0.6) < 0.05
+    res = dualest("evaluate", str(d / "model.h5"), str(d / "test.nc"), "--param", "speed", "--out", str(d / "ev"))
+    assert res.returncode == 0, res.stderr
+    rows = json.loads((d / "ev" / "results.json").read_text())["rows"]
+    keys = {"estimator", "param", "rel_mse_second_half", "ratio_vs_rrom"}
+    assert all(keys <= set(r) for r in rows) and {r["estimator"] for r in rows} >= {"rrom-kf", "jkf", "mkf"}
+    assert all("param_final" in r and "param_error_max_last10" in r for r in rows if r["estimator"] in ("jkf", "mkf"))
+    assert (d / "ev" / "figures" / "field_final.png").stat().st_size > 5000
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--sensors", "x=0.5"], "1D grid with coordinate 'x'"),
+    (["--sensors", "0,64.5"], "must be integers"),
+    (["--sensors", "0,999"], "outside the state of size 120"),
+    (["--sensors", "POINTS", "--param", "nope"], "no parameter 'nope'"),
+    (["--sensors", "d-optimal:three"], "d-optimal:N"),
+])
+def test_fit_mistakes_are_one_line(files, tmp_path, args, message):
+    d, _ = files
+    (tmp_path / "far.csv").write_text("x,y\n99.0,0.0\n")
+    args = [str(d / "points.csv") if a == "POINTS" else a for a in args]
+    if "--param" not in args:
+        args += ["--param", "speed"]
+    res = dualest("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", *args)
+    assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr
+    assert not (tmp_path / "m.h5").exists()
+    res = dualest("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", "--param", "speed",
+                  "--sensors", str(tmp_path / "far.csv"))
+    assert res.returncode == 2 and "outside the grid" in res.stderr
+
+
+def test_estimate_mistakes_are_one_line(files, tmp_path):
+    d, _ = files
+    xr.Dataset({"z": (("time", "sensor"), np.zeros((5, 3)))}).to_netcdf(tmp_path / "noy.nc", engine="h5netcdf")
+    xr.Dataset({"y": (("time", "sensor"), np.zeros((5, 4)))}).to_netcdf(tmp_path / "four.nc", engine="h5netcdf")
+    for f, message in (("noy.nc", "no variable 'y'"), ("four.nc", "4 sensors, the model has 3")):
+        res = dualest("estimate", str(d / "model.h5"), str(tmp_path / f), "-o", str(tmp_path / "e.nc"))
+        assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr
+    res = dualest("info", str(tmp_path / "four.nc"))
+    assert res.returncode == 2 and "model file" in res.stderr
