@@ -93,8 +93,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_model_verbs(sub) -> None:
     fp = sub.add_parser("fit", help="fit a model to your trajectories and save it to one file")
-    fp.add_argument("data", type=Path, help="netCDF file or zarr store: a variable with dims (trajectory, time, *space), "
-                                            "a parameter coordinate along trajectory")
+    fp.add_argument("data", type=Path, help="netCDF file or zarr store (a variable with dims (trajectory, time, *space), "
+                                            "a parameter coordinate along trajectory), or a CSV file listing OpenFOAM "
+                                            "case folders, one per row, with a header: case,<parameter name>")
+    fp.add_argument("--field", default="U", help="OpenFOAM cases: the field to read (default U)")
+    fp.add_argument("--components", default=None, help="OpenFOAM cases: components to read, e.g. x,y (default: all)")
+    fp.add_argument("--time-window", default=None, help="OpenFOAM cases: t0:t1, the times to read (default: all > 0)")
+    fp.add_argument("--snapshots", type=int, default=None,
+                    help="OpenFOAM cases: read each case's first N snapshots after t = 0 (cases settled at different times)")
     fp.add_argument("-o", "--output", type=Path, required=True, help="model file to write (HDF5)")
     fp.add_argument("--var", default=None, help="the data variable (default: the only one with trajectory and time dims)")
     fp.add_argument("--param", default="param", help="the parameter coordinate along trajectory (default: param)")
@@ -136,7 +142,7 @@ def _fit(args) -> int:
 
     if args.output.exists() and not args.overwrite:
         raise OutputExistsError(f"{args.output} exists; pass --overwrite to replace it")
-    data = read_dataset(args.data, var=args.var, param=args.param)
+    data = _read_training(args)
     import warnings
 
     from .data import check
@@ -156,6 +162,54 @@ def _fit(args) -> int:
           f"[{model.models.polytopic.params[0]:g}, {model.models.polytopic.params[-1]:g}], sensors "
           f"{list(model.sensors.indices)}, preset {args.preset}")
     return 0
+
+
+def _read_training(args):
+    """The training set of ``dualest fit``: a dataset file, or the OpenFOAM cases a CSV lists."""
+    from .data import read_dataset, read_openfoam_cases
+
+    if args.data.suffix.lower() != ".csv":
+        return read_dataset(args.data, var=args.var, param=args.param)
+    import csv
+
+    if not args.data.exists():
+        raise ConfigError(f"no such case list: {args.data}")
+    with open(args.data, newline="") as fh:
+        rows = [r for r in csv.reader(fh) if any(c.strip() for c in r)]
+    if len(rows) < 3 or len(rows[0]) != 2 or rows[0][0].strip() != "case":
+        raise ConfigError(f"{args.data}: a case list needs a header 'case,<parameter name>' and at least two cases")
+    try:
+        cases = [(args.data.parent / r[0].strip()) for r in rows[1:]]
+        params = [float(r[1]) for r in rows[1:]]
+    except (ValueError, IndexError) as exc:
+        raise ConfigError(f"{args.data}: each row is a case folder and a number ({exc})") from None
+    window = None
+    if args.time_window:
+        try:
+            window = tuple(float(v) for v in args.time_window.split(":"))
+        except ValueError:
+            raise ConfigError(f"--time-window must be t0:t1, got {args.time_window!r}") from None
+    comps = None if args.components is None else tuple(c.strip() for c in args.components.split(","))
+    if args.snapshots is None:
+        return read_openfoam_cases(cases, params, field=args.field, components=comps, time_window=window)
+    if window is not None:
+        raise ConfigError("give --time-window or --snapshots, not both")
+    from dataclasses import replace
+
+    from .systems.cylinder.reader import snapshot_times
+
+    sets = []
+    for case, p in zip(cases, params):
+        t = [v for v in snapshot_times(case) if v > 0]
+        if len(t) < args.snapshots:
+            raise ConfigError(f"{case} holds {len(t)} snapshots after t = 0; --snapshots {args.snapshots} asked")
+        sets.append(read_openfoam_cases([case], [p], field=args.field, components=comps,
+                                        time_window=(t[0], t[args.snapshots - 1])))
+    if len({s.dt for s in sets}) != 1 or len({s.n_space for s in sets}) != 1:
+        raise ConfigError("the cases differ in their snapshot interval or their mesh")
+    first = sets[0]
+    return replace(first, snapshots=np.concatenate([s.snapshots for s in sets]),
+                   params=np.concatenate([s.params for s in sets]), t0=np.concatenate([s.t0 for s in sets]))
 
 
 def _sha256(a) -> str:

@@ -101,7 +101,7 @@ def parse_sensors(spec: str, ts: TrajectorySet):
     * ``0,64,128``: state indices;
     * ``x=0.0,1.57``: points on a 1D grid by coordinate (the nearest grid point, every component);
     * ``points.csv``: one point per row, a header naming the coordinates (e.g. ``x,y``);
-    * ``d-optimal:N`` with optional ``,region=x0:x1/y0:y1`` (a box per coordinate, ``/``-separated) and
+    * ``d-optimal:N`` with optional ``,region=x0:x1/y0:y1`` (ranges of the leading coordinates, ``/``-separated) and
       ``,min-dist=D``: greedy Bayesian D-optimal design of N points on the training POD coefficients.
     """
     from ..sensors import PointSensors
@@ -172,8 +172,8 @@ def _design(spec: str, ts: TrajectorySet):
         key = key.strip()
         if key == "region":
             boxes = val.split("/")
-            if len(boxes) != len(grid.names):
-                raise ConfigError(f"region needs one range per coordinate ({', '.join(grid.names)}), got {val!r}")
+            if len(boxes) > len(grid.names):
+                raise ConfigError(f"region has {len(boxes)} ranges; the data's coordinates are {', '.join(grid.names)}")
             for j, b in enumerate(boxes):
                 try:
                     a, c = (float(v) for v in b.split(":"))
