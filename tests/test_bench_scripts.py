@@ -19,3 +19,10 @@ def test_bench_reproduce_quick():
                           "--no-write"], capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "cached_s" in res.stdout
+
+
+def test_bench_startup_runs():
+    res = subprocess.run([sys.executable, "-m", "benchmarks.bench_startup", "--repeats", "1", "--no-write"],
+                         capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert res.returncode == 0, res.stderr
+    assert "first_estimate_s" in res.stdout
