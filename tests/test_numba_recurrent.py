@@ -8,8 +8,6 @@ threads, a parameter clipped at the range bounds and parked on a training node
 (where the derivative of the weights is one-sided), the online API, the pipeline.
 """
 
-from types import SimpleNamespace
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -17,13 +15,15 @@ import pytest
 
 import dualest  # noqa: F401
 from dualest import estimators as est
-from dualest import fast, online, pipeline
-from dualest._numba.weights import _dweights_into, _weights_into
+from dualest import online, pipeline
 from dualest.errors import ConfigError, DataError
+from dualest.estimators import numba as nb
+from dualest.estimators.numba.weights import _dweights_into, _weights_into
 from dualest.filters.unscented import MerweScaledSigmaPoints
 from dualest.rom import LinearInterpWeights, SoftmaxWeights
+from dualest.tuning import Tuning
 
-from test_fast import SCHEMES, TOL, assert_close, jax_run, random_problem
+from test_numba_equivalence import SCHEMES, TOL, assert_close, jax_run, random_problem
 
 WEIGHTS = [SoftmaxWeights(1e-2), SoftmaxWeights(0.3), LinearInterpWeights()]
 WEIGHT_IDS = ["softmax1e-2", "softmax0.3", "linear"]
@@ -31,27 +31,31 @@ FIELDS = ("x", "x_var", "p", "p_var", "nis", "n_reported")
 
 
 def recurrent(weights, scheme=None, param_noise="innovation"):
-    return est.aprom_mkf(weights, scheme or MerweScaledSigmaPoints(), param_noise, sensitivity="recurrent")
+    """The spec of the mKF with the recurrent sensitivity."""
+    return est.dual_ukf(weights, scheme or MerweScaledSigmaPoints(),
+                        est.MKFOptions(param_noise=param_noise, sensitivity="recurrent"))
 
 
-def compare_recurrent(e, params, ys, tol=TOL):
+def compare_recurrent(spec, params, ys, tol=TOL):
     """Compiled vs JAX on one sequence: every estimate field and the whole final carry."""
-    final, ref = jax_run(e, params, ys)
-    fe = fast.from_estimator(e)
-    assert fe.kind == "mkf" and fe.sensitivity == "recurrent"
-    res = fe.run(params, ys[None], threads=1)
-    out = est.Estimate(*(None if f is None else f[0] for f in res.estimates))
+    final, ref = jax_run(spec, params, ys)
+    prep = est.engine.prepare(spec, params, batch=1)
+    assert prep.kind == "mkf" and prep.flags.recurrent  # the spec's option reaches the compiled kernel
+    res = nb.run(prep, ys[None], threads=1)
+    out = est.Estimate(*(f[0] for f in res.estimates))
     for f in FIELDS:
         assert_close(getattr(out, f), getattr(ref, f), tol, f)
-    assert_close(res.final_mean[0], final.state.mean, tol, "final mean")
-    assert_close(res.final_cov[0], final.state.cov, tol, "final cov")
-    assert_close(res.final_param[0], [final.param.mean[0], final.param.cov[0, 0]], tol, "final param")
-    assert_close(res.final_sensitivity[0], final.sensitivity, tol, "final sensitivity")
+    assert_close(res.final.mean[0], final.state.mean, tol, "final mean")
+    assert_close(res.final.cov[0], final.state.cov, tol, "final cov")
+    assert_close(res.final.param[0], [final.param.mean[0], final.param.cov[0, 0]], tol, "final param")
+    assert_close(res.final.sensitivity[0], final.sensitivity, tol, "final sensitivity")
     return out, ref, res, final
 
 
 def paper_p(weights, params, ys, scheme=None, param_noise="innovation"):
-    return np.asarray(fast.aprom_mkf(weights, scheme, param_noise).filter(params, ys).p)
+    """p of the paper's mKF (no sensitivity) on the compiled engine."""
+    spec = est.dual_ukf(weights, scheme, est.MKFOptions(param_noise=param_noise))
+    return np.asarray(est.run(spec, params, ys[None], engine="numba", threads=1).p[0])
 
 
 # --------------------------------------------------------------------------- the derivative of the weights
@@ -61,7 +65,7 @@ def paper_p(weights, params, ys, scheme=None, param_noise="innovation"):
 def test_weight_derivative_is_what_jax_jacfwd_gives(weights):
     """Inside, outside, at both bounds (clip: 1/2) and at every training node (one-sided)."""
     centers = np.array([-1.0, 0.2, 0.9, 2.0])
-    kind, eps, power = fast.weight_spec(weights)
+    kind, eps, power = nb.weight_spec(weights)
     jw = jax.jit(jax.jacfwd(lambda p: weights(jnp.clip(p, centers[0], centers[-1]), jnp.asarray(centers), 3.0)))
     points = [-1.5, -1.0, -1.0 + 1e-12, -0.5, 0.2, 0.2 - 1e-12, 0.55, 0.9, 1.5, 2.0 - 1e-12, 2.0, 2.5]
     w, dw = np.empty(4), np.empty(4)
@@ -121,18 +125,18 @@ def test_recurrent_sensitivity_with_p_parked_on_a_node(weights, where):
     params = params._replace(p0=jnp.asarray(p0), p_var0=jnp.asarray(1e-30), q_p=jnp.asarray(0.0))
     out, _, res, _ = compare_recurrent(recurrent(weights), params, ys)
     assert np.all(np.asarray(out.p) == p0)
-    assert np.max(np.abs(res.final_sensitivity)) > 1e-3
+    assert np.max(np.abs(res.final.sensitivity)) > 1e-3
 
 
 def test_continuing_from_a_final_carry_equals_one_run():
     params, ys = random_problem(8, T=120)
-    fe = fast.from_estimator(recurrent(SoftmaxWeights()))
-    full = fe.run(params, ys[None], threads=1)
-    head = fe.run(params, ys[None, :70], threads=1)
-    carry = (head.final_mean, head.final_cov, head.final_param, head.final_sensitivity)
-    tail = fe.run(params, ys[None, 70:], threads=1, carry=carry)
+    prep = est.engine.prepare(recurrent(SoftmaxWeights()), params, batch=1)
+    full = nb.run(prep, ys[None], threads=1)
+    head = nb.run(prep, ys[None, :70], threads=1)
+    carry = (head.final.mean, head.final.cov, head.final.param, head.final.sensitivity)
+    tail = nb.run(prep, ys[None, 70:], threads=1, carry=carry)
     np.testing.assert_array_equal(tail.estimates.p[0], full.estimates.p[0, 70:])
-    np.testing.assert_array_equal(tail.final_sensitivity, full.final_sensitivity)
+    np.testing.assert_array_equal(tail.final.sensitivity, full.final.sensitivity)
 
 
 # --------------------------------------------------------------------------- batches and threads
@@ -147,42 +151,37 @@ def test_recurrent_batch_with_threads_equals_vmap(weights):
     Ys = np.stack([ys + 0.1 * rng.standard_normal(ys.shape) for _ in range(B)])
     Ys[rng.random(Ys.shape) < 0.1] = np.nan
     bp = params._replace(p0=jnp.linspace(-0.5, 1.5, B), Q=jnp.stack([params.Q * (1 + i) for i in range(B)]))
-    e = recurrent(weights)
+    spec = recurrent(weights)
     axes = est.AdaptiveParams(*[0 if np.ndim(leaf) > np.ndim(getattr(params, f)) else None
                                 for f, leaf in zip(params._fields, bp)])
-    final, ref = jax.jit(jax.vmap(lambda p, y: jax_run(e, p, y), in_axes=(axes, 0)))(bp, jnp.asarray(Ys))
-    fe = fast.from_estimator(e)
-    one = fe.run(bp, Ys, threads=1)
-    two = fe.run(bp, Ys, threads=2)
+    final, ref = jax.jit(jax.vmap(lambda p, y: jax_run(spec, p, y), in_axes=(axes, 0)))(bp, jnp.asarray(Ys))
+    prep = est.engine.prepare(spec, bp, batch=B)
+    one = nb.run(prep, Ys, threads=1)
+    two = nb.run(prep, Ys, threads=2)
     for f in FIELDS:
         assert_close(getattr(one.estimates, f), getattr(ref, f), TOL, f)
         np.testing.assert_array_equal(getattr(one.estimates, f), getattr(two.estimates, f))
-    assert_close(one.final_sensitivity, final.sensitivity, TOL, "final sensitivity")
-    np.testing.assert_array_equal(one.final_sensitivity, two.final_sensitivity)
+    assert_close(one.final.sensitivity, final.sensitivity, TOL, "final sensitivity")
+    np.testing.assert_array_equal(one.final.sensitivity, two.final.sensitivity)
 
 
 def test_pipeline_tuning_recurrent_runs_compiled_and_equals_jax():
-    """fast.make_estimators / run_estimators honour Tuning(mkf_sensitivity="recurrent")."""
+    """Tuning(mkf=MKFOptions(sensitivity="recurrent")) reaches the mKF spec and its compiled kernel, and
+    pipeline.run of the tuning's estimators on the compiled engine equals it on the JAX engine."""
     params, ys = random_problem(12, T=60)
     w = SoftmaxWeights()
-    models = SimpleNamespace(polytopic=SimpleNamespace(weights=w))
-    tuning = pipeline.Tuning(mkf_sensitivity="recurrent")
-    fes = fast.make_estimators(models, tuning)
-    assert fes["apROM-mKF"].sensitivity == "recurrent"
-    assert fast.make_estimators(models, pipeline.Tuning())["apROM-mKF"].sensitivity == "none"
+    specs = Tuning(mkf=est.MKFOptions(sensitivity="recurrent")).estimators(w)
+    mkf = {s.id: s for s in specs}["mkf"]
+    assert mkf.mkf.sensitivity == "recurrent" and est.engine.prepare(mkf, params).flags.recurrent
+    paper = {s.id: s for s in Tuning().estimators(w)}["mkf"]
+    assert paper.mkf.sensitivity == "none" and not est.engine.prepare(paper, params).flags.recurrent
     robust = est.KFParams(params.operators[1], params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(np.nan))
-
-    def oracle(p_true):
-        A = jax.vmap(lambda p: est.polytopic_operator(params, w, p))(jnp.asarray(p_true))
-        tile = lambda a: jnp.broadcast_to(a, (A.shape[0],) + a.shape)
-        return est.KFParams(A, tile(params.Q), tile(params.H), tile(params.R), tile(params.m0), tile(params.P0),
-                            jnp.asarray(p_true))
-
-    fp = pipeline.FilterParams(robust, params, oracle)
+    fp = est.FilterParams(robust, params)  # the known-p KF runs on est.known_p_params(params, w, p_true)
     Y = np.stack([ys, ys[::-1]])
     p_true = np.array([0.5, 0.5])
-    ref = pipeline.run_estimators(models, fp, tuning, Y, p_true).estimates
-    out = fast.run_estimators(models, fp, tuning, Y, p_true, threads=2).estimates
+    ref = pipeline.run(fp, Y, specs, p_true=p_true, engine="jax")
+    out = pipeline.run(fp, Y, specs, p_true=p_true, engine="numba", threads=2)
+    assert set(out) == set(ref) == {"rrom-kf", "jkf", "mkf", "known-p-kf"}
     for name in ref:
         for f in FIELDS:
             assert_close(getattr(out[name], f), getattr(ref[name], f), TOL, f"{name}.{f}")
@@ -191,22 +190,23 @@ def test_pipeline_tuning_recurrent_runs_compiled_and_equals_jax():
 # --------------------------------------------------------------------------- online API
 
 
-@pytest.mark.parametrize("engine", ["fast", "jax"])
+@pytest.mark.parametrize("engine", ["numba", "jax"])
 @pytest.mark.parametrize("weights", [SoftmaxWeights(), LinearInterpWeights()], ids=["softmax", "linear"])
 def test_online_recurrent_steps_equal_the_batch_filter(engine, weights):
     params, ys = random_problem(42, r=6, m=3, T=80)
-    e = recurrent(weights)
+    spec = recurrent(weights)
+    e = est.build(spec)
     batch = jax.jit(e.filter)(params, jnp.asarray(ys))
     jstep = jax.jit(lambda c, y: e.step(params, c, y))
     ref_carry = e.init(params)
-    state = online.init(e, params, engine=engine)
-    assert state.filter.kind == "mkf"
+    state = online.init(spec, params, engine=engine)
+    assert state.filter.spec.kind == "mkf" and state.filter.spec.mkf.sensitivity == "recurrent"
     for k, y in enumerate(ys):
         state, out = online.step(state, y)
         ref_carry, _ = jstep(ref_carry, jnp.asarray(y))
         for f in FIELDS:
             assert_close(getattr(out, f), getattr(batch, f)[k], TOL, f"step {k} {f}")
-        if engine == "fast":
+        if engine == "numba":
             mean, cov, param, sens = (a[0] for a in state.carry)
         else:
             mean, cov, sens = state.carry.state.mean, state.carry.state.cov, state.carry.sensitivity
@@ -217,9 +217,9 @@ def test_online_recurrent_steps_equal_the_batch_filter(engine, weights):
         assert_close(sens, ref_carry.sensitivity, TOL, f"step {k} sensitivity")
 
 
-def test_online_fast_recurrent_step_is_pure():
+def test_online_compiled_recurrent_step_is_pure():
     params, ys = random_problem(43, T=10)
-    s0 = online.init(fast.aprom_mkf(SoftmaxWeights(), sensitivity="recurrent"), params)
+    s0 = online.init(recurrent(SoftmaxWeights()), params)
     s1, _ = online.step(s0, ys[0])
     snapshot = [a.copy() for a in s1.carry]
     _, o2 = online.step(s1, ys[1])
@@ -235,19 +235,18 @@ def test_online_fast_recurrent_step_is_pure():
 
 def test_paper_mkf_keeps_a_zero_sensitivity_and_unknown_options_are_refused():
     params, ys = random_problem(9, T=40)
-    e = est.aprom_mkf(SoftmaxWeights())
-    res = fast.from_estimator(e).run(params, ys[None], threads=1)
-    np.testing.assert_array_equal(res.final_sensitivity, 0.0)
-    assert fast.from_estimator(e).sensitivity == "none"
-    # a carry without the sensitivity (the former 3-tuple) still runs
-    head = fast.from_estimator(e).run(params, ys[None, :20], threads=1)
-    tail = fast.from_estimator(e).run(params, ys[None, 20:], threads=1,
-                                      carry=(head.final_mean, head.final_cov, head.final_param))
+    prep = est.engine.prepare(est.dual_ukf(SoftmaxWeights()), params, batch=1)
+    res = nb.run(prep, ys[None], threads=1)
+    np.testing.assert_array_equal(res.final.sensitivity, 0.0)
+    assert not prep.flags.recurrent
+    # a carry without the sensitivity (mean, cov, [p, var p]) runs, the sensitivity starting at zero
+    head = nb.run(prep, ys[None, :20], threads=1)
+    tail = nb.run(prep, ys[None, 20:], threads=1, carry=(head.final.mean, head.final.cov, head.final.param))
     np.testing.assert_array_equal(tail.estimates.p[0], res.estimates.p[0, 20:])
     with pytest.raises(DataError, match="nonzero sensitivity"):  # the paper's kernel would ignore it
-        fast.from_estimator(e).run(params, ys[None, 20:], threads=1,
-                                   carry=(head.final_mean, head.final_cov, head.final_param, np.ones((1, 5))))
+        nb.run(prep, ys[None, 20:], threads=1,
+               carry=(head.final.mean, head.final.cov, head.final.param, np.ones((1, 5))))
     with pytest.raises(ConfigError, match="sensitivity"):
-        fast.aprom_mkf(SoftmaxWeights(), sensitivity="total")
+        est.MKFOptions(sensitivity="total")
     with pytest.raises(ConfigError, match="sensitivity"):
-        fast.FastEstimator("x", "mkf", SoftmaxWeights(), MerweScaledSigmaPoints(), sensitivity="total").prepare(params)
+        nb.prepare("mkf", params, weights=SoftmaxWeights(), scheme=MerweScaledSigmaPoints(), sensitivity="total")
