@@ -1,6 +1,7 @@
-"""The compiled engine's own API (dualest._numba): innovations equal the JAX engine's, pickling, single steps.
+"""The compiled engine's own API (dualest.estimators.numba): innovations equal the JAX engine's, pickling,
+single steps.
 
-Oracle for the innovations: :mod:`dualest.estimators` (``Estimate.innovation``, the
+Oracle for the innovations: the JAX engine (:func:`dualest.estimators.build`, ``Estimate.innovation``, the
 ``y - H x_pred`` of the state update, 0 for a missing sensor), on random problems with
 NaN-masked sensors and fully missing steps.
 """
@@ -13,12 +14,12 @@ import numpy as np
 import pytest
 
 import dualest  # noqa: F401
-from dualest import _numba as nb
 from dualest import estimators as est
+from dualest.estimators import numba as nb
 from dualest.errors import ConfigError, DataError
 from dualest.rom import LinearInterpWeights, SoftmaxWeights
 
-from test_fast import TOL, assert_close, random_problem
+from test_numba_equivalence import TOL, assert_close, random_problem
 
 W = SoftmaxWeights(1e-2)
 
@@ -27,22 +28,24 @@ def kf_params(params, p=0.3):
     return est.KFParams(params.operators[1], params.Q, params.H, params.R, params.m0, params.P0, jnp.asarray(p))
 
 
+# name: (the JAX reference's spec, its parameters, the options of nb.prepare for the same estimator)
 CASES = {
     "kf": lambda params: (est.rrom_kf(), kf_params(params), {}),
-    "jkf": lambda params: (est.aprom_jkf(W), params, {"weights": W}),
-    "jkf-linear": lambda params: (est.aprom_jkf(LinearInterpWeights()), params, {"weights": LinearInterpWeights()}),
-    "mkf": lambda params: (est.aprom_mkf(W), params, {"weights": W}),
-    "mkf-sensor": lambda params: (est.aprom_mkf(W, param_noise="sensor"), params,
+    "jkf": lambda params: (est.joint_ukf(W), params, {"weights": W}),
+    "jkf-linear": lambda params: (est.joint_ukf(LinearInterpWeights()), params, {"weights": LinearInterpWeights()}),
+    "mkf": lambda params: (est.dual_ukf(W), params, {"weights": W}),
+    "mkf-sensor": lambda params: (est.dual_ukf(W, options=est.MKFOptions(param_noise="sensor")), params,
                                   {"weights": W, "param_noise": "sensor"}),
-    "mkf-recurrent": lambda params: (est.aprom_mkf(W, sensitivity="recurrent"), params,
+    "mkf-recurrent": lambda params: (est.dual_ukf(W, options=est.MKFOptions(sensitivity="recurrent")), params,
                                      {"weights": W, "sensitivity": "recurrent"}),
 }
 
 
 def case(name, seed=3, **kw):
+    """The JAX reference estimator, its parameters, the compiled engine's Prepared and the measurements."""
     params, ys = random_problem(seed, **kw)
-    e, p, opts = CASES[name](params)
-    return e, p, nb.prepare(name.split("-")[0], p, **opts), ys
+    spec, p, opts = CASES[name](params)
+    return est.build(spec), p, nb.prepare(name.split("-")[0], p, **opts), ys
 
 
 @pytest.mark.parametrize("name", list(CASES))
