@@ -28,7 +28,8 @@ from scipy.stats import chi2
 
 from _shared import adaptive_params, simulate_linear, stable_kf_params
 from dualest import estimators as est
-from dualest import fast
+from dualest.estimators import numba as nb
+from dualest.filters.riccati import steady_state_cov
 from dualest.rom import SoftmaxWeights
 
 T, RUNS, R_DIM, M = 2000, 20, 4, 2
@@ -64,7 +65,7 @@ def kf_data():
 
 
 def _kf_runs(kp, ys):
-    e = est.rrom_kf()
+    e = est.build(est.rrom_kf())
 
     def one(y):
         final, out = jax.lax.scan(lambda c, yk: e.step(kp, c, yk), e.init(kp), y)
@@ -81,17 +82,15 @@ def _jax_kf(kp, ys):
     return np.asarray(out.x), np.asarray(out.x_var), np.asarray(out.nis), np.asarray(out.n_reported), np.asarray(covs)
 
 
-def _fast_kf(kp, ys):
-    res = fast.rrom_kf().run(kp, ys, threads=1)
+def _compiled_kf(kp, ys):
+    res = nb.run(est.engine.prepare(est.rrom_kf(), kp, batch=len(ys)), ys, threads=1)
     e = res.estimates
-    return e.x, e.x_var, e.nis, e.n_reported, res.final_cov
+    return e.x, e.x_var, e.nis, e.n_reported, res.final.cov
 
 
 def _nees_spacing(kp):
     """L with rho((I - K H) A)^L < 1e-3 for the steady-state gain."""
     A, Q, H, R = (np.asarray(a) for a in (kp.A, kp.Q, kp.H, kp.R))
-    from dualest.pipeline import steady_state_cov
-
     P = steady_state_cov(A, Q, H, R)  # posterior
     Pp = A @ P @ A.T + Q
     K = Pp @ H.T @ np.linalg.inv(H @ Pp @ H.T + R)
@@ -99,10 +98,10 @@ def _nees_spacing(kp):
     return int(np.ceil(np.log(1e-3) / np.log(rho)))
 
 
-@pytest.mark.parametrize("engine", ["jax", "fast"])
+@pytest.mark.parametrize("engine", ["jax", "numba"])
 def test_kf_nis_and_nees_are_chi_square_consistent(kf_data, engine):
     kp, xs, ys = kf_data
-    run = _jax_kf if engine == "jax" else _fast_kf
+    run = _jax_kf if engine == "jax" else _compiled_kf
     x, x_var, nis, n_rep, P_final = run(kp, ys)
     v, dof = nis_per_dof(nis, n_rep)
     assert_inside(v, dof, f"{engine} KF mean NIS per dof")
@@ -136,16 +135,16 @@ def adaptive_data():
 
 
 @pytest.mark.parametrize("kind", ["jkf", "mkf"])
-@pytest.mark.parametrize("engine", ["jax", "fast"])
+@pytest.mark.parametrize("engine", ["jax", "numba"])
 def test_adaptive_filters_nis_is_consistent_at_a_known_node(adaptive_data, kind, engine):
     params, w, p_true, ys = adaptive_data
-    e = est.aprom_jkf(w) if kind == "jkf" else est.aprom_mkf(w)
-    batch = jax.jit(jax.vmap(e.filter, in_axes=(None, 0)))  # compiled once, run twice
+    spec = est.joint_ukf(w) if kind == "jkf" else est.dual_ukf(w)
+    batch = jax.jit(jax.vmap(est.build(spec).filter, in_axes=(None, 0)))  # compiled once, run twice
 
     def run(pr):
         if engine == "jax":
             return jax.tree_util.tree_map(np.asarray, batch(pr, jnp.asarray(ys)))
-        return fast.from_estimator(e).filter_batch(pr, ys, threads=1)
+        return est.run(spec, pr, ys, engine="numba", threads=1)
 
     out = run(params)
     assert np.all(np.isfinite(out.nis))

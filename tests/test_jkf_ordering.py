@@ -44,7 +44,7 @@ import numpy as np
 import pytest
 
 from dualest import estimators as est
-from dualest import fast
+from dualest.estimators import numba as nb
 from dualest.filters.kalman import Gaussian, kf_update
 from dualest.filters.unscented import MerweScaledSigmaPoints, ukf_predict
 from dualest.rom import LinearInterpWeights
@@ -135,16 +135,17 @@ def closed_form(params, mean, cov, scheme, M):
 @pytest.fixture(scope="module")
 def steps():
     """The p-first estimator step, jitted once per scheme."""
-    return {s: jax.jit(est.aprom_jkf(W, s).step) for s in SCHEMES}
+    return {s: jax.jit(est.build(est.joint_ukf(W, s)).step) for s in SCHEMES}
 
 
 def predict_px(steps, params, mean, cov, scheme):
     """The estimator's p-first prediction: its step with every sensor missing (JAX and compiled)."""
     nan = np.full(M_DIM, np.nan)
     carry, _ = steps[scheme](params, est.JointCarry(Gaussian(jnp.asarray(mean), jnp.asarray(cov))), jnp.asarray(nan))
-    res = fast.aprom_jkf(W, scheme).run(params, nan[None, None], threads=1, carry=(mean, cov))
-    np.testing.assert_allclose(res.final_mean[0], carry.belief.mean, rtol=0, atol=TOL)
-    np.testing.assert_allclose(res.final_cov[0], carry.belief.cov, rtol=0, atol=TOL)
+    prep = est.engine.prepare(est.joint_ukf(W, scheme), params, batch=1)
+    res = nb.run(prep, nan[None, None], threads=1, carry=(mean, cov))
+    np.testing.assert_allclose(res.final.mean[0], carry.belief.mean, rtol=0, atol=TOL)
+    np.testing.assert_allclose(res.final.cov[0], carry.belief.cov, rtol=0, atol=TOL)
     return np.asarray(carry.belief.mean), np.asarray(carry.belief.cov)
 
 

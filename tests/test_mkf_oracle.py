@@ -13,9 +13,9 @@ Oracle (independent of the package's filter code; the weights are the closed for
    ``v^- + jitter``, :func:`dualest.filters.unscented.ukf_update`), then ``p^+ = clip(p^+)``;
 6. KF with ``A(p^+)``: ``x^- = A x``, ``P^- = A P A^T + Q``, update on the reported rows, Joseph form.
 
-Both engines (JAX ``estimators.mkf_step`` and the compiled ``fast.aprom_mkf``) must follow it to
-~1e-10 in every mean, covariance, p and var p, for both noise models, missing sensors, softmax and
-linear weights, and a parameter coordinate p^a with a != 1 (log p).
+Both engines running the same ``estimators.dual_ukf`` spec (JAX ``estimators.mkf_step`` and the
+compiled kernel) must follow it to ~1e-10 in every mean, covariance, p and var p, for both noise
+models, missing sensors, softmax and linear weights, and a parameter coordinate p^a with a != 1 (log p).
 """
 
 from functools import lru_cache
@@ -27,7 +27,7 @@ import pytest
 
 from _shared import adaptive_params, polytopic_np, simulate_linear
 from dualest import estimators as est
-from dualest import fast
+from dualest.estimators import numba as nb
 from dualest.filters.unscented import MerweScaledSigmaPoints
 from dualest.rom import LinearInterpWeights, SoftmaxWeights
 
@@ -105,11 +105,15 @@ CASES = [
 IDS = ["softmax", "softmax-log", "linear-log"]
 
 
+def _spec(weights, scheme, param_noise):
+    return est.dual_ukf(weights, scheme, est.MKFOptions(param_noise=param_noise))
+
+
 @lru_cache(maxsize=None)
 def _jax_run(weights, scheme, param_noise):
     """The JAX filter over a whole sequence, returning every step's carry and output (one compilation
     per (weights, scheme, noise) for the whole module)."""
-    e = est.aprom_mkf(weights, scheme, param_noise)
+    e = est.build(_spec(weights, scheme, param_noise))
 
     def run(params, ys):
         def body(c, y):
@@ -134,8 +138,7 @@ def test_both_engines_follow_the_explicit_mkf_step(case, param_noise):
     weights, scheme = case
     params, ys = _problem()
     carries, outs = _jax_run(weights, scheme, param_noise)(params, jnp.asarray(ys))
-    fe = fast.aprom_mkf(weights, scheme, param_noise)
-    prep = fe.prepare(params)
+    prep = est.engine.prepare(_spec(weights, scheme, param_noise), params, batch=1)
     # oracle, JAX and compiled each carry their own state (errors would accumulate, not cancel)
     x, P = np.asarray(params.m0), np.asarray(params.P0)
     p, v = float(params.p0), float(params.p_var0)
@@ -145,13 +148,13 @@ def test_both_engines_follow_the_explicit_mkf_step(case, param_noise):
         x, P, p_new, v, nis = explicit_mkf_step(params, weights, scheme, param_noise, x, P, p, v, y)
         moved.append(abs(p_new - p))
         p = p_new
-        res = fe.run(prep, y[None, None], threads=1, carry=fc)
-        fc = (res.final_mean, res.final_cov, res.final_param)
+        res = nb.run(prep, y[None, None], threads=1, carry=fc)
+        fc = (res.final.mean, res.final.cov, res.final.param)
         for name, (pm, vm, xm, Pm, nm) in {
             "jax": (carries.param.mean[k, 0], carries.param.cov[k, 0, 0], carries.state.mean[k], carries.state.cov[k],
                     outs.nis[k]),
-            "fast": (res.final_param[0, 0], res.final_param[0, 1], res.final_mean[0], res.final_cov[0],
-                     res.estimates.nis[0, 0]),
+            "numba": (res.final.param[0, 0], res.final.param[0, 1], res.final.mean[0], res.final.cov[0],
+                      res.estimates.nis[0, 0]),
         }.items():
             _close(pm, p, f"{name} p at step {k}")
             _close(vm, v, f"{name} var p at step {k}")
@@ -176,6 +179,6 @@ def test_the_innovation_noise_includes_the_process_noise():
     _, out_sens = _jax_run(w, scheme, "sensor")(with_q, y)
     np.testing.assert_allclose(float(out_innov.p[0]), float(out_sens.p[0]), rtol=0, atol=1e-12)
     np.testing.assert_allclose(float(out_innov.p_var[0]), float(out_sens.p_var[0]), rtol=0, atol=1e-12)
-    ref = fast.aprom_mkf(w, scheme, "innovation").filter(params, ys[:1])
-    np.testing.assert_allclose([ref.p[0], ref.p_var[0]], [float(out_sens.p[0]), float(out_sens.p_var[0])], rtol=0,
+    ref = est.run(_spec(w, scheme, "innovation"), params, ys[None, :1], engine="numba", threads=1)
+    np.testing.assert_allclose([ref.p[0, 0], ref.p_var[0, 0]], [float(out_sens.p[0]), float(out_sens.p_var[0])], rtol=0,
                                atol=1e-12)
