@@ -276,7 +276,7 @@ def test_compiled_engine_runs_the_recurrent_mkf_and_equals_jax():
     for f in ("x", "x_var", "p", "p_var", "nis"):
         np.testing.assert_allclose(getattr(out, f), np.asarray(getattr(batch, f)), rtol=0, atol=1e-9, err_msg=f)
     # both online engines run it, step by step equal to the batch filter
-    for engine in ("fast", "jax"):
+    for engine in ("numba", "jax"):
         state = online.init(spec, params, engine=engine)
         for k, y in enumerate(ys[:5]):
             state, step_out = online.step(state, np.asarray(y))

@@ -9,13 +9,13 @@ import pytest
 
 import dualest  # noqa: F401  (float64)
 from dualest import estimators as est
-from dualest import fast
-from dualest._numba.weights import _dweights_into, _weights_into
+from dualest.estimators import numba as nb
+from dualest.estimators.numba.weights import _dweights_into, _weights_into
 from dualest.errors import ConfigError
 from dualest.filters.unscented import MerweScaledSigmaPoints
 from dualest.rom import LinearInterpWeights, PolytopicROM, SoftmaxWeights, fit_joint_operators, param_coordinate
 
-from test_fast import compare, random_problem
+from test_numba_equivalence import compare, random_problem
 
 POWERS = [0.0, -1.0, 0.5, -2.0]
 
@@ -50,7 +50,7 @@ IDS = ["softmax-log", "softmax0.3-inv", "linear-log", "linear-inv", "linear-sqrt
 @pytest.mark.parametrize("weights", WEIGHTS, ids=IDS)
 def test_compiled_weights_and_derivative_are_jax(weights):
     centers = np.array([1.0, 2.2, 2.9, 4.0])
-    kind, eps, power = fast.weight_spec(weights)
+    kind, eps, power = nb.weight_spec(weights)
     assert power == weights.power
     jw = jax.jit(lambda p: weights(jnp.clip(p, centers[0], centers[-1]), jnp.asarray(centers), 3.0))
     jd = jax.jit(jax.jacfwd(lambda p: weights(jnp.clip(p, centers[0], centers[-1]), jnp.asarray(centers), 3.0)))
@@ -73,17 +73,17 @@ def test_compiled_filters_equal_jax_in_a_power_coordinate(seed, weights):
     params, ys = random_problem(seed + 50)
     params = _positive(params)
     scheme = MerweScaledSigmaPoints()
-    compare(est.aprom_jkf(weights, scheme), params, ys)
-    compare(est.aprom_mkf(weights, scheme), params, ys)
-    compare(est.aprom_mkf(weights, scheme, sensitivity="recurrent"), params, ys)
+    compare(est.joint_ukf(weights, scheme), params, ys)
+    compare(est.dual_ukf(weights, scheme), params, ys)
+    compare(est.dual_ukf(weights, scheme, est.MKFOptions(sensitivity="recurrent")), params, ys)
 
 
 def test_the_coordinate_changes_the_estimate():
     """Not a no-op: the same problem in log p and in p gives different parameter estimates."""
     params, ys = random_problem(60)
     params = _positive(params)
-    p_log = np.asarray(fast.aprom_jkf(LinearInterpWeights(0.0)).filter(params, ys).p)
-    p_lin = np.asarray(fast.aprom_jkf(LinearInterpWeights()).filter(params, ys).p)
+    p_log = est.run(est.joint_ukf(LinearInterpWeights(0.0)), params, ys[None], engine="numba").p[0]
+    p_lin = est.run(est.joint_ukf(LinearInterpWeights()), params, ys[None], engine="numba").p[0]
     assert np.max(np.abs(p_log - p_lin)) > 1e-3
 
 
@@ -97,21 +97,31 @@ def test_non_positive_parameters_are_refused_with_a_clear_error():
                      Q=np.eye(3), weights=LinearInterpWeights(-1.0))
     params, ys = random_problem(1)  # centers from -1
     with pytest.raises(ConfigError, match="positive training parameters"):
-        fast.aprom_jkf(LinearInterpWeights(0.0)).filter(params, ys)
+        est.run(est.joint_ukf(LinearInterpWeights(0.0)), params, ys[None], engine="numba")
     with pytest.raises(ConfigError, match="power must be finite"):
         SoftmaxWeights(power=float("nan"))
 
 
 def test_study_configs_check_the_coordinate():
-    from dualest import pipeline, study
+    from dataclasses import replace
+
+    from dualest.choice import LeaveOneOut
     from dualest.experiments.burgers import BurgersStudy
     from dualest.experiments.cylinder import CylinderStudy
+    from dualest.tuning import Recipe, RomChoice, recommended
 
-    with pytest.raises(ConfigError, match="param_power must be 'loo' or a finite number"):
-        CylinderStudy(param_power="log")
+    rec = recommended()
+    with pytest.raises(ConfigError, match=r"RomChoice.coordinate must be None or LeaveOneOut\(criterion='filter'\)"):
+        CylinderStudy(recipe=replace(rec, rom=replace(rec.rom, coordinate="log")))
     with pytest.raises(ConfigError, match="positive training parameters"):
-        BurgersStudy(param_power=0.0)  # p = 0 is a Burgers training value
-    assert CylinderStudy().param_power == "loo" and BurgersStudy().param_power == 1.0
-    with pytest.raises(ConfigError, match="needs local_fit='joint' and ridge='loo-filter'"):
-        study.estimate_and_score(None, None, None, rank=2, noise_std=0.1, seed=0, tuning=pipeline.Tuning(), p_tol=1.0,
-                                 local_fit="joint", ridge="loo", param_power="loo")
+        BurgersStudy(recipe=Recipe(rom=RomChoice(weights=SoftmaxWeights(power=0.0))))  # p = 0 is a Burgers training value
+    # the cylinder chooses its coordinate by the filter's leave-one-out error; Burgers keeps p
+    cyl, bur = CylinderStudy().recipe.rom, BurgersStudy().recipe.rom
+    assert isinstance(cyl.coordinate, LeaveOneOut) and cyl.coordinate.criterion == "filter"
+    assert bur.coordinate is None and bur.weights.power == 1.0
+    # a coordinate chosen by the filter needs the joint fit with a filter-chosen ridge
+    with pytest.raises(ConfigError, match=r"needs ridge=LeaveOneOut\(criterion='filter'\)"):
+        RomChoice(LinearInterpWeights(), "joint", ridge=LeaveOneOut(criterion="one-step"),
+                  coordinate=LeaveOneOut(criterion="filter"))
+    with pytest.raises(ConfigError, match="takes no degree, ridge or coordinate"):
+        RomChoice(LinearInterpWeights(), "dmd", coordinate=LeaveOneOut(criterion="filter"))

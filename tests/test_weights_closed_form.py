@@ -2,8 +2,8 @@
 
 Softmax (the paper): ``w_i = softmax_i(1 / (eps + |p - p_i| / (p_max - p_min)))``; in a coordinate
 p^a (a != 1; log p for a = 0) the same with ``|h(p) - h(p_i)| / |h(p_max) - h(p_min)|``.  Checked in
-both engines (JAX ``SoftmaxWeights`` and the compiled ``fast._weights_into``) on nodes 50..100
-(range 50), and the compiled derivative ``fast._dweights_into`` against ``jax.jacfwd``, itself
+both engines (JAX ``SoftmaxWeights`` and the compiled ``dualest.estimators.numba.weights._weights_into``)
+on nodes 50..100 (range 50), and the compiled derivative ``_dweights_into`` against ``jax.jacfwd``, itself
 checked against a central difference of the closed form.
 """
 
@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from _shared import closed_form_weights
-from dualest import fast
+from dualest.estimators import numba as nb
+from dualest.estimators.numba.weights import _dweights_into, _weights_into
 from dualest.rom import LinearInterpWeights, SoftmaxWeights
 
 CENTERS = np.array([50.0, 60.0, 75.0, 100.0])
@@ -60,11 +61,11 @@ IDS = ["softmax", "softmax0.3", "softmax-log", "softmax0.3-inv", "linear", "line
 
 @pytest.mark.parametrize("weights", WEIGHTS, ids=IDS)
 def test_compiled_weights_equal_the_closed_form_with_the_clip(weights):
-    kind, eps, power = fast.weight_spec(weights)
+    kind, eps, power = nb.weight_spec(weights)
     name = "softmax" if isinstance(weights, SoftmaxWeights) else "linear"
     w = np.empty(len(CENTERS))
     for p in INSIDE + OUTSIDE:
-        fast._weights_into(p, CENTERS, kind, eps, power, w)
+        _weights_into(p, CENTERS, kind, eps, power, w)
         np.testing.assert_allclose(w, closed_form_weights(p, CENTERS, name, eps, power), rtol=1e-12, atol=1e-15,
                                    err_msg=f"p = {p}")
 
@@ -74,15 +75,15 @@ def test_compiled_derivative_equals_jax_and_the_closed_form_at_range_50(weights)
     """``d/dp w(clip(p))``: compiled vs ``jax.jacfwd`` everywhere (nodes and ends included, where
     both take JAX's one-sided rules); jacfwd vs a central difference of the closed form between
     the nodes (where w is smooth)."""
-    kind, eps, power = fast.weight_spec(weights)
+    kind, eps, power = nb.weight_spec(weights)
     name = "softmax" if isinstance(weights, SoftmaxWeights) else "linear"
     c = jnp.asarray(CENTERS)
     jd = jax.jit(jax.jacfwd(lambda p: weights(jnp.clip(p, c[0], c[-1]), c, c[-1] - c[0])))
     w, dw = np.empty(len(CENTERS)), np.empty(len(CENTERS))
     for p in INSIDE + OUTSIDE:
         want = np.asarray(jd(jnp.float64(p)))
-        fast._weights_into(p, CENTERS, kind, eps, power, w)
-        fast._dweights_into(p, CENTERS, kind, eps, power, w, dw)
+        _weights_into(p, CENTERS, kind, eps, power, w)
+        _dweights_into(p, CENTERS, kind, eps, power, w, dw)
         np.testing.assert_allclose(dw, want, rtol=1e-11, atol=1e-13, err_msg=f"p = {p}")
     smooth = [54.0, 55.0, 67.0, 68.0, 86.0, 88.0]  # near the midpoints, where the softmax weights change
     for p in smooth:
