@@ -50,21 +50,26 @@ def test_one_draw_reproduces_the_study_claims_and_more_draws_spread(small):
     claims = {(c["estimator"], c["p"]): c for c in st.claims(one["rows"], study.test_params, 5.0, 0.01)}
     s1 = replace(study, noise_draws=1)
     res = st.estimate_and_score(
-        train, refs, sensors, rank=s1.rank, noise_std=s1.noise_std, seed=s1.seed, tuning=s1.tuning,
+        train, refs, sensors, rank=s1.rank, noise_std=s1.noise_std, seed=s1.seed, recipe=s1.recipe,
         p_tol=s1.p_tol, test_params=s1.test_params, noise_draws=3,
     ).results
     rob = res["noise_draws"]
     assert rob["n_draws"] == 3
     # noise_draws=1 path through the function itself: equal to the claims of draw 0
-    from dualest import fast_rom, pipeline
+    from dualest import pipeline, selection
+    from dualest.estimators import ADAPTIVE_IDS
+    from dualest.evaluate.scoring import reference_stats
+    from dualest.rom import fit_models
 
-    models = fast_rom.fit_models(train, s1.rank, None, s1.weights, {"eps": s1.eps})
-    fp = pipeline.filter_params(models, train, sensors, s1.noise_std, s1.tuning)
-    stats = pipeline.reference_stats(refs, models.robust.U, pipeline.fit_lifts(models, train, fp, s1.tuning))
-    r1 = st.noise_draw_robustness(models, fp, s1.tuning, refs, sensors, stats, noise_std=s1.noise_std,
-                                  seed=s1.seed, n_draws=1, test_params=s1.test_params, min_ratio=5.0)
+    rom, tuning = s1.recipe.rom, s1.recipe.tuning
+    models = fit_models(train, s1.rank, weights=rom.weights, local_fit=rom.local_fit)
+    fp = pipeline.filter_params(models, train, sensors, s1.noise_std, tuning)
+    stats = reference_stats(refs, models.robust.U, selection.fit_lifts(models, train, fp, tuning.reconstruction))
+    specs = s1.recipe.estimators(models.polytopic.weights)
+    r1 = st.noise_draw_robustness(fp, specs, refs, sensors, stats, noise_std=s1.noise_std, seed=s1.seed, n_draws=1,
+                                  test_params=s1.test_params, min_ratio=5.0, engine="numba")
     for row in r1["rows"]:
-        if row["estimator"] in st.ADAPTIVE:
+        if row["estimator"] in ADAPTIVE_IDS:
             c = claims[(row["estimator"], row["p"])]
             np.testing.assert_allclose(row["ratio_pooled"], c["rel_mse_ratio_vs_rrom"], rtol=1e-6)
             assert row["ratio_min"] == row["ratio_max"] == row["ratio_pooled"]
