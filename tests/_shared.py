@@ -1,7 +1,7 @@
 """Shared test helpers: optional peers, small problem builders and closed-form oracles.
 
 Imported by test modules (``from _shared import ...``; ``tests/`` is on ``sys.path`` under
-pytest's default import mode, as ``from test_fast import ...`` in other tests relies on) and
+pytest's default import mode, as ``from test_numba_equivalence import ...`` in other tests relies on) and
 wrapped as fixtures in ``tests/conftest.py``.
 """
 

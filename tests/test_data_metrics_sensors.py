@@ -98,7 +98,7 @@ def test_orthonormal_shortcut_equals_the_direct_formula():
     z = rng.standard_normal((3, 20, 64))
     z[0] = (z[0] @ U) @ U.T + 1e-6 * z[0]  # nearly in range(U): tiny errors
     xs = {"a": z @ U + 1e-3 * rng.standard_normal((3, 20, 5)), "b": rng.standard_normal((3, 20, 5))}
-    fast = metrics.relative_mses_orthonormal(z, xs, U)
+    shortcut = metrics.relative_mses_orthonormal(z, xs, U)
     for name, x in xs.items():
-        np.testing.assert_allclose(fast[name], metrics.relative_mse(z, x, U), rtol=1e-7, atol=1e-14)
-    np.testing.assert_allclose(fast["lower bound"], metrics.projection_mse(z, U), rtol=1e-6, atol=1e-15)
+        np.testing.assert_allclose(shortcut[name], metrics.relative_mse(z, x, U), rtol=1e-7, atol=1e-14)
+    np.testing.assert_allclose(shortcut["lower bound"], metrics.projection_mse(z, U), rtol=1e-6, atol=1e-15)
