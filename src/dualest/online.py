@@ -68,14 +68,15 @@ class OnlineState(NamedTuple):
 def init(spec: EstimatorSpec, params, engine: str = "numba") -> OnlineState:
     """Validate ``params`` once, and return the prior state (no measurement used yet)."""
     eng.check_engine(engine)
-    prep = eng.prepare(spec, params, batch=1)  # the same validation for both engines
     if engine == "numba":
+        prep = eng.prepare(spec, params, batch=1)
         return OnlineState(OnlineFilter(spec, engine, prep.m, prep.r, prep, params), nb.init_carry(prep), -1)
     import jax
 
+    m, r = (int(n) for n in np.shape(params.H))  # the JAX engine runs any weight function and sigma-point scheme
     e = eng.build(spec)
     stepper = jax.jit(lambda carry, y: e.step(params, carry, y))
-    return OnlineState(OnlineFilter(spec, engine, prep.m, prep.r, stepper, params), e.init(params), -1)
+    return OnlineState(OnlineFilter(spec, engine, m, r, stepper, params), e.init(params), -1)
 
 
 def _check_y(y, m: int, k: int) -> np.ndarray:

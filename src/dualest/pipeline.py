@@ -18,6 +18,7 @@ import numpy as np
 from .data import TrajectorySet
 from .errors import ConfigError, DataError
 from .estimators import engine as eng
+from .estimators.engine import check_measurements  # noqa: F401  (part of the pipeline's API)
 from .estimators.params import AdaptiveParams, Estimate, FilterParams, KFParams
 from .estimators.spec import EstimatorSpec
 from .rom import Models, fit_models, leave_one_out_residual_cov
@@ -94,30 +95,6 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
         p_var0=jnp.asarray(p_var0), q_p=jnp.asarray((pm.walk_std_per_step * dp) ** 2),
     )
     return FilterParams(robust, adaptive)
-
-
-def check_measurements(ys, n_meas: int, name: str = "ys") -> np.ndarray:
-    """Validate a batch of measurement sequences before any computation.
-
-    ``ys`` is ``(batch, time, n_meas)`` (or a list of ``(time, n_meas)`` arrays of
-    one length); NaN marks a sensor that did not report, infinities are errors.
-    """
-    if isinstance(ys, (list, tuple)):
-        shapes = {np.shape(y) for y in ys}
-        if len(shapes) > 1:
-            raise DataError(f"{name}: measurement sequences have different shapes {sorted(shapes)}")
-    try:
-        ys = np.array(ys, dtype=float, order="C")
-    except (TypeError, ValueError) as exc:
-        raise DataError(f"{name}: measurements must be numeric arrays ({exc})") from None
-    if ys.ndim != 3 or ys.shape[2] != n_meas or ys.shape[1] < 1:
-        raise DataError(
-            f"{name}: measurements must have shape (batch, time, {n_meas}) for {n_meas} sensors, got {ys.shape}"
-        )
-    if np.isinf(ys).any():
-        k = tuple(int(i) for i in np.argwhere(np.isinf(ys))[0])
-        raise DataError(f"{name}: infinite measurement at index {k} (use NaN to mark a missing sensor value)")
-    return ys
 
 
 def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, engine: str = "numba",

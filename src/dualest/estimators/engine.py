@@ -71,6 +71,30 @@ def _jax_batch(spec: EstimatorSpec, axes):
     return jax.jit(jax.vmap(e.filter, in_axes=(axes, 0)))
 
 
+def check_measurements(ys, n_meas: int, name: str = "ys") -> np.ndarray:
+    """Validate a batch of measurement sequences before any computation.
+
+    ``ys`` is ``(batch, time, n_meas)`` (or a list of ``(time, n_meas)`` arrays of
+    one length); NaN marks a sensor that did not report, infinities are errors.
+    """
+    if isinstance(ys, (list, tuple)):
+        shapes = {np.shape(y) for y in ys}
+        if len(shapes) > 1:
+            raise DataError(f"{name}: measurement sequences have different shapes {sorted(shapes)}")
+    try:
+        ys = np.array(ys, dtype=float, order="C")
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{name}: measurements must be numeric arrays ({exc})") from None
+    if ys.ndim != 3 or ys.shape[2] != n_meas or ys.shape[1] < 1:
+        raise DataError(
+            f"{name}: measurements must have shape (batch, time, {n_meas}) for {n_meas} sensors, got {ys.shape}"
+        )
+    if np.isinf(ys).any():
+        k = tuple(int(i) for i in np.argwhere(np.isinf(ys))[0])
+        raise DataError(f"{name}: infinite measurement at index {k} (use NaN to mark a missing sensor value)")
+    return ys
+
+
 def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", threads: int | None = None) -> Estimate:
     """``spec`` over ``ys (batch, time, m)`` (validated float64; NaN = missing sensor) on ``engine``.
 
@@ -78,6 +102,7 @@ def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", t
     known-p KF).  ``threads``: the compiled engine's worker threads across sequences (default: all CPUs).
     """
     check_engine(engine)
+    ys = check_measurements(ys, int(np.shape(params.H)[-2]))
     if engine == "jax":
         out = _jax_batch(spec, _batch_axes(params))(params, jax.numpy.asarray(ys))
         return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(out))

@@ -13,9 +13,9 @@ and a real-time loop (call it once per new measurement).
 
 Estimators (Mowlavi & Benosman, Sec. IV):
 
-* ``rrom-kf`` — robust ROM :math:`x_{k+1} = A_r x_k + w_k`, linear KF.
-* ``kf`` (oracle ``aprom-kf``) — the same KF with :math:`\bar A_r(p)` at a known p.
-* ``aprom-jkf`` — one UKF on the joint state :math:`s = [p; x]` (parameter
+* ``rrom-kf`` (rROM-KF) — robust ROM :math:`x_{k+1} = A_r x_k + w_k`, linear KF.
+* ``known-p-kf`` — the same KF with :math:`\bar A_r(p)` at a known p.
+* ``jkf`` (apROM-jKF) — one UKF on the joint state :math:`s = [p; x]` (parameter
   first, see below) with :math:`f(p, x) = [p;\ \bar A_r(\mathrm{clip}(p)) x]`,
   process noise :math:`\mathrm{blkdiag}(q_p, Q)`.  The measurement
   :math:`y = H x + v` is linear, so the update is the exact Kalman update.
@@ -27,12 +27,12 @@ Estimators (Mowlavi & Benosman, Sec. IV):
   first its first column is the only one with a nonzero p entry, so all
   sigma points but the two :math:`m \pm L_0` share :math:`p = m_p`: the
   transition needs :math:`\bar A_r` at three parameter values instead of
-  :math:`2n + 1`, which the compiled kernel (:mod:`dualest.fast`) exploits.
+  :math:`2n + 1`, which the compiled kernel (:mod:`dualest.estimators.numba`) exploits.
   (With :math:`[x; p]` the factor's p row is full and every point has its
   own p.)  The :class:`Estimate` fields keep their meaning; the estimates
   themselves differ from those of the :math:`[x; p]` UKF (other sigma points),
   mostly while p is still uncertain.
-* ``aprom-mkf`` — modular (dual) estimation.  At step k a parameter UKF
+* ``mkf`` (apROM-mKF) — modular (dual) estimation.  At step k a parameter UKF
   (random walk :math:`p_k = p_{k-1} + \eta`, observation
   :math:`y_k = H \bar A_r(p_k) \hat x_{k-1} + \nu`) updates :math:`\hat p_k`,
   then a state filter with :math:`\bar A_r(\hat p_k)` predicts and updates

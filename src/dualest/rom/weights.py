@@ -1,7 +1,7 @@
 """Weight functions of the polytopic ROM: ``A(p) = sum_i w_i(p) A_i``.
 
 Each is a frozen dataclass called as ``weights(p, centers, p_range)`` (JAX, jit/vmap/grad
-friendly).  The compiled engine evaluates the same functions in :mod:`dualest._numba.weights`
+friendly).  The compiled engine evaluates the same functions in :mod:`dualest.estimators.numba.weights`
 (tested equal, derivatives included).
 """
 

@@ -14,7 +14,7 @@ path is slow on a CPU:
   step costs 100+ us of dispatch per call and a compiled one a few us.
 
 Equivalence with :mod:`dualest.estimators` is tested to ~1e-9 (means,
-covariances, p, innovations) in ``tests/test_fast.py`` and
+covariances, p, innovations) in ``tests/test_numba_equivalence.py`` and
 ``tests/test_numba_engine.py``.  Only the order of floating-point operations
 differs, through the reformulations documented in :mod:`.jkf` (the joint UKF's
 transition), :mod:`.linalg` (the measurement update) and :mod:`.mkf` (the modular

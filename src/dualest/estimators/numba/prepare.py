@@ -149,7 +149,7 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     :class:`dualest.rom.SoftmaxWeights` or :class:`~dualest.rom.LinearInterpWeights`;
     ``scheme``: a :class:`~dualest.filters.unscented.MerweScaledSigmaPoints` (default one if
     None); ``param_noise`` / ``sensitivity``: the mKF's options, as in
-    :func:`dualest.estimators.aprom_mkf`.  Raises :class:`~dualest.errors.DataError` for
+    :func:`dualest.estimators.dual_ukf`.  Raises :class:`~dualest.errors.DataError` for
     malformed parameters and :class:`~dualest.errors.ConfigError` for unsupported options.
     """
     check_options(kind, param_noise, sensitivity)
