@@ -98,3 +98,25 @@ def test_eigen_angles_are_the_rotation_frequencies():
     A = block_diag([[1.0]], rot(0.3, 0.99), rot(0.6), rot(2.0, 0.5))
     Q, _ = np.linalg.qr(np.random.default_rng(0).standard_normal((7, 7)))
     np.testing.assert_allclose(eigen_angles(Q @ A @ Q.T), [0.0, 0.3, 0.6, 2.0], atol=1e-12)
+
+
+# Frozen numbers of the quick cylinder study (recommended recipe, CI mesh, seed 0, compiled engine): the
+# digits that must not drift.  A change that moves them changes the method's results or the full-order
+# model: regenerate the studies and update these numbers in the same commit, saying why.
+FROZEN_QUICK_CLAIMS = {  # (estimator, Re): (rROM-KF / estimator relative MSE, max final |Re_hat - Re|)
+    ("jkf", 70.0): (3.975, 1.020),
+    ("mkf", 70.0): (4.297, 0.813),
+    ("jkf", 90.0): (2.055, 0.412),
+    ("mkf", 90.0): (1.924, 0.444),
+}
+
+
+def test_quick_study_reproduces_its_frozen_numbers(quick_cylinder):
+    _, results = quick_cylinder
+    got = {(c["estimator"], c["p"]): c for c in results["claims"]}
+    assert set(got) == set(FROZEN_QUICK_CLAIMS)
+    for key, (ratio, re_err) in FROZEN_QUICK_CLAIMS.items():
+        assert got[key]["rel_mse_ratio_vs_rrom"] == pytest.approx(ratio, rel=2e-3), key
+        assert got[key]["p_final_abs_error_max"] == pytest.approx(re_err, abs=2e-3), key
+    fit = results["rom"]["polytopic_fit"]
+    assert fit["power"] == 1.0 and fit["ridge"] == pytest.approx(3.162e-8, rel=1e-3)
