@@ -25,6 +25,18 @@ def in_ci() -> bool:
     return os.environ.get("CI", "").strip().lower() == "true"
 
 
+def require_openfoam() -> None:
+    """Skip the test when OpenFOAM is not installed, locally; fail it in CI (``CI=true``), where the
+    install script must have put it there."""
+    from dualest.systems import cylinder as cyl
+
+    if cyl.openfoam_available():
+        return
+    if in_ci():
+        pytest.fail("CI is set but OpenFOAM is missing: " + cyl.install_hint(), pytrace=False)
+    pytest.skip("OpenFOAM not installed (" + cyl.install_hint() + ")")
+
+
 def require(module_name: str):
     """Import an optional peer (filterpy, dynamax, pydmd, ...): skip the test locally when it is
     missing, fail it in CI (``CI=true``), where a missing peer means a broken install step."""

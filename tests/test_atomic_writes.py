@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dualest.data import trajectories as data
+from dualest.data import files as data
 from dualest.data import TrajectorySet, atomic_write_bytes, atomic_write_text, load_trajectories, save_trajectories
 
 

@@ -10,11 +10,11 @@ installs OpenFOAM with scripts/install_openfoam.sh), where it fails instead.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _shared import require_openfoam
 
 from dualest.systems import cylinder as cyl
 from dualest.systems.cylinder import (
@@ -272,17 +272,9 @@ def test_missing_openfoam_message(monkeypatch):
 # --------------------------------------------------------------------------
 
 
-def _require_openfoam_or_skip():
-    if cyl.openfoam_available():
-        return
-    if os.environ.get("CI"):
-        pytest.fail("CI is set but OpenFOAM is missing: " + cyl.install_hint())
-    pytest.skip("OpenFOAM not installed (" + cyl.install_hint() + ")")
-
-
 @pytest.fixture(scope="module")
 def ci_run(tmp_path_factory):
-    _require_openfoam_or_skip()
+    require_openfoam()
     workdir = Path(tmp_path_factory.mktemp("cylinder"))
     cfg = CylinderConfig.ci()
     (run,) = cyl.simulate_cylinder(cfg, [100.0], workdir, progress=False)

@@ -11,12 +11,12 @@ variable ``CI`` is set, where it fails instead (as tests/test_cylinder.py).
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
+from _shared import require_openfoam
 import xarray as xr
 
 from dualest.data import TrajectorySet, read_openfoam_cases, read_dataset, save_trajectories
@@ -27,14 +27,6 @@ from dualest.systems.cylinder.reader import mesh_cell_centres
 
 TINY = dict(n_front=4, n_side=4, n_rear=4, n_radial=4, n_upstream=3, n_wake=4, n_lateral=3,
             wall_cell_size=0.2, end_time=1.0)
-
-
-def _require_openfoam_or_skip():
-    if cyl.openfoam_available():
-        return
-    if os.environ.get("CI"):
-        pytest.fail("CI is set but OpenFOAM is missing: " + cyl.install_hint())
-    pytest.skip("OpenFOAM not installed (" + cyl.install_hint() + ")")
 
 
 def _solve(cfg, Re, path) -> Path:
@@ -54,7 +46,7 @@ def _tree_hash(folder: Path) -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def cases(tmp_path_factory):
-    _require_openfoam_or_skip()
+    require_openfoam()
     root = Path(tmp_path_factory.mktemp("foam"))
     cfg = cyl.CylinderConfig.ci().replace(**TINY)
     a = _solve(cfg, 80.0, root / "re80")

@@ -151,7 +151,7 @@ def test_own_layout_is_a_user_layout_too(tmp_path):
     np.testing.assert_array_equal(again.snapshots, ts.snapshots)
     assert again.space_dims == ts.space_dims and again.coord_dims == ts.coord_dims
     # the same layout in a zarr store is recognised and its checksum verified
-    from dualest.data.trajectories import to_dataset
+    from dualest.data.files import to_dataset
 
     ds, _ = to_dataset(ts)
     ds.to_zarr(tmp_path / "own.zarr", zarr_format=2)

@@ -107,7 +107,7 @@ def test_corrupt_or_foreign_files_are_refused(saved, tmp_path):
 
 
 def test_a_failed_save_leaves_the_old_file_and_no_temporary(saved, tmp_path, monkeypatch):
-    import dualest.model_io as mio
+    import os
 
     model, path, _ = saved
     target = tmp_path / "m.h5"
@@ -117,7 +117,7 @@ def test_a_failed_save_leaves_the_old_file_and_no_temporary(saved, tmp_path, mon
     def boom(*a, **k):
         raise OSError("disk full")
 
-    monkeypatch.setattr(mio.os, "replace", boom)
+    monkeypatch.setattr(os, "replace", boom)
     with pytest.raises(OSError, match="disk full"):
         model.save(target)
     assert target.read_bytes() == before

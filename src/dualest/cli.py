@@ -136,7 +136,6 @@ def _add_model_verbs(sub) -> None:
 
 
 def _fit(args) -> int:
-    from .data import read_dataset
     from .data.points import parse_sensors
     from .model import fit
 

@@ -11,12 +11,11 @@ on the training data's grid.
 from __future__ import annotations
 
 import csv
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .data import atomic_path
 from .errors import DataError
 from .estimators.spec import LABELS
 
@@ -108,16 +107,6 @@ def estimates_dataset(model, estimates: dict, times=None, field_steps=()):
 
 def write_dataset(ds, path) -> Path:
     """Write ``ds`` to netCDF atomically (temporary file in the same folder, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         ds.to_netcdf(tmp, engine="h5netcdf")
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    return path
+    return Path(path)

@@ -23,14 +23,13 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 
 from ._version import __version__
+from .data import atomic_path
 from .errors import CorruptDataError, DataError
 from .estimators.params import AdaptiveParams, FilterParams, KFParams
 from .rom import LinearInterpWeights, Lift, LinearROM, Models, PolytopicROM, SoftmaxWeights
@@ -78,10 +77,7 @@ def save(model, path, provenance: dict | None = None) -> Path:
     import h5py
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             rob, poly = model.models.robust, model.models.polytopic
             g = f.create_group("robust")
@@ -129,12 +125,6 @@ def save(model, path, provenance: dict | None = None) -> Path:
                 "provenance": _json(provenance or {}),
             })
             f.attrs["checksum"] = _checksum(f)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
     return path
 
 

@@ -142,16 +142,17 @@ def burgers_state(ds, folder: Path) -> list[Path]:
     return _save(fig, folder, "state_final")
 
 
-def burgers_figures(series_path: Path, folder: Path) -> list[Path]:
+def _draw(series_path: Path, folder: Path, figures) -> list[Path]:
+    """Each of ``figures`` (``fn(ds, folder) -> paths``) drawn from the series file."""
     import xarray as xr
 
     with xr.open_dataset(series_path, engine="h5netcdf") as ds:
         ds = ds.load()
-    folder = Path(folder)
-    paths = []
-    for fn in (weights_figure, error_vs_time, burgers_state, param_vs_time, error_vs_param):
-        paths += fn(ds, folder)
-    return paths
+    return [p for fn in figures for p in fn(ds, Path(folder))]
+
+
+def burgers_figures(series_path: Path, folder: Path) -> list[Path]:
+    return _draw(series_path, folder, (weights_figure, error_vs_time, burgers_state, param_vs_time, error_vs_param))
 
 
 def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
@@ -194,16 +195,10 @@ def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
 
 
 def cylinder_figures(series_path: Path, folder: Path) -> list[Path]:
-    import xarray as xr
+    from functools import partial
 
-    with xr.open_dataset(series_path, engine="h5netcdf") as ds:
-        ds = ds.load()
-    folder = Path(folder)
-    paths = cylinder_field(ds, folder)
-    paths += error_vs_time(ds, folder, label="Re")
-    paths += param_vs_time(ds, folder, label="Re")
-    paths += error_vs_param(ds, folder, label="Re")
-    return paths
+    return _draw(series_path, folder, (cylinder_field, partial(error_vs_time, label="Re"),
+                                       partial(param_vs_time, label="Re"), partial(error_vs_param, label="Re")))
 
 
 def field_final(ds, folder: Path, n_rows: int = 3) -> list[Path]:
@@ -264,10 +259,4 @@ def field_final(ds, folder: Path, n_rows: int = 3) -> list[Path]:
 
 def twin_figures(series_path: Path, folder: Path) -> list[Path]:
     """The figures of a twin experiment on a user's model and data (any grid)."""
-    import xarray as xr
-
-    with xr.open_dataset(series_path, engine="h5netcdf") as ds:
-        ds = ds.load()
-    folder = Path(folder)
-    return (field_final(ds, folder) + error_vs_time(ds, folder) + param_vs_time(ds, folder)
-            + error_vs_param(ds, folder))
+    return _draw(series_path, folder, (field_final, error_vs_time, param_vs_time, error_vs_param))

@@ -5,15 +5,15 @@ transients), reference windows (:mod:`.windows`)."""
 
 from .checks import Settling, check, transient_report
 from .openfoam import read_openfoam_cases
-from .trajectories import (
-    TrajectorySet,
+from .files import (
+    atomic_path,
     atomic_write_bytes,
     atomic_write_text,
     checksum,
     load_trajectories,
     save_trajectories,
-    transposition_hint,
 )
+from .trajectories import TrajectorySet, transposition_hint
 from .windows import References
 from .xarray_io import read_dataset
 

@@ -12,7 +12,8 @@ import os
 from pathlib import Path
 
 from ..errors import CorruptDataError, DataError, MissingDependencyError
-from .trajectories import FORMATS, TrajectorySet, from_own_dataset, load_trajectories
+from .files import from_own_dataset, load_trajectories
+from .trajectories import FORMATS, TrajectorySet
 
 __all__ = ["read_dataset"]
 

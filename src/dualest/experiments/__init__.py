@@ -27,33 +27,19 @@ class Entry:
     param_label: str = "p"
 
 
-def _burgers() -> Entry:
-    from . import burgers
+def _entry(module: str, config: str, description: str, default_preset: str, param_label: str = "p") -> Entry:
+    """The registry entry of the study in ``experiments.<module>`` (its config class ``config``, ``run``,
+    ``VARIANTS`` and ``ablation_data``)."""
+    import importlib
 
-    return Entry(
-        "forced Burgers equation, p in [0, 1] (paper Sec. V-A)",
-        burgers.BurgersStudy,
-        burgers.BurgersStudy.quick,
-        burgers.run,
-        "paper",
-        variants=burgers.VARIANTS,
-        ablation_data=burgers.ablation_data,
-    )
+    mod = importlib.import_module(f"{__name__}.{module}")
+    cls = getattr(mod, config)
+    return Entry(description, cls, cls.quick, mod.run, default_preset, variants=mod.VARIANTS,
+                 ablation_data=mod.ablation_data, param_label=param_label)
 
 
-def _cylinder() -> Entry:
-    from . import cylinder
-
-    return Entry(
-        "2D flow past a cylinder with OpenFOAM, Re in [50, 100] (paper Sec. V-B)",
-        cylinder.CylinderStudy,
-        cylinder.CylinderStudy.quick,
-        cylinder.run,
-        "recommended",
-        variants=cylinder.VARIANTS,
-        ablation_data=cylinder.ablation_data,
-        param_label="Re",
-    )
-
-
-REGISTRY: dict[str, Entry] = {"burgers": _burgers(), "cylinder": _cylinder()}
+REGISTRY: dict[str, Entry] = {
+    "burgers": _entry("burgers", "BurgersStudy", "forced Burgers equation, p in [0, 1] (paper Sec. V-A)", "paper"),
+    "cylinder": _entry("cylinder", "CylinderStudy", "2D flow past a cylinder with OpenFOAM, Re in [50, 100] "
+                       "(paper Sec. V-B)", "recommended", param_label="Re"),
+}

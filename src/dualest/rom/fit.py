@@ -9,7 +9,7 @@ at that value.  Fitting never mutates anything: ``fit_*`` return new frozen obje
 
 from __future__ import annotations
 
-from typing import Sequence
+
 
 import jax.numpy as jnp
 import numpy as np
