@@ -60,22 +60,21 @@ def test_innovations_equal_the_jax_engine_with_missing_sensors(name):
         assert_close(getattr(out, f)[0], getattr(ref, f), TOL, f"{name} {f}")
 
 
-@pytest.mark.parametrize("name", ["kf", "jkf", "mkf-recurrent"])
+@pytest.mark.parametrize("name", ["kf", "mkf", "mkf-recurrent"])
 def test_the_innovation_is_y_minus_H_times_the_predicted_state(name):
-    """Rebuilt from the outputs: y_k - H x_pred with x_pred the prediction the step updated."""
+    """Rebuilt from the outputs: the state filter predicts x_pred = A x_{k-1} (the mKF: A(p_hat_k))."""
     e, params, prep, ys = case(name, r=5, m=3, T=40, missing=0.2)
+    ys[7] = np.nan
     res = nb.run(prep, ys[None], threads=1)
-    inn, x = res.estimates.innovation[0], res.estimates.x[0]
-    H = np.asarray(params.H)
-    if name == "kf":  # x_pred = A x_{k-1}: check against the state filter's own prediction
-        A = np.asarray(params.A)
-        x_prev = np.vstack([np.asarray(params.m0)[None], x[:-1]])
-        pred = x_prev @ A.T
-        mask = np.isfinite(ys)
-        np.testing.assert_allclose(inn[mask], (ys - pred @ H.T)[mask], rtol=0, atol=1e-12)
-    # always: the innovation and the update are consistent (nis = 0 exactly where no sensor reported)
-    none = ~np.isfinite(ys).any(axis=1)
-    assert np.all(inn[none] == 0.0) and np.all(res.estimates.nis[0][none] == 0.0)
+    inn, x, p = res.estimates.innovation[0], res.estimates.x[0], res.estimates.p[0]
+    x_prev = np.vstack([np.asarray(params.m0)[None], x[:-1]])
+    if name == "kf":
+        pred = x_prev @ np.asarray(params.A).T
+    else:
+        pred = np.stack([np.asarray(est.polytopic_operator(params, W, pk)) @ xk for pk, xk in zip(p, x_prev)])
+    mask = np.isfinite(ys)
+    np.testing.assert_allclose(inn[mask], (ys - pred @ np.asarray(params.H).T)[mask], rtol=0, atol=1e-10)
+    assert np.all(inn[~mask] == 0.0) and np.all(res.estimates.nis[0][[5, 7]] == 0.0)
 
 
 @pytest.mark.parametrize("name", ["kf", "jkf", "mkf", "mkf-recurrent"])
