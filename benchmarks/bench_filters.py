@@ -89,19 +89,15 @@ def flops_jkf(r: int, m: int, q: int) -> dict:
 
 
 def small_matmul_rate(n: int = 10, calls: int = 20000) -> float:
-    """GFlop/s of a compiled n x n matrix product (numba loops, as in the kernels): the practical rate."""
+    """GFlop/s of a compiled n x n matrix product (the kernels' ``matmul_into``): the practical rate."""
     from numba import njit
+
+    from dualest.estimators.numba.linalg import matmul_into
 
     @njit(cache=False)
     def mm(K, A, B, C):
         for _ in range(K):
-            for i in range(n):
-                for j in range(n):
-                    C[i, j] = 0.0
-                for c in range(n):
-                    a = A[i, c]
-                    for j in range(n):
-                        C[i, j] += a * B[c, j]
+            matmul_into(A, B, C, n)  # the kernels' own small product
             B[0, 0] = C[1, 1] * 1e-3
         return C[0, 0]
 

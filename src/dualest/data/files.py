@@ -169,14 +169,6 @@ def from_own_dataset(ds, path) -> TrajectorySet:
         raise CorruptDataError(f"{path} does not have the {attrs.get('format')} layout: {exc!r}") from exc
     if checksum(snaps) != attrs.get("snapshots_sha256"):
         raise CorruptDataError(f"checksum mismatch in {path}: the file is corrupt")
-    return TrajectorySet(
-        snapshots=snaps.reshape(snaps.shape[0], snaps.shape[1], -1),
-        params=params,
-        dt=dt,
-        coords=coords,
-        provenance=provenance,
-        t0=t0,
-        space_dims=sdims,
-        space_shape=snaps.shape[2:] if sdims else (),
-        coord_dims=coord_dims,
-    )
+    flat = snaps.reshape(snaps.shape[0], snaps.shape[1], -1)
+    layout = {"space_dims": sdims, "space_shape": snaps.shape[2:] if sdims else (), "coord_dims": coord_dims}
+    return TrajectorySet(flat, params, dt, coords, provenance, t0=t0, **layout)

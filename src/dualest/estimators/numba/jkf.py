@@ -46,7 +46,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .linalg import UpdateWork, chol_into, linear_update, update_work
+from .linalg import UpdateWork, chol_into, linear_update, symmetrize_into, update_work
 from .weights import _weights_into
 
 
@@ -170,11 +170,7 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
             g = 2.0 * wc1 * GT[i, a]
             for b in range(r):
                 P[1 + a, 1 + b] += g * GT[i, b]
-    for a in range(n):
-        for b in range(a + 1, n):
-            s_ = 0.5 * (P[a, b] + P[b, a])
-            P[a, b] = s_
-            P[b, a] = s_
+    symmetrize_into(P, n)
     # + blkdiag(q_p, Q) (Q symmetrised)
     P[0, 0] += qp
     for a in range(r):

@@ -7,7 +7,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .linalg import UpdateWork, linear_update, update_work
+from .linalg import UpdateWork, linear_update, matmul_into, update_work
 
 
 class KFWork(NamedTuple):
@@ -44,20 +44,8 @@ def kf_step(mdl, c, y, wk, inn):
     for i in range(r):
         mean[i] = tmp_m[i]
     # AP = A P ; P = sym(AP A^T + Q)
-    for i in range(r):
-        for j in range(r):
-            AP[i, j] = 0.0
-        for k in range(r):
-            a_ = A[i, k]
-            for j in range(r):
-                AP[i, j] += a_ * P[k, j]
-    for i in range(r):
-        for j in range(r):
-            P[i, j] = 0.0
-        for k in range(r):
-            a_ = AP[i, k]
-            for j in range(r):
-                P[i, j] += a_ * AT[k, j]
+    matmul_into(A, P, AP, r)
+    matmul_into(AP, AT, P, r)
     for i in range(r):
         for j in range(i, r):
             s_ = 0.5 * ((P[i, j] + Q[i, j]) + (P[j, i] + Q[j, i]))

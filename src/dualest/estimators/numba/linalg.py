@@ -56,6 +56,28 @@ def update_work(m, n, cols):
 
 
 @njit(cache=True, _nrt=False)
+def matmul_into(A, B, C, n):
+    """``C = A B`` for ``n x n`` blocks, row by row (every inner loop an axpy along a row of ``B``)."""
+    for i in range(n):
+        for j in range(n):
+            C[i, j] = 0.0
+        for k in range(n):
+            a_ = A[i, k]
+            for j in range(n):
+                C[i, j] += a_ * B[k, j]
+
+
+@njit(cache=True, _nrt=False)
+def symmetrize_into(S, n):
+    """``S[:n, :n] = (S + S^T) / 2`` in place (the leading ``n x n`` block)."""
+    for a in range(n):
+        for b in range(a + 1, n):
+            s_ = 0.5 * (S[a, b] + S[b, a])
+            S[a, b] = s_
+            S[b, a] = s_
+
+
+@njit(cache=True, _nrt=False)
 def chol_into(A, L, n):
     """Lower Cholesky factor of the leading ``n x n`` block of ``A`` into ``L``; NaN if not PD (as JAX)."""
     for j in range(n):
@@ -139,11 +161,7 @@ def linear_update(mean, P, off, H, R, y, wk, inn):
             for c in range(r):
                 acc += HP[a, off + c] * H[hb, c]
             S[a, b] = acc + R[idx[a], hb]
-    for a in range(k):
-        for b in range(a + 1, k):
-            s_ = 0.5 * (S[a, b] + S[b, a])
-            S[a, b] = s_
-            S[b, a] = s_
+    symmetrize_into(S, k)
     chol_into(S, Ls, k)
     # Kt = S^{-1} HP: forward then backward substitution on whole rows
     for a in range(k):
@@ -209,9 +227,5 @@ def linear_update(mean, P, off, H, R, y, wk, inn):
             g = Kt[a, i]
             for j in range(n):
                 P[i, j] -= g * MPH[a, j]
-    for i in range(n):
-        for j in range(i + 1, n):
-            s_ = 0.5 * (P[i, j] + P[j, i])
-            P[i, j] = s_
-            P[j, i] = s_
+    symmetrize_into(P, n)
     return nis, k

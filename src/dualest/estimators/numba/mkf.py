@@ -26,7 +26,7 @@ import numpy as np
 from numba import njit
 
 from .kf import KFWork, kf_step
-from .linalg import chol_into, mix_into, reported_into, update_work
+from .linalg import chol_into, mix_into, reported_into, symmetrize_into, update_work
 from .structs import Carry, KFModel
 from .weights import _dweights_into, _weights_into
 
@@ -194,11 +194,7 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
                 for i in range(3):
                     acc += Wc1[i] * HP[a, i] * HP[b, i]
                 S[a, b] = acc + Rp[idx[a], idx[b]]
-        for a in range(k):
-            for b in range(a + 1, k):
-                s_ = 0.5 * (S[a, b] + S[b, a])
-                S[a, b] = s_
-                S[b, a] = s_
+        symmetrize_into(S, k)
         chol_into(S, Ls, k)
         # Pxz (k,) = sum_i Wc_i dX_i dZ_i ; Kt = S^{-1} Pxz
         for a in range(k):
