@@ -38,3 +38,10 @@ def make_adaptive_params():
     """Builder of a random polytopic ROM with q nodes as :class:`dualest.estimators.AdaptiveParams`
     (``make_adaptive_params(seed, r=3, m=2, centers=(...), ...)``)."""
     return _shared.adaptive_params
+
+
+@pytest.fixture(scope="session")
+def cylinder_quick_cache(tmp_path_factory):
+    """One data cache for every test that runs the quick cylinder study's OpenFOAM cases (CI mesh): the
+    first such test simulates them, the others read them (the cache is keyed by each case's config)."""
+    return tmp_path_factory.mktemp("cylinder-quick-cache")

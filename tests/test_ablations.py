@@ -188,12 +188,11 @@ def test_the_table_shows_the_noise_draw_columns_and_the_study_label():
 
 
 @pytest.mark.slow
-def test_cylinder_quick_ablation_runs_on_openfoam(tmp_path):
-    from dualest.systems import cylinder as fom
+def test_cylinder_quick_ablation_runs_on_openfoam(tmp_path, cylinder_quick_cache):
+    from _shared import require_openfoam
 
-    if not fom.openfoam_available():
-        pytest.skip("OpenFOAM is not installed: " + fom.install_hint())
-    res = run_ablation("cylinder", quick=True, cache_dir=tmp_path / "cache", out_file=tmp_path / "ablation.md",
+    require_openfoam()
+    res = run_ablation("cylinder", quick=True, cache_dir=cylinder_quick_cache, out_file=tmp_path / "ablation.md",
                        variants=["hand-picked-sensors", "late-windows"], log=lambda m: None)
     assert [r["variant"] for r in res["runs"]] == [BASELINE, "hand-picked-sensors", "late-windows"]
     assert "Re" in (tmp_path / "ablation.md").read_text()

@@ -13,7 +13,7 @@ from dualest.systems import cylinder as cyl
 
 
 @pytest.fixture(scope="module")
-def quick_cylinder(tmp_path_factory):
+def quick_cylinder(tmp_path_factory, cylinder_quick_cache):
     if not cyl.openfoam_available():
         if os.environ.get("CI"):
             pytest.fail("CI is set but OpenFOAM is missing: " + cyl.install_hint())
@@ -22,7 +22,7 @@ def quick_cylinder(tmp_path_factory):
     out = base / "out"
     res = subprocess.run(
         [sys.executable, "-m", "dualest", "reproduce", "cylinder", "--quick", "--out", str(out),
-         "--cache-dir", str(base / "cache")],
+         "--cache-dir", str(cylinder_quick_cache)],
         capture_output=True, text=True, timeout=3000,
     )
     assert res.returncode == 0, res.stderr[-3000:]
