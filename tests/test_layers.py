@@ -24,8 +24,7 @@ LAYERS = [
     {"pipeline"},
     {"selection"},
     {"model_io"},
-    {"model"},
-    {"estimates_io"},
+    {"model", "estimates_io"},
     {"study"},
     {"experiments"},
     {"cli", "__main__", ""},  # "" is the package root, dualest/__init__.py

@@ -122,3 +122,26 @@ def test_a_failed_save_leaves_the_old_file_and_no_temporary(saved, tmp_path, mon
         model.save(target)
     assert target.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["m.h5"]
+
+
+def test_bound_estimator_filters_to_a_dataset_and_streams_the_same_numbers(saved):
+    from dualest import online
+
+    model, _, ys = saved
+    ds = model.estimator("jkf").filter(ys[0], field_steps=[-1])
+    ref = model.run(ys, ["jkf"])["jkf"]
+    np.testing.assert_array_equal(ds["p"].sel(estimator="jkf").values, ref.p)
+    np.testing.assert_allclose(ds["p_std"].values[0], np.sqrt(ref.p_var), rtol=1e-12)
+    assert ds["field"].shape == (1, 1, 1, 40)
+    state = model.estimator("jkf").online()
+    for y in ys[0, :20]:
+        state, e = online.step(state, y)
+    assert abs(float(e.p) - ref.p[0, 19]) < 1e-9
+    # other sensors: H and R replaced, the rest kept
+    other = model.estimator("mkf", sensors=PointSensors((0, 5), 40), noise_std=0.02)
+    assert other.model.params.adaptive.H.shape == (2, 4) and float(other.model.params.robust.R[0, 0]) == 0.02**2
+    np.testing.assert_array_equal(other.model.params.adaptive.operators, model.params.adaptive.operators)
+    with pytest.raises(DataError, match="state of 64 values"):
+        model.estimator("jkf", sensors=PointSensors((0,), 64))
+    with pytest.raises(Exception, match="unknown estimator"):
+        model.estimator("enkf")

@@ -15,7 +15,8 @@ import numpy as np
 
 from . import model_io, pipeline, selection
 from .data import TrajectorySet
-from .errors import ConfigError
+from .errors import ConfigError, DataError
+from .estimators.engine import params_for
 from .estimators.params import Estimate, FilterParams
 from .estimators.spec import EstimatorSpec
 from .evaluate.scoring import reconstruct
@@ -90,9 +91,60 @@ class Model:
         """Write the model to one portable file (:mod:`dualest.model_io`); ``dualest.model.load`` reads it."""
         return model_io.save(self, path, provenance)
 
+    def with_sensors(self, sensors: PointSensors, noise_std: float) -> "Model":
+        """The model read through other sensors: ``H = C U`` and ``R = noise_std^2 I`` replaced, everything else
+        kept (the settings chosen at fit time with the fit's sensors in the loop stay as chosen)."""
+        import jax.numpy as jnp
+
+        from dataclasses import replace
+
+        if sensors.n_state != self.sensors.n_state:
+            raise DataError(f"the sensors are declared for a state of {sensors.n_state} values, the model's has "
+                            f"{self.sensors.n_state}")
+        if not (np.isfinite(noise_std) and noise_std > 0):
+            raise ConfigError(f"noise_std must be positive, got {noise_std}")
+        H = jnp.asarray(sensors.reduced(self.models.robust.U))
+        R = noise_std**2 * jnp.eye(sensors.n_meas)
+        fp = FilterParams(self.params.robust._replace(H=H, R=R), self.params.adaptive._replace(H=H, R=R))
+        return replace(self, params=fp, sensors=sensors, noise_std=float(noise_std))
+
+    def estimator(self, estimator_id: str, sensors: PointSensors | None = None,
+                  noise_std: float | None = None) -> "BoundEstimator":
+        """One estimator of this model (``"rrom-kf"``, ``"jkf"``, ``"mkf"``), optionally through other sensors."""
+        model = self if sensors is None else self.with_sensors(sensors, self.noise_std if noise_std is None else noise_std)
+        if sensors is None and noise_std is not None:
+            model = self.with_sensors(self.sensors, noise_std)
+        return BoundEstimator(model, model.spec(estimator_id))
+
     def reconstruct(self, estimator_id: str, x, p=None) -> np.ndarray:
         """Full states ``(..., space)`` of reduced estimates ``x (..., r)`` of ``estimator_id`` (at its ``p``)."""
         return reconstruct(self.models.robust.U, x, p, self.lifts.get(estimator_id))
+
+
+@dataclass(frozen=True)
+class BoundEstimator:
+    """One estimator of a fitted model: :meth:`filter` for a batch of streams, :meth:`online` for one
+    measurement at a time (the compiled engine)."""
+
+    model: Model
+    spec: EstimatorSpec
+
+    def filter(self, ys, times=None, field_steps=(), engine: str = "numba"):
+        """Estimates from ``ys (stream, time, m)`` or ``(time, m)`` as an :class:`xarray.Dataset`: ``p``, ``p_std``,
+        the reduced state, NIS, sensors reported, the range-end flag, and the full field at ``field_steps``
+        on the training data's grid (:func:`dualest.estimates_io.estimates_dataset`)."""
+        from .estimates_io import estimates_dataset
+
+        ys = np.asarray(ys, dtype=float)
+        ys = ys[None] if ys.ndim == 2 else ys
+        est = self.model.run(ys, [self.spec.id], engine=engine)
+        return estimates_dataset(self.model, est, times, field_steps)
+
+    def online(self):
+        """The prior state of :mod:`dualest.online` for this estimator (then ``online.step(state, y)``)."""
+        from . import online
+
+        return online.init(self.spec, params_for(self.spec, self.model.params), engine="numba")
 
 
 def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float,
