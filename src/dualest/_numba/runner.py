@@ -27,7 +27,7 @@ from ..errors import DataError
 from .jkf import jkf_step, jkf_work
 from .kf import kf_step, kf_work
 from .mkf import mkf_step, mkf_work
-from .prepare import Prepared, batch_rows, as_carry, check_ys, init_carry
+from .prepare import Prepared, as_carry, batch_rows, check_ys, init_carry
 from .structs import Carry, MKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
 
 
@@ -160,14 +160,19 @@ def mkf_once(mdl, wa, sig, fl, carry, y, out, wk):
 # =========================================================================== threads
 
 _POOL: ThreadPoolExecutor | None = None
+_POOL_SIZE = 0
 _POOL_LOCK = threading.Lock()
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
-    global _POOL
+    """The shared worker threads (one per CPU, or ``workers`` if more), created on first use."""
+    global _POOL, _POOL_SIZE
     with _POOL_LOCK:
-        if _POOL is None or _POOL._max_workers < workers:
-            _POOL = ThreadPoolExecutor(max_workers=max(workers, os.cpu_count() or 1), thread_name_prefix="dualest-nb")
+        if _POOL is None or _POOL_SIZE < workers:
+            if _POOL is not None:
+                _POOL.shutdown(wait=False)  # its running tasks finish; new ones go to the larger pool
+            _POOL_SIZE = max(workers, os.cpu_count() or 1)
+            _POOL = ThreadPoolExecutor(max_workers=_POOL_SIZE, thread_name_prefix="dualest-nb")
         return _POOL
 
 

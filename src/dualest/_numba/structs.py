@@ -40,7 +40,8 @@ class AdaptiveModel(NamedTuple):
 
 
 class SigmaArgs(NamedTuple):
-    """Van der Merwe points for dimension ``n``: ``c = n + lambda``, weights ``Wm, Wc`` (2n + 1), diagonal ``jitter``."""
+    """Van der Merwe points for dimension ``n``: ``c = n + lambda``, weights ``Wm, Wc`` (2n + 1 each),
+    diagonal ``jitter``."""
 
     c: float
     Wm: np.ndarray

@@ -31,7 +31,8 @@ class WeightArgs(NamedTuple):
 
 @njit(cache=True, _nrt=False)
 def _hat_interval(p, centers):
-    """Index ``j`` of the interval ``[c_{j-1}, c_j]`` that ``jnp.interp`` uses at ``p``: ``clip(searchsorted_right, 1, q - 1)``."""
+    """Index ``j`` of the interval ``[c_{j-1}, c_j]`` that ``jnp.interp`` uses at ``p``:
+    ``clip(searchsorted_right, 1, q - 1)``."""
     q = centers.shape[0]
     j = q - 1
     for i in range(q):
@@ -53,6 +54,7 @@ def _rising(v, power):
 
 @njit(cache=True, _nrt=False)
 def _drising(v, power):
+    """Derivative of :func:`_rising` in ``v``."""
     if power == 1.0:
         return 1.0
     if power == 0.0:
