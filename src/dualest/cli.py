@@ -153,8 +153,9 @@ def _fit(args) -> int:
         print(f"dualest: warning: {w.message}", file=sys.stderr)
     sensors = parse_sensors(args.sensors, data)
     design = None if not callable(sensors) else (lambda models: sensors(models, args.noise_std))
-    model = fit(data, args.rank, None if design else sensors, args.noise_std, args.preset, seed=args.seed,
-                sensor_design=design, log=lambda m: print(m, file=sys.stderr))
+    with _Progress(f"fitting {args.output}") as progress:
+        model = fit(data, args.rank, None if design else sensors, args.noise_std, args.preset, seed=args.seed,
+                    sensor_design=design, log=progress.log)
     model.save(args.output, provenance={"data": str(args.data), "data_sha256": _sha256(data.snapshots),
                                         "n_trajectories": data.n_traj, "params": data.params.tolist()})
     print(f"{args.output}: rank {args.rank}, {len(model.models.polytopic.params)} nodes in "
@@ -211,6 +212,28 @@ def _read_training(args):
                    params=np.concatenate([s.params for s in sets]), t0=np.concatenate([s.t0 for s in sets]))
 
 
+class _Progress:
+    """A rich status line on stderr for a verb's long work; ``log`` prints a step and updates the line."""
+
+    def __init__(self, what: str):
+        from rich.console import Console
+
+        self.console = Console(stderr=True)
+        self.what = what
+
+    def __enter__(self):
+        self.status = self.console.status(self.what)
+        self.status.__enter__()
+        return self
+
+    def __exit__(self, *exc):
+        return self.status.__exit__(*exc)
+
+    def log(self, msg: str) -> None:
+        self.console.log(msg)
+        self.status.update(f"{self.what}: {msg}")
+
+
 def _sha256(a) -> str:
     from .data import checksum
 
@@ -245,8 +268,9 @@ def _evaluate(args) -> int:
 
     model = load(args.model)
     test = read_dataset(args.testdata, var=args.var, param=args.param)
-    res = evaluate_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite, figures=not args.no_figures,
-                         log=lambda m: print(m, file=sys.stderr))
+    with _Progress(f"evaluating {args.model} on {args.testdata}") as progress:
+        res = evaluate_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite,
+                             figures=not args.no_figures, log=progress.log)
     print(f"{args.out / 'summary.md'}: {len(res['rows'])} rows")
     return 0
 
