@@ -1,4 +1,4 @@
-"""Benchmark: the cost of the covariance safeguards (issue 4), measured side by side.
+"""Benchmark: the cost of the covariance safeguards, measured side by side.
 
 The filters keep covariances symmetric positive definite with the Joseph-form
 update plus symmetrisation (KF), a sum-of-squares update (UKF) and an optional

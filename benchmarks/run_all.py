@@ -64,7 +64,7 @@ def render(rec: dict) -> dict[str, str]:
         "in the same process (the filter cases interleaved run by run; in the ROM case PyDMD's runs follow ours)."
     )
     sections = {}
-    lines = ["## Performance: targets of issue 5", "", head, ""]
+    lines = ["## Performance targets", "", head, ""]
     if f:
         c2 = f["case2"]
         rt = c2["ratios"]

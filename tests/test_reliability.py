@@ -1,4 +1,4 @@
-"""Reliability (issue 4): missing data, bad input, long runs, interrupted generation, corrupt caches."""
+"""Reliability: missing data, bad input, long runs, interrupted generation, corrupt caches."""
 
 import json
 import os
