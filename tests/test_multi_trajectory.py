@@ -419,14 +419,13 @@ def test_parameter_errors_are_named():
     Z, ps, *_ = _two_per_p(T=20)
     with pytest.raises(DataError, match="at least 2 distinct"):
         fit_models(TrajectorySet(Z[:2], ps[:2], 1.0), 3)
-    for method in ("svd", "gram"):
-        bad = ps.copy()
-        bad[3] = np.nan
-        with pytest.raises(DataError, match="trajectory 3 is nan"):
-            fit_models(TrajectorySet(Z, bad, 1.0), 6, method=method)
-        bad[3], bad[7] = ps[3], np.inf
-        with pytest.raises(DataError, match="trajectory 7 is inf"):
-            fit_models(TrajectorySet(Z, bad, 1.0), 6, method=method)
+    bad = ps.copy()  # the training set itself refuses a non-finite parameter, naming the trajectory
+    bad[3] = np.nan
+    with pytest.raises(DataError, match=r"trajectory 3 \(nan\)"):
+        TrajectorySet(Z, bad, 1.0)
+    bad[3], bad[7] = ps[3], np.inf
+    with pytest.raises(DataError, match=r"trajectory 7 \(inf\)"):
+        TrajectorySet(Z, bad, 1.0)
     with pytest.raises(DataError, match="trajectory 1 is nan"):
         fit_polytopic_rom(Z[:3], [1.0, np.nan, 2.0], 3)
     with pytest.raises(DataError, match="at least 2 distinct"):
