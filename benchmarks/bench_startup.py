@@ -1,8 +1,9 @@
 """Start-up of a library user's process: imports, loading a saved model, the first estimate.
 
-Fits and saves a small model once (the tutorial's advection-diffusion system, r = 8, 4 sensors),
+Fits and saves a small model once (the tutorial's advection-diffusion system, r = 10, 4 sensors),
 then, in fresh Python processes, times ``import dualest`` + ``dualest.model``, ``load``, the first
-batch estimate (jKF, 1 stream x 600 steps, compiled engine) and the first online step.  Target:
+batch estimate (jKF, 1 stream x 600 steps, compiled engine), the first online step and the median of
+the next 1000 online steps.  Target:
 the first estimate within ~2 s of the imports.  The compiled kernels come from numba's disk cache
 after the first process on a machine (the first process ever compiles them: also reported).
 
@@ -36,7 +37,14 @@ t3 = time.perf_counter()
 s = online.init(m.spec("jkf"), m.params.adaptive)
 s, est = online.step(s, np.zeros(4))
 t4 = time.perf_counter()
-print(json.dumps({"imports_s": t1 - t0, "load_s": t2 - t1, "first_estimate_s": t3 - t2, "first_online_step_s": t4 - t3}))
+ys = 0.01 * np.random.default_rng(0).standard_normal((1000, 4))
+lat = []
+for y in ys:
+    a = time.perf_counter()
+    s, est = online.step(s, y)
+    lat.append(time.perf_counter() - a)
+print(json.dumps({"imports_s": t1 - t0, "load_s": t2 - t1, "first_estimate_s": t3 - t2, "first_online_step_s": t4 - t3,
+                  "online_step_us": 1e6 * float(np.median(lat[50:]))}))
 """
 
 
@@ -59,7 +67,7 @@ def _model(folder: Path) -> Path:
         Z.append(np.fft.irfft(a, n, axis=1))
     train = TrajectorySet(np.stack(Z), [0.5, 0.7, 0.9, 1.1, 1.3, 1.5], 0.05, {"x": x})
     path = folder / "model.h5"
-    fit(train, 8, PointSensors((20, 51, 81, 112), n), 0.01, "recommended").save(path)
+    fit(train, 10, PointSensors((20, 51, 81, 112), n), 0.01, "recommended").save(path)
     return path
 
 
@@ -84,13 +92,18 @@ def render(rec: dict) -> str:
         "## Start-up of a user's process (`python -m benchmarks.bench_startup`)",
         "",
         f"Fresh Python processes on {m['cpus']} CPUs (load average at start {m['load_average_at_start'][0]:.1f}), "
-        f"median of {rec['repeats']}: a saved model (r = 8, 4 sensors) loaded and run (jKF, 600 steps, compiled "
+        f"median of {rec['repeats']}: a saved model (r = 10, 4 sensors) loaded and run (jKF, 600 steps, compiled "
         "engine, kernels from numba's disk cache).",
         "",
-        "| imports | load | first estimate | first online step | load + first estimate (target ~2 s) |",
-        "|---|---|---|---|---|",
+        "| imports | load | first estimate | first online step | load + first estimate (target ~2 s) | online step, "
+        "median of 1000 (target < 8 us) |",
+        "|---|---|---|---|---|---|",
         f"| {med['imports_s']:.2f} s | {med['load_s']:.3f} s | {med['first_estimate_s']:.3f} s | "
-        f"{med['first_online_step_s'] * 1e3:.1f} ms | {after:.2f} s |",
+        f"{med['first_online_step_s'] * 1e3:.1f} ms | {after:.2f} s | {med['online_step_us']:.2f} us |",
+        "",
+        "The online step here is the call a user's loop makes in its own process (jKF, r = 10, m = 4). In "
+        "`benchmarks.run_all` the same call is measured after the JAX cases in one process, where it "
+        "is slower: see the filters table.",
     ])
 
 
