@@ -111,9 +111,9 @@ class Model:
     def estimator(self, estimator_id: str, sensors: PointSensors | None = None,
                   noise_std: float | None = None) -> "BoundEstimator":
         """One estimator of this model (``"rrom-kf"``, ``"jkf"``, ``"mkf"``), optionally through other sensors."""
-        model = self if sensors is None else self.with_sensors(sensors, self.noise_std if noise_std is None else noise_std)
-        if sensors is None and noise_std is not None:
-            model = self.with_sensors(self.sensors, noise_std)
+        model = self
+        if sensors is not None or noise_std is not None:
+            model = self.with_sensors(sensors or self.sensors, self.noise_std if noise_std is None else noise_std)
         return BoundEstimator(model, model.spec(estimator_id))
 
     def reconstruct(self, estimator_id: str, x, p=None) -> np.ndarray:
