@@ -58,3 +58,15 @@ class RunTooShortError(DualestError, ValueError):
     def __init__(self, message: str, needed_end_time: float) -> None:
         super().__init__(message)
         self.needed_end_time = needed_end_time
+
+
+class DualestWarning(UserWarning):
+    """Base class of the warnings dualest issues about results that may mislead."""
+
+
+class IdentifiabilityWarning(DualestWarning):
+    """The sensors cannot tell the parameter apart over part of the training range."""
+
+
+class SelectionWarning(DualestWarning):
+    """A setting chosen on the training data landed on the edge of its grid or is weakly determined."""
