@@ -46,3 +46,33 @@ def test_a_true_parameter_outside_the_training_range_is_flagged(small):
     specs = Tuning().estimators(models.polytopic.weights)
     with pytest.warns(UserWarning, match=r"true p \[3.5\] \(sequences \[1\]\) outside the training range \[1, 3\]"):
         pipeline.run(fp, ys, specs, p_true=[2.0, 3.5])
+
+
+def test_an_estimate_pressed_against_the_training_range_is_flagged_per_step_and_in_the_summary():
+    """Data from a model beyond the last node (the operator extrapolated half a node spacing past p = 4):
+    the jKF's p-hat stays near the range end and its update lands beyond it (so it is clipped onto it) at
+    a third of the second half's steps, and the summary row says so; data from the interior model
+    p = 2.15 (between the nodes) is never flagged."""
+    from _shared import adaptive_params, simulate_linear
+
+    from dualest.estimators import engine as eng
+    from dualest.estimators.spec import joint_ukf
+    from dualest.evaluate import metrics
+    from dualest.evaluate.scoring import summarize
+    from dualest.rom import LinearInterpWeights
+
+    ap = adaptive_params(seed=2, q_p=1e-4, rv=0.001, q=0.002)
+    ops = np.asarray(ap.operators)
+    A_out = ops[-1] + 0.5 * (ops[-1] - ops[-2])
+    A_out *= min(1.0, 0.97 / np.max(np.abs(np.linalg.eigvals(A_out))))
+    A_in = 0.5 * (ops[1] + ops[2])  # p = 2.15 on linear weights
+    ys = np.concatenate([simulate_linear(A, ap.Q, ap.H, ap.R, ap.m0, ap.P0, 600, 3, seed=1)[1] for A in (A_out, A_in)])
+    spec = joint_ukf(LinearInterpWeights())
+    est = eng.run(spec, ap, ys)
+    flags = metrics.at_range_end(est.p, (1.0, 4.0))
+    assert flags[:3, 300:].mean() > 0.2 and np.asarray(est.p)[:3, 300:].mean() > 3.9
+    assert not flags[3:].any()
+    p_true = np.array([4.75] * 3 + [2.15] * 3)
+    rows = summarize({"jkf": np.zeros(ys.shape[:2])}, {"jkf": est}, p_true, 1.0, 0.01, 2, p_range=(1.0, 4.0))
+    frac = {r["p"]: r["p_at_range_end_fraction"] for r in rows}
+    assert frac[4.75] > 0.2 and frac[2.15] == 0.0

@@ -98,3 +98,30 @@ def test_second_half_average_starts_at_step_K_half(K, want):
     np.testing.assert_allclose(metrics.time_average(batch, "second_half"), [want, 10 * want], rtol=1e-15)
     with pytest.raises(ValueError):
         metrics.time_average(e, "first_half")
+
+
+def test_interval_coverage_is_95_percent_for_calibrated_gaussian_estimates_and_falls_when_overconfident():
+    """Estimates drawn from N(p, s^2) with the reported variance s^2 are covered 95% of the time (binomial
+    error of 4e5 draws: +-0.001); reporting a variance 4x too small (std halved) covers P(|z| < 0.98) = 67.3%;
+    only the second half is counted."""
+    from scipy.stats import norm
+
+    rng = np.random.default_rng(3)
+    runs, K = 40, 20000
+    p = np.linspace(0.1, 0.9, runs)
+    s = 0.01 * (1 + np.arange(runs) % 3)
+    ph = p[:, None] + s[:, None] * rng.standard_normal((runs, K))
+    var = np.broadcast_to((s**2)[:, None], ph.shape)
+    cov = metrics.interval_coverage(ph, var, p)
+    assert cov.shape == (runs,)
+    assert abs(cov.mean() - 0.95) < 0.002
+    assert abs(metrics.interval_coverage(ph, var / 4, p).mean() - (2 * norm.cdf(1.96 / 2) - 1)) < 0.003
+    ph[:, : K // 2] += 1.0  # the first half is far off: not counted
+    assert abs(metrics.interval_coverage(ph, var, p).mean() - 0.95) < 0.003
+    assert metrics.interval_coverage(ph, var, p, part="all").mean() < 0.5
+    assert metrics.interval_coverage(np.full((1, 4), 0.5), np.zeros((1, 4)), [0.5]).tolist() == [1.0]
+
+
+def test_at_range_end_marks_exactly_the_clipped_estimates():
+    p = np.array([0.2, 0.2 + 1e-6, 0.5, 1.0 - 1e-6, 1.0, 1.3])
+    assert metrics.at_range_end(p, (0.2, 1.0)).tolist() == [True, False, False, False, True, True]

@@ -18,6 +18,7 @@ import numpy as np
 from .data import atomic_path
 from .errors import DataError
 from .estimators.spec import LABELS
+from .evaluate.metrics import at_range_end
 
 
 def read_measurements(path, n_sensors: int) -> tuple[np.ndarray, np.ndarray | None]:
@@ -76,8 +77,7 @@ def estimates_dataset(model, estimates: dict, times=None, field_steps=()):
                   for k in ids])
     pv = np.stack([np.asarray(estimates[k].p_var, dtype=float) if model.spec(k).estimates_p else np.full((S, T), np.nan)
                    for k in ids])
-    span = hi - lo
-    at_end = (p <= lo + 1e-9 * span) | (p >= hi - 1e-9 * span)
+    at_end = at_range_end(p, (lo, hi))
     t = np.arange(T, dtype=float) if times is None else np.asarray(times, dtype=float)
     ds = xr.Dataset(
         {

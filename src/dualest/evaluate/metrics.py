@@ -5,7 +5,9 @@ r"""Estimation metrics.
   of the best reduced state;
 * time averages over the whole trajectory and over its second half;
 * parameter convergence time: the first time after which :math:`|\hat p - p|`
-  stays below a tolerance until the end.
+  stays below a tolerance until the end;
+* coverage of the parameter's reported interval: how often :math:`|\hat p - p| \le 1.96\,\sigma_p`
+  holds (95% for a calibrated Gaussian posterior).
 
 Arrays follow ``(..., time, space)`` for full states and ``(..., time, r)``
 for reduced states.
@@ -96,6 +98,27 @@ def convergence_time(p_hat: np.ndarray, p_true, dt: float, tol: float) -> np.nda
     last_fail = K - 1 - np.argmax(rev_fail, axis=-1)
     first_ok = np.where(any_fail, last_fail + 1, 0)
     return np.where(first_ok >= K, np.inf, first_ok * dt)
+
+
+def interval_coverage(p_hat: np.ndarray, p_var: np.ndarray, p_true, z: float = 1.959963984540054,
+                      part: str = "second_half") -> np.ndarray:
+    """Fraction of the steps of ``part`` (``"all"`` or ``"second_half"``) at which the interval
+    ``p_hat +- z sqrt(p_var)`` holds ``p_true``; ``p_hat``, ``p_var`` are ``(..., time)``, the result ``(...)``.
+    The default ``z`` is the two-sided 95% point of the normal distribution.  A zero variance covers only
+    an exact estimate."""
+    p_hat, p_var = np.asarray(p_hat, dtype=float), np.asarray(p_var, dtype=float)
+    inside = np.abs(p_hat - np.asarray(p_true, dtype=float)[..., None]) <= z * np.sqrt(np.maximum(p_var, 0.0))
+    return time_average(inside.astype(float), part)
+
+
+def at_range_end(p_hat, p_range) -> np.ndarray:
+    """Where an estimate of p sits on an end of the training range ``(lo, hi)``.  The adaptive filters clip
+    their posterior mean to the range, so this is exactly where their update wanted a value outside it
+    (the truth may be outside the range, or the model cannot explain the data inside it)."""
+    lo, hi = (float(v) for v in p_range)
+    p_hat = np.asarray(p_hat, dtype=float)
+    tol = 1e-9 * (hi - lo)
+    return (p_hat <= lo + tol) | (p_hat >= hi - tol)
 
 
 def nis_health(nis: np.ndarray, dof: np.ndarray, window: int = 100, quantile: float = 0.999) -> dict:

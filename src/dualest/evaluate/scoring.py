@@ -110,13 +110,18 @@ def summarize(
     dt: float,
     p_tol: float,
     n_meas: int,
+    p_range: tuple[float, float] | None = None,
 ) -> list[dict]:
     """One row per (estimator, true parameter): means and stds over initial conditions.
 
     Filter health per row: mean NIS per degree of freedom (second half), the
     fraction of 100-step windows outside the 99.9% chi-square interval, the
     number of runs flagged as diverging, and the number of degraded steps (some
-    sensor missing), see :func:`dualest.metrics.nis_health`.
+    sensor missing), see :func:`dualest.metrics.nis_health`.  For the estimators of p also the final
+    error, the convergence time, the mean reported std at the last step and the coverage of the
+    95% interval over the second half (:func:`dualest.evaluate.metrics.interval_coverage`) and, with the
+    training range ``p_range``, the fraction of second-half steps at which p-hat sits on its end
+    (:func:`dualest.evaluate.metrics.at_range_end`).
     """
     rows = []
     p_true = np.asarray(p_true)
@@ -147,6 +152,12 @@ def summarize(
                 ct = metrics.convergence_time(ph, np.full(sel.sum(), p), dt, p_tol)
                 row["p_convergence_time_max"] = float(ct.max())
                 row["p_convergence_time_mean"] = float(ct.mean())
+                pv = estimates[name].p_var[sel]
+                row["p_std_final_mean"] = float(np.sqrt(np.maximum(pv[:, -1], 0.0)).mean())
+                row["p_coverage_95"] = float(metrics.interval_coverage(ph, pv, np.full(sel.sum(), p)).mean())
+                if p_range is not None:
+                    row["p_at_range_end_fraction"] = float(
+                        metrics.time_average(metrics.at_range_end(ph, p_range).astype(float), "second_half").mean())
             rows.append(row)
     return rows
 

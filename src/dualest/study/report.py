@@ -86,6 +86,7 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
             t = r["p_convergence_time_max"]
             cells.append(f"{t:.1f}" if np.isfinite(t) else "not within tol")
         L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
+    L += _uncertainty_section(study, table, label)
     L += ["", "## Targets on the test parameters", ""]
     L.append(
         f"Target: adaptive error (second half) at least {study.expected_min_error_ratio:g}x lower than "
@@ -117,6 +118,36 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
         + f"; total {t['total_s']:.1f} s (compile time included)."
     )
     return "\n".join(L) + "\n"
+
+
+def pooled_coverage(table: dict, name: str, params) -> float:
+    """The 95% interval's coverage of ``name`` pooled over ``params`` (each row's second-half coverage
+    weighted by its number of runs)."""
+    rows = [table[(name, float(p))] for p in params]
+    return float(sum(r["p_coverage_95"] * r["n_runs"] for r in rows) / sum(r["n_runs"] for r in rows))
+
+
+def _uncertainty_section(study, table, label: str = "p") -> list[str]:
+    """The reported uncertainty of p against the truth: the std at the final step, how often the 95%
+    interval holds the truth over the second half, and how often p-hat sits on a range end."""
+    names = [n for n in ADAPTIVE_IDS if (n, float(study.all_params[0])) in table]
+    L = ["", f"## Reported uncertainty of {label}̂: std at the final time (mean over initial conditions), "
+         "coverage of the 95% interval (second half) and share of second-half steps on a range end", ""]
+    L.append(f"| {label} | set | " + " | ".join(f"{LABELS[n]} std | {LABELS[n]} coverage | {LABELS[n]} at end"
+                                                 for n in names) + " |")
+    L.append("|---|---|" + "---|---|---|" * len(names))
+    for p in study.all_params:
+        kind = "test" if p in study.test_params else "train"
+        cells = []
+        for n in names:
+            r = table[(n, p)]
+            cells += [f"{r['p_std_final_mean']:.2g}", f"{100 * r['p_coverage_95']:.0f}%",
+                      f"{100 * r.get('p_at_range_end_fraction', 0.0):.0f}%"]
+        L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
+    L += ["", "Pooled over the test values: " + "; ".join(
+        f"{LABELS[n]} {100 * pooled_coverage(table, n, study.test_params):.1f}%" for n in names)
+        + " of second-half steps inside the 95% interval (calibrated: 95%)."]
+    return L
 
 
 def _observations(study, table, label: str = "p", bound_note: str = "", softmax_eps: float | None = None) -> list[str]:

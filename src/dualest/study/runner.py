@@ -89,7 +89,7 @@ def score_model(model: Model, refs: References, train_params, dt: float, *, seed
     U = models.robust.U
     stats = reference_stats(refs, U, lifts)
     errs = estimate_errors(stats, estimates)
-    rows = summarize(errs, estimates, refs.p, dt, p_tol, sensors.n_meas)
+    rows = summarize(errs, estimates, refs.p, dt, p_tol, sensors.n_meas, models.polytopic.p_range)
     series = _series(refs, train_params, dt, errs, estimates, lifts, U, sensors, test_params)
     results = {
         "rows": rows,
