@@ -112,3 +112,34 @@ def test_preset_and_engine_are_chosen_and_recorded(tmp_path):
 def test_list():
     res = dualest("list")
     assert res.returncode == 0 and "burgers" in res.stdout
+
+
+def test_dense_study_meets_its_targets_off_the_midpoints_and_shows_the_paper_bias_beside(tmp_path):
+    """``burgers-dense --quick``: test values off the midpoints (0.15, 0.45, 0.85). The recommended preset meets
+    its targets (final |p-hat - p| within the quick tolerance, error within 1.5x the known-p KF's); the paper's
+    preset beside it ends 0.04 off for the jKF (its softmax weights pin p-hat just inside the switching zone),
+    and the summary carries the coverage table and the comparison."""
+    out = tmp_path / "dense"
+    res = dualest("reproduce", "burgers-dense", "--quick", "--out", str(out), "--cache-dir", str(tmp_path / "cache"),
+                  "--no-figures")
+    assert res.returncode == 0, res.stderr
+    assert "targets met" in res.stderr
+    r = json.loads((out / "results.json").read_text())
+    assert r["study"] == "burgers-dense-quick" and r["config"]["recipe"]["rom"]["local_fit"] == "joint"
+    got = {(c["estimator"], c["p"]): c for c in r["claims"]}
+    frozen = {("jkf", 0.15): 1.0325, ("mkf", 0.15): 1.0096, ("jkf", 0.45): 1.0420, ("mkf", 0.45): 1.0212,
+              ("jkf", 0.85): 1.0043, ("mkf", 0.85): 0.9981}  # error / known-p KF's (seed 0, compiled engine)
+    assert set(got) == set(frozen)
+    for key, v in frozen.items():
+        assert got[key]["rel_mse_ratio_vs_known_p"] == pytest.approx(v, abs=2e-4), key
+        assert got[key]["p_final_abs_error_max"] < 0.005, key
+    paper = {(x["estimator"], x["p"]): x for x in r["beside"]["paper"]["rows"]}
+    for p in (0.15, 0.45, 0.85):
+        assert 0.03 < abs(paper[("jkf", p)]["p_final_mean"] - p) < 0.05, p
+    rows = {(x["estimator"], x["p"]): x for x in r["rows"]}
+    for p in (0.15, 0.45, 0.85):
+        for name in ("jkf", "mkf"):
+            assert 0.0 <= rows[(name, p)]["p_coverage_95"] <= 1.0 and rows[(name, p)]["p_std_final_mean"] > 0
+            assert rows[(name, p)]["p_at_range_end_fraction"] == 0.0
+    summary = (out / "summary.md").read_text()
+    assert "## Beside: the `paper` preset" in summary and "coverage of the 95% interval" in summary

@@ -336,7 +336,9 @@ def _reproduce(args, ap) -> int:
 
         results = entry.run(config, out, cache_dir=cache, overwrite=args.overwrite, log=log,
                             figures=not args.no_figures, engine=args.engine, n_jobs=args.jobs)
-    ok = all(c["ratio_ok"] and c["param_ok"] for c in results.get("claims", []))
+    from .study.report import claim_ok
+
+    ok = all(claim_ok(c) for c in results.get("claims", []))
     console.print(f"[bold]{out / 'summary.md'}[/bold]: targets {'met' if ok else 'NOT all met'}")
     return 0
 

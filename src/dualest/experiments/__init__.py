@@ -27,19 +27,23 @@ class Entry:
     param_label: str = "p"
 
 
-def _entry(module: str, config: str, description: str, default_preset: str, param_label: str = "p") -> Entry:
-    """The registry entry of the study in ``experiments.<module>`` (its config class ``config``, ``run``,
-    ``VARIANTS`` and ``ablation_data``)."""
+def _entry(module: str, config: str, description: str, default_preset: str, param_label: str = "p",
+           full: str | None = None, quick: str = "quick") -> Entry:
+    """The registry entry of the study in ``experiments.<module>`` (its config class ``config`` or its class
+    methods ``full`` / ``quick``, ``run``, ``VARIANTS`` and ``ablation_data``)."""
     import importlib
 
     mod = importlib.import_module(f"{__name__}.{module}")
     cls = getattr(mod, config)
-    return Entry(description, cls, cls.quick, mod.run, default_preset, variants=mod.VARIANTS,
-                 ablation_data=mod.ablation_data, param_label=param_label)
+    return Entry(description, getattr(cls, full) if full else cls, getattr(cls, quick), mod.run, default_preset,
+                 variants=mod.VARIANTS, ablation_data=mod.ablation_data, param_label=param_label)
 
 
 REGISTRY: dict[str, Entry] = {
     "burgers": _entry("burgers", "BurgersStudy", "forced Burgers equation, p in [0, 1] (paper Sec. V-A)", "paper"),
+    "burgers-dense": _entry("burgers", "BurgersStudy", "forced Burgers, test p every 0.05 (beyond the paper's "
+                            "midpoints), recommended preset with the paper's beside it", "recommended",
+                            full="dense", quick="dense_quick"),
     "cylinder": _entry("cylinder", "CylinderStudy", "2D flow past a cylinder with OpenFOAM, Re in [50, 100] "
                        "(paper Sec. V-B)", "recommended", param_label="Re"),
 }

@@ -21,7 +21,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,8 +30,12 @@ from .._version import __version__
 from ..data import TrajectorySet, load_trajectories, save_trajectories
 from ._config import StudyConfig, check_recipe
 from ..errors import ConfigError, CorruptDataError
-from ..tuning import Recipe, paper
+from ..tuning import Recipe, paper, preset
 from ..systems import burgers
+
+
+DENSE_TEST_PARAMS = tuple(round(0.05 * k, 2) for k in range(1, 20) if k % 4)
+"""Every 0.05 over [0.05, 0.95] but the training values 0.2, 0.4, 0.6, 0.8."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +60,10 @@ class BurgersStudy(StudyConfig):
     # Targets (the paper's claims) checked on the test parameters.
     expected_min_error_ratio: float = 5.0
     expected_max_param_error: float = 0.01
+    # Optional target: the adaptive error at most this many times the known-p KF's on the same model.
+    expected_max_known_p_ratio: float | None = None
+    # Presets also run on the same data and sensors, reported beside the study's recipe.
+    compare_presets: tuple[str, ...] = ()
 
     def __post_init__(self):
         all_p = list(self.train_params) + list(self.test_params)
@@ -88,6 +96,31 @@ class BurgersStudy(StudyConfig):
             n_steps=400,
             n_initial_conditions=2,
         )
+
+    @classmethod
+    def dense(cls) -> "BurgersStudy":
+        """Test values every 0.05 over [0.05, 0.95], not only the midpoints where the paper's softmax weights
+        switch (the training values are reported too, apart); the recommended preset against its targets
+        (final |p-hat - p| <= 0.005, error within 1.2x the known-p KF's), the paper's preset beside it."""
+        from ..tuning import recommended
+
+        return cls(
+            name="burgers-dense",
+            test_params=DENSE_TEST_PARAMS,
+            recipe=recommended(),
+            p_tol=0.005,
+            expected_min_error_ratio=1.0,  # the ceiling here is the known-p KF (rROM-KF is 4.7x above it at 0.05)
+            expected_max_param_error=0.005,
+            expected_max_known_p_ratio=1.2,
+            compare_presets=("paper",),
+        )
+
+    @classmethod
+    def dense_quick(cls) -> "BurgersStudy":
+        """:meth:`dense` at the quick size: three off-midpoint test values, short runs."""
+        return replace(cls.dense(), name="burgers-dense-quick", test_params=(0.15, 0.45, 0.85), n_train_snapshots=401,
+                       n_steps=400, n_initial_conditions=2, expected_max_param_error=0.05, p_tol=0.05,
+                       expected_max_known_p_ratio=1.5)
 
     # ----------------------------------------------------------------- derived
     def offsets(self, p: float) -> list[int]:
@@ -257,12 +290,18 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
     train, refs = split(study, data)
     sensors = equally_spaced(study.solver.n, study.n_sensors)
     res = st.estimate_study(study, train, refs, sensors, engine=engine, log=log)
+    beside = {}
+    for name in study.compare_presets:
+        log(f"the {name!r} preset on the same data")
+        other = st.estimate_study(replace(study, recipe=preset(name)), train, refs, sensors, engine=engine, log=log)
+        beside[name] = {"rows": other.results["rows"], "polytopic_fit": other.results["rom"]["polytopic_fit"]}
     series = res.series.merge(weight_demo())
     series["grid"] = (("space",), burgers.grid(study.solver))
     return st.finish_study(
         study, out, res, series, t_start=t_start, data_s=t_data, data_cached=cached,
         figures_fn=plots.burgers_figures if figures else None,
         summary_fn=lambda results: summary_markdown(study, results), engine=engine, log=log,
+        extra={"beside": beside} if beside else None,
     )
 
 
@@ -276,7 +315,7 @@ def summary_markdown(study: BurgersStudy, results: dict) -> str:
         f"noise std {study.noise_std}; {study.n_initial_conditions} initial conditions x {study.n_steps} steps "
         f"per p. Estimates start at x = 0, p = {np.mean(study.train_params):g}."
     )
-    return generic(
+    text = generic(
         study,
         results,
         title=f"Burgers study: `{study.name}`",
@@ -284,6 +323,11 @@ def summary_markdown(study: BurgersStudy, results: dict) -> str:
         label="p",
         bound_note="the steepest fronts, nu = 0.01, are poorly captured by the global basis",
     )
+    from ..study.report import beside_markdown
+
+    for name, other in results.get("beside", {}).items():
+        text += "\n".join(beside_markdown(study, results["rows"], other["rows"], name)) + "\n"
+    return text
 
 
 # ------------------------------------------------------------------ ablation variants

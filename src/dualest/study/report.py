@@ -12,8 +12,11 @@ from ..estimators.spec import ADAPTIVE_IDS, LABELS
 from .robustness import robustness_markdown
 
 
-def claims(rows: list[dict], test_params: Sequence[float], min_ratio: float, max_param_error: float) -> list[dict]:
-    """Check, per test parameter and adaptive estimator, the study's two targets."""
+def claims(rows: list[dict], test_params: Sequence[float], min_ratio: float, max_param_error: float,
+           max_known_p_ratio: float | None = None) -> list[dict]:
+    """Check, per test parameter and adaptive estimator, the study's targets: the error ratio to rROM-KF,
+    the final parameter error and, with ``max_known_p_ratio``, the error at most that many times the
+    known-p KF's on the same model (the ceiling of an adaptive filter on it)."""
     table = {(r["estimator"], r["p"]): r for r in rows}
     out = []
     for p in test_params:
@@ -21,18 +24,24 @@ def claims(rows: list[dict], test_params: Sequence[float], min_ratio: float, max
         for name in ADAPTIVE_IDS:
             r = table[(name, float(p))]
             ratio = rob / r["rel_mse_mean_second_half"]
-            out.append(
-                {
-                    "estimator": name,
-                    "label": LABELS[name],
-                    "p": float(p),
-                    "rel_mse_ratio_vs_rrom": ratio,
-                    "ratio_ok": bool(ratio >= min_ratio),
-                    "p_final_abs_error_max": r["p_final_abs_error_max"],
-                    "param_ok": bool(r["p_final_abs_error_max"] <= max_param_error),
-                }
-            )
+            c = {
+                "estimator": name,
+                "label": LABELS[name],
+                "p": float(p),
+                "rel_mse_ratio_vs_rrom": ratio,
+                "ratio_ok": bool(ratio >= min_ratio),
+                "p_final_abs_error_max": r["p_final_abs_error_max"],
+                "param_ok": bool(r["p_final_abs_error_max"] <= max_param_error),
+            }
+            if max_known_p_ratio is not None:
+                known = r["rel_mse_mean_second_half"] / table[("known-p-kf", float(p))]["rel_mse_mean_second_half"]
+                c |= {"rel_mse_ratio_vs_known_p": known, "known_p_ok": bool(known <= max_known_p_ratio)}
+            out.append(c)
     return out
+
+
+def claim_ok(c: dict) -> bool:
+    return c["ratio_ok"] and c["param_ok"] and c.get("known_p_ok", True)
 
 
 def eigen_angles(A) -> list[float]:
@@ -92,13 +101,19 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
         f"Target: adaptive error (second half) at least {study.expected_min_error_ratio:g}x lower than "
         f"rROM-KF's, and every final p̂ within {study.expected_max_param_error} of the truth."
     )
-    L += ["", f"| estimator | {label} | error ratio rROM/adaptive | ok | max abs p error | ok |", "|---|---|---|---|---|---|"]
+    known = getattr(study, "expected_max_known_p_ratio", None)
+    if known is not None:
+        L[-1] += f" The adaptive error at most {known:g}x the known-p KF's on the same model."
+    head = f"| estimator | {label} | error ratio rROM/adaptive | ok | max abs p error | ok |"
+    L += ["", head + (" error / known-p KF's | ok |" if known is not None else ""),
+          "|---|---|---|---|---|---|" + ("---|---|" if known is not None else "")]
     for c in results["claims"]:
         L.append(
             f"| {LABELS[c['estimator']]} | {c['p']:g} | {c['rel_mse_ratio_vs_rrom']:.2f} | {'yes' if c['ratio_ok'] else 'NO'} | "
             f"{c['p_final_abs_error_max']:.4f} | {'yes' if c['param_ok'] else 'NO'} |"
+            + (f" {c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if c['known_p_ok'] else 'NO'} |" if "known_p_ok" in c else "")
         )
-    all_ok = all(c["ratio_ok"] and c["param_ok"] for c in results["claims"])
+    all_ok = all(claim_ok(c) for c in results["claims"])
     L += ["", f"**All targets met: {'yes' if all_ok else 'no'}.**", ""]
     if "noise_draws" in results:
         L += robustness_markdown(results["noise_draws"], study.expected_min_error_ratio, label) + [""]
@@ -147,6 +162,39 @@ def _uncertainty_section(study, table, label: str = "p") -> list[str]:
     L += ["", "Pooled over the test values: " + "; ".join(
         f"{LABELS[n]} {100 * pooled_coverage(table, n, study.test_params):.1f}%" for n in names)
         + " of second-half steps inside the 95% interval (calibrated: 95%)."]
+    return L
+
+
+def beside_markdown(study, rows: list[dict], other_rows: list[dict], other: str, label: str = "p") -> list[str]:
+    """Another preset's rows beside the study's own, per test value: the final |p-hat - p| (max over initial
+    conditions), the mean bias of the final p-hat and the error relative to the known-p KF on each's model."""
+    mine = {(r["estimator"], r["p"]): r for r in rows}
+    theirs = {(r["estimator"], r["p"]): r for r in other_rows}
+    names = [n for n in ADAPTIVE_IDS if (n, float(study.test_params[0])) in theirs]
+
+    def cells(table, n, p):
+        r = table[(n, p)]
+        ratio = r["rel_mse_mean_second_half"] / table[("known-p-kf", p)]["rel_mse_mean_second_half"]
+        return [f"{r['p_final_abs_error_max']:.4f}", f"{r['p_final_mean'] - p:+.4f}", f"{ratio:.2f}"]
+
+    L = ["", f"## Beside: the `{other}` preset on the same data and sensors", "",
+         f"Per test value and estimator: max |{label}̂ - {label}| at the final time, the mean bias of the final "
+         f"{label}̂, and the second-half error over the known-p KF's on the same preset's model.", ""]
+    L.append(f"| {label} | " + " | ".join(f"{LABELS[n]} {k}" for n in names
+                                          for k in ("error", "bias", "/ known-p", f"error ({other})",
+                                                    f"bias ({other})", f"/ known-p ({other})")) + " |")
+    L.append("|---|" + "---|" * (6 * len(names)))
+    for p in study.test_params:
+        p = float(p)
+        L.append(f"| {p:g} | " + " | ".join(c for n in names for c in cells(mine, n, p) + cells(theirs, n, p)) + " |")
+    for n in names:
+        errs = [theirs[(n, float(p))]["p_final_abs_error_max"] for p in study.test_params]
+        bias = [abs(theirs[(n, float(p))]["p_final_mean"] - float(p)) for p in study.test_params]
+        L.append("")
+        L.append(f"- {LABELS[n]} with `{other}`: max |{label}̂ - {label}| {min(errs):.4f} .. {max(errs):.4f} over the "
+                 f"test values (mean |bias| {np.mean(bias):.4f}); with the study's recipe "
+                 f"{min(mine[(n, float(p))]['p_final_abs_error_max'] for p in study.test_params):.4f} .. "
+                 f"{max(mine[(n, float(p))]['p_final_abs_error_max'] for p in study.test_params):.4f}.")
     return L
 
 

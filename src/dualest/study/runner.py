@@ -196,7 +196,7 @@ def finish_study(
         "environment": environment(engine),
         **res.results,
         "claims": claims(res.results["rows"], study.test_params, study.expected_min_error_ratio,
-                         study.expected_max_param_error),
+                         study.expected_max_param_error, getattr(study, "expected_max_known_p_ratio", None)),
         **dict(extra or {}),
         "timings": {**res.results["timings"], "data_s": data_s, "data_cached": data_cached},
     }
