@@ -47,6 +47,7 @@ def noise_draw_robustness(
     names = ["rrom-kf", *ADAPTIVE_IDS, "known-p-kf"]
     err = {n: [] for n in names}  # per draw: (n_p,) second-half mean over ICs
     perr = {n: [] for n in ADAPTIVE_IDS}  # per draw: (n_p,) max |p_final - p|
+    pcov = {n: [] for n in ADAPTIVE_IDS}  # per draw: (n_p,) second-half coverage of the 95% interval
     for d in range(n_draws):
         ys = measurements(refs, sensors, noise_std, seed, draw=d)
         estimates = pipeline.run(fp, ys, specs, p_true=refs.p, engine=engine)
@@ -57,6 +58,8 @@ def noise_draw_robustness(
         for n in ADAPTIVE_IDS:
             pf = estimates[n].p[:, -1]
             perr[n].append([np.abs(pf[refs.p == p] - p).max() for p in p_vals])
+            cov = metrics.interval_coverage(estimates[n].p, estimates[n].p_var, refs.p)
+            pcov[n].append([cov[refs.p == p].mean() for p in p_vals])
     err = {n: np.asarray(v) for n, v in err.items()}
     rob = err["rrom-kf"]
     rows = []
@@ -76,9 +79,11 @@ def noise_draw_robustness(
             }
             if n in perr:
                 row["p_final_abs_error_max"] = float(np.max(np.asarray(perr[n])[:, j]))
+                row["p_coverage_95"] = float(np.mean(np.asarray(pcov[n])[:, j]))
             rows.append(row)
     return {"n_draws": n_draws, "rows": rows,
-            "rrom_error_pooled": {f"{p:g}": float(v) for p, v in zip(p_vals, rob.mean(0))}}
+            "rrom_error_pooled": {f"{p:g}": float(v) for p, v in zip(p_vals, rob.mean(0))},
+            "p_coverage_95_pooled": {n: float(np.mean(pcov[n])) for n in ADAPTIVE_IDS}}
 
 
 def robustness_markdown(rob: dict, min_ratio: float, label: str = "p") -> list[str]:
@@ -88,12 +93,16 @@ def robustness_markdown(rob: dict, min_ratio: float, label: str = "p") -> list[s
          "The targets above are judged on one draw of the noise; the ratio is a random variable. Per test "
          f"{label}: the pooled ratio (mean rROM-KF error over all draws and initial conditions / the "
          "estimator's), its range and median over draws, the fraction of draws reaching "
-         f"{min_ratio:g}x, and the largest final |{label}̂ - {label}| over all draws. `apROM-KF (true p)` is the "
-         "known-parameter ceiling.", "",
+         f"{min_ratio:g}x, the largest final |{label}̂ - {label}| over all draws and the coverage of the 95% "
+         f"interval of {label}̂ (second half, all draws). `apROM-KF (true p)` is the known-parameter ceiling.", "",
          f"| estimator | {label} | pooled ratio | min / median / max over draws | draws >= {min_ratio:g}x | "
-         f"max abs {label} error |", "|---|---|---|---|---|---|"]
+         f"max abs {label} error | coverage |", "|---|---|---|---|---|---|---|"]
     for r in rob["rows"]:
         pe = f"{r['p_final_abs_error_max']:.2f}" if "p_final_abs_error_max" in r else "(known)"
+        cv = f"{100 * r['p_coverage_95']:.0f}%" if "p_coverage_95" in r else ""
         L.append(f"| {LABELS[r['estimator']]} | {r['p']:g} | {r['ratio_pooled']:.1f} | {r['ratio_min']:.1f} / "
-                 f"{r['ratio_median']:.1f} / {r['ratio_max']:.1f} | {r['fraction_ratio_ok']:.0%} | {pe} |")
+                 f"{r['ratio_median']:.1f} / {r['ratio_max']:.1f} | {r['fraction_ratio_ok']:.0%} | {pe} | {cv} |")
+    if "p_coverage_95_pooled" in rob:
+        L += ["", "Coverage of the 95% interval pooled over the test values, initial conditions and draws: " + "; ".join(
+            f"{LABELS[n]} {100 * v:.1f}%" for n, v in rob["p_coverage_95_pooled"].items()) + "."]
     return L
