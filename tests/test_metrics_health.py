@@ -125,3 +125,29 @@ def test_interval_coverage_is_95_percent_for_calibrated_gaussian_estimates_and_f
 def test_at_range_end_marks_exactly_the_clipped_estimates():
     p = np.array([0.2, 0.2 + 1e-6, 0.5, 1.0 - 1e-6, 1.0, 1.3])
     assert metrics.at_range_end(p, (0.2, 1.0)).tolist() == [True, False, False, False, True, True]
+
+
+def test_a_random_walk_filter_on_a_constant_truth_covers_99_4_percent():
+    """Why the adaptive filters' 95% interval over-covers a constant p: their parameter model is a random walk.
+    A KF on ``p_k = p_{k-1} + w`` (variance q) seeing ``y = p + v`` (variance s^2) has, for q << s^2, the
+    steady-state posterior variance P ~ sqrt(q s^2) and gain K ~ P / s^2; on a constant truth its error is
+    ``e_k = (1 - K) e_{k-1} + K v_k``, of variance K s^2 / (2 - K) ~ P / 2.  The interval +-1.96 sqrt(P) then
+    holds the truth with probability 2 Phi(1.96 sqrt(2)) - 1 = 99.44%, whatever q: a calibrated 95% needs
+    a parameter that really moves."""
+    import jax.numpy as jnp
+    from scipy.stats import norm
+
+    from dualest.estimators import KFParams
+    from dualest.estimators import engine as eng
+    from dualest.estimators.spec import rrom_kf
+
+    s2 = 0.04
+    want = 2 * norm.cdf(1.96 * np.sqrt(2.0)) - 1
+    rng = np.random.default_rng(5)
+    for q in (1e-6, 1e-5):
+        kp = KFParams(jnp.eye(1), q * jnp.eye(1), jnp.eye(1), s2 * jnp.eye(1), jnp.zeros(1), 0.01 * jnp.eye(1), 0.0)
+        ys = 0.3 + np.sqrt(s2) * rng.standard_normal((400, 8000, 1))
+        e = eng.run(rrom_kf(), kp, ys)
+        cov = metrics.interval_coverage(e.x[..., 0], e.x_var[..., 0], np.full(400, 0.3)).mean()
+        assert abs(cov - want) < 0.003, (q, cov)
+        assert abs(cov - 0.95) > 0.04  # and far from the nominal 95%
