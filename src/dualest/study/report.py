@@ -115,6 +115,7 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
         )
     all_ok = all(claim_ok(c) for c in results["claims"])
     L += ["", f"**All targets met: {'yes' if all_ok else 'no'}.**", ""]
+    L += _missed_parameter_targets(results["claims"], table, label)
     if "noise_draws" in results:
         L += robustness_markdown(results["noise_draws"], study.expected_min_error_ratio, label) + [""]
     w = study.recipe.rom.weights
@@ -133,6 +134,23 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
         + f"; total {t['total_s']:.1f} s (compile time included)."
     )
     return "\n".join(L) + "\n"
+
+
+def _missed_parameter_targets(claims_: list[dict], table: dict, label: str) -> list[str]:
+    """Why each missed parameter target is missed: within two of the filter's own final stds (the data of a
+    run do not determine p better: information-limited) or beyond them (a bias of the model)."""
+    L = []
+    for c in claims_:
+        if c["param_ok"]:
+            continue
+        r = table[(c["estimator"], c["p"])]
+        err, std = c["p_final_abs_error_max"], r["p_std_final_mean"]
+        why = ("within two of the filter's own std at the final time: the run's data determine "
+               f"{label} no better (information-limited)") if err <= 2 * std else (
+            "beyond two of the filter's own std at the final time: a bias of the model, not noise")
+        L.append(f"- {LABELS[c['estimator']]} at {label} = {c['p']:g}: max |{label}̂ - {label}| = {err:.4f}, "
+                 f"reported std {std:.4f}; {why}.")
+    return L + ([""] if L else [])
 
 
 def pooled_coverage(table: dict, name: str, params) -> float:
