@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .data import TrajectorySet
-from .errors import ConfigError, DataError
+from .errors import ConfigError, DataError, SelectionWarning
 from .estimators import engine as eng
 from .estimators.engine import check_measurements  # noqa: F401  (part of the pipeline's API)
 from .estimators.params import AdaptiveParams, Estimate, FilterParams, KFParams
@@ -41,7 +41,10 @@ def fit_roms(train: TrajectorySet, rank: int, rom: RomChoice | None = None, meth
         kw = {"degree": rom.degree, "ridge": ridge}
     else:
         kw = {"local_rank": rom.local_rank}
-    return fit_models(train, rank, weights=rom.weights, local_fit=rom.local_fit, method=method, **kw)
+    with warnings.catch_warnings():
+        if rom.ridge_by_filter:  # the one-step ridge is only the start: the filter's choice replaces it and warns
+            warnings.simplefilter("ignore", SelectionWarning)
+        return fit_models(train, rank, weights=rom.weights, local_fit=rom.local_fit, method=method, **kw)
 
 
 def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, noise_std: float,

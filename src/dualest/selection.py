@@ -12,7 +12,7 @@ import dataclasses
 
 import numpy as np
 
-from .choice import LeaveOneOut
+from .choice import LeaveOneOut, assess, assess_extended, extend_geometric, issue
 from .data import TrajectorySet
 from .errors import ConfigError, DataError
 from .estimators import engine as eng
@@ -21,7 +21,7 @@ from .estimators.spec import rrom_kf
 from .filters.riccati import steady_state_cov
 from .rom import LiftSystem, Models, PolytopicROM, fit_joint_operators, fit_lift
 from .rom.coordinate import check_coordinate
-from .rom.joint import RIDGE_GRID, training_nodes
+from .rom.joint import RIDGE_GRID, is_explicit_ridge_grid, training_nodes
 from .rom.lift import LIFT_DEGREES
 from .rom.models import _residual_cov
 from .sensors import PointSensors
@@ -40,8 +40,11 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     over all the held-out trajectories.  The one-step criterion of
     :func:`dualest.rom.fit_joint_operators` can pick a ridge for which the filters diverge; this one
     scores what the filters do.  Powers for which the training parameters are not all positive are
-    skipped.  Returns the models with the polytopic operators refitted (and its weight function in
-    the chosen coordinate).
+    skipped.  A best ridge at an edge of its grid extends the grid beyond it for every power
+    (:func:`dualest.choice.extend_geometric`); a ridge still at the edge with its criterion still falling
+    warns (:class:`~dualest.errors.SelectionWarning`); a power at an edge of its grid, or a choice weakly
+    determined, is a note; every note is in ``fit_info["selection_notes"]``.  Returns the models with
+    the polytopic operators refitted (and its weight function in the chosen coordinate).
     """
     poly = models.polytopic
     info = dict(poly.fit_info or {})
@@ -80,21 +83,34 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     zz = np.stack([np.sum(Z[j] ** 2, axis=-1) for j in held])
     ys_folds = np.stack([ys[j] for j in held])
     kf = dataclasses.replace(rrom_kf(), id="known-p-kf")  # the KF on given operators, all folds in one batch
-    scores = {}
-    for a in powers:
-        scores[a] = {}
-        for lam in ridge_grid:
+    scores = {a: {} for a in powers}
+
+    def score(lam):  # every power at one ridge; the ridge's score is its best over the powers
+        for a in powers:
             A = [fit_joint_operators([xs[j] for j in keeps[i]], params[keeps[i]], degree, float(lam),
                                      at=[nodes.values[i]], power=a)[0][0] for i in folds]
             kp = KFParams(np.stack([A[k] for k in fold_of]), ad.Q, ad.H, ad.R, ad.m0, ad.P0, params[held])
             with np.errstate(all="ignore"):
                 e = np.sum((x_true - eng.run(kf, kp, ys_folds, engine=engine).x) ** 2, axis=-1) / zz
-                score = float(e[:, e.shape[1] // 2 :].mean())
-            scores[a][float(lam)] = score if np.isfinite(score) else float("inf")  # the filter diverged
+                s = float(e[:, e.shape[1] // 2 :].mean())
+            scores[a][float(lam)] = s if np.isfinite(s) else float("inf")  # the filter diverged
+        return min(scores[a][float(lam)] for a in powers)
+
+    profile = {float(lam): score(lam) for lam in ridge_grid}
+    added = extend_geometric(profile, score)
     best_a, best = min(((a, lam) for a in powers for lam in scores[a]), key=lambda k: scores[k[0]][k[1]])
+    # the ridge is assessed on what chose and extended it: its best score over the powers
+    verdicts = [assess_extended("ridge (leave-one-out filter error)", profile, best, ridge_grid, added,
+                                explicit=is_explicit_ridge_grid(rom.ridge))]
+    if len(powers) > 1:
+        by_power = {a: min(scores[a].values()) for a in powers}
+        # a note only: the powers are named coordinates (p, sqrt p, log p, 1/p, ...), not samples of a range, and
+        # the end 1 is p itself, what a system near-linear in p picks (a warning there would fire on most)
+        verdicts.append(assess("parameter coordinate power (leave-one-out filter error)", by_power, best_a,
+                               warn_edge=False))
     ops, new_info = fit_joint_operators(xs, params, degree, best, power=best_a)
     new_info = {"local_fit": "joint", **new_info, "ridge_criterion": "loo-filter", "loo_filter_error": scores[best_a],
-                "loo_one_step_ridge": info.get("ridge")}
+                "loo_one_step_ridge": info.get("ridge"), "selection_notes": issue(verdicts)}
     if len(powers) > 1:
         new_info |= {"power_criterion": "loo-filter",
                      "loo_filter_error_by_power": {f"{a:g}": min(scores[a].values()) for a in powers}}
@@ -126,6 +142,6 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     kp = known_p_params(fp.adaptive, models.polytopic.weights, params)
     S_ad = np.mean([steady_state_cov(kp.A[i], kp.Q[i], kp.H[i], kp.R[i]) for i in range(len(params))], axis=0)
     den = reconstruction.kind == "denoised"
-    lift_rob = fit_lift(system, None, None, 0, S_rob, quadratic=quad, denoise=den)
-    lift_ad = fit_lift(system, None, None, deg, S_ad, quadratic=quad, denoise=den)
+    lift_rob = fit_lift(system, None, None, 0, S_rob, quadratic=quad, denoise=den, label="lift of rROM-KF")
+    lift_ad = fit_lift(system, None, None, deg, S_ad, quadratic=quad, denoise=den, label="lift of jKF/mKF/known-p KF")
     return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "known-p-kf": lift_ad}

@@ -18,10 +18,15 @@ import numpy as np
 import scipy.linalg
 
 from ..errors import ConfigError, DataError
-from ..choice import LeaveOneOut
+from ..choice import LeaveOneOut, issue, search_geometric
 from .coordinate import _check_power, check_coordinate, param_coordinate
 
 RIDGE_GRID = tuple(float(10.0**e) for e in np.arange(-10.0, -0.9, 0.5))
+
+
+def is_explicit_ridge_grid(choice: LeaveOneOut) -> bool:
+    """Whether a ridge :class:`~dualest.choice.LeaveOneOut` names a grid of its own (not :data:`RIDGE_GRID`)."""
+    return bool(choice.grid) and tuple(float(v) for v in choice.grid) != RIDGE_GRID
 
 
 class TrainingNodes(NamedTuple):
@@ -84,6 +89,11 @@ def fit_joint_operators(
     over the interior nodes (distinct training parameters), of the relative one-step error on that
     node's trajectories (pooled: squared residuals over squared states) of the model fitted without
     any of them (the error a test parameter between the nodes would see).
+    When the best ridge is the smallest or largest of the grid, the grid is extended beyond that edge by
+    its own geometric step until the best is interior (:func:`dualest.choice.search_geometric`, at most
+    :data:`dualest.choice.MAX_EXTENSIONS` values); a best still at the edge is a
+    :class:`~dualest.errors.SelectionWarning`.  What is worth knowing about the choice is in
+    ``info["selection_notes"]`` (a list of sentences, empty when the best is interior and clear).
     ``d = 0`` is the robust ROM's least-squares operator on every node.
 
     Returns ``(operators (q, r, r), info)``, one operator per node (the distinct values of
@@ -139,17 +149,20 @@ def fit_joint_operators(
         if degree == 0:
             lam = 0.0
         else:
-            scores = {}
-            for lam_ in ridge.candidates(RIDGE_GRID):
+            def score(lam_):
                 errs = []
                 for i in range(1, q - 1):
                     A = at_(solve(lam_, np.flatnonzero(nodes.index != i)), c_nodes[i])
                     held = [xs[j] for j in nodes.groups[i]]
                     res = sum(np.sum((x[1:] - x[:-1] @ A.T) ** 2) for x in held)
                     errs.append(res / sum(np.sum(x[1:] ** 2) for x in held))
-                scores[float(lam_)] = float(np.mean(errs))
+                return float(np.mean(errs))
+
+            scores, verdict = search_geometric("ridge (leave-one-out one-step error)", ridge.candidates(RIDGE_GRID),
+                                               score, explicit=is_explicit_ridge_grid(ridge))
             lam = min(scores, key=scores.get)
             info["loo_one_step_error"] = scores
+            info["selection_notes"] = issue([verdict])
     else:
         try:
             lam = float(ridge)

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from ..choice import LeaveOneOut
+from ..choice import LeaveOneOut, assess, issue
 from ..errors import ConfigError, DataError
 from .fit import _check_training
 from .joint import training_nodes
@@ -35,6 +35,7 @@ class Lift:
     x_scale: float = 1.0
     loo_errors: dict = field(default_factory=dict)  # (degree, quadratic) -> leave-one-p-out error
     E: np.ndarray | None = None  # (n_features, r): the in-span correction of a denoising lift
+    notes: tuple = ()  # what is worth knowing about the degree / features chosen (dualest.choice.assess)
 
     @property
     def label(self) -> str:
@@ -116,8 +117,8 @@ class LiftSystem:
         self.M = X.T @ X / len(X)  # E[x x^T]
         self._cross = None
 
-    def shell(self, B, degree, quadratic, loo=None, E=None) -> Lift:
-        return Lift(B, self.lo, self.hi, int(degree), bool(quadratic), self.x_scale, dict(loo or {}), E)
+    def shell(self, B, degree, quadratic, loo=None, E=None, notes=()) -> Lift:
+        return Lift(B, self.lo, self.hi, int(degree), bool(quadratic), self.x_scale, dict(loo or {}), E, tuple(notes))
 
     def columns(self, degree: int, quadratic: bool) -> np.ndarray:
         r1 = self.r + 1
@@ -194,7 +195,7 @@ def _expected_normal(G, n, mu, C, k0):
 
 def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | LeaveOneOut = 1,
              feature_cov: np.ndarray | None = None, ridge: float = 1e-9,
-             quadratic: bool | LeaveOneOut = False, denoise: bool = False) -> Lift:
+             quadratic: bool | LeaveOneOut = False, denoise: bool = False, label: str = "lift") -> Lift:
     r"""Fit the :class:`Lift` of the POD residuals :math:`z - U U^T z` on the training trajectories.
 
     Minimises the expected squared error of the lifted reconstruction from an estimate
@@ -220,7 +221,11 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
     them, and the expected relative MSE (pooled over the node's trajectories) is averaged over the
     nodes; degrees that leave fewer than ``degree + 1`` distinct parameters in such a fit are
     skipped.  The errors per candidate are in ``Lift.loo_errors``.  ``params`` holds one parameter
-    per trajectory (any order; several trajectories may share one).
+    per trajectory (any order; several trajectories may share one).  A degree chosen at the edge of its
+    grid, or a degree or feature set weakly determined (:func:`dualest.choice.assess`), is noted in
+    ``Lift.notes`` (each note starts with ``label``), for information: the grids are small and
+    categorical, so they are not extended, and the default degrees are all a
+    :class:`~dualest.tuning.Reconstruction` takes.
 
     For ``degree = 0``, no quadratic features and ``feature_cov = None`` every row of ``B`` is a
     multiple of the mean POD residual (:math:`U^T Z^T (I - U U^T) Z = 0` for the POD basis of the
@@ -286,8 +291,20 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
         best = min(loo, key=loo.get)
     else:
         best = cands[0]
+    verdicts = []
+    if loo and len(degs) > 1:
+        by_degree = {d: min(v for k, v in loo.items() if k[0] == d) for d in degs}
+        cut = (f"degrees above {max(degs)} need more than the {q} training parameters"
+               if max(degree.candidates(LIFT_DEGREES)) > max(degs) and best[0] == max(degs) else "")
+        # a note only: the default grid is every degree a Reconstruction takes, nothing beyond it to try
+        verdicts.append(assess(f"{label} degree in p (leave-one-out reconstruction error)", by_degree, best[0],
+                               detail=cut, warn_edge=False))
+    if loo and len(quads) > 1:
+        by_quad = {qd: min(v for k, v in loo.items() if k[1] == qd) for qd in quads}
+        verdicts.append(assess(f"{label} quadratic features (leave-one-out reconstruction error)", by_quad, best[1],
+                               ordered=False))
     cols = system.columns(*best)
     A, L = _solve_lift(system, range(len(system.n)), cols, mu, C, ridge)
     B = scipy.linalg.solve(A, L @ sum(f[cols] for f in system.FtR), assume_a="pos")
     E = -scipy.linalg.solve(A, sum(system.n) * C[np.ix_(cols, rr_)], assume_a="pos") if denoise else None
-    return system.shell(B, best[0], best[1], loo, E)
+    return system.shell(B, best[0], best[1], loo, E, issue(verdicts))
