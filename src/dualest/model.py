@@ -83,7 +83,8 @@ class Model:
             "polytopic_fit": {k: v for k, v in (poly.fit_info or {}).items() if not isinstance(v, dict)},
             "sensors": {"indices": list(self.sensors.indices), "noise_std": self.noise_std},
             "estimators": [s.id for s in self.estimators],
-            "lifts": {k: {"degree": v.degree, "quadratic": v.quadratic} for k, v in self.lifts.items()},
+            "lifts": {k: {"degree": v.degree, "quadratic": v.quadratic,
+                          "selection_notes": list(getattr(v, "notes", ()))} for k, v in self.lifts.items()},
             "recipe": self.recipe.to_dict(),
         }
 

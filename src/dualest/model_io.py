@@ -13,9 +13,10 @@ Layout (schema ``dualest.Model/1``)::
     /                   attrs: format, created, dualest, recipe (JSON), noise_std, sensors (JSON),
                         provenance (JSON), checksum (SHA-256 of every dataset, in name order)
     /robust/            U, A, Q, singular_values
-    /polytopic/         operators, params, Q;  attrs: weights (JSON), fit_info (JSON)
+    /polytopic/         operators, params, Q;  attrs: weights (JSON), fit_info (JSON, with selection_notes)
     /filter/robust/     the KFParams leaves;   /filter/adaptive/  the AdaptiveParams leaves
-    /lifts/<id>/        B, [E];  attrs: p_lo, p_hi, degree, quadratic, x_scale, shares (an id it equals)
+    /lifts/<id>/        B, [E];  attrs: p_lo, p_hi, degree, quadratic, x_scale, notes (JSON list; absent in
+                        older files), shares (an id it equals)
     /layout/            the training data's grid: attrs space (JSON: space_dims, space_shape, coord_dims), coords/
 """
 
@@ -105,7 +106,8 @@ def save(model, path, provenance: dict | None = None) -> Path:
                 if lift.E is not None:
                     g["E"] = np.asarray(lift.E, dtype=float)
                 g.attrs.update({"p_lo": lift.p_lo, "p_hi": lift.p_hi, "degree": int(lift.degree),
-                                "quadratic": bool(lift.quadratic), "x_scale": float(lift.x_scale)})
+                                "quadratic": bool(lift.quadratic), "x_scale": float(lift.x_scale),
+                                "notes": _json(list(lift.notes))})
             lay = dict(model.layout)
             g = f.create_group("layout")
             g.attrs["space"] = _json({"space_dims": list(lay.get("space_dims", ())),
@@ -159,7 +161,8 @@ def load(path) -> tuple[dict, dict]:
                     a = g.attrs
                     lifts[est_id] = Lift(g["B"][()], float(a["p_lo"]), float(a["p_hi"]), int(a["degree"]),
                                          bool(a["quadratic"]), float(a["x_scale"]), {},
-                                         g["E"][()] if "E" in g else None)
+                                         g["E"][()] if "E" in g else None,
+                                         tuple(json.loads(a["notes"])) if "notes" in a else ())  # older files: none
                 for est_id, g in f["lifts"].items():
                     if "shares" in g.attrs:
                         lifts[est_id] = lifts[str(g.attrs["shares"])]

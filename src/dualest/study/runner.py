@@ -104,7 +104,8 @@ def score_model(model: Model, refs: References, train_params, dt: float, *, seed
             "Q_trace_used_adaptive": float(np.trace(np.asarray(fp.adaptive.Q))),
             "eigen_angles": model_eigen_angles(models, fp, np.union1d(train_params, np.unique(refs.p))),
             "lift": {n: {"degree": lift.degree, "quadratic": lift.quadratic,
-                         "loo_errors": {lift_label(*k): v for k, v in lift.loo_errors.items()}}
+                         "loo_errors": {lift_label(*k): v for k, v in lift.loo_errors.items()},
+                         "selection_notes": list(getattr(lift, "notes", ()))}
                      for n, lift in lifts.items()},
         },
         "sensors": list(sensors.indices),
