@@ -53,6 +53,7 @@ CYLINDER_CHANGES = {
     "near-sensors": {"sensor_points": ((1.5, 0.5), (3.0, -0.5), (4.5, 0.5))},
     "far-sensors": {"sensor_points": ((3.0, 0.8), (6.0, -0.8), (9.0, 0.8))},
     "late-windows": _LATE,
+    "later-windows": {"train_start": 20},
     "late-windows-log-re-one-step-ridge": _LATE | _LINEAR_RE | {"recipe.rom.weights.power": 0.0,
                                                                 "recipe.rom.ridge.criterion": "one-step"},
     "late-windows-linear-re": _LATE | _LINEAR_RE,

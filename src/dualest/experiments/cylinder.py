@@ -427,6 +427,10 @@ def _late(s: CylinderStudy) -> CylinderStudy:
     return replace(s, train_start=10)
 
 
+def _later(s: CylinderStudy) -> CylinderStudy:
+    return replace(s, train_start=20)
+
+
 _linear_re = _coordinate(1.0)
 
 
@@ -472,6 +476,7 @@ VARIANTS: dict[str, Variant] = variant_dict(
             "design", _sensors(((3.0, 0.8), (6.0, -0.8), (9.0, 0.8)))),
     Variant("late-windows", "training windows from snapshot 10 instead of 0 (2.5 time units later)",
             _late),
+    Variant("later-windows", "training windows from snapshot 20 instead of 0 (5 time units later)", _later),
     Variant("late-windows-log-re-one-step-ridge", "training windows from snapshot 10, the coordinate fixed to log Re, "
             "the ridge chosen by the one-step prediction error instead of the known-Re filter's error",
             compose(_late, _coordinate(0.0), _one_step_ridge)),
