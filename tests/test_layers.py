@@ -22,7 +22,7 @@ LAYERS = [
     {"estimators"},
     {"tuning", "evaluate", "online", "plots"},
     {"pipeline"},
-    {"selection"},
+    {"selection", "identifiability"},
     {"model_io"},
     {"model", "estimates_io"},
     {"study"},

@@ -1,0 +1,491 @@
+"""Can the sensors tell p apart?  A profile-likelihood diagnostic on the training data, before any estimation.
+
+On data where the parameter barely changes what the sensors read (a system whose frequencies are set
+by a forcing, a parameter acting where no sensor is), the adaptive filters still return a p, with a
+small variance, and it is wrong.  :func:`profile` measures, for each interior training node
+``p_i`` (a distinct training parameter with a neighbour on each side), how sharply the node's own
+trajectories' simulated sensor readings pick out ``p_i``:
+
+1. the *leave-one-parameter-out* polytopic model: the node operators fitted without any trajectory at
+   ``p_i`` (joint fit: :func:`dualest.rom.fit_joint_operators` on the other trajectories with the model's
+   degree, ridge and coordinate, evaluated at the other nodes, as
+   :func:`dualest.selection.refit_by_filter` does; local DMD fit: the bank of the other nodes' operators),
+   blended by the model's own weight function over the remaining nodes -- the model a test parameter
+   between the nodes sees;
+2. the Kalman filter with the estimators' ``Q``, ``H``, ``R`` and prior mean on that model at each ``p`` of
+   a grid -- ``n_grid`` points per node gap over ``[p_{i-1}, p_{i+1}]``, plus every other node and
+   midpoint between nodes, so that a distant competing maximum is seen -- run on the node's
+   trajectories' noisy sensor readings (seeded, ``noise_std``);
+3. its innovation log-likelihood over the second half of each run,
+   ``sum_k -0.5 (nu_k^T S_k^-1 nu_k + log det S_k + m log 2 pi)``, summed over the node's trajectories
+   (:func:`innovation_loglik`).  The filter is the *stationary* one (its covariance at the steady state
+   of the Riccati equation from the first step; the first half of each run lets its mean forget the
+   prior), so ``S`` is that of a long-running filter, and one batched matrix-vector recursion serves
+   every fold and grid value.  On the full Burgers data (92 runs of 2001 steps) that took 0.2-0.3 s
+   where the compiled engine's time-varying known-p KF on the same batch took 0.8-3 s (a loaded 2-core
+   machine), with log-likelihoods within 0.005 of its; on the quick data (401 steps, the time-varying
+   covariance not settled by mid-run) within 4.3 across a profile whose range is 2100.
+
+From each profile: the maximiser ``p_hat`` (parabolic refinement of the grid maximum), the 95 %
+profile-likelihood interval (the hull of the ``p`` whose log-likelihood is within
+:data:`CHI2_HALF_95` of the maximum, clipped to the grid), and the information per step: minus the
+curvature at ``p_i`` over the steps summed (after ``n`` steps of readings the standard deviation of p
+is about ``1 / sqrt(n I)``), taken over the node gaps (the second difference at ``p_{i-1}, p_i,
+p_{i+1}``: with the paper's sharp softmax weights a finer stencil measures how steeply the weights
+switch between the neighbours' operators, not what the readings carry).
+
+The verdict: p is identifiable at ``p_i`` when the interval lies within ``p_i +- FRACTION s_i``,
+``s_i = (p_{i+1} - p_{i-1}) / 2`` the local node spacing and :data:`FRACTION` = 0.25: the interval is
+at most half a spacing wide and the maximiser is within a quarter spacing of ``p_i``, so the readings
+put p nearer to ``p_i`` than to the midpoints towards its neighbours, by a margin.  Why the node
+spacing, not the training range: the polytopic model resolves p only at the scale of its nodes
+(between two nodes it is a blend of their operators), so what matters for the estimators is whether
+the readings tell a node from its neighbours; a fraction of the range would be loose with many nodes
+(a quarter of the range spans several of them) and harsh with three.  Why a quarter: on the paper's
+Burgers data at its quick size (200 steps summed per node), the joint fit's widest interval reaches
+0.16 spacings off its node; a half would pass an interval that touches the midpoints, i.e. readings
+that cannot say which of two nodes' dynamics they show.  The verdict is for runs as long as the
+training runs (their second halves); ``information_per_step`` scales it to other lengths.
+
+Two ways to fail (:attr:`Identifiability.reasons`): a *flat* profile (the interval is wide: the
+readings barely depend on p) and a *misplaced* maximiser (the interval is narrow but away from ``p_i``:
+the held-out runs are best explained by the model at another p, so between the nodes the model's
+dependence on p is off and the estimates would be biased).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .data import TrajectorySet
+from .errors import DataError
+from .estimators.params import FilterParams
+from .rom import LinearInterpWeights, Models, SoftmaxWeights, fit_joint_operators
+from .rom.joint import training_nodes
+from .sensors import PointSensors
+
+FRACTION = 0.25
+"""p is identifiable at ``p_i`` when its 95 % interval lies within ``p_i +-`` this fraction of the local node
+spacing ``(p_{i+1} - p_{i-1}) / 2`` (module docstring)."""
+
+CHI2_HALF_95 = 0.5 * 3.841458820694124
+"""Half the 95 % quantile of chi-square with one degree of freedom: the profile-likelihood drop of the 95 % interval."""
+
+POINTS_PER_GAP = 8
+"""Default grid points per node gap on each side of the held-out node (an even number: the midpoint is on it)."""
+
+_SEED_STREAM = 104729  # the diagnostic's own noise stream, apart from refit_by_filter's
+
+
+@dataclass(frozen=True)
+class Identifiability:
+    """The profile likelihood of p at each interior training node, and what it says (plain arrays and floats).
+
+    ``nodes (k,)`` the interior nodes profiled; ``all_nodes (q,)`` every training node; ``spacing (k,)``
+    the local node spacing ``(p_{i+1} - p_{i-1}) / 2`` (the verdict's scale); ``p_hat``, ``lower``,
+    ``upper`` the maximiser and the 95 % interval; ``identifiable`` the verdict; ``information_per_step``
+    minus the log-likelihood's second difference over the node gaps at ``p_i``, per step summed (``1/p^2``;
+    not positive where the profile is not concave there); ``steps (k,)`` the steps summed at each node (second
+    halves of its trajectories); ``grid``, ``loglik (k, g)`` the profiles; ``dt`` the time per step;
+    ``fraction`` the verdict's :data:`FRACTION`.
+    """
+
+    nodes: np.ndarray
+    all_nodes: np.ndarray
+    spacing: np.ndarray
+    p_hat: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    identifiable: np.ndarray
+    information_per_step: np.ndarray
+    steps: np.ndarray
+    grid: np.ndarray
+    loglik: np.ndarray
+    dt: float = 1.0
+    fraction: float = FRACTION
+
+    def __post_init__(self):
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if f.name == "identifiable":
+                object.__setattr__(self, f.name, np.asarray(v, dtype=bool))
+            elif isinstance(f.default, float):
+                object.__setattr__(self, f.name, float(v))
+            else:
+                object.__setattr__(self, f.name, np.asarray(v, dtype=float))
+
+    @property
+    def width(self) -> np.ndarray:
+        return self.upper - self.lower
+
+    @property
+    def reach(self) -> np.ndarray:
+        """How far the 95 % interval reaches from ``p_i``, in local node spacings (identifiable: <= ``fraction``)."""
+        return np.maximum(self.nodes - self.lower, self.upper - self.nodes) / self.spacing
+
+    @property
+    def all_identifiable(self) -> bool:
+        return bool(np.all(self.identifiable))
+
+    def weak_ranges(self) -> list[tuple[float, float]]:
+        """The parts of the training range where p is not identifiable, merged, in increasing order.
+
+        A weak node ``p_i`` stands for its cell, from halfway to the node below to halfway to the node
+        above; the first and last interior nodes' cells reach the ends of the range (an end node has
+        no neighbour beyond it to be held out against, and its readings are told from the next node's
+        no better than the next node's are told from it)."""
+        q = self.all_nodes
+        out: list[list[float]] = []
+        for k, p in enumerate(self.nodes):
+            if self.identifiable[k]:
+                continue
+            i = int(np.argmin(np.abs(q - p)))
+            lo = q[0] if i == 1 else 0.5 * (q[i - 1] + q[i])
+            hi = q[-1] if i == len(q) - 2 else 0.5 * (q[i] + q[i + 1])
+            if out and lo <= out[-1][1]:
+                out[-1][1] = max(out[-1][1], float(hi))
+            else:
+                out.append([float(lo), float(hi)])
+        return [(a, b) for a, b in out]
+
+    @property
+    def reasons(self) -> list[str]:
+        """Per node: ``"identifiable"``; ``"flat"``, the interval wider than the ``2 fraction`` spacings the verdict
+        allows (the readings barely depend on p); or ``"misplaced"``, narrow but off ``p_i`` (the held-out runs are
+        best explained by the model at another p: the model's dependence on p between the nodes is off, or too
+        weak against its fitting errors)."""
+        wide = self.width > 2 * self.fraction * self.spacing
+        return ["identifiable" if ok else "flat" if w else "misplaced" for ok, w in zip(self.identifiable, wide)]
+
+    def steps_to_std(self, std: float) -> np.ndarray:
+        """Steps of readings after which p's standard deviation is about ``std`` at each node (inf without information)."""
+        info = self.information_per_step
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(info > 0, 1.0 / (np.where(info > 0, info, 1.0) * std**2), np.inf)
+
+    def summary(self) -> list[str]:
+        """Short text lines: one per node, and the verdict."""
+        lo, hi = float(self.all_nodes[0]), float(self.all_nodes[-1])
+        std = 0.01 * (hi - lo)
+        n = self.steps_to_std(std)
+        lines = [f"identifiability of p (95% profile-likelihood intervals, each node held out; identifiable "
+                 f"where the interval lies within p_i +- {self.fraction:g} node spacings):"]
+        for k, p in enumerate(self.nodes):
+            learn = (f"p to +-1% of the range in ~{n[k]:.3g} steps ({n[k] * self.dt:.3g} time units)"
+                     if np.isfinite(n[k]) else "no curvature at p_i")
+            lines.append(f"  p = {p:g}: p_hat {self.p_hat[k]:.4g}, 95% [{self.lower[k]:.4g}, {self.upper[k]:.4g}] "
+                         f"(reaches {self.reach[k]:.2g} spacings off p_i); {learn}: "
+                         + {"identifiable": "identifiable", "flat": "NOT identifiable (flat profile)",
+                            "misplaced": "NOT identifiable (maximiser off p_i)"}[self.reasons[k]])
+        weak = self.weak_ranges()
+        lines.append("p is identifiable over the whole training range" if not weak else
+                     "p is not identifiable for p in " + ", ".join(f"[{a:g}, {b:g}]" for a, b in weak))
+        return lines
+
+    def line(self) -> str:
+        """One line for a log."""
+        rel = self.reach
+        head = (f"identifiability: p identifiable at all {len(self.nodes)} interior nodes" if self.all_identifiable
+                else "identifiability: p NOT identifiable for p in "
+                + ", ".join(f"[{a:g}, {b:g}]" for a, b in self.weak_ranges())
+                + f" ({int(np.sum(~self.identifiable))} of {len(self.nodes)} interior nodes)")
+        return head + (f"; the 95% intervals reach {np.min(rel):.2g}-{np.max(rel):.2g} node spacings off their node "
+                       f"(identifiable: <= {self.fraction:g})")
+
+    def warning_message(self) -> str:
+        """What :func:`dualest.model.fit` warns with when p is not identifiable somewhere."""
+        ranges = ", ".join(f"[{a:g}, {b:g}]" for a, b in self.weak_ranges())
+        why = self.reasons
+        flat = [f"{p:g} (95% interval [{a:.3g}, {b:.3g}])" for p, a, b, r
+                in zip(self.nodes, self.lower, self.upper, why) if r == "flat"]
+        off = [(p, h) for p, h, r in zip(self.nodes, self.p_hat, why) if r == "misplaced"]
+        parts = []
+        if flat:
+            parts.append("the sensors barely see p there: held out, the training runs at p = " + ", ".join(flat)
+                         + " are explained about as well by the model at any p of that interval (more or other "
+                         "sensors, or longer runs, would help)")
+        if off:
+            parts.append("the model misplaces p there: held out, the training runs at p = "
+                         + ", ".join(f"{p:g}" for p, _ in off) + " are best explained by the model at p = "
+                         + ", ".join(f"{h:.3g}" for _, h in off) + (" respectively" if len(off) > 1 else "")
+                         + ", so the estimates are confidently wrong between the nodes (the model's dependence on p "
+                         "there is off, or too weak against its fitting errors: more training parameters, another "
+                         "ROM fit, or more or other sensors would help)")
+        return (f"the estimators' p is not trustworthy for p in {ranges}: " + "; ".join(parts)
+                + " (profile likelihood of the known-p Kalman filter on the training runs' simulated sensor readings)")
+
+    def to_dict(self) -> dict:
+        """The verdicts as plain data (``Model.info``; the profiles themselves are left out)."""
+        return {
+            "nodes": self.nodes.tolist(),
+            "p_hat": self.p_hat.tolist(),
+            "interval_95": [[float(a), float(b)] for a, b in zip(self.lower, self.upper)],
+            "identifiable": self.identifiable.tolist(),
+            "reasons": self.reasons,
+            "information_per_step": self.information_per_step.tolist(),
+            "weak_ranges": [list(r) for r in self.weak_ranges()],
+            "fraction_of_node_spacing": self.fraction,
+        }
+
+
+# --------------------------------------------------------------------------- the profile
+
+
+def _grid(values: np.ndarray, i: int, n: int) -> np.ndarray:
+    """``n`` points per gap over ``[p_{i-1}, p_{i+1}]`` (``p_i`` and the two midpoints on it), then every other
+    node and midpoint between nodes outside it: the same number of points for every interior ``i``."""
+    a, b, c = values[i - 1], values[i], values[i + 1]
+    t = np.arange(n) / n
+    local = np.concatenate([a + (b - a) * t, b + (c - b) * t, [c]])
+    mids = 0.5 * (values[:-1] + values[1:])
+    far = np.concatenate([values, mids])
+    far = far[(far < a) | (far > c)]
+    return np.sort(np.concatenate([local, far]))
+
+
+def _weights(weights, ps: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """``w_j(clip(p))`` ``(len(ps), q)`` of :class:`~dualest.rom.SoftmaxWeights` or
+    :class:`~dualest.rom.LinearInterpWeights` in NumPy (their definitions, tested equal to the JAX functions;
+    an eager JAX call costs a second or two of compilation for every new number of nodes); any other
+    weight function through :func:`dualest.estimators.params.polytopic_operator`'s JAX."""
+    lo, hi = centers[0], centers[-1]
+    p = np.clip(np.asarray(ps, dtype=float), lo, hi)
+    a = float(getattr(weights, "power", 1.0))
+
+    def rising(v):  # dualest.rom.coordinate._rising_power
+        return v if a == 1.0 else (np.log(v) if a == 0.0 else np.sign(a) * v**a)
+
+    gp, gc = rising(p), rising(centers)
+    if isinstance(weights, SoftmaxWeights):
+        span = hi - lo if a == 1.0 else gc[-1] - gc[0]
+        logits = 1.0 / (weights.eps + np.abs(gp[:, None] - gc[None, :]) / span)
+        e = np.exp(logits - logits.max(axis=1, keepdims=True))
+        return e / e.sum(axis=1, keepdims=True)
+    if isinstance(weights, LinearInterpWeights):
+        return np.stack([np.interp(gp, gc, row) for row in np.eye(len(centers))], axis=1)
+    import jax
+
+    return np.asarray(jax.vmap(lambda v: weights(v, jax.numpy.asarray(centers), hi - lo))(jax.numpy.asarray(p)))
+
+
+def _operators_at(ops: np.ndarray, centers: np.ndarray, weights, ps: np.ndarray) -> np.ndarray:
+    """``A(p) = sum_j w_j(clip(p)) A_j`` at each ``p`` of ``ps`` (what the filters run on, as
+    :func:`dualest.estimators.params.polytopic_operator`)."""
+    return np.einsum("gj,jrs->grs", _weights(weights, ps, np.asarray(centers, dtype=float)), ops)
+
+
+def stationary_prediction_cov(A, Q, H, R, tol: float = 1e-12, max_doublings: int = 64):
+    """The Kalman filter's stationary predicted covariance ``X = A P A^T + Q`` (``P`` the posterior) on each model
+    ``A (M, r, r)``: the stabilising solution of the filter's algebraic Riccati equation, by the structure-preserving
+    doubling algorithm (quadratic convergence, batched; scipy's solver one model at a time was 10x slower).
+    Returns ``(X (M, r, r), ok (M,))``: ``ok`` False where it did not converge to a solution (no stabilising one,
+    e.g. an unstable mode the sensors do not see)."""
+    A = np.asarray(A, dtype=float)
+    M, r = A.shape[0], A.shape[1]
+    Ak = np.swapaxes(A, 1, 2).copy()  # the control-form doubling on the dual pair (A^T, H^T)
+    G = np.broadcast_to(H.T @ np.linalg.solve(R, H), (M, r, r)).copy()
+    X = np.broadcast_to(Q, (M, r, r)).copy()
+    eye = np.eye(r)
+    change = np.full(M, np.inf)
+    with np.errstate(all="ignore"):
+        for _ in range(max_doublings):
+            W = eye + G @ X
+            try:
+                WiA, WiG = np.linalg.solve(W, Ak), np.linalg.solve(W, G)
+            except np.linalg.LinAlgError:
+                break
+            Xn = X + np.swapaxes(Ak, 1, 2) @ X @ WiA
+            G = G + Ak @ WiG @ np.swapaxes(Ak, 1, 2)
+            Ak = Ak @ WiA
+            Xn = 0.5 * (Xn + np.swapaxes(Xn, 1, 2))
+            change = np.max(np.abs(Xn - X), axis=(1, 2)) / np.max(np.abs(Xn), axis=(1, 2))
+            X = Xn
+            if not np.all(np.isfinite(change)) or np.all(change < tol):
+                break
+        S = H @ X @ H.T + R
+        AXH = A @ X @ H.T
+        res = A @ X @ np.swapaxes(A, 1, 2) - AXH @ np.linalg.solve(S, np.swapaxes(AXH, 1, 2)) + Q - X
+        ok = (np.isfinite(change) & (change < 1e-8)
+              & (np.max(np.abs(res), axis=(1, 2)) <= 1e-8 * np.max(np.abs(X), axis=(1, 2))))
+    return X, ok
+
+
+def innovation_loglik(A, prior, ys, k0: int = 0) -> np.ndarray:
+    """The Kalman filter's innovation log-likelihood on each run ``b``: ``A (B, r, r)`` its model, ``prior`` a
+    :class:`~dualest.estimators.params.KFParams` or :class:`~dualest.estimators.params.AdaptiveParams` whose
+    ``Q``, ``H``, ``R``, ``m0`` (and ``P0``) every run shares, ``ys (B, T, m)`` complete readings.  Returns ``(B,)``
+    the sums over the steps ``k >= k0`` of ``-0.5 (nu_k^T S_k^-1 nu_k + log det S_k + m log 2 pi)`` (``-inf``
+    where not finite).
+
+    The filter is the stationary one (the same predict/update steps as the estimators' KF, from the mean
+    ``m0``, with the covariance at its steady state from the start: :func:`stationary_prediction_cov`), so
+    that every step's ``S`` is that of a long-running filter and the recursion is one matrix-vector product
+    per step for all runs together.  Where a model has no steady state (``ok`` False there), every run gets
+    the time-varying filter from ``P0`` instead (one kind of filter for all the runs: a profile compares
+    them).  Runs that share a model share its covariances."""
+    A = np.asarray(A, dtype=float)
+    ys = np.asarray(ys, dtype=float)
+    if np.isnan(ys).any():
+        raise DataError("innovation_loglik needs complete readings (no NaN)")
+    Q, H, R, m0, P0 = (np.asarray(v, dtype=float) for v in (prior.Q, prior.H, prior.R, prior.m0, prior.P0))
+    B, T, m = ys.shape
+    r = A.shape[-1]
+    uniq, of = np.unique(A.reshape(B, -1), axis=0, return_inverse=True)
+    Au, of = uniq.reshape(-1, r, r), of.reshape(-1)
+    X, ok = stationary_prediction_cov(Au, Q, H, R)
+    eye = np.eye(r)
+
+    def update(Pp):
+        """Innovation covariance's inverse and log-determinant, the gain and the posterior (Joseph form)."""
+        S = H @ Pp @ H.T + R
+        Sinv = np.linalg.inv(S)
+        K = Pp @ H.T @ Sinv
+        IKH = eye - K @ H
+        P = IKH @ Pp @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
+        return Sinv, np.linalg.slogdet(S)[1], K, 0.5 * (P + np.swapaxes(P, 1, 2))
+
+    with np.errstate(all="ignore"):
+        Sinv, logdet, K, _ = update(X)
+        varying = np.arange(len(Au)) if not ok.all() else np.arange(0)  # propagated step by step, from P0
+        Pv = np.broadcast_to(P0, (len(varying), r, r)).copy()
+        x = np.broadcast_to(m0, (B, r)).copy()
+        ll = np.zeros(B)
+        Ab = Au[of]
+        for k in range(T):
+            if len(varying):
+                Av = Au[varying]
+                Pp = Av @ Pv @ np.swapaxes(Av, 1, 2) + Q
+                Sinv[varying], logdet[varying], K[varying], Pv = update(0.5 * (Pp + np.swapaxes(Pp, 1, 2)))
+            x = np.einsum("bij,bj->bi", Ab, x)
+            nu = ys[:, k] - x @ H.T
+            if k >= k0:
+                ll -= 0.5 * (np.einsum("bi,bij,bj->b", nu, Sinv[of], nu) + logdet[of])
+            x += np.einsum("bij,bj->bi", K[of], nu)
+        ll -= 0.5 * (T - k0) * m * np.log(2 * np.pi)
+    return np.where(np.isfinite(ll), ll, -np.inf)
+
+
+def _refine(grid: np.ndarray, ll: np.ndarray):
+    """Maximiser, maximum and 95 % interval of one profile: the maximum on the parabola through the grid's top three
+    points where that raises it by less than the interval's drop, else the grid's; each end of the interval where
+    the parabola through the two grid points around it and the next one inwards crosses the threshold."""
+    ok = np.isfinite(ll)
+    if not ok.any():
+        return float("nan"), float("nan"), float(grid[0]), float(grid[-1])
+    ll = np.where(ok, ll, -np.inf)
+    j = int(np.argmax(ll))
+    p_hat, top = float(grid[j]), float(ll[j])
+    par = None
+    if 0 < j < len(grid) - 1 and np.isfinite(ll[j - 1]) and np.isfinite(ll[j + 1]):
+        c2, c1, c0 = np.polyfit(grid[j - 1 : j + 2] - grid[j], ll[j - 1 : j + 2], 2)
+        v = float(np.clip(-c1 / (2 * c2), grid[j - 1] - grid[j], grid[j + 1] - grid[j])) if c2 < 0 else 0.0
+        # trusted as a small correction only: a parabola through a cliff (a kinked profile) overshoots, and a
+        # top raised above the grid by more than the interval's drop would shrink the interval to nothing
+        if c2 < 0 and c1 * v + c2 * v * v <= CHI2_HALF_95:
+            par = (c2, c1, c0, grid[j])
+            p_hat, top = float(grid[j] + v), float(c0 + c1 * v + c2 * v * v)
+    thr = top - CHI2_HALF_95
+    inside = np.flatnonzero(ll >= thr)
+
+    def crossing(k_in, k_out):
+        """Where the profile crosses ``thr`` between grid points ``k_in`` (above) and ``k_out`` (below): on the parabola
+        through them and the next point inwards (outwards at the grid's end; the top's parabola next to the
+        maximum), else linearly."""
+        if not np.isfinite(ll[k_out]):
+            return float(grid[k_in])
+        d = k_in - k_out
+        third = k_in + d if 0 <= k_in + d < len(grid) else k_out - d  # inwards, or at the grid's end outwards
+        if par is not None and {k_in, k_out} <= {j - 1, j, j + 1}:
+            quad = par
+        elif 0 <= third < len(grid) and np.isfinite(ll[third]):
+            ks = [k_out, k_in, third]
+            quad = (*np.polyfit(grid[ks] - grid[k_in], ll[ks], 2), grid[k_in])
+        else:
+            quad = None
+        lo_, hi_ = sorted((grid[k_in], grid[k_out]))
+        if quad is not None and quad[0] != 0:
+            c2, c1, c0, x0 = quad
+            disc = c1 * c1 - 4 * c2 * (c0 - thr)
+            if disc >= 0:
+                roots = x0 + (-c1 + np.array([1.0, -1.0]) * np.sqrt(disc)) / (2 * c2)
+                r = [float(x) for x in roots if lo_ <= x <= hi_]
+                if r:
+                    return r[0] if len(r) == 1 else (min(r) if grid[k_out] < grid[k_in] else max(r))
+        f = (ll[k_in] - thr) / (ll[k_in] - ll[k_out])
+        return float(grid[k_in] + f * (grid[k_out] - grid[k_in]))
+
+    a, b = int(inside[0]), int(inside[-1])
+    lower = float(grid[0]) if a == 0 else crossing(a, a - 1)
+    upper = float(grid[-1]) if b == len(grid) - 1 else crossing(b, b + 1)
+    return p_hat, top, min(lower, p_hat), max(upper, p_hat)
+
+
+def profile(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
+            seed: int = 0, n_grid: int = POINTS_PER_GAP) -> Identifiability:
+    """The profile likelihood of p at each interior training node (module docstring); needs three or more
+    distinct training parameters.  ``n_grid``: grid points per node gap around the held-out node (even)."""
+    if not (isinstance(n_grid, (int, np.integer)) and n_grid >= 2 and n_grid % 2 == 0):
+        raise DataError(f"n_grid must be an even integer >= 2, got {n_grid!r}")
+    poly = models.polytopic
+    info = dict(poly.fit_info or {})
+    nodes = training_nodes(train.params)
+    values = nodes.values
+    q = len(values)
+    if q < 3:
+        raise DataError("the identifiability profile needs at least three distinct training parameters")
+    if not np.array_equal(values, np.asarray(poly.params, dtype=float)):
+        raise DataError(f"the training parameters {values.tolist()} are not the model's nodes "
+                        f"{np.asarray(poly.params).tolist()}")
+    Z = train.snapshots[nodes.order]
+    params = np.asarray(train.params, dtype=float)[nodes.order]
+    rng = np.random.default_rng([seed, _SEED_STREAM])
+    ys = [sensors.observe(z) + noise_std * rng.standard_normal((len(z), sensors.n_meas)) for z in Z]
+    joint = info.get("local_fit") == "joint"
+    xs = [z @ models.robust.U for z in Z] if joint else None
+    ad = fp.adaptive
+    folds = list(range(1, q - 1))
+    grids, As = [], []
+    for i in folds:
+        keep = np.flatnonzero(np.arange(q) != i)
+        if joint:
+            tr = np.flatnonzero(nodes.index != i)
+            ops, _ = fit_joint_operators([xs[j] for j in tr], params[tr], int(info["degree"]), float(info["ridge"]),
+                                         at=values[keep], power=poly.power)
+        else:
+            ops = np.asarray(poly.operators)[keep]
+        g = _grid(values, i, int(n_grid))
+        grids.append(g)
+        As.append(_operators_at(np.asarray(ops, dtype=float), values[keep], poly.weights, g))
+    grid = np.stack(grids)  # (folds, g)
+    A = np.stack(As)  # (folds, g, r, r)
+    nf, ng = grid.shape
+    T = train.n_time
+    k0 = T // 2
+    # one batch: every (fold, trajectory at its node, grid value)
+    runs = [(f, j, g) for f, i in enumerate(folds) for j in nodes.groups[i] for g in range(ng)]
+    ll = innovation_loglik(np.stack([A[f, g] for f, _, g in runs]), ad, np.stack([ys[j] for _, j, _ in runs]), k0)
+    loglik = np.zeros((nf, ng))
+    for (f, _, g), v in zip(runs, ll):
+        loglik[f, g] += v
+    steps = np.array([(T - k0) * len(nodes.groups[i]) for i in folds], dtype=float)
+    loglik[~np.isfinite(loglik)] = -np.inf  # a filter that diverged explains nothing
+    p_hat, lower, upper, curv = (np.zeros(nf) for _ in range(4))
+    for f, i in enumerate(folds):
+        p_hat[f], _, lower[f], upper[f] = _refine(grid[f], loglik[f])
+        # the second difference over the node gaps, p_{i-1}, p_i, p_{i+1} (all on the grid): a finer stencil
+        # would measure how sharply the weight function blends the neighbours' operators, not the data
+        x0, x1, x2 = values[i - 1 : i + 2]
+        l0, l1, l2 = (loglik[f, int(np.flatnonzero(grid[f] == x)[0])] for x in (x0, x1, x2))
+        with np.errstate(all="ignore"):
+            curv[f] = 2.0 * ((l2 - l1) / (x2 - x1) - (l1 - l0) / (x1 - x0)) / (x2 - x0)
+    inner = values[1:-1]
+    spacing = 0.5 * (values[2:] - values[:-2])
+    tol = FRACTION * spacing
+    identifiable = (lower >= inner - tol) & (upper <= inner + tol)
+    info_step = np.where(np.isfinite(curv), -curv / steps, np.nan)
+    return Identifiability(nodes=inner, all_nodes=values, spacing=spacing, p_hat=p_hat, lower=lower, upper=upper,
+                           identifiable=identifiable, information_per_step=info_step, steps=steps, grid=grid,
+                           loglik=loglik, dt=float(train.dt))
