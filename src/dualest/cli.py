@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from ._version import __version__
-from .errors import ConfigError, DualestError, OutputExistsError
+from .errors import ConfigError, DualestError, DualestWarning, OutputExistsError
 from .estimators.engine import ENGINES
 from .tuning import PRESETS, preset
 
@@ -153,9 +153,15 @@ def _fit(args) -> int:
         print(f"dualest: warning: {w.message}", file=sys.stderr)
     sensors = parse_sensors(args.sensors, data)
     design = None if not callable(sensors) else (lambda models: sensors(models, args.noise_std))
-    with _Progress(f"fitting {args.output}") as progress:
+    with _Progress(f"fitting {args.output}") as progress, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DualestWarning)
         model = fit(data, args.rank, None if design else sensors, args.noise_std, args.preset, seed=args.seed,
                     sensor_design=design, log=progress.log)
+    for w in caught:  # after the status line is gone: the package's own warnings as one line each, others as usual
+        if issubclass(w.category, DualestWarning):
+            print(f"dualest: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     model.save(args.output, provenance={"data": str(args.data), "data_sha256": _sha256(data.snapshots),
                                         "n_trajectories": data.n_traj, "params": data.params.tolist()})
     print(f"{args.output}: rank {args.rank}, {len(model.models.polytopic.params)} nodes in "

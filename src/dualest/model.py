@@ -15,11 +15,12 @@ import numpy as np
 
 from . import model_io, pipeline, selection
 from .data import TrajectorySet
-from .errors import ConfigError, DataError
+from .errors import ConfigError, DataError, IdentifiabilityWarning
 from .estimators.engine import params_for
 from .estimators.params import Estimate, FilterParams
 from .estimators.spec import EstimatorSpec
 from .evaluate.scoring import reconstruct
+from .identifiability import Identifiability, profile as profile_identifiability
 from .rom import Models
 from .sensors import PointSensors
 from .tuning import Recipe, preset
@@ -37,6 +38,7 @@ class Model:
     lifts: Mapping[str, object] = field(default_factory=dict)
     timings: Mapping[str, float] = field(default_factory=dict)
     layout: Mapping[str, object] = field(default_factory=dict)  # the training data's grid (see grid())
+    identifiability: Identifiability | None = None  # can the sensors tell p apart (dualest.identifiability)
 
     @property
     def estimators(self) -> tuple[EstimatorSpec, ...]:
@@ -85,6 +87,7 @@ class Model:
             "estimators": [s.id for s in self.estimators],
             "lifts": {k: {"degree": v.degree, "quadratic": v.quadratic} for k, v in self.lifts.items()},
             "recipe": self.recipe.to_dict(),
+            "identifiability": None if self.identifiability is None else self.identifiability.to_dict(),
         }
 
     def save(self, path, provenance: dict | None = None):
@@ -154,9 +157,13 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
 
     ``sensors`` may be ``None`` when ``sensor_design`` (a function of the fitted ROMs returning
     :class:`~dualest.sensors.PointSensors`, e.g. a D-optimal design on the POD basis) is given.
-    ``seed`` seeds the simulated sensor noise of the filter-in-the-loop selections.
+    ``seed`` seeds the simulated sensor noise of the filter-in-the-loop selections and of the
+    identifiability profile (:func:`dualest.identifiability.profile`, with three or more distinct training
+    parameters), which is stored in the model and raises an
+    :class:`~dualest.errors.IdentifiabilityWarning` naming the part of the range where p is not identifiable.
     """
     import time
+    import warnings
 
     from threadpoolctl import threadpool_limits
 
@@ -185,6 +192,16 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
         log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.2g} "
             f"(one-step criterion: {models.polytopic.fit_info['loo_one_step_ridge']:.2g}), parameter coordinate "
             f"power {models.polytopic.power:g} in {timings['ridge_by_filter_s']:.1f} s")
+    identifiability = None
+    if len(models.polytopic.params) >= 3:
+        t0 = time.perf_counter()
+        identifiability = profile_identifiability(models, train, sensors, fp, noise_std, seed)
+        timings["identifiability_s"] = time.perf_counter() - t0
+        log(f"{identifiability.line()} ({timings['identifiability_s']:.2f} s)")
+        if not identifiability.all_identifiable:
+            warnings.warn(IdentifiabilityWarning(identifiability.warning_message()), stacklevel=2)
+    else:
+        log("identifiability: not profiled (it needs three or more distinct training parameters)")
     t0 = time.perf_counter()
     lifts = selection.fit_lifts(models, train, fp, tuning.reconstruction)
     if lifts:
@@ -192,7 +209,7 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
         log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")
     layout = {"coords": {k: np.asarray(v) for k, v in train.coords.items()}, "space_dims": tuple(train.space_dims),
               "space_shape": tuple(train.space_shape), "coord_dims": dict(train.coord_dims)}
-    return Model(models, fp, recipe, sensors, float(noise_std), lifts, timings, layout)
+    return Model(models, fp, recipe, sensors, float(noise_std), lifts, timings, layout, identifiability)
 
 
 def load(path) -> Model:

@@ -17,10 +17,14 @@ Layout (schema ``dualest.Model/1``)::
     /filter/robust/     the KFParams leaves;   /filter/adaptive/  the AdaptiveParams leaves
     /lifts/<id>/        B, [E];  attrs: p_lo, p_hi, degree, quadratic, x_scale, shares (an id it equals)
     /layout/            the training data's grid: attrs space (JSON: space_dims, space_shape, coord_dims), coords/
+    /identifiability/   the profile likelihood of p (:class:`dualest.identifiability.Identifiability`): its arrays
+                        as datasets, its floats as attrs; optional (absent in files written before it existed,
+                        which load with ``identifiability=None``; readers that predate it ignore it)
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from datetime import datetime, timezone
@@ -32,6 +36,7 @@ from ._version import __version__
 from .data import atomic_path
 from .errors import CorruptDataError, DataError
 from .estimators.params import AdaptiveParams, FilterParams, KFParams
+from .identifiability import Identifiability
 from .rom import LinearInterpWeights, Lift, LinearROM, Models, PolytopicROM, SoftmaxWeights
 from .sensors import PointSensors
 from .tuning import Recipe
@@ -115,6 +120,15 @@ def save(model, path, provenance: dict | None = None) -> Path:
                 v = np.asarray(v)
                 if v.dtype.kind in "fiub":
                     g[f"coords/{k}"] = v
+            ident = getattr(model, "identifiability", None)
+            if ident is not None:
+                g = f.create_group("identifiability")
+                for fld in dataclasses.fields(ident):
+                    v = getattr(ident, fld.name)
+                    if isinstance(v, np.ndarray):
+                        g[fld.name] = v.astype(np.int8) if v.dtype == bool else v
+                    else:
+                        g.attrs[fld.name] = v
             f.attrs.update({
                 "format": FORMAT,
                 "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -170,11 +184,18 @@ def load(path) -> tuple[dict, dict]:
                 layout = {"coords": coords, "space_dims": tuple(sp["space_dims"]),
                           "space_shape": tuple(sp["space_shape"]),
                           "coord_dims": {k: tuple(v) for k, v in sp["coord_dims"].items() if k in coords}}
+            ident = None
+            if "identifiability" in f:
+                g = f["identifiability"]
+                names = {fld.name for fld in dataclasses.fields(Identifiability)}
+                ident = Identifiability(**{k: g[k][()] for k in g if k in names},
+                                        **{k: v for k, v in g.attrs.items() if k in names})
             s = json.loads(f.attrs["sensors"])
             parts = {"models": Models(robust, poly), "params": fp,
                      "recipe": Recipe.from_dict(json.loads(f.attrs["recipe"])),
                      "sensors": PointSensors(tuple(s["indices"]), int(s["n_state"])),
-                     "noise_std": float(f.attrs["noise_std"]), "lifts": lifts, "layout": layout}
+                     "noise_std": float(f.attrs["noise_std"]), "lifts": lifts, "layout": layout,
+                     "identifiability": ident}
             info = {k: f.attrs[k] for k in ("created", "dualest")} | {"provenance": json.loads(f.attrs["provenance"])}
     except (CorruptDataError, DataError):
         raise
