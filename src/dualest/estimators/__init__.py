@@ -8,8 +8,21 @@
 """
 
 from .params import AdaptiveParams, Estimate, FilterParams, KFParams, known_p_params, polytopic_operator
-from .spec import ADAPTIVE_IDS, LABELS, EstimatorSpec, MKFOptions, dual_ukf, joint_ukf, known_p_kf, rrom_kf
+from .spec import (
+    ADAPTIVE_IDS,
+    BASELINE_IDS,
+    LABELS,
+    MMKF_PROB_FLOOR,
+    EstimatorSpec,
+    MKFOptions,
+    dual_ukf,
+    joint_ukf,
+    known_p_kf,
+    multiple_model_kf,
+    rrom_kf,
+)
 from .jax_engine import (
+    BankCarry,
     DualCarry,
     Estimator,
     JointCarry,
@@ -19,12 +32,14 @@ from .jax_engine import (
     kf_step,
     mkf_init,
     mkf_step,
+    mmkf_init,
+    mmkf_step,
 )
 from .engine import ENGINES, build, params_for, run
 
 __all__ = [
-    "ADAPTIVE_IDS", "ENGINES", "LABELS", "AdaptiveParams", "DualCarry", "Estimate", "Estimator", "EstimatorSpec",
-    "FilterParams", "JointCarry", "KFParams", "MKFOptions", "build", "dual_ukf", "jkf_init", "jkf_step", "joint_ukf",
-    "kf_init", "kf_step", "known_p_kf", "known_p_params", "mkf_init", "mkf_step", "params_for", "polytopic_operator",
-    "rrom_kf", "run",
+    "ADAPTIVE_IDS", "BASELINE_IDS", "ENGINES", "LABELS", "MMKF_PROB_FLOOR", "AdaptiveParams", "BankCarry", "DualCarry",
+    "Estimate", "Estimator", "EstimatorSpec", "FilterParams", "JointCarry", "KFParams", "MKFOptions", "build",
+    "dual_ukf", "jkf_init", "jkf_step", "joint_ukf", "kf_init", "kf_step", "known_p_kf", "known_p_params", "mkf_init",
+    "mkf_step", "mmkf_init", "mmkf_step", "multiple_model_kf", "params_for", "polytopic_operator", "rrom_kf", "run",
 ]

@@ -35,6 +35,8 @@ def build(spec: EstimatorSpec) -> jx.Estimator:
         return jx.Estimator(spec.id, jx.kf_init, jx.kf_step)
     if spec.kind == "jkf":
         return jx.Estimator(spec.id, jx.jkf_init, partial(jx.jkf_step, weights=spec.weights, scheme=spec.sigma_points))
+    if spec.kind == "mmkf":
+        return jx.Estimator(spec.id, jx.mmkf_init, jx.mmkf_step)
     step = partial(jx.mkf_step, weights=spec.weights, scheme=spec.sigma_points, param_noise=spec.mkf.param_noise,
                    sensitivity=spec.mkf.sensitivity)
     return jx.Estimator(spec.id, jx.mkf_init, step)
@@ -113,7 +115,7 @@ def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", t
 def prepare(spec: EstimatorSpec, params, batch: int | None = None):
     """``params`` validated and laid out for the compiled kernels of ``spec`` (the same checks serve the JAX
     engine's online use)."""
-    kw = {} if spec.kind == "kf" else {"weights": spec.weights, "scheme": spec.sigma_points}
+    kw = {} if spec.kind in ("kf", "mmkf") else {"weights": spec.weights, "scheme": spec.sigma_points}
     if spec.mkf is not None:
         kw |= {"param_noise": spec.mkf.param_noise, "sensitivity": spec.mkf.sensitivity}
     return nb.prepare(spec.kind, params, batch=batch, **kw)

@@ -42,6 +42,11 @@ Estimators (Mowlavi & Benosman, Sec. IV):
   (``"sensor"``) or the state filter's predicted innovation covariance
   :math:`H(\bar A P \bar A^T + Q)H^T + R` (``"innovation"``, the default:
   it accounts for the uncertainty of :math:`\hat x_{k-1}`).
+* ``mmkf`` (MMKF, a baseline beside the paper's: the multiple-model KF of
+  Tsolovikos et al. 2022) — one linear KF per local model :math:`A_i`
+  (the node operators at the training parameters :math:`c_i`, same Q, H, R and
+  prior), weighted by Bayesian model probabilities updated with each filter's
+  innovation likelihood; see :func:`mmkf_step`.
 
 Parameter constraint: the transition always evaluates
 :math:`\bar A_r(\mathrm{clip}(p, p_{min}, p_{max}))` and the posterior mean of
@@ -53,16 +58,20 @@ update uses the others, and a step with none is a pure prediction.
 
 from __future__ import annotations
 
+import math
 from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax.scipy.linalg import solve_triangular
+from jax.scipy.special import logsumexp
 
 from ..errors import ConfigError
 from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
 from .params import AdaptiveParams, Estimate, KFParams, polytopic_operator
+from .spec import MMKF_PROB_FLOOR
 
 
 def _mask(y):
@@ -209,6 +218,76 @@ def mkf_step(
         post.mean, jnp.diag(post.cov), p_hat, p_post.cov[0, 0], info.nis, mask.sum(), info.innovation
     )
     return DualCarry(post, p_post, s_new), out
+
+
+# --------------------------------------------------------------------------- multiple-model KF bank
+
+
+class BankCarry(NamedTuple):
+    means: jax.Array  # (q, r) posterior mean of each local model's KF
+    covs: jax.Array  # (q, r, r) their covariances
+    logp: jax.Array  # (q,) log-probabilities of the models (normalised)
+
+
+def mmkf_init(params: AdaptiveParams) -> BankCarry:
+    q = params.centers.shape[0]
+    return BankCarry(
+        jnp.broadcast_to(params.m0, (q,) + params.m0.shape),
+        jnp.broadcast_to(params.P0, (q,) + params.P0.shape),
+        jnp.full((q,), -math.log(q)),
+    )
+
+
+def _log_normalise(logp):
+    return logp - logsumexp(logp)
+
+
+def mmkf_step(params: AdaptiveParams, carry: BankCarry, y) -> tuple[BankCarry, Estimate]:
+    r"""One step of the bank of KFs on the local models ``A_i = params.operators[i]`` (at ``c_i = params.centers[i]``).
+
+    Each KF predicts with :math:`A_i` and Q and updates exactly on the reported sensors (k of them):
+    innovation :math:`\nu_i = y - H m_i^-`, covariance :math:`S_i`, log-likelihood
+    :math:`L_i = -\tfrac12(\nu_i^T S_i^{-1} \nu_i + \log\det S_i + k \log 2\pi)`.  The
+    log-probabilities :math:`l_i \leftarrow l_i + L_i` are normalised (log-sum-exp), raised to the floor
+    :math:`\log(\text{MMKF\_PROB\_FLOOR} / q)` (:data:`dualest.estimators.spec.MMKF_PROB_FLOOR`: without it a
+    model that loses once can never come back when the data change) and normalised again.  A step with no
+    sensor is a pure prediction: the probabilities are unchanged.
+
+    Outputs, with the posterior probabilities :math:`\mu_i`: :math:`x = \sum \mu_i m_i`,
+    :math:`\mathrm{x\_var} = \sum \mu_i (\mathrm{diag} P_i + (m_i - x)^2)`, :math:`p = \sum \mu_i c_i`,
+    :math:`\mathrm{p\_var} = \sum \mu_i (c_i - p)^2`; the innovation and NIS are those of the
+    moment-matched predicted measurement mixture under the step's prior probabilities :math:`\mu_i^-`:
+    :math:`\nu = \sum \mu_i^- \nu_i`, :math:`S = \sum \mu_i^- (S_i + d_i d_i^T)` with
+    :math:`d_i = \nu - \nu_i` (:math:`= H m_i^- - \sum_j \mu_j^- H m_j^-`), NIS :math:`\nu^T S^{-1} \nu`.
+    """
+    y, mask = _mask(y)
+    q = params.centers.shape[0]
+    k = mask.sum()
+
+    def one(A, mean, cov):
+        post, info = kf_update(kf_predict(Gaussian(mean, cov), A, params.Q), y, params.H, params.R, mask)
+        # log det S on the reported rows (the masked ones are the identity's)
+        logdet = 2.0 * jnp.sum(jnp.log(jnp.diag(jnp.linalg.cholesky(info.innovation_cov))))
+        return post, info, logdet
+
+    post, info, logdet = jax.vmap(one)(params.operators, carry.means, carry.covs)
+    loglik = -0.5 * (info.nis + logdet + k * math.log(2.0 * math.pi))
+    logp = _log_normalise(carry.logp + loglik)
+    logp = _log_normalise(jnp.maximum(logp, math.log(MMKF_PROB_FLOOR / q)))
+    logp = jnp.where(k > 0, logp, carry.logp)
+    # Moment-matched predicted measurement under the prior probabilities (0 on the missing sensors)
+    mu_prior = jnp.exp(carry.logp)
+    nu = mu_prior @ info.innovation
+    d = nu[None, :] - info.innovation
+    S = jnp.einsum("i,iab->ab", mu_prior, info.innovation_cov + d[:, :, None] * d[:, None, :])
+    w = solve_triangular(jnp.linalg.cholesky(0.5 * (S + S.T)), nu, lower=True)
+    # Mixture of the posteriors
+    mu = jnp.exp(logp)
+    x = mu @ post.mean
+    x_var = mu @ (jnp.diagonal(post.cov, axis1=1, axis2=2) + (post.mean - x) ** 2)
+    p = mu @ params.centers
+    p_var = mu @ (params.centers - p) ** 2
+    return BankCarry(post.mean, post.cov, logp), Estimate(x, x_var, p, p_var, w @ w, k, nu)
 
 
 # --------------------------------------------------------------------------- assembly

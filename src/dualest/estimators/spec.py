@@ -6,7 +6,8 @@ the JAX reference (``init``/``step`` under ``lax.scan``) or the compiled kernels
 functions to find out what an estimator is.
 
 Identifiers (the keys of every result): ``"rrom-kf"`` (the robust ROM's KF), ``"jkf"`` (the joint
-UKF on ``[p; x]``), ``"mkf"`` (the dual filter), ``"known-p-kf"`` (the KF on the polytopic model at
+UKF on ``[p; x]``), ``"mkf"`` (the dual filter), ``"mmkf"`` (a bank of KFs, one per local model: a
+baseline beside the paper's, Tsolovikos et al. 2022), ``"known-p-kf"`` (the KF on the polytopic model at
 the true p: the reference line, only when p is known).
 """
 
@@ -19,11 +20,22 @@ from ..errors import ConfigError
 from ..filters.unscented import MerweScaledSigmaPoints, SigmaPointScheme
 from ..rom.weights import SoftmaxWeights, WeightFunction
 
-LABELS = {"rrom-kf": "rROM-KF", "jkf": "apROM-jKF", "mkf": "apROM-mKF", "known-p-kf": "apROM-KF (true p)"}
-"""How reports and figures name each estimator (the paper's names)."""
+LABELS = {"rrom-kf": "rROM-KF", "jkf": "apROM-jKF", "mkf": "apROM-mKF", "mmkf": "MMKF",
+          "known-p-kf": "apROM-KF (true p)"}
+"""How reports and figures name each estimator (the paper's names; the MMKF is not the paper's)."""
 
 ADAPTIVE_IDS = ("jkf", "mkf")
-"""The estimators that estimate p."""
+"""The paper's estimators of p: the ones the studies' targets (claims) are about."""
+
+BASELINE_IDS = ("mmkf",)
+"""Estimators of p beside the paper's: reported, never judged against the studies' targets."""
+
+MMKF_PROB_FLOOR = 1e-4
+"""The MMKF's probability floor is ``MMKF_PROB_FLOOR / q`` (q local models).  Without a floor the bank's
+Bayesian model probabilities only multiply: a model that loses once falls to ~0 and, however the data
+change later (a drifting parameter, a regime switch), a product with ~0 stays ~0, so it can never come
+back.  Each step's probabilities are raised to the floor and renormalised (so, after the renormalisation,
+they are at least ``floor / (1 + q floor)``)."""
 
 
 @dataclass(frozen=True)
@@ -51,27 +63,31 @@ class MKFOptions:
 class EstimatorSpec:
     """What an estimator is.
 
-    ``kind``: ``"kf"`` (linear KF), ``"jkf"`` (joint UKF on ``[p; x]``) or ``"mkf"`` (dual filter);
+    ``kind``: ``"kf"`` (linear KF), ``"jkf"`` (joint UKF on ``[p; x]``), ``"mkf"`` (dual filter) or
+    ``"mmkf"`` (a bank of KFs on the local models, mixed by their Bayesian probabilities);
     ``params``: the pytree it runs on, ``"robust"`` (:class:`~dualest.estimators.params.KFParams` of the
     robust ROM), ``"adaptive"`` (:class:`~dualest.estimators.params.AdaptiveParams`) or ``"known-p"``
-    (KFParams of ``A(p)`` at the true p).  ``weights`` (all but the robust KF), ``sigma_points``
-    (the UKFs) and ``mkf`` (the dual filter) must be given exactly where they apply.
+    (KFParams of ``A(p)`` at the true p).  ``weights`` (the estimators that evaluate ``A(p)``: all but
+    the robust KF and the MMKF, which runs on the node operators only), ``sigma_points`` (the UKFs) and
+    ``mkf`` (the dual filter) must be given exactly where they apply.
     """
 
     id: str
-    kind: Literal["kf", "jkf", "mkf"]
+    kind: Literal["kf", "jkf", "mkf", "mmkf"]
     params: Literal["robust", "adaptive", "known-p"]
     weights: WeightFunction | None = None
     sigma_points: SigmaPointScheme | None = None
     mkf: MKFOptions | None = None
 
     def __post_init__(self):
-        if self.kind not in ("kf", "jkf", "mkf"):
-            raise ConfigError(f"estimator kind must be 'kf', 'jkf' or 'mkf', got {self.kind!r}")
-        want = {"kf": ("robust", "known-p"), "jkf": ("adaptive",), "mkf": ("adaptive",)}[self.kind]
-        if self.params not in want:
-            raise ConfigError(f"a {self.kind} estimator runs on {' or '.join(want)} parameters, not {self.params!r}")
-        needs = {"weights": self.params != "robust", "sigma_points": self.kind != "kf", "mkf": self.kind == "mkf"}
+        if self.kind not in ("kf", "jkf", "mkf", "mmkf"):
+            raise ConfigError(f"estimator kind must be 'kf', 'jkf', 'mkf' or 'mmkf', got {self.kind!r}")
+        want = {"kf": ("robust", "known-p"), "jkf": ("adaptive",), "mkf": ("adaptive",), "mmkf": ("adaptive",)}
+        if self.params not in want[self.kind]:
+            raise ConfigError(f"a {self.kind} estimator runs on {' or '.join(want[self.kind])} parameters, "
+                              f"not {self.params!r}")
+        needs = {"weights": self.params != "robust" and self.kind != "mmkf",
+                 "sigma_points": self.kind in ("jkf", "mkf"), "mkf": self.kind == "mkf"}
         for name, needed in needs.items():
             given = getattr(self, name) is not None
             if needed and not given:
@@ -108,3 +124,11 @@ def dual_ukf(weights: WeightFunction | None = None, sigma_points: SigmaPointSche
     """apROM-mKF: a parameter UKF, then the state KF at ``p_hat``."""
     return EstimatorSpec("mkf", "mkf", "adaptive", weights or SoftmaxWeights(), sigma_points or MerweScaledSigmaPoints(),
                          options or MKFOptions())
+
+
+def multiple_model_kf() -> EstimatorSpec:
+    """MMKF (Tsolovikos et al. 2022 style, a baseline beside the paper's): one linear KF per local model of the
+    polytopic ROM (the node operators at the training parameters), mixed by their Bayesian probabilities
+    (:func:`dualest.estimators.jax_engine.mmkf_step`).  It never evaluates ``A(p)`` between the nodes, so it
+    takes no weight function."""
+    return EstimatorSpec("mmkf", "mmkf", "adaptive")
