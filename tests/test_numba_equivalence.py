@@ -23,7 +23,7 @@ from dualest.rom import LinearInterpWeights, SoftmaxWeights
 from dualest.sensors import equally_spaced
 
 TOL = 1e-9
-IDS = ("rrom-kf", "jkf", "mkf", "known-p-kf")
+IDS = ("rrom-kf", "jkf", "mkf", "mmkf", "known-p-kf")
 
 
 def assert_close(a, b, tol=TOL, what=""):
@@ -60,6 +60,12 @@ def compare(spec, params, ys, tol=TOL):
     elif isinstance(final, est.DualCarry):
         mean, cov = final.state
         assert_close(res.final.param[0], [final.param.mean[0], final.param.cov[0, 0]], tol, "final param")
+    elif isinstance(final, est.BankCarry):
+        mean, cov = final.means, final.covs
+        assert_close(res.final.logp[0], final.logp, tol, "final log-probabilities")
+        assert_close(res.final.means[0], mean, tol, "final mean")
+        assert_close(res.final.covs[0], cov, tol, "final cov")
+        return out, ref
     else:
         mean, cov = final
     assert_close(res.final.mean[0], mean, tol, "final mean")

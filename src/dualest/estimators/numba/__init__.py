@@ -28,7 +28,7 @@ API (module-level functions over plain NamedTuples, all picklable)::
     carry, e = step(prep, carry, y)            # one measurement y (m,) of one sequence
 
 Modules: :mod:`.weights` (weight functions and parameter coordinate), :mod:`.linalg`
-(Cholesky, the masked Joseph update), :mod:`.kf`, :mod:`.jkf`, :mod:`.mkf` (one step of
+(Cholesky, the masked Joseph update), :mod:`.kf`, :mod:`.jkf`, :mod:`.mkf`, :mod:`.mmkf` (one step of
 each filter and its workspace), :mod:`.structs` (the kernels' argument tuples),
 :mod:`.prepare` (validation), :mod:`.runner` (whole trajectories, threads, single steps).
 
@@ -59,7 +59,7 @@ import numpy as np
 
 from .prepare import KINDS, Prepared, check_options, init_carry, prepare, sigma_spec, weight_spec
 from .runner import MeasurementError, Result, run, step
-from .structs import Carry, MKFCarry
+from .structs import Carry, MKFCarry, MMKFCarry
 from .weights import WeightArgs
 
 __all__ = [
@@ -71,6 +71,7 @@ __all__ = [
     "Prepared",
     "Carry",
     "MKFCarry",
+    "MMKFCarry",
     "Result",
     "MeasurementError",
     "WeightArgs",
@@ -81,7 +82,7 @@ __all__ = [
 ]
 
 
-def warmup(kinds=("kf", "jkf", "mkf")) -> float:
+def warmup(kinds=KINDS) -> float:
     """Compile (or load from numba's disk cache) the run and step kernels of ``kinds``; returns the seconds.
 
     ``"mkf"`` covers both sensitivities and both parameter noises (runtime flags).
@@ -99,7 +100,10 @@ def warmup(kinds=("kf", "jkf", "mkf")) -> float:
     ys = np.zeros((1, 2, m))
     for kind in kinds:
         check_options(kind)
-        prep = prepare(kind, kp if kind == "kf" else ap, weights=SoftmaxWeights())
+        if kind == "mmkf":
+            prep = prepare(kind, ap)
+        else:
+            prep = prepare(kind, kp if kind == "kf" else ap, weights=SoftmaxWeights())
         run(prep, ys, threads=1)
         step(prep, init_carry(prep), ys[0, 0])
     return time.perf_counter() - t0

@@ -10,10 +10,11 @@ import numpy as np
 from ...errors import ConfigError, DataError
 from ...filters.unscented import MerweScaledSigmaPoints
 from ...rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
-from .structs import AdaptiveModel, Carry, KFModel, MKFCarry, MKFFlags, SigmaArgs
+from ..spec import MMKF_PROB_FLOOR
+from .structs import AdaptiveModel, Carry, KFModel, MKFCarry, MKFFlags, MMKFArgs, MMKFCarry, SigmaArgs
 from .weights import W_LINEAR, W_SOFTMAX, WeightArgs
 
-KINDS = ("kf", "jkf", "mkf")
+KINDS = ("kf", "jkf", "mkf", "mmkf")
 
 # Expected number of dimensions of each parameter leaf without a batch axis.
 _KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
@@ -25,7 +26,8 @@ class Prepared(NamedTuple):
 
     ``model`` holds every parameter leaf with a leading batch axis of 1 (shared by all
     trajectories) or ``batch``; ``one`` is the model of a single trajectory (``batch`` 1 only,
-    else None), which :func:`dualest.estimators.numba.step` uses as it is; ``prior`` is the initial
+    else None), which :func:`dualest.estimators.numba.step` uses as it is; ``flags``: the mKF's
+    :class:`MKFFlags` or the MMKF's :class:`MMKFArgs`; ``prior`` is the initial
     carry with a leading axis of ``batch``; ``p`` (KFs only, ``(batch,)``) the parameter the
     model stands for, reported as the estimate's p.  Plain arrays and NamedTuples: a
     Prepared pickles, and is never modified by the functions that take it.
@@ -39,8 +41,8 @@ class Prepared(NamedTuple):
     one: KFModel | AdaptiveModel | None
     weights: WeightArgs | None
     sigma: SigmaArgs | None
-    flags: MKFFlags | None
-    prior: Carry | MKFCarry
+    flags: MKFFlags | MMKFArgs | None
+    prior: Carry | MKFCarry | MMKFCarry
     p: np.ndarray | None
 
 
@@ -90,7 +92,7 @@ def check_options(kind: str, param_noise: str = "innovation", sensitivity: str =
             raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
 
 
-def _batched_leaves(params, ndims: dict, B: int | None) -> dict:
+def _batched_leaves(params, ndims: dict, B: int | None, min_centers: int = 2) -> dict:
     """Each leaf as a writable C-contiguous float64 array with a leading batch axis of size 1 or ``B``."""
     out = {}
     for name, nd in ndims.items():
@@ -124,8 +126,9 @@ def _batched_leaves(params, ndims: dict, B: int | None) -> dict:
                 f"params.operators must be (q, {r}, {r}) with q = len(centers) = {out['centers'].shape[1]}, "
                 f"got {out['operators'].shape[1:]}"
             )
-        if out["centers"].shape[1] < 2 or np.any(np.diff(out["centers"], axis=1) <= 0):
-            raise DataError("params.centers must hold at least two strictly increasing training parameters")
+        if out["centers"].shape[1] < min_centers or np.any(np.diff(out["centers"], axis=1) <= 0):
+            raise DataError(f"params.centers must hold at least {'two' if min_centers == 2 else 'one'} "
+                            "strictly increasing training parameters")
     return out
 
 
@@ -141,11 +144,11 @@ def batch_rows(a: np.ndarray, B: int) -> np.ndarray:
 
 def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = "innovation",
             sensitivity: str = "none", batch: int | None = None) -> Prepared:
-    """Validate ``params`` for an estimator of ``kind`` ("kf", "jkf" or "mkf") and lay it out for the kernels.
+    """Validate ``params`` for an estimator of ``kind`` ("kf", "jkf", "mkf" or "mmkf") and lay it out for the kernels.
 
     ``params``: a :class:`dualest.estimators.KFParams` ("kf") or
     :class:`~dualest.estimators.AdaptiveParams`, each leaf shared or with a leading batch
-    axis (of ``batch`` when given).  ``weights`` (jKF, mKF): a
+    axis (of ``batch`` when given).  ``weights`` (jKF, mKF; the MMKF takes none): a
     :class:`dualest.rom.SoftmaxWeights` or :class:`~dualest.rom.LinearInterpWeights`;
     ``scheme``: a :class:`~dualest.filters.unscented.MerweScaledSigmaPoints` (default one if
     None); ``param_noise`` / ``sensitivity``: the mKF's options, as in
@@ -161,12 +164,15 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
         prior = Carry(batch_rows(lv["m0"], Bp), batch_rows(lv["P0"], Bp))
         return Prepared("kf", lv["m0"].shape[1], lv["H"].shape[1], Bp, model, one, None, None, None, prior,
                         batch_rows(lv["p"], Bp))
-    if weights is None:
+    if kind == "mmkf" and (weights is not None or scheme is not None):
+        raise ConfigError("the mmkf estimator runs on the node operators only: it takes no weights or sigma points")
+    if kind != "mmkf" and weights is None:
         raise ConfigError(f"the {kind} estimator needs a weight function (weights=...)")
-    wa = weight_spec(weights)
+    wa = weight_spec(weights) if kind != "mmkf" else None
     scheme = MerweScaledSigmaPoints() if scheme is None else scheme
-    lv = _batched_leaves(params, _AD_NDIM, batch)
-    check_coordinate(wa.power, lv["centers"])
+    lv = _batched_leaves(params, _AD_NDIM, batch, min_centers=1 if kind == "mmkf" else 2)  # a bank of one is a KF
+    if wa is not None:
+        check_coordinate(wa.power, lv["centers"])
     r, m = lv["m0"].shape[1], lv["H"].shape[1]
     Bp = max(a.shape[0] for a in lv.values())
     model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lv["Q"], lv["q_p"], lv["H"],
@@ -174,6 +180,13 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     one = None
     if Bp == 1:
         one = AdaptiveModel(*(a[0] for a in model))._replace(q_p=float(model.q_p[0]))
+    if kind == "mmkf":
+        q = lv["centers"].shape[1]
+        prior = MMKFCarry(np.array(np.broadcast_to(batch_rows(lv["m0"], Bp)[:, None], (Bp, q, r)), order="C"),
+                          np.array(np.broadcast_to(batch_rows(lv["P0"], Bp)[:, None], (Bp, q, r, r)), order="C"),
+                          np.full((Bp, q), -np.log(q)))
+        return Prepared("mmkf", r, m, Bp, model, one, None, None, MMKFArgs(float(np.log(MMKF_PROB_FLOOR / q))), prior,
+                        None)
     if kind == "jkf":
         M0 = np.zeros((Bp, r + 1))
         C0 = np.zeros((Bp, r + 1, r + 1))
@@ -190,9 +203,9 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     return Prepared("mkf", r, m, Bp, model, one, wa, sigma_spec(scheme, 1), flags, prior, None)
 
 
-def init_carry(prep: Prepared) -> Carry | MKFCarry:
+def init_carry(prep: Prepared) -> Carry | MKFCarry | MMKFCarry:
     """The prior (``k = -1``) as new arrays with a leading axis of ``prep.batch``, as the JAX ``init``
-    (:func:`dualest.estimators.kf_init`, ``jkf_init``: ``[p; x]``, ``mkf_init``)."""
+    (:func:`dualest.estimators.kf_init`, ``jkf_init``: ``[p; x]``, ``mkf_init``, ``mmkf_init``)."""
     return prep.prior.__class__(*(a.copy() for a in prep.prior))
 
 
@@ -201,14 +214,32 @@ def state_dim(prep: Prepared) -> int:
     return prep.r + 1 if prep.kind == "jkf" else prep.r
 
 
-def as_carry(prep: Prepared, carry, B: int) -> Carry | MKFCarry:
-    """A user-given carry for ``prep``, checked: a :class:`Carry` / :class:`MKFCarry` (or a plain tuple
-    of its arrays) with leading axes of 1 or ``B``; the mKF's may omit the sensitivity (then zero).
+def _as_mmkf_carry(prep: Prepared, carry, B: int) -> MMKFCarry:
+    q, r = prep.model.ops.shape[1], prep.r
+    if len(carry) != 3:
+        raise DataError(f"an MMKF carry is (means, covs, logp), got {len(carry)} arrays")
+    arrs = []
+    for name, a, shape in (("means", carry[0], (q, r)), ("covs", carry[1], (q, r, r)), ("logp", carry[2], (q,))):
+        a = np.ascontiguousarray(a, dtype=float)
+        if a.ndim == len(shape):
+            a = a[None]
+        if a.shape[1:] != shape or a.shape[0] not in (1, B):
+            raise DataError(f"the MMKF carry's {name} must be (1 or {B}, {', '.join(map(str, shape))}) for q = {q} "
+                            f"models and r = {r}, got shape {np.shape(carry[len(arrs)])}")
+        arrs.append(a)
+    return MMKFCarry(*arrs)
+
+
+def as_carry(prep: Prepared, carry, B: int) -> Carry | MKFCarry | MMKFCarry:
+    """A user-given carry for ``prep``, checked: a :class:`Carry` / :class:`MKFCarry` / :class:`MMKFCarry` (or a
+    plain tuple of its arrays) with leading axes of 1 or ``B``; the mKF's may omit the sensitivity (then zero).
 
     ``(mean, cov)`` must be ``(1 or B, n)``, ``(1 or B, n, n)`` with ``n = r + 1`` for the
     jKF (state ``[p; x]``) and ``n = r`` otherwise.  The arrays are returned as they are
     when they already are C-contiguous float64 (the kernels only read them).
     """
+    if prep.kind == "mmkf":
+        return _as_mmkf_carry(prep, carry, B)
     n = state_dim(prep)
     if prep.kind != "mkf" and len(carry) != 2:
         raise DataError(f"a {prep.kind} carry is (mean, cov), got {len(carry)} arrays")

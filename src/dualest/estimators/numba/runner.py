@@ -27,17 +27,19 @@ from ...errors import DataError
 from .jkf import jkf_step, jkf_work
 from .kf import kf_step, kf_work
 from .mkf import mkf_step, mkf_work
+from .mmkf import mmkf_step, mmkf_work
 from .prepare import Prepared, as_carry, batch_rows, check_ys, init_carry
-from .structs import Carry, MKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
+from .structs import Carry, MKFCarry, MMKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
 
 
 class Result(NamedTuple):
     """Output of :func:`run`: ``estimates``, an :class:`dualest.estimators.Estimate` of NumPy arrays with
     leading axes ``(batch, time)`` (``innovation`` included), and ``final``, the last posterior
-    (a :class:`~dualest.estimators.numba.structs.Carry` or :class:`~dualest.estimators.numba.structs.MKFCarry`, one row per sequence)."""
+    (a :class:`~dualest.estimators.numba.structs.Carry`, :class:`~dualest.estimators.numba.structs.MKFCarry` or
+    :class:`~dualest.estimators.numba.structs.MMKFCarry`, one row per sequence)."""
 
     estimates: est.Estimate
-    final: Carry | MKFCarry
+    final: Carry | MKFCarry | MMKFCarry
 
 
 # =========================================================================== kernels
@@ -103,6 +105,24 @@ def mkf_run(rows, mdl, wa, sig, fl, carry, ys, out):
         carry.sensitivity[b] = c.sensitivity
 
 
+@njit(cache=True, nogil=True)
+def mmkf_run(rows, mdl, args, carry, ys, out):
+    """The MMKF over trajectories ``rows``; ``carry`` an :class:`MMKFCarry` (``means (B, q, r)``, ``covs``, ``logp``)."""
+    wk = mmkf_work(carry.means.shape[2], ys.shape[2], mdl.ops.shape[1])
+    for b in range(rows[0], rows[1]):
+        mb = adaptive_model_at(mdl, b)
+        c = MMKFCarry(carry.means[b].copy(), carry.covs[b].copy(), carry.logp[b].copy())
+        for t in range(ys.shape[1]):
+            p, p_var, nis, k = mmkf_step(mb, args, c, ys[b, t], wk, out.x[b, t], out.x_var[b, t], out.innovation[b, t])
+            out.p[b, t] = p
+            out.p_var[b, t] = p_var
+            out.nis[b, t] = nis
+            out.n_reported[b, t] = k
+        carry.means[b] = c.means
+        carry.covs[b] = c.covs
+        carry.logp[b] = c.logp
+
+
 @njit(cache=True, _nrt=False)
 def _first_inf(y):
     for s in range(y.shape[0]):
@@ -155,6 +175,17 @@ def mkf_once(mdl, wa, sig, fl, carry, y, out, wk):
     nis, k = mkf_step(mdl, wa, sig, fl, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 0, out)
     return c.param[0], c.param[1], nis, k
+
+
+@njit(cache=True, _nrt=False)
+def mmkf_once(mdl, args, carry, y, out, wk):
+    """One MMKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MMKFCarry`); returns
+    ``(p, var p, nis, k)``."""
+    bad = _first_inf(y)
+    if bad >= 0:
+        return 0.0, 0.0, 0.0, -1 - bad
+    c = MMKFCarry(carry.means[0], carry.covs[0], carry.logp[0])
+    return mmkf_step(mdl, args, c, y, wk, out.x, out.x_var, out.innovation)
 
 
 # =========================================================================== threads
@@ -224,13 +255,15 @@ def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
         out.p[:] = batch_rows(prep.p, B)[:, None]
     elif prep.kind == "jkf":
         _launch(jkf_run, B, (prep.model, prep.weights, prep.sigma, final, ys, out), threads)
-    else:
+    elif prep.kind == "mkf":
         _launch(mkf_run, B, (prep.model, prep.weights, prep.sigma, prep.flags, final, ys, out), threads)
+    else:
+        _launch(mmkf_run, B, (prep.model, prep.flags, final, ys, out), threads)
     return Result(est.Estimate(*out), final)
 
 
 _F8 = np.dtype(np.float64)
-_ONCE = {"kf": kf_once, "jkf": jkf_once, "mkf": mkf_once}
+_ONCE = {"kf": kf_once, "jkf": jkf_once, "mkf": mkf_once, "mmkf": mmkf_once}
 _ENTRY: dict = {}
 
 
@@ -239,6 +272,8 @@ def _settings(prep: Prepared) -> tuple:
         return (prep.one,)
     if prep.kind == "jkf":
         return (prep.one, prep.weights, prep.sigma)
+    if prep.kind == "mmkf":
+        return (prep.one, prep.flags)
     return (prep.one, prep.weights, prep.sigma, prep.flags)
 
 
@@ -274,7 +309,7 @@ def _workspace(prep: Prepared):
         if prep.kind == "kf":
             wk = kf_work(prep.r, prep.m)
         else:
-            wk = (jkf_work if prep.kind == "jkf" else mkf_work)(prep.r, prep.m, q)
+            wk = {"jkf": jkf_work, "mkf": mkf_work, "mmkf": mmkf_work}[prep.kind](prep.r, prep.m, q)
         cache[key] = wk
     return wk
 
@@ -300,7 +335,7 @@ def _as_y(y, m: int) -> np.ndarray:
 _nd = np.ndarray
 
 
-def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
+def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry | MMKFCarry, est.Estimate]:
     """One predict/update of one sequence with the measurement ``y (m,)`` (NaN = missing sensor).
 
     ``prep`` must hold the parameters of one sequence (``prep.batch == 1``) and ``carry`` have
@@ -334,6 +369,9 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
             ok = (par.__class__ is _nd and sen.__class__ is _nd and par.dtype is _F8 and sen.dtype is _F8
                   and par.shape == pp.shape and sen.shape == ps.shape and par.strides == pp.strides
                   and sen.strides == ps.strides)
+        elif ok and kind == "mmkf":
+            lp, pl = carry[2], prior[2]
+            ok = lp.__class__ is _nd and lp.dtype is _F8 and lp.shape == pl.shape and lp.strides == pl.strides
     else:
         ok = False
     if not ok:
@@ -353,6 +391,9 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry, est.Estimate]:
     elif kind == "mkf":
         new = _tuple_new(MKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy(), carry[3].copy()))
         p, p_var, nis, k = ent(one, prep.weights, prep.sigma, prep.flags, new, y, out, wk)
+    elif kind == "mmkf":
+        new = _tuple_new(MMKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy()))
+        p, p_var, nis, k = ent(one, prep.flags, new, y, out, wk)
     else:
         new = _tuple_new(Carry, (carry[0].copy(), carry[1].copy()))
         nis, k = ent(one, new, y, out, wk)

@@ -57,6 +57,14 @@ class MKFFlags(NamedTuple):
     recurrent: bool
 
 
+class MMKFArgs(NamedTuple):
+    """Constants of the MMKF: ``log_floor = log(MMKF_PROB_FLOOR / q)``, the floor of the model log-probabilities
+    (:data:`dualest.estimators.spec.MMKF_PROB_FLOOR`; a runtime argument, so that numba's disk cache never holds
+    a stale value)."""
+
+    log_floor: float
+
+
 class Carry(NamedTuple):
     """State of a KF (over x, ``n = r``) or of the jKF (over ``[p; x]``, ``n = r + 1``, the parameter first).
 
@@ -76,6 +84,15 @@ class MKFCarry(NamedTuple):
     cov: np.ndarray
     param: np.ndarray
     sensitivity: np.ndarray
+
+
+class MMKFCarry(NamedTuple):
+    """State of the MMKF: each local model's KF ``means (batch, q, r)``, ``covs (batch, q, r, r)`` and the
+    models' normalised log-probabilities ``logp (batch, q)``.  In a step kernel, one trajectory's rows."""
+
+    means: np.ndarray
+    covs: np.ndarray
+    logp: np.ndarray
 
 
 class Outputs(NamedTuple):
