@@ -56,6 +56,10 @@ FROZEN_QUICK_CLAIMS = {  # (estimator, p): (rROM-KF / estimator relative MSE, ma
     ("mkf", 0.7): (13.1641, 0.002692),
 }
 FROZEN_QUICK_RROM = {0.3: 0.0160842867, 0.7: 0.0173748516}  # rROM-KF second-half relative MSE
+# The MMKF (a baseline, in the rows but in no claim): (second-half relative MSE, mean final p_hat).  At a
+# test p its probabilities settle on one neighbouring node (0.4 for 0.3, 0.6 for 0.7): the bank has no
+# model between the nodes.
+FROZEN_QUICK_MMKF = {0.3: (0.0088581487, 0.3997346), 0.7: (0.0019139571, 0.6005978)}
 
 
 def test_quick_study_reproduces_its_frozen_numbers(quick_run):
@@ -69,6 +73,9 @@ def test_quick_study_reproduces_its_frozen_numbers(quick_run):
     rows = {(r["estimator"], r["p"]): r for r in results["rows"]}
     for p, e in FROZEN_QUICK_RROM.items():
         assert rows[("rrom-kf", p)]["rel_mse_mean_second_half"] == pytest.approx(e, rel=1e-8), p
+    for p, (e, p_hat) in FROZEN_QUICK_MMKF.items():
+        assert rows[("mmkf", p)]["rel_mse_mean_second_half"] == pytest.approx(e, rel=1e-6), p
+        assert rows[("mmkf", p)]["p_final_mean"] == pytest.approx(p_hat, abs=1e-6), p
 
 
 def test_rerun_uses_the_cache_and_refuses_to_overwrite(quick_run):

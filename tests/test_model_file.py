@@ -61,7 +61,7 @@ def test_loaded_model_gives_identical_estimates_in_a_fresh_process(saved, tmp_pa
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     there = np.load(tmp_path / "out.npz")
-    assert set(here) == {"rrom-kf", "jkf", "mkf", "known-p-kf"}
+    assert set(here) == {"rrom-kf", "jkf", "mkf", "mmkf", "known-p-kf"}
     for k, e in here.items():
         np.testing.assert_allclose(there[k + "_x"], e.x, rtol=0, atol=1e-12)
         if k != "rrom-kf":

@@ -181,7 +181,7 @@ def test_pipeline_tuning_recurrent_runs_compiled_and_equals_jax():
     p_true = np.array([0.5, 0.5])
     ref = pipeline.run(fp, Y, specs, p_true=p_true, engine="jax")
     out = pipeline.run(fp, Y, specs, p_true=p_true, engine="numba", threads=2)
-    assert set(out) == set(ref) == {"rrom-kf", "jkf", "mkf", "known-p-kf"}
+    assert set(out) == set(ref) == {"rrom-kf", "jkf", "mkf", "mmkf", "known-p-kf"}
     for name in ref:
         for f in FIELDS:
             assert_close(getattr(out[name], f), getattr(ref[name], f), TOL, f"{name}.{f}")

@@ -15,6 +15,7 @@ COLORS = {
     "rROM-KF": "tab:red",
     "apROM-jKF": "tab:blue",
     "apROM-mKF": "tab:green",
+    "MMKF": "tab:orange",
     "apROM-KF (true p)": "tab:purple",
     "lower bound": "black",
     "lifted bound": "gray",

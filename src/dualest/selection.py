@@ -128,4 +128,4 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     den = reconstruction.kind == "denoised"
     lift_rob = fit_lift(system, None, None, 0, S_rob, quadratic=quad, denoise=den)
     lift_ad = fit_lift(system, None, None, deg, S_ad, quadratic=quad, denoise=den)
-    return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "known-p-kf": lift_ad}
+    return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "mmkf": lift_ad, "known-p-kf": lift_ad}

@@ -24,7 +24,7 @@ from typing import Literal
 
 from .choice import LeaveOneOut
 from .errors import ConfigError
-from .estimators.spec import MKFOptions, EstimatorSpec, dual_ukf, joint_ukf, known_p_kf, rrom_kf
+from .estimators.spec import MKFOptions, EstimatorSpec, dual_ukf, joint_ukf, known_p_kf, multiple_model_kf, rrom_kf
 from .filters.unscented import MerweScaledSigmaPoints
 from .rom.coordinate import POWER_GRID, check_coordinate
 from .rom.joint import RIDGE_GRID
@@ -153,8 +153,9 @@ class Tuning:
 
     def estimators(self, weights, known_p: bool = True) -> tuple[EstimatorSpec, ...]:
         """The specs of the estimators tuned so, on a polytopic model with ``weights``: rROM-KF, the jKF,
-        the mKF and, with ``known_p``, the known-p reference."""
-        specs = (rrom_kf(), joint_ukf(weights, self.sigma_points), dual_ukf(weights, self.sigma_points, self.mkf))
+        the mKF, the MMKF (a baseline on the same model's nodes) and, with ``known_p``, the known-p reference."""
+        specs = (rrom_kf(), joint_ukf(weights, self.sigma_points), dual_ukf(weights, self.sigma_points, self.mkf),
+                 multiple_model_kf())
         return specs + ((known_p_kf(weights),) if known_p else ())
 
 

@@ -8,7 +8,7 @@ from typing import Sequence
 import numpy as np
 
 from ..estimators.params import known_p_params
-from ..estimators.spec import ADAPTIVE_IDS, LABELS
+from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
 from .robustness import robustness_markdown
 
 
@@ -59,7 +59,9 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
 
     rows = results["rows"]
     table = {(r["estimator"], r["p"]): r for r in rows}
-    names = ["rrom-kf", *ADAPTIVE_IDS, "known-p-kf", "lower bound"]
+    p0 = study.all_params[0]
+    baselines = [n for n in BASELINE_IDS if (n, p0) in table]  # reported beside the paper's, not judged
+    names = ["rrom-kf", *ADAPTIVE_IDS, *baselines, "known-p-kf", "lower bound"]
     if any(k[0] == "lifted bound" for k in table):
         names.append("lifted bound")
     L = [f"# {title}", "", description]
@@ -75,12 +77,13 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
         L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
     L += ["", "## Parameter estimate at the final time (mean ± std) and time to stay within "
           f"{study.p_tol} of the truth (max over initial conditions)", ""]
-    L.append(f"| {label} | set | " + " | ".join(f"{LABELS[n]} {label}̂ | {LABELS[n]} time" for n in ADAPTIVE_IDS) + " |")
-    L.append("|---|---|" + "---|---|" * len(ADAPTIVE_IDS))
+    p_ids = [*ADAPTIVE_IDS, *(n for n in baselines if "p_final_mean" in table[(n, p0)])]
+    L.append(f"| {label} | set | " + " | ".join(f"{LABELS[n]} {label}̂ | {LABELS[n]} time" for n in p_ids) + " |")
+    L.append("|---|---|" + "---|---|" * len(p_ids))
     for p in study.all_params:
         kind = "test" if p in study.test_params else "train"
         cells = []
-        for n in ADAPTIVE_IDS:
+        for n in p_ids:
             r = table[(n, p)]
             cells.append(f"{r['p_final_mean']:.4f} ± {r['p_final_std']:.4f}")
             t = r["p_convergence_time_max"]
@@ -90,6 +93,8 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
     L.append(
         f"Target: adaptive error (second half) at least {study.expected_min_error_ratio:g}x lower than "
         f"rROM-KF's, and every final p̂ within {study.expected_max_param_error} of the truth."
+        + (" The targets are the paper's estimators'; " + ", ".join(LABELS[n] for n in baselines)
+           + " (a baseline, in the tables above) is not judged against them." if baselines else "")
     )
     L += ["", f"| estimator | {label} | error ratio rROM/adaptive | ok | max abs p error | ok |", "|---|---|---|---|---|---|"]
     for c in results["claims"]:

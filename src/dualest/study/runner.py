@@ -19,7 +19,7 @@ from .. import pipeline
 from ..model import Model, fit
 from ..data import References, TrajectorySet
 from ..estimators import engine as eng
-from ..estimators.spec import ADAPTIVE_IDS, LABELS
+from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
 from ..evaluate import metrics
 from ..evaluate.scoring import estimate_errors, reconstruct, reference_stats, summarize
 from ..rom import lift_label
@@ -89,7 +89,8 @@ def score_model(model: Model, refs: References, train_params, dt: float, *, seed
     U = models.robust.U
     stats = reference_stats(refs, U, lifts)
     errs = estimate_errors(stats, estimates)
-    rows = summarize(errs, estimates, refs.p, dt, p_tol, sensors.n_meas)
+    rows = _baseline_p_stats(summarize(errs, estimates, refs.p, dt, p_tol, sensors.n_meas), estimates, refs.p, dt,
+                             p_tol)
     series = _series(refs, train_params, dt, errs, estimates, lifts, U, sensors, test_params)
     results = {
         "rows": rows,
@@ -118,6 +119,22 @@ def score_model(model: Model, refs: References, train_params, dt: float, *, seed
         timings["noise_draws_s"] = time.perf_counter() - t0
         log(f"{noise_draws} noise draws re-run in {timings['noise_draws_s']:.1f} s")
     return StudyOutput(results, series, errs, estimates)
+
+
+def _baseline_p_stats(rows: list[dict], estimates, p_true, dt: float, p_tol: float) -> list[dict]:
+    """The rows of the baseline estimators of p (:data:`~dualest.estimators.spec.BASELINE_IDS`, the MMKF) with the
+    parameter fields :func:`~dualest.evaluate.scoring.summarize` gives the paper's (``p_final_*``,
+    ``p_convergence_time_*``): reported beside them, never judged against the targets."""
+    p_true = np.asarray(p_true)
+    for row in rows:
+        if row["estimator"] in BASELINE_IDS and row["estimator"] in estimates:
+            sel = p_true == row["p"]
+            ph = np.asarray(estimates[row["estimator"]].p)[sel]
+            ct = metrics.convergence_time(ph, np.full(sel.sum(), row["p"]), dt, p_tol)
+            row |= {"p_final_mean": float(ph[:, -1].mean()), "p_final_std": float(ph[:, -1].std()),
+                    "p_final_abs_error_max": float(np.abs(ph[:, -1] - row["p"]).max()),
+                    "p_convergence_time_max": float(ct.max()), "p_convergence_time_mean": float(ct.mean())}
+    return rows
 
 
 def _series(refs, train_params, dt, errs, estimates, lifts, U, sensors, test_params):

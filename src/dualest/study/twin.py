@@ -14,7 +14,7 @@ import numpy as np
 
 from ..data import References, TrajectorySet
 from ..errors import DataError
-from ..estimators.spec import ADAPTIVE_IDS, LABELS
+from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
 from ..evaluate import metrics
 from .io import environment, prepare_out_dir, write_results
 from .runner import score_model
@@ -51,7 +51,7 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
             e = float(metrics.time_average(errs[name][i], "second_half"))
             row = {"estimator": name, "label": LABELS[name], "trajectory": i, "param": float(p),
                    "rel_mse_second_half": e, "ratio_vs_rrom": float(rob / e) if e > 0 else float("inf")}
-            if name in ADAPTIVE_IDS:
+            if name in ADAPTIVE_IDS or name in BASELINE_IDS:
                 ph = est[name].p[i]
                 row["param_final"] = float(ph[-1])
                 row["param_std_final"] = float(np.sqrt(max(est[name].p_var[i, -1], 0.0)))
