@@ -56,7 +56,8 @@ class OnlineState(NamedTuple):
     """Filter state after ``k + 1`` measurements (``k = -1``: the prior).
 
     ``carry`` is, for the compiled engine, its ``Carry`` ``(mean, cov)`` (the jKF's over ``[p; x]``,
-    the parameter first) or, for the mKF, its ``MKFCarry`` ``(mean, cov, [p, var p], sensitivity)``,
+    the parameter first), for the mKF its ``MKFCarry`` ``(mean, cov, [p, var p], sensitivity)`` or, for
+    the MMKF, its ``MMKFCarry`` ``(means, covs, logp)`` (one KF per local model, their log-probabilities),
     NumPy arrays with a leading axis of one; for the JAX engine, the estimator's JAX carry.
     """
 
