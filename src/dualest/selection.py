@@ -143,5 +143,6 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     S_ad = np.mean([steady_state_cov(kp.A[i], kp.Q[i], kp.H[i], kp.R[i]) for i in range(len(params))], axis=0)
     den = reconstruction.kind == "denoised"
     lift_rob = fit_lift(system, None, None, 0, S_rob, quadratic=quad, denoise=den, label="lift of rROM-KF")
-    lift_ad = fit_lift(system, None, None, deg, S_ad, quadratic=quad, denoise=den, label="lift of jKF/mKF/known-p KF")
-    return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "known-p-kf": lift_ad}
+    lift_ad = fit_lift(system, None, None, deg, S_ad, quadratic=quad, denoise=den,
+                       label="lift of jKF/mKF/MMKF/known-p KF")
+    return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "mmkf": lift_ad, "known-p-kf": lift_ad}

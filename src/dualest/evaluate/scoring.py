@@ -11,7 +11,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from ..estimators.params import Estimate
-from ..estimators.spec import ADAPTIVE_IDS
+from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS
 from . import metrics
 
 
@@ -144,7 +144,7 @@ def summarize(
                 row["inconsistent_windows"] = float(np.mean(health["inconsistent_windows"]))
                 row["diverging_runs"] = int(np.sum(health["diverging"]))
                 row["degraded_steps"] = int(np.sum(e_.n_reported[sel] < n_meas))
-            if name in estimates and name in ADAPTIVE_IDS:
+            if name in estimates and (name in ADAPTIVE_IDS or name in BASELINE_IDS):
                 ph = estimates[name].p[sel]
                 row["p_final_mean"] = float(ph[:, -1].mean())
                 row["p_final_std"] = float(ph[:, -1].std())
