@@ -75,9 +75,10 @@ def test_a_weak_part_of_the_range_is_named():
     assert ident.information_per_step[2] > 100 * max(ident.information_per_step[0], 0.0)
 
 
-def test_a_misplaced_maximiser_predicts_a_confidently_wrong_estimate():
+def test_a_misplaced_maximiser_is_warned_about_and_widens_the_reported_variance():
     # A(p) = B0 + p B1 fitted to rotations whose angle grows with p: held out, the node at p = 2 is best explained
-    # by the model at ~1.6, and the joint UKF run between the nodes is off by as much, with a small variance
+    # by the model at ~1.6, and the joint UKF run between the nodes is off by as much; its filter variance is
+    # small, but the model's error in p measured by the profile is reported with it, so the interval holds p
     train = waves()
     sensors = PointSensors(RIGHT, train.n_space)
     model, caught = fit_caught(train, sensors, "recommended")
@@ -87,7 +88,12 @@ def test_a_misplaced_maximiser_predicts_a_confidently_wrong_estimate():
     test = waves(params=(2.5,), seed=5)
     ys = sensors.observe(test.snapshots) + 0.05 * np.random.default_rng(1).standard_normal((1, 300, 3))
     e = model.run(ys, ["jkf"])["jkf"]
-    assert abs(e.p[0, -1] - 2.5) > 0.25 and np.sqrt(e.p_var[0, -1]) < 0.1  # measured: 2.12 +- 0.05
+    from dualest import pipeline
+
+    filter_only = pipeline.run(model.params._replace(p_model_var=None), ys, [model.spec("jkf")])["jkf"]
+    assert abs(e.p[0, -1] - 2.5) > 0.25 and np.sqrt(filter_only.p_var[0, -1]) < 0.1  # measured: 2.12 +- 0.05
+    np.testing.assert_array_equal(e.p, filter_only.p)
+    assert abs(e.p[0, -1] - 2.5) < 1.96 * np.sqrt(e.p_var[0, -1])
     paper, caught = fit_caught(train, sensors, "paper")  # the local DMD bank has no such bias here
     assert not caught and abs(paper.run(ys, ["jkf"])["jkf"].p[0, -1] - 2.5) < 0.05
 
@@ -211,10 +217,11 @@ def test_operators_at_are_the_polytopic_operators():
         np.testing.assert_allclose(A, ref, rtol=0, atol=1e-13)
 
 
-def test_innovation_loglik_is_the_stationary_kalman_filter_of_the_engine():
+def test_innovation_loglik_is_the_kalman_filter_of_the_engine():
+    """The batched log-likelihood equals the one of the engine's KF from the prior (its NIS, and log det S from
+    a plain NumPy covariance recursion), for three models and a run of readings through each; the model
+    that made the data explains them best."""
     import dataclasses
-
-    import scipy.linalg
 
     from dualest.estimators import engine as eng
     from dualest.estimators.params import KFParams
@@ -222,24 +229,71 @@ def test_innovation_loglik_is_the_stationary_kalman_filter_of_the_engine():
 
     kp = stable_kf_params(4, r=4, m=2)
     A = np.stack([np.asarray(kp.A) * f for f in (0.8, 1.0, 1.1)])
-    Q, H, R = (np.asarray(v) for v in (kp.Q, kp.H, kp.R))
-    X, ok = idf.stationary_prediction_cov(A, Q, H, R)
-    assert ok.all()
-    for a, x in zip(A, X):
-        np.testing.assert_allclose(x, scipy.linalg.solve_discrete_are(a.T, H.T, Q, R), rtol=1e-10, atol=1e-12)
-    _, ys = simulate_linear(kp.A, kp.Q, kp.H, kp.R, kp.m0, kp.P0, 300, 1, seed=1)
+    Q, H, R, P0 = (np.asarray(v) for v in (kp.Q, kp.H, kp.R, kp.P0))
+    T, k0 = 300, 50
+    _, ys = simulate_linear(kp.A, kp.Q, kp.H, kp.R, kp.m0, kp.P0, T, 1, seed=1)
     ys = np.repeat(ys, 3, axis=0)  # one run's readings, through each of the three models
-    ll = idf.innovation_loglik(A, kp, ys, k0=50)
-    # the engine's KF started at the stationary posterior covariance runs at the stationary S from its first step
-    S = H @ X @ H.T + R
-    post = X - X @ H.T @ np.linalg.solve(S, H @ X)
-    est = eng.run(dataclasses.replace(rrom_kf(), id="kf"), KFParams(A, kp.Q, kp.H, kp.R, kp.m0, post, np.zeros(3)),
+    ll = idf.innovation_loglik(A, kp, ys, k0=k0)
+    est = eng.run(dataclasses.replace(rrom_kf(), id="kf"), KFParams(A, kp.Q, kp.H, kp.R, kp.m0, kp.P0, np.zeros(3)),
                   ys, engine="numba")
-    ref = -0.5 * (est.nis[:, 50:].sum(axis=1) + 250 * (np.linalg.slogdet(S)[1] + 2 * np.log(2 * np.pi)))
-    np.testing.assert_allclose(ll, ref, rtol=1e-10)
+    ref = []
+    for b in range(3):
+        P, logdets = P0.copy(), []
+        for k in range(T):
+            Pp = A[b] @ P @ A[b].T + Q
+            S = H @ Pp @ H.T + R
+            logdets.append(np.linalg.slogdet(S)[1])
+            K = Pp @ H.T @ np.linalg.inv(S)
+            P = (np.eye(4) - K @ H) @ Pp
+        ref.append(-0.5 * (est.nis[b, k0:].sum() + np.sum(logdets[k0:]) + (T - k0) * 2 * np.log(2 * np.pi)))
+    np.testing.assert_allclose(ll, ref, rtol=1e-9)
     assert np.argmax(ll) == 1  # the model that made the data explains it best
-    # no steady state (an unstable mode no sensor sees): the time-varying filter from P0, still finite
-    A2 = np.array([[[1.02, 0.0], [0.0, 0.5]]])
-    prior = KFParams(A2[0], 0.01 * np.eye(2), np.array([[0.0, 1.0]]), 0.1 * np.eye(1), np.zeros(2), np.eye(2), 0.0)
-    assert not idf.stationary_prediction_cov(A2, prior.Q, prior.H, prior.R)[1][0]
-    assert np.isfinite(idf.innovation_loglik(A2, prior, np.zeros((1, 30, 1)), 10)).all()
+
+
+def test_innovation_loglik_forgets_the_prior_mean_when_the_model_noise_is_tiny():
+    """A neutral oscillator (a rotation) with a tiny Q, started far from the prior mean: the filter from ``P0``
+    locks on within a few steps, so the second half's log-likelihood per step is that of the true model's
+    innovations (-0.5 (1 + log S + log 2 pi) for one sensor), and the true frequency beats one 2% off by far.
+    (A filter started at its steady-state covariance never forgets the prior mean here.)"""
+    from dualest.estimators.params import KFParams
+
+    th = 0.3
+
+    def rot(t):
+        return np.array([[np.cos(t), -np.sin(t)], [np.sin(t), np.cos(t)]])
+
+    H, R = np.array([[1.0, 0.0]]), np.array([[1e-4]])
+    prior = KFParams(rot(th), 1e-12 * np.eye(2), H, R, np.zeros(2), np.eye(2), 0.0)
+    x = np.array([1.0, 0.5])
+    rng = np.random.default_rng(0)
+    ys = []
+    for _ in range(400):
+        x = rot(th) @ x
+        ys.append(H @ x + 1e-2 * rng.standard_normal(1))
+    ys = np.array(ys)[None].repeat(2, axis=0)
+    ll = idf.innovation_loglik(np.stack([rot(th), rot(1.02 * th)]), prior, ys, k0=200)
+    assert abs(ll[0] / 200 - (-0.5 * (1 + np.log(1e-4) + np.log(2 * np.pi)))) < 0.2
+    assert ll[0] - ll[1] > 1e3
+
+
+def test_the_model_error_in_p_is_saved_and_reported_online_as_in_the_batch(tmp_path):
+    from dualest import online
+    from dualest.model import load
+
+    train = waves()
+    sensors = PointSensors(RIGHT, train.n_space)
+    model, _ = fit_caught(train, sensors, "recommended")
+    v = model.params.p_model_var
+    ident = model.identifiability
+    assert v.shape == ident.all_nodes.shape and v[1] == pytest.approx((ident.p_hat[0] - 2.0) ** 2)
+    assert v[0] == v[1] and v[-1] == v[-2]  # an end node takes its neighbour's
+    back = load(model.save(tmp_path / "m.h5"))
+    np.testing.assert_array_equal(back.params.p_model_var, v)
+    test = waves(params=(2.5,), seed=5)
+    ys = sensors.observe(test.snapshots) + 0.05 * np.random.default_rng(1).standard_normal((1, 300, 3))
+    batch = back.run(ys, ["jkf"])["jkf"]
+    state = back.estimator("jkf").online()
+    for y in ys[0]:
+        state, e = online.step(state, y)
+    assert e.p_var == pytest.approx(float(batch.p_var[0, -1]), rel=1e-9)
+    assert e.p_var > float(np.interp(e.p, ident.all_nodes, v))  # the filter's own variance on top

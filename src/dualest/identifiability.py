@@ -18,13 +18,8 @@ trajectories' simulated sensor readings pick out ``p_i``:
    trajectories' noisy sensor readings (seeded, ``noise_std``);
 3. its innovation log-likelihood over the second half of each run,
    ``sum_k -0.5 (nu_k^T S_k^-1 nu_k + log det S_k + m log 2 pi)``, summed over the node's trajectories
-   (:func:`innovation_loglik`).  The filter is the *stationary* one (its covariance at the steady state
-   of the Riccati equation from the first step; the first half of each run lets its mean forget the
-   prior), so ``S`` is that of a long-running filter, and one batched matrix-vector recursion serves
-   every fold and grid value.  On the full Burgers data (92 runs of 2001 steps) that took 0.2-0.3 s
-   where the compiled engine's time-varying known-p KF on the same batch took 0.8-3 s (a loaded 2-core
-   machine), with log-likelihoods within 0.005 of its; on the quick data (401 steps, the time-varying
-   covariance not settled by mid-run) within 4.3 across a profile whose range is 2100.
+   (:func:`innovation_loglik`): the estimators' KF from their prior, batched over every fold and grid
+   value, its gains frozen once the covariances have converged.
 
 From each profile: the maximiser ``p_hat`` (parabolic refinement of the grid maximum), the 95 %
 profile-likelihood interval (the hull of the ``p`` whose log-likelihood is within
@@ -160,6 +155,19 @@ class Identifiability:
         wide = self.width > 2 * self.fraction * self.spacing
         return ["identifiable" if ok else "flat" if w else "misplaced" for ok, w in zip(self.identifiable, wide)]
 
+    def model_error_var(self) -> np.ndarray:
+        """``(q,)`` per training node: the variance of the error in p that the model itself makes between the
+        nodes, ``(p_hat_i - p_i)^2`` -- where the held-out runs at ``p_i`` are best explained by the model
+        fitted without them -- at each interior node, an end node taking its neighbour's (it cannot be held
+        out).  No amount of readings removes this error (it is the model's, not the noise's), so it adds to
+        the filters' variance of p (:func:`model_error_variance`)."""
+        b2 = (self.p_hat - self.nodes) ** 2
+        idx = np.searchsorted(self.nodes, self.all_nodes).clip(0, len(self.nodes) - 1)
+        exact = np.isclose(self.nodes[idx], self.all_nodes)
+        out = np.where(exact, b2[idx], np.nan)
+        inner = np.interp(self.all_nodes, self.nodes, b2)  # the end nodes: the nearest interior node's
+        return np.where(np.isnan(out), inner, out)
+
     def steps_to_std(self, std: float) -> np.ndarray:
         """Steps of readings after which p's standard deviation is about ``std`` at each node (inf without information)."""
         info = self.information_per_step
@@ -277,55 +285,19 @@ def _operators_at(ops: np.ndarray, centers: np.ndarray, weights, ps: np.ndarray)
     return np.einsum("gj,jrs->grs", _weights(weights, ps, np.asarray(centers, dtype=float)), ops)
 
 
-def stationary_prediction_cov(A, Q, H, R, tol: float = 1e-12, max_doublings: int = 64):
-    """The Kalman filter's stationary predicted covariance ``X = A P A^T + Q`` (``P`` the posterior) on each model
-    ``A (M, r, r)``: the stabilising solution of the filter's algebraic Riccati equation, by the structure-preserving
-    doubling algorithm (quadratic convergence, batched; scipy's solver one model at a time was 10x slower).
-    Returns ``(X (M, r, r), ok (M,))``: ``ok`` False where it did not converge to a solution (no stabilising one,
-    e.g. an unstable mode the sensors do not see)."""
-    A = np.asarray(A, dtype=float)
-    M, r = A.shape[0], A.shape[1]
-    Ak = np.swapaxes(A, 1, 2).copy()  # the control-form doubling on the dual pair (A^T, H^T)
-    G = np.broadcast_to(H.T @ np.linalg.solve(R, H), (M, r, r)).copy()
-    X = np.broadcast_to(Q, (M, r, r)).copy()
-    eye = np.eye(r)
-    change = np.full(M, np.inf)
-    with np.errstate(all="ignore"):
-        for _ in range(max_doublings):
-            W = eye + G @ X
-            try:
-                WiA, WiG = np.linalg.solve(W, Ak), np.linalg.solve(W, G)
-            except np.linalg.LinAlgError:
-                break
-            Xn = X + np.swapaxes(Ak, 1, 2) @ X @ WiA
-            G = G + Ak @ WiG @ np.swapaxes(Ak, 1, 2)
-            Ak = Ak @ WiA
-            Xn = 0.5 * (Xn + np.swapaxes(Xn, 1, 2))
-            change = np.max(np.abs(Xn - X), axis=(1, 2)) / np.max(np.abs(Xn), axis=(1, 2))
-            X = Xn
-            if not np.all(np.isfinite(change)) or np.all(change < tol):
-                break
-        S = H @ X @ H.T + R
-        AXH = A @ X @ H.T
-        res = A @ X @ np.swapaxes(A, 1, 2) - AXH @ np.linalg.solve(S, np.swapaxes(AXH, 1, 2)) + Q - X
-        ok = (np.isfinite(change) & (change < 1e-8)
-              & (np.max(np.abs(res), axis=(1, 2)) <= 1e-8 * np.max(np.abs(X), axis=(1, 2))))
-    return X, ok
-
-
-def innovation_loglik(A, prior, ys, k0: int = 0) -> np.ndarray:
+def innovation_loglik(A, prior, ys, k0: int = 0, tol: float = 1e-10) -> np.ndarray:
     """The Kalman filter's innovation log-likelihood on each run ``b``: ``A (B, r, r)`` its model, ``prior`` a
     :class:`~dualest.estimators.params.KFParams` or :class:`~dualest.estimators.params.AdaptiveParams` whose
-    ``Q``, ``H``, ``R``, ``m0`` (and ``P0``) every run shares, ``ys (B, T, m)`` complete readings.  Returns ``(B,)``
+    ``Q``, ``H``, ``R``, ``m0``, ``P0`` every run shares, ``ys (B, T, m)`` complete readings.  Returns ``(B,)``
     the sums over the steps ``k >= k0`` of ``-0.5 (nu_k^T S_k^-1 nu_k + log det S_k + m log 2 pi)`` (``-inf``
     where not finite).
 
-    The filter is the stationary one (the same predict/update steps as the estimators' KF, from the mean
-    ``m0``, with the covariance at its steady state from the start: :func:`stationary_prediction_cov`), so
-    that every step's ``S`` is that of a long-running filter and the recursion is one matrix-vector product
-    per step for all runs together.  Where a model has no steady state (``ok`` False there), every run gets
-    the time-varying filter from ``P0`` instead (one kind of filter for all the runs: a profile compares
-    them).  Runs that share a model share its covariances."""
+    The filter is the estimators' KF (the same predict/update steps, from ``N(m0, P0)``), batched: runs that
+    share a model share its covariances, and once every model's covariance has converged (relative change
+    below ``tol`` in a step) the gains are frozen, so that the rest is one matrix-vector product per step for
+    all runs together.  (Starting from a steady-state covariance instead is wrong where ``Q`` is small and
+    the dynamics are nearly neutral: the filter then never forgets its prior mean, and the profile measures
+    that, not p.)"""
     A = np.asarray(A, dtype=float)
     ys = np.asarray(ys, dtype=float)
     if np.isnan(ys).any():
@@ -335,35 +307,34 @@ def innovation_loglik(A, prior, ys, k0: int = 0) -> np.ndarray:
     r = A.shape[-1]
     uniq, of = np.unique(A.reshape(B, -1), axis=0, return_inverse=True)
     Au, of = uniq.reshape(-1, r, r), of.reshape(-1)
-    X, ok = stationary_prediction_cov(Au, Q, H, R)
+    AuT = np.swapaxes(Au, 1, 2)
     eye = np.eye(r)
-
-    def update(Pp):
-        """Innovation covariance's inverse and log-determinant, the gain and the posterior (Joseph form)."""
-        S = H @ Pp @ H.T + R
-        Sinv = np.linalg.inv(S)
-        K = Pp @ H.T @ Sinv
-        IKH = eye - K @ H
-        P = IKH @ Pp @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)
-        return Sinv, np.linalg.slogdet(S)[1], K, 0.5 * (P + np.swapaxes(P, 1, 2))
-
+    P = np.broadcast_to(P0, (len(Au), r, r)).copy()
+    x = np.broadcast_to(m0, (B, r)).copy()
+    ll = np.zeros(B)
+    Ab = Au[of]
+    settled = False
     with np.errstate(all="ignore"):
-        Sinv, logdet, K, _ = update(X)
-        varying = np.arange(len(Au)) if not ok.all() else np.arange(0)  # propagated step by step, from P0
-        Pv = np.broadcast_to(P0, (len(varying), r, r)).copy()
-        x = np.broadcast_to(m0, (B, r)).copy()
-        ll = np.zeros(B)
-        Ab = Au[of]
         for k in range(T):
-            if len(varying):
-                Av = Au[varying]
-                Pp = Av @ Pv @ np.swapaxes(Av, 1, 2) + Q
-                Sinv[varying], logdet[varying], K[varying], Pv = update(0.5 * (Pp + np.swapaxes(Pp, 1, 2)))
+            if not settled:
+                Pp = Au @ P @ AuT + Q
+                Pp = 0.5 * (Pp + np.swapaxes(Pp, 1, 2))
+                S = H @ Pp @ H.T + R
+                Sinv = np.linalg.inv(S)
+                logdet = np.linalg.slogdet(S)[1]
+                K = Pp @ H.T @ Sinv
+                IKH = eye - K @ H
+                Pn = IKH @ Pp @ np.swapaxes(IKH, 1, 2) + K @ R @ np.swapaxes(K, 1, 2)  # Joseph form
+                Pn = 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
+                change = np.max(np.abs(Pn - P), axis=(1, 2)) / np.max(np.abs(Pn), axis=(1, 2))
+                settled = bool(np.all(change < tol))
+                P = Pn
+                Sinv_b, logdet_b, K_b = Sinv[of], logdet[of], K[of]
             x = np.einsum("bij,bj->bi", Ab, x)
             nu = ys[:, k] - x @ H.T
             if k >= k0:
-                ll -= 0.5 * (np.einsum("bi,bij,bj->b", nu, Sinv[of], nu) + logdet[of])
-            x += np.einsum("bij,bj->bi", K[of], nu)
+                ll -= 0.5 * (np.einsum("bi,bij,bj->b", nu, Sinv_b, nu) + logdet_b)
+            x += np.einsum("bij,bj->bi", K_b, nu)
         ll -= 0.5 * (T - k0) * m * np.log(2 * np.pi)
     return np.where(np.isfinite(ll), ll, -np.inf)
 

@@ -97,7 +97,8 @@ class Model:
 
     def with_sensors(self, sensors: PointSensors, noise_std: float) -> "Model":
         """The model read through other sensors: ``H = C U`` and ``R = noise_std^2 I`` replaced, everything else
-        kept (the settings chosen at fit time with the fit's sensors in the loop stay as chosen)."""
+        kept (the settings chosen at fit time with the fit's sensors in the loop stay as chosen, and so does
+        the model's error in p); the identifiability verdict, which was for the fit's sensors, is dropped."""
         import jax.numpy as jnp
 
         from dataclasses import replace
@@ -109,8 +110,10 @@ class Model:
             raise ConfigError(f"noise_std must be positive, got {noise_std}")
         H = jnp.asarray(sensors.reduced(self.models.robust.U))
         R = noise_std**2 * jnp.eye(sensors.n_meas)
-        fp = FilterParams(self.params.robust._replace(H=H, R=R), self.params.adaptive._replace(H=H, R=R))
-        return replace(self, params=fp, sensors=sensors, noise_std=float(noise_std))
+        fp = FilterParams(self.params.robust._replace(H=H, R=R), self.params.adaptive._replace(H=H, R=R),
+                          self.params.p_model_var)
+        # the identifiability verdict was for the fit's sensors; the model's own error in p is kept
+        return replace(self, params=fp, sensors=sensors, noise_std=float(noise_std), identifiability=None)
 
     def estimator(self, estimator_id: str, sensors: PointSensors | None = None,
                   noise_std: float | None = None) -> "BoundEstimator":
@@ -148,7 +151,8 @@ class BoundEstimator:
         """The prior state of :mod:`dualest.online` for this estimator (then ``online.step(state, y)``)."""
         from . import online
 
-        return online.init(self.spec, params_for(self.spec, self.model.params), engine="numba")
+        return online.init(self.spec, params_for(self.spec, self.model.params), engine="numba",
+                           p_model_var=self.model.params.p_model_var)
 
 
 def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float,
@@ -201,6 +205,7 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
         log(f"{identifiability.line()} ({timings['identifiability_s']:.2f} s)")
         if not identifiability.all_identifiable:
             warnings.warn(IdentifiabilityWarning(identifiability.warning_message()), stacklevel=2)
+        fp = fp._replace(p_model_var=identifiability.model_error_var())
     else:
         log("identifiability: not profiled (it needs three or more distinct training parameters)")
     t0 = time.perf_counter()

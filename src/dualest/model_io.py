@@ -15,6 +15,7 @@ Layout (schema ``dualest.Model/1``)::
     /robust/            U, A, Q, singular_values
     /polytopic/         operators, params, Q;  attrs: weights (JSON), fit_info (JSON, with selection_notes)
     /filter/robust/     the KFParams leaves;   /filter/adaptive/  the AdaptiveParams leaves
+    /filter/p_model_var the model's own error variance in p at each node (optional; older files lack it)
     /lifts/<id>/        B, [E];  attrs: p_lo, p_hi, degree, quadratic, x_scale, notes (JSON list; absent in
                         older files), shares (an id it equals)
     /layout/            the training data's grid: attrs space (JSON: space_dims, space_shape, coord_dims), coords/
@@ -100,6 +101,8 @@ def save(model, path, provenance: dict | None = None) -> Path:
                 g = f.create_group(f"filter/{name}")
                 for k, v in leaves._asdict().items():
                     g[k] = np.asarray(v, dtype=float)
+            if model.params.p_model_var is not None:
+                f["filter/p_model_var"] = np.asarray(model.params.p_model_var, dtype=float)
             seen = {}
             for est_id, lift in model.lifts.items():
                 g = f.create_group(f"lifts/{est_id}")
@@ -166,7 +169,8 @@ def load(path) -> tuple[dict, dict]:
             poly = PolytopicROM(U=robust.U, operators=g["operators"][()], params=g["params"][()], Q=g["Q"][()],
                                 weights=_weights_from(json.loads(g.attrs["weights"])),
                                 fit_info=json.loads(g.attrs["fit_info"]))
-            fp = FilterParams(KFParams(**rd(f["filter/robust"])), AdaptiveParams(**rd(f["filter/adaptive"])))
+            fp = FilterParams(KFParams(**rd(f["filter/robust"])), AdaptiveParams(**rd(f["filter/adaptive"])),
+                              f["filter/p_model_var"][()] if "p_model_var" in f["filter"] else None)
             lifts = {}
             if "lifts" in f:
                 for est_id, g in f["lifts"].items():

@@ -50,6 +50,7 @@ class OnlineFilter(NamedTuple):
     r: int
     prepared: Any  # the compiled engine's Prepared ("numba") or the jitted step ("jax")
     params: Any
+    model_var: tuple | None = None  # (nodes, the model's error variance in p at each) for the estimates of p
 
 
 class OnlineState(NamedTuple):
@@ -66,18 +67,25 @@ class OnlineState(NamedTuple):
     k: int
 
 
-def init(spec: EstimatorSpec, params, engine: str = "numba") -> OnlineState:
-    """Validate ``params`` once, and return the prior state (no measurement used yet)."""
+def init(spec: EstimatorSpec, params, engine: str = "numba", p_model_var=None) -> OnlineState:
+    """Validate ``params`` once, and return the prior state (no measurement used yet).  ``p_model_var``: the
+    model's own error variance in p at each node (``model.params.p_model_var``), reported in every ``p_var``
+    on top of the filter's (:func:`dualest.estimators.params.with_model_error`)."""
     eng.check_engine(engine)
+    mv = None
+    if p_model_var is not None and spec.estimates_p:
+        mv = (np.asarray(params.centers, dtype=float), np.asarray(p_model_var, dtype=float))
+        if mv[1].shape != mv[0].shape:
+            raise DataError(f"p_model_var must have one value per node, shape {mv[0].shape}; got {mv[1].shape}")
     if engine == "numba":
         prep = eng.prepare(spec, params, batch=1)
-        return OnlineState(OnlineFilter(spec, engine, prep.m, prep.r, prep, params), nb.init_carry(prep), -1)
+        return OnlineState(OnlineFilter(spec, engine, prep.m, prep.r, prep, params, mv), nb.init_carry(prep), -1)
     import jax
 
     m, r = (int(n) for n in np.shape(params.H))  # the JAX engine runs any weight function and sigma-point scheme
     e = eng.build(spec)
     stepper = jax.jit(lambda carry, y: e.step(params, carry, y))
-    return OnlineState(OnlineFilter(spec, engine, m, r, stepper, params), e.init(params), -1)
+    return OnlineState(OnlineFilter(spec, engine, m, r, stepper, params, mv), e.init(params), -1)
 
 
 def _check_y(y, m: int, k: int) -> np.ndarray:
@@ -102,9 +110,11 @@ def step(state: OnlineState, y) -> tuple[OnlineState, Estimate]:
     k = state.k + 1
     if flt.engine == "jax":
         carry, e = flt.prepared(state.carry, _check_y(y, flt.m, k))
-        return OnlineState(flt, carry, k), e
-    try:  # the compiled step checks y (shape, numbers, no infinity) before it computes anything
-        carry, e = nb.step(flt.prepared, state.carry, y)
-    except MeasurementError as exc:
-        raise DataError(f"measurement {k}: {exc}") from None
+    else:
+        try:  # the compiled step checks y (shape, numbers, no infinity) before it computes anything
+            carry, e = nb.step(flt.prepared, state.carry, y)
+        except MeasurementError as exc:
+            raise DataError(f"measurement {k}: {exc}") from None
+    if flt.model_var is not None:
+        e = e._replace(p_var=e.p_var + float(np.interp(e.p, flt.model_var[0], flt.model_var[1])))
     return OnlineState(flt, carry, k), e

@@ -19,7 +19,7 @@ from .data import TrajectorySet
 from .errors import ConfigError, DataError, SelectionWarning
 from .estimators import engine as eng
 from .estimators.engine import check_measurements  # noqa: F401  (part of the pipeline's API)
-from .estimators.params import AdaptiveParams, Estimate, FilterParams, KFParams
+from .estimators.params import AdaptiveParams, Estimate, FilterParams, KFParams, with_model_error
 from .estimators.spec import EstimatorSpec
 from .rom import Models, fit_models, leave_one_out_residual_cov
 from .rom.joint import RIDGE_GRID
@@ -103,7 +103,9 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
 def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, engine: str = "numba",
         threads: int | None = None) -> dict[str, Estimate]:
     """The estimators ``specs`` over ``ys (batch, time, m)`` on ``engine``; returns ``{spec.id: Estimate}``,
-    each field ``(batch, time, ...)``.  ``p_true (batch,)`` is needed only by the known-p reference."""
+    each field ``(batch, time, ...)``; the ``p_var`` of every estimate of p includes ``fp.p_model_var``
+    (:func:`dualest.estimators.params.with_model_error`).  ``p_true (batch,)`` is needed only by the known-p
+    reference."""
     eng.check_engine(engine)
     ys = check_measurements(ys, int(np.shape(fp.robust.H)[0]))
     if p_true is not None:
@@ -118,4 +120,8 @@ def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, en
     ids = [s.id for s in specs]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"estimator identifiers must be distinct, got {ids}")
-    return {s.id: eng.run(s, eng.params_for(s, fp, p_true), ys, engine=engine, threads=threads) for s in specs}
+    out = {s.id: eng.run(s, eng.params_for(s, fp, p_true), ys, engine=engine, threads=threads) for s in specs}
+    if fp.p_model_var is not None:  # every estimate of p reports the model's own error in p too
+        out = {k: with_model_error(e, fp.adaptive.centers, fp.p_model_var) if s.estimates_p else e
+               for (k, e), s in zip(out.items(), specs)}
+    return out

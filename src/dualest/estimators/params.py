@@ -9,6 +9,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..rom.weights import WeightFunction
 
@@ -50,10 +51,32 @@ class AdaptiveParams(NamedTuple):
 
 class FilterParams(NamedTuple):
     """The parameter pytrees of a study's estimators: the robust ROM's KF and the polytopic ROM's filters
-    (the known-p KF's are :func:`known_p_params` of ``adaptive`` at the true p)."""
+    (the known-p KF's are :func:`known_p_params` of ``adaptive`` at the true p), and ``p_model_var``, the
+    variance of the model's own error in p at each node ``adaptive.centers`` (``None``: not measured;
+    :meth:`dualest.identifiability.Identifiability.model_error_var`), which every estimate of p reports on
+    top of its filter's variance (:func:`with_model_error`)."""
 
     robust: KFParams
     adaptive: AdaptiveParams
+    p_model_var: np.ndarray | None = None
+
+
+def with_model_error(estimate: Estimate, centers, p_model_var) -> Estimate:
+    r"""``estimate`` with the model's error variance at its ``p`` added to ``p_var``: ``p_var + v(p)``, ``v``
+    piecewise linear between the nodes ``centers`` through ``p_model_var``.
+
+    Why on top, and not inside the filter: the filters estimate the model's parameter, the value at which the
+    polytopic model best explains the readings; the physical p differs from it by the model's own error
+    :math:`b(p)` between the nodes, which no amount of readings reveals (the readings cannot tell a shift of
+    p from that error).  With :math:`b` independent of the readings, of variance ``v(p)``, the posterior of
+    the physical p has the filter's mean and variance ``p_var + v(p)``: the exact posterior of the model
+    augmented with :math:`b`.  Putting ``v`` into the filter's own covariance would instead raise its gain and
+    make p-hat noisier without making it more accurate."""
+    if p_model_var is None:
+        return estimate
+    p = np.asarray(estimate.p, dtype=float)
+    extra = np.interp(p, np.asarray(centers, dtype=float), np.asarray(p_model_var, dtype=float))
+    return estimate._replace(p_var=np.asarray(estimate.p_var, dtype=float) + extra)
 
 
 def polytopic_operator(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
