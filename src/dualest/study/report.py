@@ -168,7 +168,7 @@ def pooled_coverage(table: dict, name: str, params) -> float:
 def _uncertainty_section(study, table, label: str = "p") -> list[str]:
     """The reported uncertainty of p against the truth: the std at the final step, how often the 95%
     interval holds the truth over the second half, and how often p-hat sits on a range end."""
-    names = [n for n in ADAPTIVE_IDS if (n, float(study.all_params[0])) in table]
+    names = [n for n in (*ADAPTIVE_IDS, *BASELINE_IDS) if (n, float(study.all_params[0])) in table]
     L = ["", f"## Reported uncertainty of {label}̂: std at the final time (mean over initial conditions), "
          "coverage of the 95% interval (second half) and share of second-half steps on a range end", ""]
     L.append(f"| {label} | set | " + " | ".join(f"{LABELS[n]} std | {LABELS[n]} coverage | {LABELS[n]} at end"
