@@ -45,7 +45,8 @@ class CylinderStudy(StudyConfig):
     name: str = "cylinder"
     fom: fom.CylinderConfig = field(default_factory=fom.CylinderConfig.production)
     train_params: tuple[float, ...] = (50.0, 60.0, 70.0, 80.0, 90.0, 100.0)
-    test_params: tuple[float, ...] = (55.0, 65.0, 75.0, 85.0, 95.0)
+    # The midpoints (the paper's test values) and one value off the midpoint in every training interval.
+    test_params: tuple[float, ...] = (52.5, 55.0, 65.0, 67.5, 72.5, 75.0, 85.0, 87.5, 92.5, 95.0)
     n_initial_conditions: int = 5
     # The first snapshot of each training window (the windows run to the last snapshot); the
     # reference runs keep their own windows.

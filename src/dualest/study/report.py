@@ -99,6 +99,7 @@ def summary_markdown(study, results: dict, *, title: str, description: str, labe
             cells.append(f"{t:.1f}" if np.isfinite(t) else "not within tol")
         L.append(f"| {p:g} | {kind} | " + " | ".join(cells) + " |")
     L += _uncertainty_section(study, table, label)
+    L += _identifiability_section(results.get("identifiability"), label)
     L += ["", "## Targets on the test parameters", ""]
     L.append(
         f"Target: adaptive error (second half) at least {study.expected_min_error_ratio:g}x lower than "
@@ -156,6 +157,24 @@ def _missed_parameter_targets(claims_: list[dict], table: dict, label: str) -> l
         L.append(f"- {LABELS[c['estimator']]} at {label} = {c['p']:g}: max |{label}̂ - {label}| = {err:.4f}, "
                  f"reported std {std:.4f}; {why}.")
     return L + ([""] if L else [])
+
+
+def _identifiability_section(ident: dict | None, label: str = "p") -> list[str]:
+    """The fit's identifiability profile (:mod:`dualest.identifiability`): per interior node, where the held-out
+    runs put p and its 95% profile-likelihood interval, and the model's own error in p that every estimate
+    reports on top of its filter's variance."""
+    if not ident:
+        return []
+    L = ["", f"## Identifiability of {label} (each interior training node held out; from the training data)", "",
+         f"| {label}_i | {label}̂_i | 95% interval | verdict | model error std |", "|---|---|---|---|---|"]
+    for p, ph, (a, b), why in zip(ident["nodes"], ident["p_hat"], ident["interval_95"], ident["reasons"]):
+        L.append(f"| {p:g} | {ph:.4g} | [{a:.4g}, {b:.4g}] | {why} | {abs(ph - p):.2g} |")
+    weak = ident["weak_ranges"]
+    L += ["", (f"{label} is identifiable over the whole training range." if not weak else
+               f"{label} is NOT identifiable for {label} in " + ", ".join(f"[{a:g}, {b:g}]" for a, b in weak) + ".")
+          + f" The model error std |{label}̂_i - {label}_i| (interpolated between the nodes) is added to every "
+          f"reported variance of {label}̂."]
+    return L
 
 
 def pooled_coverage(table: dict, name: str, params) -> float:

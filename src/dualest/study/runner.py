@@ -109,6 +109,7 @@ def score_model(model: Model, refs: References, train_params, dt: float, *, seed
                      for n, lift in lifts.items()},
         },
         "sensors": list(sensors.indices),
+        "identifiability": None if model.identifiability is None else model.identifiability.to_dict(),
     }
     if noise_draws > 1:
         t0 = time.perf_counter()
