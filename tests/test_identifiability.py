@@ -297,3 +297,11 @@ def test_the_model_error_in_p_is_saved_and_reported_online_as_in_the_batch(tmp_p
         state, e = online.step(state, y)
     assert e.p_var == pytest.approx(float(batch.p_var[0, -1]), rel=1e-9)
     assert e.p_var > float(np.interp(e.p, ident.all_nodes, v))  # the filter's own variance on top
+
+
+def test_the_online_interpolation_of_the_model_error_is_numpys():
+    from dualest.online import _interp
+
+    nodes, vals = [1.0, 1.5, 2.5, 4.0], [0.3, 0.1, 0.7, 0.2]
+    for p in np.linspace(0.0, 5.0, 201).tolist() + nodes:
+        assert _interp(p, nodes, vals) == pytest.approx(float(np.interp(p, nodes, vals)), rel=1e-12, abs=1e-15)
