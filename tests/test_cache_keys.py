@@ -67,6 +67,8 @@ NON_DATA_CHANGES = {
     "p_tol": 0.05,
     "expected_min_error_ratio": 2.0,
     "expected_max_param_error": 0.5,
+    "expected_max_known_p_ratio": 1.2,
+    "compare_presets": ("paper",),
 }
 # Parameter lists: the key is per trajectory (its own p); the others matter only through n_keep.
 LISTS = {"train_params", "test_params", "solver"}

@@ -118,7 +118,9 @@ def _fingerprint(a):
 
 
 # The fingerprints of _every_fit on the sorted set, computed by the code that accepted one trajectory per
-# parameter only (trajectories passed sorted by p there).  Tolerance relative to |a|: 1e-12, except where
+# parameter only (trajectories passed sorted by p there); the joint fits' entries (and what depends on them)
+# since the ridge is extended beyond the edge of its grid: here the one-step ridge 0.1, the grid's top, became
+# 0.316 (dualest.choice).  Tolerance relative to |a|: 1e-12, except where
 # the computation amplifies rounding (a relative perturbation of 1e-15 of the snapshots moves the lift's
 # leave-one-out errors by 5e-7, its maps by 2e-11; LOOSE holds 100x those).
 FROZEN = {
@@ -129,11 +131,11 @@ FROZEN = {
     "svd/dmd/Q": (0.017538030173254532, 0.01726065697411276),
     "svd/dmd/params": (5.873670062235365, -4.7650430355278495),
     "svd/dmd/loo_Q": (0.022784872972746097, 0.02305569843868298),
-    "svd/joint/ops": (5.403941920418827, 0.9137958544586298),
-    "svd/joint/Q": (0.0051394907686278975, 0.004704233752971302),
-    "svd/joint/ridge": (0.1, 0.09553364891256061),
-    "svd/joint/scores": (0.004004095340660145, 0.0008897978420213927),
-    "svd/joint/loo_Q": (0.005325684025206867, 0.00490494361280455),
+    "svd/joint/ops": (5.4039359049178435, 0.9114224280642765),
+    "svd/joint/Q": (0.005149577062016556, 0.004718415186773314),
+    "svd/joint/ridge": (0.316227766016838, 0.3021039237505596),
+    "svd/joint/scores": (0.004105179706024488, 0.001353086657002598),
+    "svd/joint/loo_Q": (0.00528090762340244, 0.004868658790296639),
     "gram/dmd/robust.A": (2.41719492849043, 0.18235798909518575),
     "gram/dmd/robust.Q": (0.005165966456531996, 0.0047472665685293495),
     "gram/dmd/U": (2.449489742783183, -1.1616667846615354),
@@ -141,11 +143,11 @@ FROZEN = {
     "gram/dmd/Q": (0.01753803017325485, 0.017260656974113088),
     "gram/dmd/params": (5.873670062235365, -4.7650430355278495),
     "gram/dmd/loo_Q": (0.022784872972746454, 0.023055698438683263),
-    "gram/joint/ops": (5.403941920418826, 0.9137958544586344),
-    "gram/joint/Q": (0.005139490768627984, 0.004704233752971389),
-    "gram/joint/ridge": (0.1, 0.09553364891256061),
-    "gram/joint/scores": (0.004004095340660217, 0.0008897978420214076),
-    "gram/joint/loo_Q": (0.005325684025206957, 0.004904943612804632),
+    "gram/joint/ops": (5.403935904917843, 0.9114224280642821),
+    "gram/joint/Q": (0.005149577062016641, 0.0047184151867733955),
+    "gram/joint/ridge": (0.316227766016838, 0.3021039237505596),
+    "gram/joint/scores": (0.004105179706024561, 0.0013530866570026208),
+    "gram/joint/loo_Q": (0.005280907623402532, 0.004868658790296729),
     "randomized/dmd/robust.A": (2.4171949284904217, 0.18235798909516354),
     "randomized/dmd/robust.Q": (0.005165966456531902, 0.004747266568529249),
     "randomized/dmd/U": (2.4494897427831783, -1.161666784661532),
@@ -153,13 +155,13 @@ FROZEN = {
     "randomized/dmd/Q": (0.017538030173254535, 0.017260656974112734),
     "randomized/dmd/params": (5.873670062235365, -4.7650430355278495),
     "randomized/dmd/loo_Q": (0.022784872972746055, 0.023055698438682805),
-    "randomized/joint/ops": (5.403941920418827, 0.9137958544586204),
-    "randomized/joint/Q": (0.005139490768627885, 0.004704233752971286),
-    "randomized/joint/ridge": (0.1, 0.09553364891256061),
-    "randomized/joint/scores": (0.004004095340660138, 0.0008897978420213917),
-    "randomized/joint/loo_Q": (0.005325684025206853, 0.004904943612804517),
-    "joint2/ops": (5.40360918891433, 0.9101707233359442),
-    "joint2/scores": (0.004170652451277126, 0.0008547420707314963),
+    "randomized/joint/ops": (5.403935904917844, 0.9114224280642627),
+    "randomized/joint/Q": (0.005149577062016547, 0.004718415186773295),
+    "randomized/joint/ridge": (0.316227766016838, 0.3021039237505596),
+    "randomized/joint/scores": (0.004105179706024481, 0.0013530866570025963),
+    "randomized/joint/loo_Q": (0.005280907623402431, 0.004868658790296621),
+    "joint2/ops": (5.403691274412486, 0.9103123682703707),
+    "joint2/scores": (0.004362982920847718, 0.001170696601098188),
     "lift0/B": (0.5917318651505813, -0.5551708662745471),
     "lift0/loo": (0.01284843314459807, -0.011807616890009802),
     "lift0/choice": (2.0, 1.910672978251212),
@@ -167,14 +169,14 @@ FROZEN = {
     "lift1/loo": (0.013154546370754562, -0.012045739934155883),
     "lift1/choice": (2.0, 1.910672978251212),
     "lift1/E": (2.5140432002638056, -2.4548351417118117),
-    "fp/Q_adaptive": (0.005325684025206867, 0.00490494361280455),
+    "fp/Q_adaptive": (0.00528090762340244, 0.004868658790296639),
     "refit/ops": (5.406002391133127, 0.9215096936006117),
     "refit/Q": (0.00512061492294382, 0.004732976576010808),
-    "refit/scores": (0.003094502276616422, 0.002135423132112269),
-    "refit/by_power": (0.0023368380137165504, 0.0024885422341752164),
+    "refit/scores": (0.003249815079594526, 0.002333847042133276),
+    "refit/by_power": (0.0024988328094437498, 0.0026524283388210273),
     "refit/choice": (1.0, 0.5403023154215046),
     "lifts/rrom-kf/B": (0.029090016976893854, 0.005817789795242792),
-    "lifts/jkf/B": (6.073976727030595, -8.635745744368476),
+    "lifts/jkf/B": (5.864943963514416, -8.336761304830995),
 }
 LOOSE = {"lift0/loo": 5e-5, "lift1/loo": 5e-5, "lift0/B": 2e-9, "lift1/B": 2e-9, "lift1/E": 2e-9,
          "lifts/rrom-kf/B": 2e-9, "lifts/jkf/B": 2e-9}
