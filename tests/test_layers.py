@@ -16,7 +16,7 @@ PKG = SRC / "dualest"
 
 # Lowest first; a module may import its own layer's modules and any below.
 LAYERS = [
-    {"_version", "errors", "choice"},
+    {"_version", "errors", "choice", "schedule"},
     {"data", "sensors", "systems"},
     {"rom", "filters"},
     {"estimators"},

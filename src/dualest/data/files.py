@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import CorruptDataError, DataError
-from .trajectories import _FORMAT_V1, _RESERVED, FORMAT, FORMATS, TrajectorySet
+from .trajectories import _FORMAT_V1, _RESERVED, FORMAT, FORMAT_SERIES, FORMATS, TrajectorySet
 
 
 def checksum(array: np.ndarray) -> str:
@@ -88,16 +88,20 @@ def to_dataset(ts: TrajectorySet, dtype=np.float64):
         else:
             dims = tuple(f"{name}_dim{i}" for i in range(arr.ndim))
         coords[name] = (dims, arr)
-    ds = xr.Dataset(
-        {"snapshots": (("trajectory", "time", *sdims), data)},
-        coords=coords,
-        attrs={
-            "dt": float(ts.dt),
-            "provenance": json.dumps(ts.provenance, sort_keys=True, default=str),
-            "snapshots_sha256": checksum(snaps),
-            "format": FORMAT,
-        },
-    )
+    variables = {"snapshots": (("trajectory", "time", *sdims), data)}
+    attrs = {
+        "dt": float(ts.dt),
+        "provenance": json.dumps(ts.provenance, sort_keys=True, default=str),
+        "snapshots_sha256": checksum(snaps),
+        "format": FORMAT,
+    }
+    if ts.param_series is not None:
+        series = np.ascontiguousarray(ts.param_series, dtype=np.float64)
+        variables["param_series"] = (("trajectory", "time"), series,
+                                     {"description": "true parameter at every snapshot"})
+        attrs["param_series_sha256"] = checksum(series)
+        attrs["format"] = FORMAT_SERIES
+    ds = xr.Dataset(variables, coords=coords, attrs=attrs)
     return ds, snaps
 
 
@@ -120,7 +124,7 @@ def save_trajectories(ts: TrajectorySet, path: str | os.PathLike, dtype=np.float
 def load_trajectories(path: str | os.PathLike) -> TrajectorySet:
     """Load a file written by :func:`save_trajectories`, verifying its checksum.
 
-    Only files of the package's own layout (either version) are accepted; a
+    Only files of the package's own layout (any of its versions) are accepted; a
     dataset of one's own is read with :func:`~dualest.data.read_dataset`.
     """
     import xarray as xr
@@ -163,12 +167,17 @@ def from_own_dataset(ds, path) -> TrajectorySet:
                 coords[str(name)] = c.values
                 if sdims and c.dims and set(c.dims) <= set(sdims):
                     coord_dims[str(name)] = tuple(str(d) for d in c.dims)
+        series = None
+        if attrs["format"] == FORMAT_SERIES:
+            series = np.asarray(ds["param_series"].transpose("trajectory", "time").values)
         dt = float(attrs["dt"])
         provenance = json.loads(attrs.get("provenance", "{}"))
     except (KeyError, ValueError, IndexError) as exc:
         raise CorruptDataError(f"{path} does not have the {attrs.get('format')} layout: {exc!r}") from exc
     if checksum(snaps) != attrs.get("snapshots_sha256"):
         raise CorruptDataError(f"checksum mismatch in {path}: the file is corrupt")
+    if series is not None and checksum(series) != attrs.get("param_series_sha256"):
+        raise CorruptDataError(f"checksum mismatch of param_series in {path}: the file is corrupt")
     flat = snaps.reshape(snaps.shape[0], snaps.shape[1], -1)
     layout = {"space_dims": sdims, "space_shape": snaps.shape[2:] if sdims else (), "coord_dims": coord_dims}
-    return TrajectorySet(flat, params, dt, coords, provenance, t0=t0, **layout)
+    return TrajectorySet(flat, params, dt, coords, provenance, t0=t0, param_series=series, **layout)

@@ -36,6 +36,18 @@ times; ``time`` then holds the offsets ``k * dt``) and every entry of
 ``coords`` is an xarray coordinate.  Files of the earlier layout
 (``dualest.TrajectorySet/1``: grid arrays as data variables ``coord_<name>``)
 are still read.
+
+A parameter that changes during a trajectory.  ``param_series[i, k]`` (optional, ``(trajectory,
+time)``) is the true parameter at snapshot ``k`` of trajectory ``i``; ``params[i]`` is then the
+value at the trajectory's first snapshot, ``param_series[i, 0]`` (checked, and kept so by
+:meth:`TrajectorySet.window`).  A set without it has a constant parameter per trajectory
+(:attr:`TrajectorySet.true_params` gives the per-step truth either way).  The ROM fit takes
+``params`` as the node of each training trajectory, so a training set must have constant
+parameters (:meth:`TrajectorySet.require_constant`); a time-varying trajectory is a test or
+reference trajectory.  On disk the series is the data variable ``param_series`` on
+``(trajectory, time)`` with its own checksum; such a file has the format
+``dualest.TrajectorySet/3`` (so that a reader that does not know the series refuses it instead
+of dropping the truth), a set without a series is still written as ``/2``.
 """
 
 from __future__ import annotations
@@ -51,10 +63,11 @@ from ..errors import DataError
 
 FORMAT = "dualest.TrajectorySet/2"
 _FORMAT_V1 = "dualest.TrajectorySet/1"
-FORMATS = (FORMAT, _FORMAT_V1)
+FORMAT_SERIES = "dualest.TrajectorySet/3"  # /2 plus the data variable param_series
+FORMATS = (FORMAT_SERIES, FORMAT, _FORMAT_V1)
 
 # names the file layout uses itself; a coordinate of the set cannot take them
-_RESERVED = ("trajectory", "time", "param", "t0", "snapshots", "space")
+_RESERVED = ("trajectory", "time", "param", "t0", "snapshots", "space", "param_series")
 
 
 @dataclass(frozen=True)
@@ -74,6 +87,9 @@ class TrajectorySet:
         space_shape: their sizes (product ``n_space``).
         coord_dims: for each entry of ``coords`` that lies on spatial
             dimensions, the names of those dimensions.
+        param_series: ``None`` (the parameter is constant along each
+            trajectory) or the true parameter at every snapshot,
+            ``(trajectory, time)``, finite, with ``params == param_series[:, 0]``.
 
     Built from a bare array (no ``space_dims``), the set warns
     (:class:`UserWarning`) when the array looks like ``(trajectory, space,
@@ -91,6 +107,7 @@ class TrajectorySet:
     space_dims: tuple[str, ...] = ()
     space_shape: tuple[int, ...] = ()
     coord_dims: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    param_series: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         snaps = np.asarray(self.snapshots)
@@ -123,6 +140,7 @@ class TrajectorySet:
             raise DataError(f"t0 must be a number or one per trajectory ({snaps.shape[0]}), got {self.t0!r}") from exc
         if not np.isfinite(t0).all():
             raise DataError(f"t0 must be finite, got {t0}")
+        series = _check_series(self.param_series, params, snaps.shape[:2])
         space_dims, space_shape, coord_dims = _check_layout(
             snaps.shape[2], self.space_dims, self.space_shape, self.coords, self.coord_dims
         )
@@ -133,6 +151,7 @@ class TrajectorySet:
         object.__setattr__(self, "space_dims", space_dims)
         object.__setattr__(self, "space_shape", space_shape)
         object.__setattr__(self, "coord_dims", coord_dims)
+        object.__setattr__(self, "param_series", series)
         if not space_dims:
             hint = transposition_hint(snaps.shape[1], snaps.shape[2], self.coords)
             if hint:
@@ -155,7 +174,32 @@ class TrajectorySet:
         """``(trajectory, time)`` time of every snapshot, ``t0[i] + k * dt``."""
         return self.t0[:, None] + self.dt * np.arange(self.n_time)
 
-    def _derive(self, snapshots: np.ndarray, params: np.ndarray, t0: np.ndarray) -> "TrajectorySet":
+    @property
+    def true_params(self) -> np.ndarray:
+        """``(trajectory, time)`` true parameter at every snapshot (``params`` repeated when constant)."""
+        if self.param_series is not None:
+            return self.param_series
+        return np.broadcast_to(self.params[:, None], (self.n_traj, self.n_time))
+
+    @property
+    def varying(self) -> np.ndarray:
+        """``(trajectory,)`` whether the parameter changes along each trajectory."""
+        if self.param_series is None:
+            return np.zeros(self.n_traj, dtype=bool)
+        return np.any(self.param_series != self.param_series[:, :1], axis=1)
+
+    def require_constant(self, what: str = "this use") -> None:
+        """Raise :class:`DataError` if the parameter changes along any trajectory (e.g. a training set)."""
+        bad = np.flatnonzero(self.varying)
+        if bad.size:
+            raise DataError(
+                f"{what} needs a constant parameter along each trajectory; trajectories "
+                f"{', '.join(map(str, bad[:5]))}{' ...' if bad.size > 5 else ''} have a time-varying one "
+                f"(param_series): use them as test or reference trajectories"
+            )
+
+    def _derive(self, snapshots: np.ndarray, params: np.ndarray, t0: np.ndarray,
+                param_series: np.ndarray | None = None) -> "TrajectorySet":
         """Same metadata, other arrays cut from this set's (valid already: not checked again)."""
         new = object.__new__(TrajectorySet)
         for f in fields(self):
@@ -163,21 +207,29 @@ class TrajectorySet:
         object.__setattr__(new, "snapshots", snapshots)
         object.__setattr__(new, "params", params)
         object.__setattr__(new, "t0", t0)
+        object.__setattr__(new, "param_series", param_series)
         return new
 
     def select(self, index) -> "TrajectorySet":
         """Sub-set of trajectories (``index`` as for a NumPy array), same metadata."""
         idx = np.atleast_1d(np.arange(self.n_traj)[index])
-        return self._derive(self.snapshots[idx], self.params[idx], self.t0[idx])
+        series = None if self.param_series is None else self.param_series[idx]
+        return self._derive(self.snapshots[idx], self.params[idx], self.t0[idx], series)
 
     def window(self, start: int, length: int) -> "TrajectorySet":
-        """The snapshots ``start .. start+length-1`` of every trajectory."""
+        """The snapshots ``start .. start+length-1`` of every trajectory (with their ``param_series``;
+        ``params`` becomes the series' value at ``start``)."""
         if start < 0 or length < 1 or start + length > self.n_time:
             raise DataError(
                 f"window [{start}, {start + length}) is outside the {self.n_time} snapshots"
             )
+        if self.param_series is None:
+            params, series = self.params, None
+        else:
+            series = self.param_series[:, start : start + length]
+            params = series[:, 0].copy()
         return self._derive(
-            self.snapshots[:, start : start + length], self.params, self.t0 + start * self.dt
+            self.snapshots[:, start : start + length], params, self.t0 + start * self.dt, series
         )
 
     # ------------------------------------------------------------------ named dimensions
@@ -192,6 +244,7 @@ class TrajectorySet:
         trajectory: str = "trajectory",
         *,
         provenance: Mapping[str, Any] | None = None,
+        param_series: str | None = "param_series",
     ) -> "TrajectorySet":
         """A set from an :class:`xarray.Dataset` or :class:`xarray.DataArray` with named dims.
 
@@ -207,7 +260,10 @@ class TrajectorySet:
         seconds); ``dt`` and ``t0`` come from it.  Coordinates on other
         dimensions than the spatial ones are not kept (their names are listed
         in ``provenance["dropped_coordinates"]``); ``provenance`` adds entries
-        to the recorded provenance.
+        to the recorded provenance.  A coordinate (or Dataset variable) named
+        ``param_series`` on ``(trajectory, time)``, when there is one, is the
+        true parameter at every snapshot (:attr:`param_series`; ``param`` may
+        then be absent: it is taken as the series' first column).
 
         Raises :class:`DataError` naming what is missing and what is there.
         """
@@ -239,7 +295,11 @@ class TrajectorySet:
         if not np.issubdtype(da.dtype, np.number) or np.issubdtype(da.dtype, np.complexfloating):
             raise DataError(f"variable {name!r} must hold real numbers, its dtype is {da.dtype}")
         n_traj = da.sizes[trajectory]
-        params = _parameter(ds, da, param, trajectory, n_traj)
+        series = _series(ds, da, param_series, trajectory, time)
+        if series is not None and param not in da.coords and not (ds is not None and param in ds.variables):
+            params = series[:, 0].copy()
+        else:
+            params = _parameter(ds, da, param, trajectory, n_traj)
         dt, t0, time_note = _time_step(da, time)
         da = da.transpose(trajectory, time, *space_dims)
         values = np.asarray(da.values)
@@ -254,7 +314,7 @@ class TrajectorySet:
             )
         coords, coord_dims, dropped = {}, {}, []
         for cname, c in da.coords.items():
-            if cname in (param, time):
+            if cname in (param, time) or (series is not None and cname == param_series):
                 continue
             if c.dims and set(c.dims) <= set(space_dims):
                 coords[str(cname)] = np.asarray(c.values)
@@ -280,6 +340,7 @@ class TrajectorySet:
             space_dims=space_dims,
             space_shape=shape,
             coord_dims=coord_dims,
+            param_series=series,
         )
 
     def unflatten(self, values, dims: Sequence[str] | None = None):
@@ -332,6 +393,34 @@ class TrajectorySet:
             if d == "time" and n == self.n_time and np.all(self.t0 == self.t0[0]):
                 coords["time"] = ("time", self.times[0])
         return xr.DataArray(v.reshape(*lead, *sshape), dims=(*dims, *sdims), coords=coords)
+
+
+def _check_series(series, params, shape) -> np.ndarray | None:
+    """Validated ``param_series`` (a float copy, read-only) or ``None``; :class:`DataError` if not."""
+    if series is None:
+        return None
+    try:
+        s = np.array(series, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"param_series must be numbers, got {type(series).__name__}") from exc
+    if s.shape != tuple(shape):
+        raise DataError(
+            f"param_series must have shape (trajectory, time) = {tuple(shape)} to match snapshots, got {s.shape}"
+        )
+    bad = ~np.isfinite(s)
+    if bad.any():
+        i, k = (int(v) for v in np.argwhere(bad)[0])
+        raise DataError(f"param_series must be finite: {int(bad.sum())} non-finite value(s), the first at "
+                        f"trajectory {i}, snapshot {k} ({s[i, k]})")
+    off = ~np.isclose(params, s[:, 0], rtol=1e-12, atol=1e-12)
+    if off.any():
+        i = int(np.flatnonzero(off)[0])
+        raise DataError(
+            f"params must be the parameter at each trajectory's first snapshot when param_series is given: "
+            f"trajectory {i} has params {params[i]!r} but param_series[{i}, 0] = {s[i, 0]!r}"
+        )
+    s.setflags(write=False)
+    return s
 
 
 def _check_layout(n_space, space_dims, space_shape, coords, coord_dims):
@@ -463,6 +552,24 @@ def _parameter(ds, da, param, trajectory, n_traj) -> np.ndarray:
         raise DataError(f"parameter {param!r} must lie along {trajectory!r} only, its dimensions are {p.dims}")
     if not np.issubdtype(values.dtype, np.number):
         raise DataError(f"parameter {param!r} must hold numbers, its dtype is {values.dtype}")
+    return values.astype(float)
+
+
+def _series(ds, da, name, trajectory, time) -> np.ndarray | None:
+    """The ``(n_traj, n_time)`` values of the variable ``name`` on ``(trajectory, time)``, or ``None``."""
+    if name is None:
+        return None
+    if name in da.coords:
+        v = da.coords[name]
+    elif ds is not None and name in ds.variables:
+        v = ds[name]
+    else:
+        return None
+    if set(v.dims) != {trajectory, time}:
+        raise DataError(f"{name!r} must lie along ({trajectory!r}, {time!r}), its dimensions are {v.dims}")
+    values = np.asarray(v.transpose(trajectory, time).values)
+    if not np.issubdtype(values.dtype, np.number):
+        raise DataError(f"{name!r} must hold numbers, its dtype is {values.dtype}")
     return values.astype(float)
 
 

@@ -54,7 +54,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from dualest.systems.timestepping import get_tableau, integrate, lawson_step
+from dualest.schedule import Schedule, integral_arrays
+from dualest.systems.timestepping import get_tableau, integrate, lawson_step, lawson_step_varying
 
 __all__ = [
     "BurgersConfig",
@@ -62,6 +63,7 @@ __all__ = [
     "wavenumbers",
     "dealias_mask",
     "coefficients",
+    "phase",
     "semidiscrete_rhs",
     "project",
     "simulate",
@@ -134,6 +136,18 @@ def coefficients(cfg: BurgersConfig, p):
     return nu, omega
 
 
+def phase(cfg: BurgersConfig, p, t):
+    r"""The forcing phase :math:`\varphi(t) = \int_0^t \omega(p(s))\,ds` (numpy, vectorised over ``t``).
+
+    ``p`` is a number (then :math:`\varphi = \omega t`) or a :class:`~dualest.schedule.Schedule`, whose
+    integral is exact per linear piece (closed form), so :math:`\varphi` is exact to round-off.
+    """
+    if not isinstance(p, Schedule):
+        return coefficients(cfg, float(p))[1] * np.asarray(t, dtype=float)
+    t = np.asarray(t, dtype=float)
+    return cfg.omega1 * t + (cfg.omega2 - cfg.omega1) * p.integral(np.zeros_like(t), t)
+
+
 def semidiscrete_rhs(cfg: BurgersConfig, p: float):
     """The semi-discrete system in physical space, plain numpy: ``rhs(t, u) -> du/dt``.
 
@@ -196,7 +210,44 @@ def _simulate_one(cfg: BurgersConfig, p: jax.Array, u0: jax.Array, n_snapshots: 
     return jnp.fft.irfft(uh, cfg.n, axis=-1)
 
 
+def _simulate_schedule_one(cfg: BurgersConfig, times: jax.Array, values: jax.Array, u0: jax.Array,
+                           n_snapshots: int, t0: jax.Array) -> jax.Array:
+    """:func:`_simulate_one` for ``p(t)`` given by the table ``(times, values)``.
+
+    ``nu(p(t))`` makes the linear part time dependent: the integrating factor between two stages is
+    ``exp(-k^2 int nu ds)`` (:func:`~dualest.systems.timestepping.lawson_step_varying`), with the integral
+    of the piecewise-linear ``p`` in closed form; the forcing is ``A sin(phi(t) - k x)`` with
+    ``phi(t) = omega1 t + (omega2 - omega1) int_0^t p ds``, continuous through a jump.
+    """
+    n = cfg.n
+    k = jnp.asarray(wavenumbers(cfg))
+    mask = jnp.asarray(dealias_mask(cfg))
+    minus_k2 = -(k**2)
+    minus_ik_half = mask * (-0.5j * k)
+    f1 = 0.5j * cfg.amplitude * n
+    unit1 = jnp.zeros(n // 2 + 1, dtype=complex).at[1].set(1.0)
+    dnu, domega = cfg.nu2 - cfg.nu1, cfg.omega2 - cfg.omega1
+
+    def lin_integral(t, s):
+        return minus_k2 * (cfg.nu1 * s + dnu * integral_arrays(jnp, times, values, t, t + s))
+
+    def N(uh, t):
+        u = jnp.fft.irfft(uh, n)
+        phi = cfg.omega1 * t + domega * integral_arrays(jnp, times, values, 0.0, t)
+        return minus_ik_half * jnp.fft.rfft(u * u) + (f1 * jnp.exp(-1j * phi)) * unit1
+
+    h = cfg.dt / cfg.substeps
+    step = lawson_step_varying(get_tableau(cfg.scheme), lin_integral, N, h)
+    uh0 = mask * jnp.fft.rfft(u0)
+    uh = integrate(step, uh0, t0, h, (n_snapshots - 1) * cfg.substeps, cfg.substeps)
+    return jnp.fft.irfft(uh, cfg.n, axis=-1)
+
+
 _simulate_core = jax.jit(_simulate_one, static_argnums=(0, 3))
+_simulate_schedule_core = jax.jit(_simulate_schedule_one, static_argnums=(0, 4))
+_simulate_schedule_batch_core = jax.jit(
+    jax.vmap(_simulate_schedule_one, in_axes=(None, 0, 0, 0, None, 0)), static_argnums=(0, 4)
+)
 _simulate_batch_core = jax.jit(
     jax.vmap(_simulate_one, in_axes=(None, 0, 0, None, 0)), static_argnums=(0, 3)
 )
@@ -259,7 +310,11 @@ def simulate(
         cfg: configuration (static: one compilation per ``(cfg, n_snapshots)``).
         p: parameter in ``[0, 1]``; may be a traced scalar (``jax.vmap`` /
             ``jax.jit`` over ``p`` works; range checks then apply only to
-            concrete values).
+            concrete values).  Or a :class:`~dualest.schedule.Schedule` ``p(t)``
+            (values in ``[0, 1]``), in absolute time (snapshot ``j`` is at
+            ``t0 + j dt``); the forcing phase is then
+            :math:`\\int_0^t \\omega(p(s))\\,ds` (:func:`phase`), continuous
+            through a jump.  One compilation per schedule length.
         u0: initial condition, shape ``(n,)``, finite.
         n_snapshots: number of saved snapshots (>= 1).
         t0: initial time (enters the forcing phase); may be traced.
@@ -271,10 +326,16 @@ def simulate(
         FloatingPointError: the result is non-finite (unstable time step; increase ``substeps``).
     """
     n_snapshots = _check_n_snapshots(n_snapshots)
-    _check_p(p, allow_extrapolation)
+    sched = isinstance(p, Schedule)
+    _check_p(p.values if sched else p, allow_extrapolation, name="the schedule's values" if sched else "p")
     _check_u0(cfg, u0, (cfg.n,), "u0")
     if _is_concrete(t0) and not np.all(np.isfinite(np.asarray(t0, dtype=float))):
         raise ValueError(f"t0 must be finite, got {t0!r}")
+    if sched:
+        out = _simulate_schedule_core(cfg, jnp.asarray(p.times), jnp.asarray(p.values), jnp.asarray(u0, dtype=float),
+                                      n_snapshots, jnp.asarray(t0, dtype=float))
+        _check_finite_result(cfg, out)
+        return out
     out = _simulate_core(cfg, jnp.asarray(p, dtype=float), jnp.asarray(u0, dtype=float), n_snapshots,
                          jnp.asarray(t0, dtype=float))
     _check_finite_result(cfg, out)
@@ -293,13 +354,18 @@ def simulate_batch(
     """Batched :func:`simulate` (one vmapped, jit-compiled call): shape ``(b, n_snapshots, n)``.
 
     Args:
-        ps: parameters, shape ``(b,)``.
+        ps: parameters, shape ``(b,)``; or a sequence of
+            :class:`~dualest.schedule.Schedule` (numbers allowed among them, as
+            constant schedules), padded to one length (one compilation per
+            ``(cfg, n_snapshots, b, length)``).
         u0s: initial conditions, shape ``(b, n)``.
         t0s: initial times, shape ``(b,)`` or a scalar shared by all.
 
     Compiled once per ``(cfg, n_snapshots, b)``.  Raises like :func:`simulate`.
     """
     n_snapshots = _check_n_snapshots(n_snapshots)
+    if not isinstance(ps, (np.ndarray, jax.Array)) and any(isinstance(q, Schedule) for q in ps):
+        return _simulate_schedule_batch(cfg, list(ps), u0s, n_snapshots, t0s, allow_extrapolation)
     ps_arr = jnp.asarray(ps, dtype=float)
     if ps_arr.ndim != 1:
         raise ValueError(f"ps must be one-dimensional (b,), got shape {tuple(ps_arr.shape)}")
@@ -314,5 +380,26 @@ def simulate_batch(
     if _is_concrete(t0_arr) and not bool(jnp.all(jnp.isfinite(t0_arr))):
         raise ValueError("t0s must be finite")
     out = _simulate_batch_core(cfg, ps_arr, jnp.asarray(u0s, dtype=float), n_snapshots, t0_arr)
+    _check_finite_result(cfg, out)
+    return out
+
+
+def _simulate_schedule_batch(cfg, schedules, u0s, n_snapshots, t0s, allow_extrapolation):
+    scheds = [Schedule.of(q) for q in schedules]
+    b = len(scheds)
+    for i, q in enumerate(scheds):
+        _check_p(q.values, allow_extrapolation, name=f"the values of schedule {i}")
+    _check_u0(cfg, u0s, (b, cfg.n), "u0s")
+    t0_arr = np.broadcast_to(np.asarray(t0s, dtype=float), (b,)) if np.ndim(t0s) == 0 else np.asarray(t0s, float)
+    if t0_arr.shape != (b,):
+        raise ValueError(f"t0s must be a scalar or have shape ({b},), got {tuple(t0_arr.shape)}")
+    if not np.all(np.isfinite(t0_arr)):
+        raise ValueError("t0s must be finite")
+    k = max(q.times.size for q in scheds)
+    tv = [q.padded(k) for q in scheds]
+    times = jnp.asarray(np.stack([t for t, _ in tv]))
+    values = jnp.asarray(np.stack([v for _, v in tv]))
+    out = _simulate_schedule_batch_core(cfg, times, values, jnp.asarray(u0s, dtype=float), n_snapshots,
+                                        jnp.asarray(t0_arr))
     _check_finite_result(cfg, out)
     return out

@@ -261,3 +261,49 @@ def integrate(
         return u0[None]
     _, saved = jax.lax.scan(outer, u0, jnp.arange(n_out))
     return jnp.concatenate([u0[None], saved], axis=0)
+
+
+def lawson_step_varying(
+    tableau: ButcherTableau,
+    lin_integral: Callable[[jax.Array, jax.Array], jax.Array],
+    N: Callable[[jax.Array, jax.Array], jax.Array],
+    h: float | jax.Array,
+) -> StepFn:
+    r"""The Lawson RK step for a diagonal linear part that varies in time, ``du/dt = L(t) u + N(u, t)``.
+
+    ``lin_integral(t, s)`` is :math:`G(t, s) = \int_t^{t+s} L(\tau)\,d\tau` (broadcastable against ``u``).
+    With :math:`v(\tau) = e^{-G(t, \tau - t)} u(\tau)` the linear part is again integrated exactly; the
+    factors between stages are :math:`e^{G(t, c_i h) - G(t, c_j h)}`, computed in every step from
+    integrals local to the step (no large cumulative integral is differenced).  For a constant ``L``,
+    ``G(t, s) = s L`` and this is :func:`lawson_step` up to round-off.
+    """
+    a, b, c = tableau.a, tableau.b, tableau.c
+    s = tableau.stages
+    coupling = [[(j, a[i][j]) for j in range(i) if a[i][j] != 0.0] for i in range(s)]
+    final = [(j, b[j]) for j in range(s) if b[j] != 0.0]
+    needed = {j for row in coupling for j, _ in row} | {j for j, _ in final}
+    offsets = sorted({0.0, 1.0, *c})
+
+    def step(u: jax.Array, t: jax.Array) -> jax.Array:
+        G = {d: (0.0 if d == 0.0 else lin_integral(t, d * h)) for d in offsets}
+
+        def fac(d_to: float, d_from: float):
+            return None if d_to == d_from else jnp.exp(G[d_to] - G[d_from])
+
+        def mul(factor, x):
+            return x if factor is None else factor * x
+
+        k: list[jax.Array | None] = [None] * s
+        for i in range(s):
+            if i not in needed:
+                continue
+            Ui = mul(fac(c[i], 0.0), u)
+            for j, aij in coupling[i]:
+                Ui = Ui + (h * aij) * mul(fac(c[i], c[j]), k[j])
+            k[i] = N(Ui, t + c[i] * h)
+        out = mul(fac(1.0, 0.0), u)
+        for j, bj in final:
+            out = out + (h * bj) * mul(fac(1.0, c[j]), k[j])
+        return out
+
+    return step
