@@ -104,6 +104,13 @@ def test_batch_of_schedules_matches_single_runs():
         np.testing.assert_allclose(batch[i], one, rtol=0, atol=1e-12)
 
 
+def test_a_jump_inside_an_rk_step_warns():
+    with pytest.warns(UserWarning, match="inside an RK step"):
+        simulate(CFG, Schedule.jump(0.2, 0.6, 0.0013), _u0(), 3)
+    with pytest.warns(UserWarning, match="schedule 1 jumps"):
+        simulate_batch(CFG, [0.3, Schedule.jump(0.2, 0.6, 0.0013)], np.stack([_u0(), _u0()]), 3)
+
+
 def test_schedule_values_outside_the_range_are_refused():
     with pytest.raises(ValueError, match="schedule"):
         simulate(CFG, Schedule.jump(0.5, 1.2, 1.0), _u0(), 3)

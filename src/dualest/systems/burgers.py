@@ -48,6 +48,7 @@ at p = 0 (the steepest fronts), below the spatial truncation there.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import jax
@@ -283,6 +284,30 @@ def _check_u0(cfg: BurgersConfig, u0, shape: tuple[int, ...], name: str) -> None
         raise ValueError(f"{name} contains non-finite values")
 
 
+def _check_jumps(cfg: BurgersConfig, sched: Schedule, t0, name: str = "the schedule") -> None:
+    """Warn when a jump of ``sched`` falls inside an RK step (not on ``t0 + q dt / substeps``).
+
+    Measured (jump 0 -> 0.8, 10 time units): on the step grid the relative error at ``substeps = 26`` is
+    4.6e-8, as for a constant p; 0.0013 after a snapshot time it is 1.0e-6, and halving the step only
+    brings it to 7e-7 (the integrand is discontinuous inside that one step).
+    """
+    if not _is_concrete(t0):
+        return
+    t = sched.times
+    jumps = t[1:][np.diff(t) == 0]
+    if not jumps.size:
+        return
+    h = cfg.dt / cfg.substeps
+    q = (jumps - float(np.asarray(t0))) / h
+    off = jumps[np.abs(q - np.round(q)) > 1e-6]
+    if off.size:
+        warnings.warn(
+            f"{name} jumps at t = {off[0]:g}, inside an RK step of the grid t0 + q dt/substeps (t0 = {float(t0):g}, "
+            f"dt/substeps = {h:g}): the run is then accurate to ~1e-6 instead of ~1e-8; put jumps on snapshot times",
+            UserWarning, stacklevel=3,
+        )
+
+
 def _check_finite_result(cfg: BurgersConfig, out: jax.Array) -> None:
     if _is_concrete(out) and not bool(jnp.all(jnp.isfinite(out))):
         raise FloatingPointError(
@@ -332,6 +357,7 @@ def simulate(
     if _is_concrete(t0) and not np.all(np.isfinite(np.asarray(t0, dtype=float))):
         raise ValueError(f"t0 must be finite, got {t0!r}")
     if sched:
+        _check_jumps(cfg, p, t0)
         out = _simulate_schedule_core(cfg, jnp.asarray(p.times), jnp.asarray(p.values), jnp.asarray(u0, dtype=float),
                                       n_snapshots, jnp.asarray(t0, dtype=float))
         _check_finite_result(cfg, out)
@@ -395,6 +421,8 @@ def _simulate_schedule_batch(cfg, schedules, u0s, n_snapshots, t0s, allow_extrap
         raise ValueError(f"t0s must be a scalar or have shape ({b},), got {tuple(t0_arr.shape)}")
     if not np.all(np.isfinite(t0_arr)):
         raise ValueError("t0s must be finite")
+    for i, q in enumerate(scheds):
+        _check_jumps(cfg, q, t0_arr[i], name=f"schedule {i}")
     k = max(q.times.size for q in scheds)
     tv = [q.padded(k) for q in scheds]
     times = jnp.asarray(np.stack([t for t, _ in tv]))
