@@ -242,3 +242,22 @@ def test_a_simulated_jump_trajectory_carries_its_truth():
                        provenance={"schedule": s.to_dict()})
     assert ts.varying[0] and ts.true_params[0, 19] == 0.3 and ts.true_params[0, 20] == 0.7
     assert math.isclose(ts.true_params[0, -1], 0.7)
+
+
+def test_lawson_step_varying_is_exact_for_the_linear_part_and_matches_the_constant_step():
+    import jax.numpy as jnp
+
+    from dualest.systems.timestepping import RK5_DORMAND_PRINCE, integrate, lawson_step, lawson_step_varying
+
+    lam = jnp.array([-1.0, -30.0 + 2j, 0.5])
+    zero = lambda u, t: jnp.zeros_like(u)  # noqa: E731
+    # L(t) = lam (1 + t): exp(lam (t + t^2 / 2)) exactly, whatever the step
+    step = lawson_step_varying(RK5_DORMAND_PRINCE, lambda t, s: lam * (s + ((t + s) ** 2 - t**2) / 2), zero, 0.1)
+    out = integrate(step, jnp.ones(3, dtype=complex), 0.0, 0.1, 20, 20)[-1]
+    np.testing.assert_allclose(np.asarray(out), np.exp(np.asarray(lam) * (2.0 + 2.0)), rtol=1e-13)
+    # constant L with a nonlinear part: the same as lawson_step to round-off
+    N = lambda u, t: -(u**2) + jnp.cos(t)  # noqa: E731
+    a = integrate(lawson_step(RK5_DORMAND_PRINCE, lam, N, 0.01), jnp.full(3, 0.3 + 0j), 0.2, 0.01, 50, 10)
+    b = integrate(lawson_step_varying(RK5_DORMAND_PRINCE, lambda t, s: lam * s, N, 0.01), jnp.full(3, 0.3 + 0j),
+                  0.2, 0.01, 50, 10)
+    np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-13, atol=1e-15)

@@ -40,6 +40,22 @@ Discretisation
 :func:`semidiscrete_rhs` is the same semi-discrete system in physical space in
 plain numpy, for independent integrators (``scipy.integrate.solve_ivp``).
 
+A parameter that changes in time
+--------------------------------
+:func:`simulate` and :func:`simulate_batch` also take a :class:`~dualest.schedule.Schedule`
+``p(t)`` (piecewise linear, jumps allowed).  Then :math:`\nu(t) = \nu(p(t))` and the forcing is
+:math:`A\sin(\varphi(t) - kx)` with :math:`\varphi(t) = \int_0^t \omega(p(s))\,ds` (:func:`phase`),
+continuous through a jump.  Both integrals are in closed form (trapezoid per linear piece, exact),
+so the linear part is still integrated exactly: the Lawson factors between two stages are
+:math:`\exp(-k_m^2 \int \nu\,ds)` over the stage interval
+(:func:`~dualest.systems.timestepping.lawson_step_varying`).  Measured: a constant schedule gives the
+scalar-p run to 9e-14 (relative), a ramp and a sinusoid keep the 5th order (1.5e-8 and 4e-8 at
+``substeps = 26``, against 4x the substeps); a jump on the step grid too (4.6e-8), one inside an RK
+step only ~1e-6 (warned).
+After a jump 0.3 -> 0.7 the run agrees with a fresh p = 0.7 run (other initial condition, phase
+offset to match) to 2e-7 after 5 time units and 1e-13 after 10.  Cost: 1.2x the scalar path for a
+short table, 2x for a 1281-entry sinusoid (every integral sums over the table's pieces).
+
 The solver's settings were chosen by measurement (step-size convergence, the transient, the cost):
 ``docs/validation.md``.  ``substeps = 26`` is the smallest value with a relative error below 1e-8
 at p = 0 (the steepest fronts), below the spatial truncation there.

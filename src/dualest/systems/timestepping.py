@@ -50,6 +50,7 @@ __all__ = [
     "TABLEAUS",
     "get_tableau",
     "lawson_step",
+    "lawson_step_varying",
     "integrate",
 ]
 
