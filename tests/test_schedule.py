@@ -230,6 +230,10 @@ def test_series_from_xarray():
     back = TrajectorySet.from_xarray(ds, "snapshots")
     np.testing.assert_array_equal(back.param_series, ts.param_series)
     assert "param_series" not in back.coords
+    da = ts.unflatten(ts.snapshots)
+    np.testing.assert_array_equal(da.coords["param_series"].values, ts.param_series)
+    assert "param_series" not in _set().unflatten(_set().snapshots).coords
+    np.testing.assert_array_equal(TrajectorySet.from_xarray(da).param_series, ts.param_series)  # and back
     no_param = ds.drop_vars("param")
     np.testing.assert_array_equal(TrajectorySet.from_xarray(no_param, "snapshots").params, [0.3, 0.5])
 

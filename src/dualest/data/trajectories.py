@@ -354,7 +354,8 @@ class TrajectorySet:
         ``"trajectory"`` when it has ``n_traj``, others ``dim_0, dim_1, ...``.
         A ``trajectory`` axis gets the ``param`` coordinate and a ``time`` axis
         with ``n_time`` entries the ``time`` coordinate (when every trajectory
-        starts at the same ``t0``).
+        starts at the same ``t0``); both together the ``param_series``
+        coordinate, when the set has one.
         """
         import xarray as xr
 
@@ -392,6 +393,9 @@ class TrajectorySet:
                 coords["param"] = ("trajectory", self.params)
             if d == "time" and n == self.n_time and np.all(self.t0 == self.t0[0]):
                 coords["time"] = ("time", self.times[0])
+        if (self.param_series is not None and ("trajectory", self.n_traj) in zip(dims, lead)
+                and ("time", self.n_time) in zip(dims, lead)):
+            coords["param_series"] = (("trajectory", "time"), self.param_series)
         return xr.DataArray(v.reshape(*lead, *sshape), dims=(*dims, *sdims), coords=coords)
 
 
