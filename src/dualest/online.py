@@ -117,8 +117,8 @@ def step(state: OnlineState, y) -> tuple[OnlineState, Estimate]:
             carry, e = nb.step(flt.prepared, state.carry, y)
         except MeasurementError as exc:
             raise DataError(f"measurement {k}: {exc}") from None
-    if flt.model_var is not None:
-        e = e._replace(p_var=e.p_var + _interp(float(e.p), *flt.model_var))
+    if flt.model_var is not None:  # built without NamedTuple._replace (a microsecond per call)
+        e = tuple.__new__(Estimate, (e[0], e[1], e[2], e[3] + _interp(float(e[2]), *flt.model_var), *e[4:]))
     return OnlineState(flt, carry, k), e
 
 
