@@ -265,3 +265,24 @@ def test_lawson_step_varying_is_exact_for_the_linear_part_and_matches_the_consta
     b = integrate(lawson_step_varying(RK5_DORMAND_PRINCE, lambda t, s: lam * s, N, 0.01), jnp.full(3, 0.3 + 0j),
                   0.2, 0.01, 50, 10)
     np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=1e-13, atol=1e-15)
+
+
+def test_a_training_set_with_a_time_varying_parameter_is_refused_by_the_fit():
+    """The ROM fit takes each trajectory as the node of its one parameter: a set whose parameter changes along a
+    trajectory is refused, naming it; a series that stays constant is accepted and fits as the scalars do."""
+    import pytest
+
+    from dualest.data import TrajectorySet
+    from dualest.errors import DataError
+    from dualest.rom import fit_models
+
+    rng = np.random.default_rng(0)
+    Z = rng.standard_normal((3, 40, 12))
+    series = np.repeat(np.array([[0.2], [0.5], [0.8]]), 40, axis=1)
+    const = TrajectorySet(Z, [0.2, 0.5, 0.8], 0.1, param_series=series)
+    ref = fit_models(TrajectorySet(Z, [0.2, 0.5, 0.8], 0.1), 3)
+    np.testing.assert_array_equal(fit_models(const, 3).polytopic.operators, ref.polytopic.operators)
+    moving = series.copy()
+    moving[1, 20:] = 0.6
+    with pytest.raises(DataError, match=r"trajectories 1 have a time-varying one"):
+        fit_models(TrajectorySet(Z, [0.2, 0.5, 0.8], 0.1, param_series=moving), 3)

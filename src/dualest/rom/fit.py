@@ -194,6 +194,8 @@ def fit_models(
         raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
     if not isinstance(rank, (int, np.integer)) or rank < 1:
         raise ConfigError(f"rank must be a positive integer, got {rank!r}")
+    if getattr(train, "param_series", None) is not None:
+        train.require_constant("fitting the ROMs")  # each trajectory is the node of its one parameter
     order = training_nodes(train.params).order  # the parameters are finite, with at least two distinct values
     tall = method in ("gram", "randomized") or (method == "auto" and train.n_space > train.n_time * train.n_traj)
     if tall:
