@@ -305,3 +305,11 @@ def test_the_online_interpolation_of_the_model_error_is_numpys():
     nodes, vals = [1.0, 1.5, 2.5, 4.0], [0.3, 0.1, 0.7, 0.2]
     for p in np.linspace(0.0, 5.0, 201).tolist() + nodes:
         assert _interp(p, nodes, vals) == pytest.approx(float(np.interp(p, nodes, vals)), rel=1e-12, abs=1e-15)
+
+
+def test_info_reports_the_model_error_std_per_node():
+    train = waves()
+    model, _ = fit_caught(train, PointSensors(RIGHT, train.n_space), "recommended")
+    info = model.info()
+    np.testing.assert_allclose(info["p_model_error_std"], np.sqrt(model.params.p_model_var))
+    assert len(info["p_model_error_std"]) == len(info["nodes"])

@@ -89,6 +89,8 @@ class Model:
                           "selection_notes": list(getattr(v, "notes", ()))} for k, v in self.lifts.items()},
             "recipe": self.recipe.to_dict(),
             "identifiability": None if self.identifiability is None else self.identifiability.to_dict(),
+            "p_model_error_std": (None if self.params.p_model_var is None
+                                  else np.sqrt(np.asarray(self.params.p_model_var, dtype=float)).tolist()),
         }
 
     def save(self, path, provenance: dict | None = None):
