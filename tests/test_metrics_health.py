@@ -151,3 +151,17 @@ def test_a_random_walk_filter_on_a_constant_truth_covers_99_4_percent():
         cov = metrics.interval_coverage(e.x[..., 0], e.x_var[..., 0], np.full(400, 0.3)).mean()
         assert abs(cov - want) < 0.003, (q, cov)
         assert abs(cov - 0.95) > 0.04  # and far from the nominal 95%
+
+
+def test_the_parameter_metrics_take_a_true_parameter_that_changes():
+    """A jump of p at step 50 tracked with a lag of 10 steps: against the series, the estimate converges at step
+    60 and its interval covers exactly the steps it is within 1.96 std; against the constant initial value it
+    never converges."""
+    K = 100
+    truth = np.where(np.arange(K) < 50, 0.3, 0.7)[None]
+    p_hat = np.where(np.arange(K) < 60, 0.3, 0.7)[None]
+    var = np.full((1, K), 0.01**2)
+    assert metrics.convergence_time(p_hat, truth, 0.5, 0.05).tolist() == [30.0]
+    assert metrics.convergence_time(p_hat, [0.3], 0.5, 0.05).tolist() == [np.inf]
+    np.testing.assert_allclose(metrics.interval_coverage(p_hat, var, truth, part="all"), [0.9])
+    np.testing.assert_allclose(metrics.interval_coverage(p_hat, var, [0.3], part="all"), [0.6])

@@ -83,14 +83,22 @@ def time_average(e: np.ndarray, part: str = "all") -> np.ndarray:
     raise ValueError(f"part must be 'all' or 'second_half', got {part!r}")
 
 
+def _along_time(p_true, p_hat: np.ndarray) -> np.ndarray:
+    """The true parameter against ``p_hat (..., time)``: one value per run ``(...)`` or a series ``(..., time)``
+    (a parameter that changes, :attr:`dualest.data.TrajectorySet.param_series`)."""
+    p_true = np.asarray(p_true, dtype=float)
+    return p_true if p_true.shape == p_hat.shape else p_true[..., None]
+
+
 def convergence_time(p_hat: np.ndarray, p_true, dt: float, tol: float) -> np.ndarray:
     """Time ``k*dt`` after which ``|p_hat - p_true| <= tol`` holds to the end.
 
-    ``p_hat`` is ``(..., time)``; the result is ``(...)``, ``inf`` where the
+    ``p_hat`` is ``(..., time)``, ``p_true`` one value per run ``(...)`` or a series like ``p_hat``; the
+    result is ``(...)``, ``inf`` where the
     estimate is outside the tolerance at the final step.
     """
     p_hat = np.asarray(p_hat)
-    ok = np.abs(p_hat - np.asarray(p_true)[..., None]) <= tol
+    ok = np.abs(p_hat - _along_time(p_true, p_hat)) <= tol
     # index of the last failure + 1; suffix of all-True from there
     K = p_hat.shape[-1]
     rev_fail = np.flip(~ok, axis=-1)
@@ -103,11 +111,12 @@ def convergence_time(p_hat: np.ndarray, p_true, dt: float, tol: float) -> np.nda
 def interval_coverage(p_hat: np.ndarray, p_var: np.ndarray, p_true, z: float = 1.959963984540054,
                       part: str = "second_half") -> np.ndarray:
     """Fraction of the steps of ``part`` (``"all"`` or ``"second_half"``) at which the interval
-    ``p_hat +- z sqrt(p_var)`` holds ``p_true``; ``p_hat``, ``p_var`` are ``(..., time)``, the result ``(...)``.
+    ``p_hat +- z sqrt(p_var)`` holds ``p_true`` (one value per run, or a series like ``p_hat``); ``p_hat``, ``p_var``
+    are ``(..., time)``, the result ``(...)``.
     The default ``z`` is the two-sided 95% point of the normal distribution.  A zero variance covers only
     an exact estimate."""
     p_hat, p_var = np.asarray(p_hat, dtype=float), np.asarray(p_var, dtype=float)
-    inside = np.abs(p_hat - np.asarray(p_true, dtype=float)[..., None]) <= z * np.sqrt(np.maximum(p_var, 0.0))
+    inside = np.abs(p_hat - _along_time(p_true, p_hat)) <= z * np.sqrt(np.maximum(p_var, 0.0))
     return time_average(inside.astype(float), part)
 
 
