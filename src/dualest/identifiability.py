@@ -161,12 +161,8 @@ class Identifiability:
         fitted without them -- at each interior node, an end node taking its neighbour's (it cannot be held
         out).  No amount of readings removes this error (it is the model's, not the noise's), so it adds to
         the filters' variance of p (:func:`model_error_variance`)."""
-        b2 = (self.p_hat - self.nodes) ** 2
-        idx = np.searchsorted(self.nodes, self.all_nodes).clip(0, len(self.nodes) - 1)
-        exact = np.isclose(self.nodes[idx], self.all_nodes)
-        out = np.where(exact, b2[idx], np.nan)
-        inner = np.interp(self.all_nodes, self.nodes, b2)  # the end nodes: the nearest interior node's
-        return np.where(np.isnan(out), inner, out)
+        # at the interior nodes their own value; np.interp holds the end values beyond them
+        return np.interp(self.all_nodes, self.nodes, (self.p_hat - self.nodes) ** 2)
 
     def steps_to_std(self, std: float) -> np.ndarray:
         """Steps of readings after which p's standard deviation is about ``std`` at each node (inf without information)."""
