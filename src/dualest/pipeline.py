@@ -96,6 +96,7 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
         operators=jnp.asarray(models.polytopic.operators), centers=jnp.asarray(models.polytopic.params),
         Q=pn.scale * jnp.asarray(Q_adaptive), H=H, R=R, m0=m0, P0=jnp.asarray(P0), p0=jnp.asarray(p0),
         p_var0=jnp.asarray(p_var0), q_p=jnp.asarray((pm.walk_std_per_step * dp) ** 2),
+        p_changes=jnp.asarray(float(pm.changes)),
     )
     return FilterParams(robust, adaptive)
 

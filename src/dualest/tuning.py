@@ -85,14 +85,20 @@ class ParameterModel:
     ``prior_mean``: ``None`` is the mean of the training parameters (the paper); ``prior_var``:
     ``None`` is ``dp^2 / 12``, the variance of a uniform prior on the training range ``dp``;
     ``walk_std_per_step``: the standard deviation of p's random walk per step, as a fraction of
-    ``dp`` (the variance per step is ``(walk_std_per_step * dp)^2``).
+    ``dp`` (the variance per step is ``(walk_std_per_step * dp)^2``); ``changes``: whether p may change
+    while the system runs faster than that walk (a jump, a drift): the filters then inflate p's variance when
+    its corrections run one way (:data:`dualest.estimators.spec.CHANGE_WINDOW`); on a p that stays constant
+    they give the same estimates to within the rare inflation a false alarm causes.
     """
 
     prior_mean: float | None = None
     prior_var: float | None = None
     walk_std_per_step: float = 1e-4
+    changes: bool = False
 
     def __post_init__(self):
+        if not isinstance(self.changes, bool):
+            raise ConfigError(f"ParameterModel.changes must be True or False, got {self.changes!r}")
         if self.prior_var is not None:
             _positive("ParameterModel", "prior_var", self.prior_var)
         if self.prior_mean is not None and not math.isfinite(self.prior_mean):
@@ -277,8 +283,8 @@ def recommended() -> Recipe:
     return Recipe(
         rom=RomChoice(weights=LinearInterpWeights(), local_fit="joint", degree=1,
                       ridge=LeaveOneOut(RIDGE_GRID, "filter"), coordinate=LeaveOneOut(POWER_GRID, "filter")),
-        tuning=Tuning(state_prior=StatePrior("training-mean"), mkf=MKFOptions(sensitivity="recurrent"),
-                      reconstruction=Reconstruction("lifted")),
+        tuning=Tuning(state_prior=StatePrior("training-mean"), parameter=ParameterModel(changes=True),
+                      mkf=MKFOptions(sensitivity="recurrent"), reconstruction=Reconstruction("lifted")),
     )
 
 

@@ -55,7 +55,7 @@ def params_for(spec: EstimatorSpec, fp: FilterParams, p_true=None):
 
 _LEAF_NDIM = {
     KFParams: (2, 2, 2, 2, 1, 2, 0),
-    AdaptiveParams: (3, 1, 2, 2, 2, 1, 2, 0, 0, 0),
+    AdaptiveParams: (3, 1, 2, 2, 2, 1, 2, 0, 0, 0, 0),
 }
 
 

@@ -71,7 +71,7 @@ from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
 from .params import AdaptiveParams, Estimate, KFParams, polytopic_operator
-from .spec import MMKF_PROB_FLOOR
+from .spec import CHANGE_THRESHOLD, CHANGE_WINDOW, MMKF_PROB_FLOOR
 
 
 def _mask(y):
@@ -94,18 +94,40 @@ def kf_step(params: KFParams, carry: Gaussian, y) -> tuple[Gaussian, Estimate]:
     return post, out
 
 
+# --------------------------------------------------------------------------- a parameter that changes
+
+_CHANGE_LAMBDA = 1.0 / CHANGE_WINDOW
+_CHANGE_LIMIT = CHANGE_THRESHOLD * math.sqrt(_CHANGE_LAMBDA / (2.0 - _CHANGE_LAMBDA))
+
+
+def change_inflation(params: AdaptiveParams, drift, p_var):
+    """The factor on p's variance before a prediction (:data:`dualest.estimators.spec.CHANGE_WINDOW`): 1 unless
+    ``params.p_changes`` and the mean normalised correction ``drift`` exceeds the threshold; never beyond the
+    prior variance ``p_var0``."""
+    a = (drift / _CHANGE_LIMIT) ** 2
+    cap = jnp.maximum(params.p_var0 / jnp.maximum(p_var, 1e-300), 1.0)
+    return jnp.where(params.p_changes > 0, jnp.clip(a, 1.0, cap), 1.0)
+
+
+def change_drift(drift, p_pred, var_pred, p_post, var_post, k):
+    """The running mean of the normalised corrections of p after one update (unchanged by a step without sensors)."""
+    z = (p_post - p_pred) / jnp.sqrt(jnp.maximum(var_pred - var_post, 1e-300))
+    return jnp.where(k > 0, (1.0 - _CHANGE_LAMBDA) * drift + _CHANGE_LAMBDA * z, drift)
+
+
 # --------------------------------------------------------------------------- joint UKF
 
 
 class JointCarry(NamedTuple):
     belief: Gaussian  # over s = [p; x], (r+1,): index 0 is the parameter, 1..r the reduced state
+    drift: jax.Array = jnp.zeros(())  # () running mean of p's normalised corrections (see change_drift)
 
 
 def jkf_init(params: AdaptiveParams) -> JointCarry:
     r = params.m0.shape[0]
     mean = jnp.concatenate([params.p0[None], params.m0])
     cov = jnp.zeros((r + 1, r + 1)).at[0, 0].set(params.p_var0).at[1:, 1:].set(params.P0)
-    return JointCarry(Gaussian(mean, cov))
+    return JointCarry(Gaussian(mean, cov), jnp.zeros(()))
 
 
 def jkf_step(
@@ -125,14 +147,18 @@ def jkf_step(
         return jnp.concatenate([s[:1], polytopic_operator(params, weights, s[0]) @ s[1:]])
 
     Qj = jnp.zeros((r + 1, r + 1)).at[0, 0].set(params.q_p).at[1:, 1:].set(params.Q)
-    pred = ukf_predict(carry.belief, f, Qj, scheme)
+    # p's standard deviation (its row and column) inflated when its corrections run one way
+    g = jnp.ones(r + 1).at[0].set(jnp.sqrt(change_inflation(params, carry.drift, carry.belief.cov[0, 0])))
+    prior = Gaussian(carry.belief.mean, carry.belief.cov * g[:, None] * g[None, :])
+    pred = ukf_predict(prior, f, Qj, scheme)
     Hj = jnp.concatenate([jnp.zeros((params.H.shape[0], 1)), params.H], axis=1)
     post, info = kf_update(pred, y, Hj, params.R, mask)
+    drift = change_drift(carry.drift, pred.mean[0], pred.cov[0, 0], post.mean[0], post.cov[0, 0], mask.sum())
     post = Gaussian(post.mean.at[0].set(jnp.clip(post.mean[0], lo, hi)), post.cov)
     out = Estimate(
         post.mean[1:], jnp.diag(post.cov)[1:], post.mean[0], post.cov[0, 0], info.nis, mask.sum(), info.innovation
     )
-    return JointCarry(post), out
+    return JointCarry(post, drift), out
 
 
 # --------------------------------------------------------------------------- modular (dual) UKF
@@ -142,6 +168,7 @@ class DualCarry(NamedTuple):
     state: Gaussian  # (r,)
     param: Gaussian  # (1,)
     sensitivity: jax.Array  # (r,) d x_hat / d p of the state posterior mean (zeros unless "recurrent")
+    drift: jax.Array = jnp.zeros(())  # () running mean of p's normalised corrections (see change_drift)
 
 
 def mkf_init(params: AdaptiveParams) -> DualCarry:
@@ -149,6 +176,7 @@ def mkf_init(params: AdaptiveParams) -> DualCarry:
         Gaussian(params.m0, params.P0),
         Gaussian(params.p0[None], params.p_var0[None, None]),
         jnp.zeros_like(params.m0),
+        jnp.zeros(()),
     )
 
 
@@ -179,8 +207,10 @@ def mkf_step(
     x_prev, P_prev = carry.state
     p_prev = carry.param.mean[0]
     s_prev = carry.sensitivity
-    # Parameter filter: random walk, then update with y_k = H A(p) x_{k-1}(p) + nu.
-    p_pred = Gaussian(carry.param.mean, carry.param.cov + params.q_p)
+    # Parameter filter: random walk (p's variance inflated when its corrections run one way), then update
+    # with y_k = H A(p) x_{k-1}(p) + nu.
+    alpha = change_inflation(params, carry.drift, carry.param.cov[0, 0])
+    p_pred = Gaussian(carry.param.mean, alpha * carry.param.cov + params.q_p)
     if param_noise == "innovation":
         A_pred = polytopic_operator(params, weights, p_pred.mean[0])
         R_p = params.R + params.H @ (A_pred @ P_prev @ A_pred.T + params.Q) @ params.H.T
@@ -193,6 +223,7 @@ def mkf_step(
         return params.H @ (polytopic_operator(params, weights, p[0]) @ (x_prev + s_prev * (p[0] - p_prev)))
 
     p_post, _ = ukf_update(p_pred, y, h, R_p, scheme, mask)
+    drift = change_drift(carry.drift, p_pred.mean[0], p_pred.cov[0, 0], p_post.mean[0], p_post.cov[0, 0], mask.sum())
     p_post = Gaussian(jnp.clip(p_post.mean, lo, hi), p_post.cov)
     # State filter with the current parameter estimate.
     p_hat = p_post.mean[0]
@@ -217,7 +248,7 @@ def mkf_step(
     out = Estimate(
         post.mean, jnp.diag(post.cov), p_hat, p_post.cov[0, 0], info.nis, mask.sum(), info.innovation
     )
-    return DualCarry(post, p_post, s_new), out
+    return DualCarry(post, p_post, s_new, drift), out
 
 
 # --------------------------------------------------------------------------- multiple-model KF bank

@@ -47,6 +47,7 @@ class AdaptiveParams(NamedTuple):
     p0: jax.Array  # () prior mean of p
     p_var0: jax.Array  # () prior variance of p
     q_p: jax.Array  # () random-walk variance of p per step
+    p_changes: jax.Array = np.float64(0.0)  # () 1.0: p may change while the system runs (see spec.CHANGE_WINDOW); 0.0: constant
 
 
 class FilterParams(NamedTuple):

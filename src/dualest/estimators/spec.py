@@ -37,6 +37,21 @@ change later (a drifting parameter, a regime switch), a product with ~0 stays ~0
 back.  Each step's probabilities are raised to the floor and renormalised (so, after the renormalisation,
 they are at least ``floor / (1 + q floor)``)."""
 
+CHANGE_WINDOW = 50
+r"""Steps over which the filters of p average their normalised corrections when p may change
+(``AdaptiveParams.p_changes``): :math:`\bar z_k = (1 - \lambda) \bar z_{k-1} + \lambda z_k`,
+:math:`\lambda = 1 / \text{CHANGE\_WINDOW}`, where :math:`z_k = (p_k^+ - p_k^-) / \sqrt{P_k^- - P_k^+}` is the
+step's correction of p over its standard deviation (:math:`N(0, 1)` and independent from step to step while the
+filter's model of p holds; :math:`\bar z` then has the standard deviation
+:math:`\sigma = \sqrt{\lambda / (2 - \lambda)}`).  A run of corrections of one sign means that p has moved away
+from the estimate faster than its random walk allows; the next prediction then inflates p's standard deviation
+(and its covariances with the state, so that their correlations are kept) by
+:math:`\max(1, |\bar z| / (\text{CHANGE\_THRESHOLD}\, \sigma))`, never beyond p's prior variance.  Why this
+mechanism, and how it was measured against the others: ``docs/design.md``, "Parameters that change"."""
+
+CHANGE_THRESHOLD = 3.0
+"""The mean correction, in its standard deviations, above which p's variance is inflated (see :data:`CHANGE_WINDOW`)."""
+
 
 @dataclass(frozen=True)
 class MKFOptions:

@@ -18,7 +18,7 @@ KINDS = ("kf", "jkf", "mkf", "mmkf")
 
 # Expected number of dimensions of each parameter leaf without a batch axis.
 _KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
-_AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0}
+_AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0, "p_changes": 0}
 
 
 class Prepared(NamedTuple):
