@@ -105,23 +105,36 @@ def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, en
         threads: int | None = None) -> dict[str, Estimate]:
     """The estimators ``specs`` over ``ys (batch, time, m)`` on ``engine``; returns ``{spec.id: Estimate}``,
     each field ``(batch, time, ...)``; the ``p_var`` of every estimate of p includes ``fp.p_model_var``
-    (:func:`dualest.estimators.params.with_model_error`).  ``p_true (batch,)`` is needed only by the known-p
-    reference."""
+    (:func:`dualest.estimators.params.with_model_error`).  ``p_true`` is needed only by the known-p reference:
+    ``(batch,)``, one value per sequence, or ``(batch, time)``, the true p at every step (a p that changes:
+    :func:`dualest.estimators.engine.run_known_p_series`)."""
     eng.check_engine(engine)
     ys = check_measurements(ys, int(np.shape(fp.robust.H)[0]))
+    series = None
     if p_true is not None:
         p_true = np.asarray(p_true, dtype=float)
+        if p_true.shape == ys.shape[:2]:
+            if np.all(p_true == p_true[:, :1]):
+                p_true = p_true[:, 0]
+            else:
+                series, p_true = p_true, p_true[:, 0]
         if p_true.shape != (ys.shape[0],):
-            raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence; got {p_true.shape}")
+            raise DataError(f"p_true must have shape ({ys.shape[0]},), one per measurement sequence, or "
+                            f"{ys.shape[:2]}, one per step; got {p_true.shape}")
+        if not np.isfinite(p_true).all() or (series is not None and not np.isfinite(series).all()):
+            raise DataError("p_true must be finite")
         lo, hi = float(np.min(fp.adaptive.centers)), float(np.max(fp.adaptive.centers))
-        out = np.flatnonzero((p_true < lo) | (p_true > hi))
+        whole = p_true[:, None] if series is None else series
+        out = np.flatnonzero(np.any((whole < lo) | (whole > hi), axis=1))
         if out.size and any(s.params == "known-p" for s in specs):
-            warnings.warn(f"true p {p_true[out].tolist()} (sequences {out.tolist()}) outside the training range "
+            what = p_true[out].tolist() if series is None else "(t)"
+            warnings.warn(f"true p {what} (sequences {out.tolist()}) outside the training range "
                           f"[{lo:g}, {hi:g}]: the known-p reference runs at the clipped value", stacklevel=2)
     ids = [s.id for s in specs]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"estimator identifiers must be distinct, got {ids}")
-    out = {s.id: eng.run(s, eng.params_for(s, fp, p_true), ys, engine=engine, threads=threads) for s in specs}
+    out = {s.id: eng.run_known_p_series(s, fp, series, ys) if series is not None and s.params == "known-p"
+           else eng.run(s, eng.params_for(s, fp, p_true), ys, engine=engine, threads=threads) for s in specs}
     if fp.p_model_var is not None:  # every estimate of p reports the model's own error in p too
         out = {k: with_model_error(e, fp.adaptive.centers, fp.p_model_var) if s.estimates_p else e
                for (k, e), s in zip(out.items(), specs)}

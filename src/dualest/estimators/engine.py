@@ -42,6 +42,15 @@ def build(spec: EstimatorSpec) -> jx.Estimator:
     return jx.Estimator(spec.id, jx.mkf_init, step)
 
 
+def run_known_p_series(spec: EstimatorSpec, fp: FilterParams, p_series, ys) -> Estimate:
+    """The known-p KF ``spec`` at a true p that changes, ``p_series (batch, time)``, over ``ys (batch, time, m)``
+    (:func:`dualest.estimators.jax_engine.known_p_series_filter`; on the JAX engine whatever the engine asked for:
+    it is a reference line, and its time-varying model is one no compiled kernel takes)."""
+    f = jax.jit(jax.vmap(lambda p, y: jx.known_p_series_filter(fp.adaptive, spec.weights, p, y)))
+    out = f(jax.numpy.asarray(p_series, dtype=float), jax.numpy.asarray(ys))
+    return jax.tree_util.tree_map(np.asarray, jax.block_until_ready(out))
+
+
 def params_for(spec: EstimatorSpec, fp: FilterParams, p_true=None):
     """The parameter pytree ``spec`` runs on (the known-p KF's needs ``p_true``, one value per sequence)."""
     if spec.params == "robust":

@@ -94,6 +94,21 @@ def kf_step(params: KFParams, carry: Gaussian, y) -> tuple[Gaussian, Estimate]:
     return post, out
 
 
+def known_p_series_filter(params: AdaptiveParams, weights: WeightFunction, p_series, ys) -> Estimate:
+    """The KF on the polytopic model at a known p that changes: :func:`kf_step` with ``A(p_{k-1})`` into step k
+    (the value at the start of the step; ``p_{-1} = p_0``) over ``ys (time, m)`` and ``p_series (time,)``."""
+    ps = jnp.asarray(p_series, dtype=float)
+    before = jnp.concatenate([ps[:1], ps[:-1]])
+
+    def body(carry, inp):
+        y, p_prev, p_now = inp
+        kp = KFParams(polytopic_operator(params, weights, p_prev), params.Q, params.H, params.R, params.m0,
+                      params.P0, p_now)
+        return kf_step(kp, carry, y)
+
+    return jax.lax.scan(body, Gaussian(params.m0, params.P0), (ys, before, ps))[1]
+
+
 # --------------------------------------------------------------------------- a parameter that changes
 
 _CHANGE_LAMBDA = 1.0 / CHANGE_WINDOW

@@ -36,7 +36,8 @@ def _entry(module: str, config: str, description: str, default_preset: str, para
     mod = importlib.import_module(f"{__name__}.{module}")
     cls = getattr(mod, config)
     return Entry(description, getattr(cls, full) if full else cls, getattr(cls, quick), mod.run, default_preset,
-                 variants=mod.VARIANTS, ablation_data=mod.ablation_data, param_label=param_label)
+                 variants=getattr(mod, "VARIANTS", {}), ablation_data=getattr(mod, "ablation_data", None),
+                 param_label=param_label)
 
 
 REGISTRY: dict[str, Entry] = {
@@ -44,6 +45,8 @@ REGISTRY: dict[str, Entry] = {
     "burgers-dense": _entry("burgers", "BurgersStudy", "forced Burgers, test p every 0.05 (beyond the paper's "
                             "midpoints), recommended preset with the paper's beside it", "recommended",
                             full="dense", quick="dense_quick"),
+    "burgers-drift": _entry("drift", "BurgersDriftStudy", "forced Burgers whose p jumps, ramps or oscillates while "
+                            "it runs (the model of burgers-dense)", "recommended"),
     "cylinder": _entry("cylinder", "CylinderStudy", "2D flow past a cylinder with OpenFOAM, Re in [50, 100] "
                        "(paper Sec. V-B)", "recommended", param_label="Re"),
 }

@@ -41,6 +41,8 @@ def claims(rows: list[dict], test_params: Sequence[float], min_ratio: float, max
 
 
 def claim_ok(c: dict) -> bool:
+    if "ok" in c:  # one target per line (the drift studies)
+        return bool(c["ok"])
     return c["ratio_ok"] and c["param_ok"] and c.get("known_p_ok", True)
 
 

@@ -1,0 +1,206 @@
+"""Studies of a parameter that changes while the system runs (issue: the paper's stated future work).
+
+``burgers-drift``: the forced Burgers model of :mod:`.burgers` (trained as ``burgers-dense``, constant p per
+training trajectory, the ``recommended`` recipe) estimates runs in which p jumps up (0.3 -> 0.7), jumps down
+(0.7 -> 0.3), ramps at 0.01 per time unit, follows a slow sinusoid, or stays constant; each scenario from
+``n_initial_conditions`` points of the forcing period (as the constant-p study) x ``noise_draws`` sensor-noise
+draws.  The full-order runs are simulated with the schedule p(t) (:class:`dualest.schedule.Schedule`, the forcing
+phase continuous through a change) and cached like the study's other trajectories.  The metrics and the
+summary: :mod:`dualest.study.drift`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .._version import __version__
+from ..data import References, TrajectorySet, load_trajectories, save_trajectories
+from ..errors import ConfigError, CorruptDataError
+from ..schedule import Schedule
+from ..study.drift import Scenario
+from ..systems import burgers
+from ..tuning import Recipe, recommended
+from .burgers import BurgersStudy
+
+
+@dataclass(frozen=True)
+class BurgersDriftStudy:
+    """Config of ``burgers-drift``: the model of ``base`` (its training data, rank, sensors and noise) fitted with
+    ``recipe``,
+    runs of ``pre_time + post_time`` time units with the change at ``pre_time``, and the targets."""
+
+    name: str = "burgers-drift"
+    base: BurgersStudy = field(default_factory=BurgersStudy.dense)
+    recipe: Recipe = field(default_factory=recommended)
+    low: float = 0.3
+    high: float = 0.7
+    ramp_rate: float = 0.01  # per time unit
+    sinusoid_period: float = 100.0
+    pre_time: float = 50.0
+    post_time: float = 100.0
+    n_initial_conditions: int = 5
+    noise_draws: int = 5
+    seed: int = 0
+    p_tol: float = 0.01
+    settle: float = 5.0
+    # Targets
+    expected_max_reacquisition: float = 10.0
+    expected_max_ramp_lag: float = 5.0
+    expected_max_ratio_to_rrom: float = 2.0
+    expected_coverage: tuple[float, float] = (0.85, 0.99)
+    expected_max_constant_ratio: float = 1.1
+
+    def __post_init__(self):
+        lo, hi = min(self.base.train_params), max(self.base.train_params)
+        if not lo <= self.low < self.high <= hi:
+            raise ConfigError(f"need {lo} <= low < high <= {hi}, got low={self.low}, high={self.high}")
+        for k in ("pre_time", "post_time", "ramp_rate", "sinusoid_period", "settle", "p_tol"):
+            if not getattr(self, k) > 0:
+                raise ConfigError(f"{k} must be positive, got {getattr(self, k)}")
+        if self.n_initial_conditions < 1 or self.noise_draws < 1:
+            raise ConfigError("n_initial_conditions and noise_draws must be >= 1")
+        dt = self.base.solver.dt
+        if abs(self.pre_time / dt - round(self.pre_time / dt)) > 1e-9:
+            raise ConfigError(f"pre_time must be a multiple of the snapshot interval {dt} (the change on a snapshot)")
+        if (self.high - self.low) / self.ramp_rate > self.post_time:
+            raise ConfigError("the ramp does not end within post_time")
+
+    @classmethod
+    def quick(cls) -> "BurgersDriftStudy":
+        """The quick size (CI): the quick training set, short runs, two initial conditions and draws."""
+        return cls(name="burgers-drift-quick", base=BurgersStudy.dense_quick(), pre_time=10.0, post_time=40.0,
+                   ramp_rate=0.02, sinusoid_period=40.0, n_initial_conditions=2, noise_draws=2, p_tol=0.02)
+
+    # ----------------------------------------------------------------- derived
+    @property
+    def n_steps(self) -> int:
+        return int(round((self.pre_time + self.post_time) / self.base.solver.dt))
+
+    def scenarios(self) -> list[tuple[Scenario, Schedule]]:
+        """Each scenario and its schedule in the run's own time (0 = the first estimated snapshot)."""
+        c, lo, hi, mid = self.pre_time, self.low, self.high, 0.5 * (self.low + self.high)
+        end = self.pre_time + self.post_time
+        return [
+            (Scenario("jump-up", "jump", (c,)), Schedule.jump(lo, hi, c)),
+            (Scenario("jump-down", "jump", (c,)), Schedule.jump(hi, lo, c)),
+            (Scenario("ramp", "ramp", (c,), self.ramp_rate), Schedule.ramp(lo, self.ramp_rate, c, c + (hi - lo) / self.ramp_rate)),
+            (Scenario("sinusoid", "sinusoid", (c,)), Schedule.sinusoid(mid, 0.5 * (hi - lo), self.sinusoid_period, end, start=c)),
+            (Scenario("constant", "constant"), Schedule.constant(mid)),
+        ]
+
+    def offsets(self, p: float) -> list[int]:
+        """Snapshot offsets of the initial conditions: points of the forcing period at the run's first p."""
+        _, omega = burgers.coefficients(self.base.solver, p)
+        period = 2 * math.pi / omega / self.base.solver.dt
+        return [int(round(j * period / self.n_initial_conditions)) for j in range(self.n_initial_conditions)]
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["base"] = self.base.to_dict()
+        d["recipe"] = self.recipe.to_dict()
+        d["version"] = __version__
+        return d
+
+
+def _key(study: BurgersDriftStudy, sched: Schedule, offsets: list[int]) -> str:
+    cfg = {"system": "burgers", "solver": asdict(study.base.solver), "transient_time": study.base.transient_time,
+           "schedule": sched.to_dict(), "offsets": offsets, "n_steps": study.n_steps, "u0": "zeros", "format": 1}
+    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def scenario_runs(study: BurgersDriftStudy, sched: Schedule, cache_dir: Path | None, log=print) -> TrajectorySet:
+    """One trajectory per initial condition: ``transient_time`` at the schedule's first value, then the run with
+    p(t) (its time 0 at the first kept snapshot), the true p at every snapshot in ``param_series``; cached."""
+    cfg = study.base.solver
+    offs = study.offsets(float(sched(0.0)))
+    path = None if cache_dir is None else Path(cache_dir) / "burgers-drift" / f"{_key(study, sched, offs)}.nc"
+    if path is not None and path.exists():
+        try:
+            return load_trajectories(path)
+        except CorruptDataError as exc:
+            log(f"cache entry failed verification ({exc}); simulating it again")
+    n_tr = int(round(study.base.transient_time / cfg.dt))
+    starts = [n_tr + o for o in offs]
+    shifted = [Schedule(sched.times + s * cfg.dt, sched.values) for s in starts]
+    Z = np.asarray(burgers.simulate_batch(cfg, shifted, np.zeros((len(starts), cfg.n)), max(starts) + study.n_steps))
+    snaps = np.stack([Z[i, s: s + study.n_steps] for i, s in enumerate(starts)])
+    series = np.tile(np.asarray(sched(cfg.dt * np.arange(study.n_steps)), dtype=float), (len(starts), 1))
+    ts = TrajectorySet(snapshots=snaps, params=series[:, 0], dt=cfg.dt, coords={"x": burgers.grid(cfg)},
+                       param_series=series,
+                       provenance={"system": "burgers", "schedule": sched.to_dict(), "offsets": offs,
+                                   "t_start": study.base.transient_time, "dualest": __version__})
+    if path is not None:
+        save_trajectories(ts, path)
+    return ts
+
+
+def run(study: BurgersDriftStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="numba",
+        n_jobs=None) -> dict:
+    """Fit the model of ``study.base``, estimate every scenario and write ``results.json``, ``series.nc``,
+    ``summary.md`` and the figures into ``out``."""
+    import time
+
+    from ..model import fit
+    from ..sensors import equally_spaced
+    from ..study import environment, prepare_out_dir, write_results
+    from ..study.drift import drift_claims, drift_figures, drift_markdown, score_drift, series_dataset
+    from .burgers import load_or_generate, split
+
+    t_start = time.perf_counter()
+    out = prepare_out_dir(Path(out), overwrite)
+    b = study.base
+    data, _ = load_or_generate(b, cache_dir, log)
+    train, _ = split(b, data)
+    model = fit(train, b.rank, equally_spaced(b.solver.n, b.n_sensors), b.noise_std, study.recipe, seed=b.seed,
+                engine=engine, log=log)
+    t0 = time.perf_counter()
+    pairs = study.scenarios()
+    sets = [scenario_runs(study, sched, cache_dir, log) for _, sched in pairs]
+    data_s = time.perf_counter() - t0
+    n_ic = study.n_initial_conditions
+    refs = References(np.concatenate([s.snapshots for s in sets]), np.concatenate([s.params for s in sets]),
+                      np.arange(n_ic * len(sets)), np.zeros(n_ic * len(sets), dtype=int),
+                      np.tile(np.arange(n_ic), len(sets)), study.n_steps,
+                      traj_param_series=np.concatenate([s.param_series for s in sets]))
+    scenarios = [sc for sc, _ in pairs]
+    t0 = time.perf_counter()
+    rows, scored = score_drift(model, refs, np.repeat(np.arange(len(sets)), n_ic), scenarios, b.solver.dt,
+                               n_draws=study.noise_draws, seed=study.seed, tol=study.p_tol, settle=study.settle,
+                               engine=engine, log=log)
+    est_s = time.perf_counter() - t0
+    claims = drift_claims(rows, scenarios, max_reacquisition=study.expected_max_reacquisition,
+                          max_lag=study.expected_max_ramp_lag, max_ratio=study.expected_max_ratio_to_rrom,
+                          coverage=study.expected_coverage, max_constant_ratio=study.expected_max_constant_ratio)
+    series = series_dataset(scenarios, scored)
+    results = {"study": study.name, "config": study.to_dict(), "environment": environment(engine),
+               "scenarios": [asdict(s) for s in scenarios], "rows": rows, "claims": claims,
+               "timings": {"data_s": data_s, "estimate_s": est_s, **model.timings}}
+    description = (
+        f"The `{b.name}` model (forced Burgers, training p = {list(b.train_params)}, r = {b.rank}, "
+        f"{b.n_sensors} sensors, noise std {b.noise_std}; recipe: p may change = {study.recipe.tuning.parameter.changes}) on runs of "
+        f"{study.pre_time + study.post_time:g} time units whose p changes at t = {study.pre_time:g}: a jump "
+        f"{study.low:g} -> {study.high:g} and back, a ramp of {study.ramp_rate:g} per time unit, a sinusoid of period "
+        f"{study.sinusoid_period:g} between them, and a constant p; {n_ic} initial conditions x {study.noise_draws} "
+        f"noise draws each.  Beside the filters: the same filters with the constant-p model of p (today's "
+        f"`ParameterModel(changes=False)`), rROM-KF and the KF at the true p(t).  Re-acquired: "
+        f"|p-hat - p| <= {study.p_tol:g} from then to the next change; settled: more than {study.settle:g} time "
+        f"units after a change (or the start)."
+    )
+    summary = drift_markdown(f"Burgers with a parameter that changes: `{study.name}`", description, rows, claims,
+                             scenarios, scored["labels"])
+    write_results(out, results, series, summary)
+    if figures:
+        t0 = time.perf_counter()
+        drift_figures(out / "series.nc", out / "figures")
+        results["timings"]["figures_s"] = time.perf_counter() - t0
+    results["timings"]["total_s"] = time.perf_counter() - t_start
+    write_results(out, results, series, summary)
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
+
