@@ -28,7 +28,9 @@ Workflow (each step is a plain function)::
     xy = cell_centres(case)                      # (ncells, 2)
 
 or, for several Reynolds numbers side by side with caching,
-:func:`simulate_cylinder`.
+:func:`simulate_cylinder`; for a Reynolds number that jumps during the run
+(continued from the settled case of the first one),
+:func:`simulate_cylinder_schedule`.
 
 Snapshot layout: see :mod:`.reader`; ``Z`` is ``(time, space)`` with the
 ``u_x`` block of all cells followed by the ``u_y`` block.  Validation of the
@@ -45,7 +47,9 @@ The package, one module per job (each depends only on those above it;
   :func:`extend_case`);
 * :mod:`.reader`: reading snapshots, cell centres, lift and probe signals;
 * :mod:`.signals`: end of the transient and Strouhal number of a signal;
-* :mod:`.runs`: post-processed, cached runs (:func:`simulate_cylinder`).
+* :mod:`.runs`: post-processed, cached runs (:func:`simulate_cylinder`);
+* :mod:`.scheduled`: cached runs whose ``Re`` follows a piecewise-constant
+  :class:`~dualest.schedule.Schedule` (:func:`simulate_cylinder_schedule`).
 
 Requirements: OpenFOAM (Debian/Ubuntu: ``apt-get install -y openfoam``, v1912;
 see ``scripts/install_openfoam.sh``) and the Python package ``foamlib`` (with
@@ -60,6 +64,7 @@ from .foam import extend_case, install_hint, openfoam_available, require_openfoa
 from .mesh import block_mesh_dict, geometric_expansion, initial_velocity
 from .reader import cell_centres, lift_coefficient, probe_velocity, read_snapshots, snapshot_times
 from .runs import CylinderRun, load_run, postprocess_case, simulate_cylinder
+from .scheduled import ScheduledRun, load_scheduled_run, schedule_segments, simulate_cylinder_schedule
 from .signals import settled_time, shedding_cycles, strouhal, williamson_strouhal
 
 __all__ = [
@@ -70,6 +75,7 @@ __all__ = [
     "NotSettledError",
     "OpenFOAMNotFoundError",
     "RunTooShortError",
+    "ScheduledRun",
     "block_mesh_dict",
     "case_name",
     "cell_centres",
@@ -80,6 +86,7 @@ __all__ = [
     "install_hint",
     "lift_coefficient",
     "load_run",
+    "load_scheduled_run",
     "make_case",
     "mesh_cell_count",
     "openfoam_available",
@@ -88,9 +95,11 @@ __all__ = [
     "read_snapshots",
     "require_openfoam",
     "run_case",
+    "schedule_segments",
     "settled_time",
     "shedding_cycles",
     "simulate_cylinder",
+    "simulate_cylinder_schedule",
     "snapshot_times",
     "strouhal",
     "williamson_strouhal",
