@@ -133,11 +133,13 @@ def _latest_log_time(log: Path) -> float | None:
     return None
 
 
-def _progress_printer(label: str, end_time: float) -> Callable[[float | None, float], None]:
+def _progress_printer(label: str, end_time: float, start_time: float = 0.0
+                      ) -> Callable[[float | None, float], None]:
     def report(t: float | None, elapsed: float) -> None:
         if t is None:
             return
-        frac = t / end_time if end_time > 0 else 1.0
+        # the fraction of this run (a continued run starts at start_time)
+        frac = (t - start_time) / (end_time - start_time) if end_time > start_time else 1.0
         eta = elapsed * (1 - frac) / frac if frac > 0 else float("nan")
         print(f"[{label}] t = {t:7.2f} / {end_time:g} ({100 * frac:5.1f}%), "
               f"{elapsed:6.0f} s elapsed, ~{eta:5.0f} s left", file=sys.stderr, flush=True)
@@ -185,11 +187,11 @@ def run_case(
 
 def _run_solver(case: Path, cfg: CylinderConfig, end_time: float, *, nice: int | None,
                 progress: bool | Callable[[float | None, float], None],
-                progress_interval: float, t0: float) -> None:
+                progress_interval: float, t0: float, start_time: float = 0.0) -> None:
     """Run the solver with a progress monitor thread (reads the log's last ``Time =``)."""
     reporter: Callable[[float | None, float], None] | None
     if progress is True:
-        reporter = _progress_printer(case.name, end_time)
+        reporter = _progress_printer(case.name, end_time, start_time)
     elif callable(progress):
         reporter = progress
     else:
@@ -254,7 +256,7 @@ def extend_case(
         cd["endTime"] = float(end_time)
         cd["writeInterval"] = round(end_time / cfg.dt)
     _run_solver(case, cfg, end_time, nice=nice, progress=progress,
-                progress_interval=progress_interval, t0=t0)
+                progress_interval=progress_interval, t0=t0, start_time=dirs[-1])
     return _time.perf_counter() - t0
 
 
