@@ -7,7 +7,11 @@ mesh, ``constant``, ``system``, ``0`` and last full time directory (``U``,
 solver is continued (:func:`~dualest.systems.cylinder.foam.extend_case`) one
 constant segment at a time with ``nu = 1 / Re`` of that segment.  The field
 is continuous across a change of ``Re``; only ``nu`` changes, so the
-``backward`` scheme's old-time levels stay valid.
+``backward`` scheme's old-time levels stay valid.  The wake takes longer
+than 30 time units to reach the new limit cycle: on the production mesh,
+30 units after a jump from Re 60 to 80 the Strouhal number (last 15 units)
+is 1.2% and the lift amplitude 8% below the settled Re = 80 values, and 30
+units after the jump back to 60, 1.8% and 13% above those of Re = 60.
 
 Schedule time 0 is the base case's last time, which is the first kept
 snapshot: the run keeps ``round(duration / sample_interval)`` snapshots at
