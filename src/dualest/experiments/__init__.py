@@ -28,14 +28,14 @@ class Entry:
 
 
 def _entry(module: str, config: str, description: str, default_preset: str, param_label: str = "p",
-           full: str | None = None, quick: str = "quick") -> Entry:
+           full: str | None = None, quick: str = "quick", run: str = "run") -> Entry:
     """The registry entry of the study in ``experiments.<module>`` (its config class ``config`` or its class
     methods ``full`` / ``quick``, ``run``, ``VARIANTS`` and ``ablation_data``)."""
     import importlib
 
     mod = importlib.import_module(f"{__name__}.{module}")
     cls = getattr(mod, config)
-    return Entry(description, getattr(cls, full) if full else cls, getattr(cls, quick), mod.run, default_preset,
+    return Entry(description, getattr(cls, full) if full else cls, getattr(cls, quick), getattr(mod, run), default_preset,
                  variants=getattr(mod, "VARIANTS", {}), ablation_data=getattr(mod, "ablation_data", None),
                  param_label=param_label)
 
@@ -47,6 +47,9 @@ REGISTRY: dict[str, Entry] = {
                             full="dense", quick="dense_quick"),
     "burgers-drift": _entry("drift", "BurgersDriftStudy", "forced Burgers whose p jumps, ramps or oscillates while "
                             "it runs (the model of burgers-dense)", "recommended"),
+    "cylinder-drift": _entry("drift", "CylinderDriftStudy", "the cylinder whose Re jumps 60 -> 80 -> 60 while it "
+                             "runs (OpenFOAM restarts; the model of cylinder)", "recommended", param_label="Re",
+                             run="run_cylinder"),
     "cylinder": _entry("cylinder", "CylinderStudy", "2D flow past a cylinder with OpenFOAM, Re in [50, 100] "
                        "(paper Sec. V-B)", "recommended", param_label="Re"),
 }

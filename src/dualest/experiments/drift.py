@@ -27,6 +27,7 @@ from ..study.drift import Scenario
 from ..systems import burgers
 from ..tuning import Recipe, recommended
 from .burgers import BurgersStudy
+from .cylinder import CylinderStudy
 
 
 @dataclass(frozen=True)
@@ -148,8 +149,7 @@ def run(study: BurgersDriftStudy, out, cache_dir=None, overwrite=False, log=prin
 
     from ..model import fit
     from ..sensors import equally_spaced
-    from ..study import environment, prepare_out_dir, write_results
-    from ..study.drift import drift_claims, drift_figures, drift_markdown, score_drift, series_dataset
+    from ..study import prepare_out_dir
     from .burgers import load_or_generate, split
 
     t_start = time.perf_counter()
@@ -162,15 +162,34 @@ def run(study: BurgersDriftStudy, out, cache_dir=None, overwrite=False, log=prin
     t0 = time.perf_counter()
     pairs = study.scenarios()
     sets = [scenario_runs(study, sched, cache_dir, log) for _, sched in pairs]
-    data_s = time.perf_counter() - t0
-    n_ic = study.n_initial_conditions
+    description = (
+        f"The `{b.name}` model (forced Burgers, training p = {list(b.train_params)}, r = {b.rank}, "
+        f"{b.n_sensors} sensors, noise std {b.noise_std}; the recipe's p may change: "
+        f"{study.recipe.tuning.parameter.changes}) on runs of {study.pre_time + study.post_time:g} time units whose "
+        f"p changes at t = {study.pre_time:g}: a jump {study.low:g} -> {study.high:g} and back, a ramp of "
+        f"{study.ramp_rate:g} per time unit, a sinusoid of period {study.sinusoid_period:g} between them, and a "
+        f"constant p; {study.n_initial_conditions} initial conditions x {study.noise_draws} noise draws each."
+    )
+    return _finish(study, out, model, sets, [sc for sc, _ in pairs], b.solver.dt, time.perf_counter() - t0,
+                   t_start, f"Burgers with a parameter that changes: `{study.name}`", description, "p", figures,
+                   engine, log)
+
+
+def _finish(study, out, model, sets, scenarios, dt, data_s, t_start, title, description, label, figures, engine,
+            log) -> dict:
+    """The common end of the drift studies: score ``sets`` (one TrajectorySet of runs per scenario), check the
+    targets, write the results folder."""
+    import time
+
+    from ..study import environment, write_results
+    from ..study.drift import drift_claims, drift_figures, drift_markdown, score_drift, series_dataset
+
+    n = [s.n_traj for s in sets]
     refs = References(np.concatenate([s.snapshots for s in sets]), np.concatenate([s.params for s in sets]),
-                      np.arange(n_ic * len(sets)), np.zeros(n_ic * len(sets), dtype=int),
-                      np.tile(np.arange(n_ic), len(sets)), study.n_steps,
-                      traj_param_series=np.concatenate([s.param_series for s in sets]))
-    scenarios = [sc for sc, _ in pairs]
+                      np.arange(sum(n)), np.zeros(sum(n), dtype=int), np.concatenate([np.arange(k) for k in n]),
+                      sets[0].n_time, traj_param_series=np.concatenate([s.true_params for s in sets]))
     t0 = time.perf_counter()
-    rows, scored = score_drift(model, refs, np.repeat(np.arange(len(sets)), n_ic), scenarios, b.solver.dt,
+    rows, scored = score_drift(model, refs, np.repeat(np.arange(len(sets)), n), scenarios, dt,
                                n_draws=study.noise_draws, seed=study.seed, tol=study.p_tol, settle=study.settle,
                                engine=engine, log=log)
     est_s = time.perf_counter() - t0
@@ -181,26 +200,114 @@ def run(study: BurgersDriftStudy, out, cache_dir=None, overwrite=False, log=prin
     results = {"study": study.name, "config": study.to_dict(), "environment": environment(engine),
                "scenarios": [asdict(s) for s in scenarios], "rows": rows, "claims": claims,
                "timings": {"data_s": data_s, "estimate_s": est_s, **model.timings}}
-    description = (
-        f"The `{b.name}` model (forced Burgers, training p = {list(b.train_params)}, r = {b.rank}, "
-        f"{b.n_sensors} sensors, noise std {b.noise_std}; recipe: p may change = {study.recipe.tuning.parameter.changes}) on runs of "
-        f"{study.pre_time + study.post_time:g} time units whose p changes at t = {study.pre_time:g}: a jump "
-        f"{study.low:g} -> {study.high:g} and back, a ramp of {study.ramp_rate:g} per time unit, a sinusoid of period "
-        f"{study.sinusoid_period:g} between them, and a constant p; {n_ic} initial conditions x {study.noise_draws} "
-        f"noise draws each.  Beside the filters: the same filters with the constant-p model of p (today's "
-        f"`ParameterModel(changes=False)`), rROM-KF and the KF at the true p(t).  Re-acquired: "
-        f"|p-hat - p| <= {study.p_tol:g} from then to the next change; settled: more than {study.settle:g} time "
-        f"units after a change (or the start)."
+    description += (
+        f"  Beside the filters: the same filters with the constant-p model of {label} "
+        f"(`ParameterModel(changes=False)`, the recipe before p could change), rROM-KF and the KF at the true "
+        f"{label}(t).  Re-acquired: |{label}-hat - {label}| <= {study.p_tol:g} from then to the next change; "
+        f"settled: more than {study.settle:g} time units after a change (or the start)."
     )
-    summary = drift_markdown(f"Burgers with a parameter that changes: `{study.name}`", description, rows, claims,
-                             scenarios, scored["labels"])
+    summary = drift_markdown(title, description, rows, claims, scenarios, scored["labels"])
     write_results(out, results, series, summary)
     if figures:
         t0 = time.perf_counter()
-        drift_figures(out / "series.nc", out / "figures")
+        drift_figures(out / "series.nc", out / "figures", label)
         results["timings"]["figures_s"] = time.perf_counter() - t0
     results["timings"]["total_s"] = time.perf_counter() - t_start
     write_results(out, results, series, summary)
     log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
     return results
 
+
+# ------------------------------------------------------------------ the cylinder
+
+
+@dataclass(frozen=True)
+class CylinderDriftStudy:
+    """Config of ``cylinder-drift``: the model of the cylinder study ``base`` (its cached OpenFOAM cases, rank,
+    D-optimal sensors, noise) fitted with ``recipe``, estimating one OpenFOAM run whose Re jumps ``low`` ->
+    ``high`` at ``change`` and back at ``2 change``, ``3 change`` time units in all (restarted from the settled
+    case at ``low``; :func:`dualest.systems.cylinder.simulate_cylinder_schedule`), over ``noise_draws`` draws."""
+
+    name: str = "cylinder-drift"
+    base: CylinderStudy = field(default_factory=CylinderStudy)
+    recipe: Recipe = field(default_factory=recommended)
+    low: float = 60.0
+    high: float = 80.0
+    change: float = 30.0
+    noise_draws: int = 10
+    seed: int = 0
+    p_tol: float = 2.0
+    settle: float = 5.0
+    expected_max_reacquisition: float = 30.0
+    expected_max_ramp_lag: float = 5.0  # (no ramp here)
+    expected_max_ratio_to_rrom: float = 2.0
+    expected_coverage: tuple[float, float] = (0.85, 0.99)
+    expected_max_constant_ratio: float = 1.1  # (no constant scenario here)
+
+    def __post_init__(self):
+        if not isinstance(self.base, CylinderStudy):
+            raise ConfigError(f"base must be a CylinderStudy, got {self.base!r}")
+        lo, hi = min(self.base.train_params), max(self.base.train_params)
+        if not lo <= self.low < self.high <= hi:
+            raise ConfigError(f"need {lo} <= low < high <= {hi}, got low={self.low}, high={self.high}")
+        if not (self.change > 0 and self.noise_draws >= 1 and self.p_tol > 0 and self.settle > 0):
+            raise ConfigError("change, p_tol and settle must be positive and noise_draws >= 1")
+
+    @classmethod
+    def quick(cls) -> "CylinderDriftStudy":
+        """The CI size: the quick cylinder study's mesh and model, jumps 10 time units apart, two draws."""
+        return cls(name="cylinder-drift-quick", base=CylinderStudy.quick(), change=10.0, noise_draws=2, p_tol=4.0,
+                   expected_max_reacquisition=10.0)
+
+    def schedule(self) -> Schedule:
+        c = self.change
+        return Schedule([c, c, 2 * c, 2 * c], [self.low, self.high, self.high, self.low])
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["base"] = self.base.to_dict()
+        d["recipe"] = self.recipe.to_dict()
+        d["version"] = __version__
+        return d
+
+
+def run_cylinder(study: CylinderDriftStudy, out, cache_dir=None, overwrite=False, log=print, figures=True,
+                 engine="numba", n_jobs=None) -> dict:
+    """Fit the cylinder study's model, run (or load) the OpenFOAM run with the Re schedule and write the results."""
+    import time
+
+    from ..model import fit
+    from ..study import prepare_out_dir
+    from ..systems import cylinder as fom
+    from .cylinder import load_or_generate, sensors_for, split
+
+    if cache_dir is None:
+        raise ConfigError("the cylinder drift study needs a cache folder for its OpenFOAM cases (omit --no-cache)")
+    t_start = time.perf_counter()
+    out = prepare_out_dir(Path(out), overwrite)
+    b = study.base
+    data, runs, _ = load_or_generate(b, Path(cache_dir), log, n_jobs)
+    train, _ = split(b, data, runs)
+    design = sensors_for(b, data.coords["cell_centres"], train)
+    model = fit(train, b.rank, None if callable(design) else design, b.noise_std, study.recipe, seed=b.seed,
+                engine=engine, sensor_design=design if callable(design) else None, log=log)
+    t0 = time.perf_counter()
+    sched = fom.simulate_cylinder_schedule(b.fom, study.schedule(), Path(cache_dir) / "cylinder",
+                                           duration=3 * study.change)
+    ts = sched.trajectory_set()
+    log(f"the run with Re {study.low:g} -> {study.high:g} -> {study.low:g} ready in {time.perf_counter() - t0:.1f} s "
+        f"({ts.n_time} snapshots)")
+    scenario = Scenario(f"jump-{study.low:g}-{study.high:g}-{study.low:g}", "jump", (study.change, 2 * study.change))
+    description = (
+        f"The `{b.name}` model (2D flow past a cylinder, OpenFOAM, training Re = {list(b.train_params)}, "
+        f"r = {b.rank}, {len(model.sensors.indices) // 2} D-optimal velocity sensors, noise std {b.noise_std}; "
+        f"the recipe's Re may change: {study.recipe.tuning.parameter.changes}) on one OpenFOAM run restarted from "
+        f"the settled case at Re {study.low:g}, whose Re jumps to {study.high:g} at t = {study.change:g} and back at "
+        f"t = {2 * study.change:g} ({ts.n_time} snapshots every {b.fom.sample_interval:g}), {study.noise_draws} "
+        f"noise draws.  The wake takes longer than {study.change:g} time units to reach the new limit cycle after a "
+        f"jump (its lift amplitude is still 8-13% off at the end of each segment, see "
+        f"`dualest.systems.cylinder.scheduled`): the truth here is the physical Re, not a settled state."
+    )
+    return _finish(study, out, model, [ts], [scenario], b.fom.sample_interval, time.perf_counter() - t0, t_start,
+                   f"The cylinder with a Reynolds number that changes: `{study.name}`", description, "Re", figures,
+                   engine, log)

@@ -229,7 +229,7 @@ def drift_markdown(title: str, description: str, rows: list[dict], claims: list[
     return "\n".join(lines) + "\n"
 
 
-def drift_figures(series_path, folder) -> list:
+def drift_figures(series_path, folder, label: str = "p") -> list:
     """For each scenario: p-hat and its 95% interval against p(t) (first run), and the state's relative MSE
     against time (mean over the runs) for every estimator."""
     import xarray as xr
@@ -250,7 +250,7 @@ def drift_figures(series_path, folder) -> list:
             sd = ds["p_std"].sel(scenario=s, p_estimator=n).values
             line, = a0.plot(t, m, lw=1, label=str(n), rasterized=True)
             a0.fill_between(t, m - 1.96 * sd, m + 1.96 * sd, color=line.get_color(), alpha=0.2, lw=0, rasterized=True)
-        a0.set_ylabel(r"$\hat p$ (95% interval)")
+        a0.set_ylabel(rf"$\hat{{{label}}}$ (95% interval)")
         a0.legend(fontsize=7)
         for n in ds["estimator"].values:
             a1.semilogy(t, ds["rel_mse"].sel(scenario=s, estimator=n), lw=1, label=str(n),
