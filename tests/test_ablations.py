@@ -15,7 +15,7 @@ from dualest.data import TrajectorySet
 from dualest.errors import ConfigError, OutputExistsError
 from dualest.estimators.spec import LABELS
 from dualest.experiments import REGISTRY, burgers, cylinder
-from dualest.experiments.ablations import ablation_markdown, run_ablation
+from dualest.experiments.ablations import ablation_markdown, resolve, run_ablation
 from dualest.experiments.variants import ABSENT, BASELINE, Variant, config_diff, select
 from dualest.rom import RIDGE_GRID
 from dualest.tuning import paper
@@ -69,7 +69,13 @@ def _new_values(before, after) -> dict:
 
 
 def test_every_study_registers_its_variants_and_data_loader():
+    drift = {"burgers-drift", "cylinder-drift"}  # no ablations: the studies of a p that changes
     for name, entry in REGISTRY.items():
+        if name in drift:
+            assert not entry.variants and entry.ablation_data is None, name
+            with pytest.raises(ConfigError, match="has no ablation variants"):
+                resolve(name)
+            continue
         assert entry.variants and entry.ablation_data is not None, name
         assert all(k == v.name and isinstance(v, Variant) for k, v in entry.variants.items())
     assert REGISTRY["burgers"].variants is burgers.VARIANTS and REGISTRY["cylinder"].variants is cylinder.VARIANTS

@@ -71,7 +71,7 @@ from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
 from .params import AdaptiveParams, Estimate, KFParams, polytopic_operator
-from .spec import CHANGE_THRESHOLD, CHANGE_WINDOW, MMKF_PROB_FLOOR
+from .spec import CHANGE_MAX_STD, CHANGE_THRESHOLD, CHANGE_WINDOW, MMKF_PROB_FLOOR
 
 
 def _mask(y):
@@ -117,10 +117,10 @@ _CHANGE_LIMIT = CHANGE_THRESHOLD * math.sqrt(_CHANGE_LAMBDA / (2.0 - _CHANGE_LAM
 
 def change_inflation(params: AdaptiveParams, drift, p_var):
     """The factor on p's variance before a prediction (:data:`dualest.estimators.spec.CHANGE_WINDOW`): 1 unless
-    ``params.p_changes`` and the mean normalised correction ``drift`` exceeds the threshold; never beyond the
-    prior variance ``p_var0``."""
+    ``params.p_changes`` and the mean normalised correction ``drift`` exceeds the threshold; never beyond
+    ``CHANGE_MAX_STD^2`` times the prior variance ``p_var0``."""
     a = (drift / _CHANGE_LIMIT) ** 2
-    cap = jnp.maximum(params.p_var0 / jnp.maximum(p_var, 1e-300), 1.0)
+    cap = jnp.maximum(CHANGE_MAX_STD**2 * params.p_var0 / jnp.maximum(p_var, 1e-300), 1.0)
     return jnp.where(params.p_changes > 0, jnp.clip(a, 1.0, cap), 1.0)
 
 

@@ -46,11 +46,19 @@ filter's model of p holds; :math:`\bar z` then has the standard deviation
 :math:`\sigma = \sqrt{\lambda / (2 - \lambda)}`).  A run of corrections of one sign means that p has moved away
 from the estimate faster than its random walk allows; the next prediction then inflates p's standard deviation
 (and its covariances with the state, so that their correlations are kept) by
-:math:`\max(1, |\bar z| / (\text{CHANGE\_THRESHOLD}\, \sigma))`, never beyond p's prior variance.  Why this
+:math:`\max(1, |\bar z| / (\text{CHANGE\_THRESHOLD}\, \sigma))`, never beyond ``CHANGE_MAX_STD`` times p's prior
+standard deviation.  Why this
 mechanism, and how it was measured against the others: ``docs/design.md``, "Parameters that change"."""
 
 CHANGE_THRESHOLD = 3.0
 """The mean correction, in its standard deviations, above which p's variance is inflated (see :data:`CHANGE_WINDOW`)."""
+
+CHANGE_MAX_STD = 0.25
+"""The largest standard deviation of p the inflation makes, as a fraction of the prior's (a uniform prior on the
+training range: 0.072 of the range).  Measured: with the whole prior's, the filters re-acquire a Burgers jump no
+faster, and on the cylinder, whose wake is off every trained limit cycle for tens of time units after a jump of
+Re, p wanders over the range (the jKF's state error 1.7x that of the filter with the constant-p model, against
+1.03x with a quarter; ``docs/design.md``)."""
 
 
 @dataclass(frozen=True)

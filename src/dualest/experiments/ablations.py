@@ -34,8 +34,11 @@ def resolve(study: str | Entry) -> tuple[str, Entry]:
     if isinstance(study, Entry):
         name = next((k for k, e in REGISTRY.items() if e is study), None)
         return (name or study.full().name), study
+    with_variants = sorted(k for k, e in REGISTRY.items() if e.variants)
     if study not in REGISTRY:
-        raise ConfigError(f"unknown study {study!r}; choose from {', '.join(sorted(REGISTRY))}")
+        raise ConfigError(f"unknown study {study!r}; choose from {', '.join(with_variants)}")
+    if not REGISTRY[study].variants:
+        raise ConfigError(f"study {study!r} has no ablation variants; choose from {', '.join(with_variants)}")
     return study, REGISTRY[study]
 
 

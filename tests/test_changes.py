@@ -1,0 +1,161 @@
+"""A parameter that changes while the system runs: the filters that follow it (JAX reference), the known-p(t)
+KF, the reference runs with p(t), and the drift study at its quick size."""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import _shared
+from dualest import pipeline
+from dualest.data import References
+from dualest.errors import ConfigError, DataError
+from dualest.estimators import jax_engine as jx
+from dualest.estimators.params import FilterParams, KFParams, known_p_params, polytopic_operator
+from dualest.estimators.spec import CHANGE_MAX_STD, CHANGE_THRESHOLD, CHANGE_WINDOW, dual_ukf, joint_ukf, known_p_kf, rrom_kf
+from dualest.rom import LinearInterpWeights
+from dualest.tuning import ParameterModel, paper, recommended
+
+W = LinearInterpWeights()
+LAM = 1.0 / CHANGE_WINDOW
+LIMIT = CHANGE_THRESHOLD * math.sqrt(LAM / (2 - LAM))
+
+
+def _truth(params, p_series, seed):
+    """Exact samples of the polytopic model with p changing: x_k = A(p_{k-1}) x_{k-1} + w, y_k = H x_k + v."""
+    rng = np.random.default_rng(seed)
+    Q, H, R = (np.asarray(a) for a in (params.Q, params.H, params.R))
+    x = rng.multivariate_normal(np.asarray(params.m0), np.asarray(params.P0))
+    ys, prev = [], p_series[0]
+    for p in p_series:
+        A = np.asarray(polytopic_operator(params, W, prev))
+        x = A @ x + rng.multivariate_normal(np.zeros(len(x)), Q)
+        ys.append(H @ x + rng.multivariate_normal(np.zeros(H.shape[0]), R))
+        prev = p
+    return np.array(ys)
+
+
+def _params(changes: bool):
+    p = _shared.adaptive_params(3, r=3, m=2, centers=(1.0, 2.0, 3.0), radius=0.95, q=0.01, rv=0.01, p_var0=1 / 3,
+                                q_p=1e-8)
+    return p._replace(p_changes=jnp.asarray(float(changes)))
+
+
+def _run(kind, params, ys):
+    spec = joint_ukf(W) if kind == "jkf" else dual_ukf(W)
+    est = {"jkf": jx.Estimator("jkf", jx.jkf_init, lambda pr, c, y: jx.jkf_step(pr, c, y, weights=W,
+                                                                                 scheme=spec.sigma_points)),
+           "mkf": jx.Estimator("mkf", jx.mkf_init, lambda pr, c, y: jx.mkf_step(pr, c, y, weights=W,
+                                                                                scheme=spec.sigma_points))}[kind]
+    return jax.tree_util.tree_map(np.asarray, jax.vmap(lambda y: est.filter(params, y))(jnp.asarray(ys)))
+
+
+def test_inflation_closed_form():
+    params = _params(True)
+    var = jnp.asarray(1e-4)
+    assert float(jx.change_inflation(params, jnp.asarray(0.5 * LIMIT), var)) == 1.0  # below the threshold
+    assert float(jx.change_inflation(params, jnp.asarray(-2.0 * LIMIT), var)) == pytest.approx(4.0)
+    # never beyond CHANGE_MAX_STD of the prior's standard deviation
+    cap = CHANGE_MAX_STD**2 * float(params.p_var0) / 1e-4
+    assert float(jx.change_inflation(params, jnp.asarray(1e3 * LIMIT), var)) == pytest.approx(cap)
+    assert float(jx.change_inflation(params, jnp.asarray(1e3 * LIMIT), jnp.asarray(1.0))) == 1.0  # already wider
+    assert float(jx.change_inflation(_params(False), jnp.asarray(10 * LIMIT), var)) == 1.0
+    # the running mean: lambda z, unchanged without sensors
+    d = jx.change_drift(jnp.asarray(0.0), 1.0, 0.5, 1.3, 0.41, 2)
+    assert float(d) == pytest.approx(LAM * 0.3 / 0.3)
+    assert float(jx.change_drift(jnp.asarray(0.2), 1.0, 0.5, 1.3, 0.41, 0)) == 0.2
+
+
+@pytest.mark.parametrize("kind", ["jkf", "mkf"])
+def test_a_jump_is_followed_only_when_p_may_change(kind):
+    T, jump = 1200, 300
+    p_series = np.where(np.arange(T) < jump, 1.3, 2.7)
+    ys = np.stack([_truth(_params(False), p_series, s) for s in range(4)])
+    on, off = _run(kind, _params(True), ys), _run(kind, _params(False), ys)
+    err_on, err_off = np.abs(on.p - p_series), np.abs(off.p - p_series)
+    assert err_on[:, -200:].max() < 0.1, err_on[:, -200:].max()
+    assert err_off[:, -200:].min() > 0.3, err_off[:, -200:].min()  # the constant-p model stays behind
+    # the variance was inflated after the jump (never beyond the prior), not before it
+    assert np.all(on.p_var[:, jump:jump + 200].max(axis=1) > 5 * on.p_var[:, jump - 1])
+    assert on.p_var[:, jump:].max() <= CHANGE_MAX_STD**2 * float(_params(True).p_var0) * 1.5
+    # before the jump it is never worse (the constant-p mKF can even settle on a wrong p during its first
+    # convergence, which the inflation undoes)
+    assert np.all(err_on[:, 200:jump].mean(axis=1) <= err_off[:, 200:jump].mean(axis=1) + 0.02)
+
+
+def test_on_a_constant_p_the_filter_is_the_constant_p_filter():
+    p_series = np.full(1500, 2.2)
+    ys = np.stack([_truth(_params(False), p_series, 10 + s) for s in range(6)])
+    on, off = _run("jkf", _params(True), ys), _run("jkf", _params(False), ys)
+    # the normalised corrections are N(0, 1) while the model holds: their running mean stays inside the
+    # threshold almost always, so the estimates are those of the constant-p filter
+    same = np.isclose(on.p, off.p, rtol=0, atol=1e-12)
+    assert same[:, 300:].mean() > 0.9
+    assert np.abs(on.p[:, -1] - 2.2).max() < 1.05 * np.abs(off.p[:, -1] - 2.2).max() + 0.01
+
+
+def test_known_p_series_filter_is_the_known_p_kf_when_p_is_constant_and_follows_a_change():
+    params = _params(False)
+    ys = np.stack([_truth(params, np.full(200, 1.6), s) for s in range(3)])
+    fp = FilterParams(KFParams(*(getattr(known_p_params(params, W, 1.6), f)[0] for f in KFParams._fields)), params)
+    spec = known_p_kf(W)
+    ref = pipeline.run(fp, ys, [spec], p_true=np.full(3, 1.6), engine="jax")["known-p-kf"]
+    for p_true in (np.full((3, 200), 1.6),):
+        got = pipeline.run(fp, ys, [spec], p_true=p_true, engine="numba")["known-p-kf"]
+        np.testing.assert_allclose(got.x, ref.x, rtol=1e-10, atol=1e-12)
+    # a series: the KF with A(p_{k-1}) into step k, checked against an explicit loop
+    series = np.where(np.arange(200) < 80, 1.2, 2.9)[None].repeat(3, 0)
+    got = pipeline.run(fp, ys, [spec], p_true=series, engine="numba")["known-p-kf"]
+    np.testing.assert_array_equal(got.p, series)
+    carry = jx.kf_init(KFParams(None, params.Q, params.H, params.R, params.m0, params.P0, None))
+    for k in range(200):
+        A = polytopic_operator(params, W, series[0, max(k - 1, 0)])
+        carry, out = jx.kf_step(KFParams(A, params.Q, params.H, params.R, params.m0, params.P0, series[0, k]), carry,
+                                jnp.asarray(ys[0, k]))
+    np.testing.assert_allclose(got.x[0, -1], np.asarray(out.x), rtol=1e-9, atol=1e-12)
+    with pytest.raises(DataError, match="one per step"):
+        pipeline.run(fp, ys, [spec], p_true=np.ones((3, 7)))
+    with pytest.raises(DataError, match="finite"):
+        pipeline.run(fp, ys, [spec], p_true=np.where(series > 2, np.nan, series))
+    with pytest.warns(UserWarning, match=r"true p \(t\) \(sequences \[0, 1, 2\]\) outside the training range"):
+        pipeline.run(fp, ys, [spec], p_true=series + 0.5)
+
+
+def test_references_carry_the_true_p_of_every_step():
+    Z = np.zeros((2, 10, 3))
+    series = np.arange(20, dtype=float).reshape(2, 10)
+    refs = References(Z, series[:, 0], np.array([0, 1, 1]), np.array([0, 2, 5]), np.array([0, 0, 1]), 4,
+                      traj_param_series=series)
+    np.testing.assert_array_equal(refs.p_series, [series[0, :4], series[1, 2:6], series[1, 5:9]])
+    plain = References(Z, np.array([3.0, 4.0]), np.array([1, 0]), np.array([0, 0]), np.array([0, 0]), 4)
+    np.testing.assert_array_equal(plain.p_series, [[4.0] * 4, [3.0] * 4])
+    with pytest.raises(DataError, match="traj_param_series"):
+        References(Z, series[:, 0], np.array([0]), np.array([0]), np.array([0]), 4, traj_param_series=series[:, :5])
+
+
+def test_the_parameter_model_option_and_the_presets():
+    assert recommended().tuning.parameter.changes and not paper().tuning.parameter.changes
+    with pytest.raises(ConfigError, match="changes must be True or False"):
+        ParameterModel(changes="yes")
+
+
+def test_burgers_drift_quick_end_to_end(tmp_path):
+    from dualest.experiments.drift import BurgersDriftStudy, run
+
+    res = run(BurgersDriftStudy.quick(), tmp_path / "out", cache_dir=tmp_path / "cache", log=lambda s: None)
+    for f in ("results.json", "series.nc", "summary.md", "figures/drift_jump-up.png"):
+        assert (tmp_path / "out" / f).exists(), f
+    rows = {(r["scenario"], r["estimator"]): r for r in res["rows"]}
+    # the filters that may follow a change beat the constant-p model of p after a jump, and leave a constant p alone
+    for name in ("jkf", "mkf"):
+        assert rows[("jump-down", name)]["p_abs_error_mean"] < 0.5 * rows[("jump-down", name + "-constant-p")]["p_abs_error_mean"]
+        assert rows[("ramp", name)]["ramp_lag"] < 0.5 * rows[("ramp", name + "-constant-p")]["ramp_lag"]
+        assert rows[("constant", name)]["rel_mse_mean"] <= 1.01 * rows[("constant", name + "-constant-p")]["rel_mse_mean"]
+    # the known-p(t) KF is the floor of the adaptive filters after the jump
+    assert rows[("jump-up", "known-p-kf")]["rel_mse_last_third"] < rows[("jump-up", "rrom-kf")]["rel_mse_last_third"]
+    assert {c["scenario"] for c in res["claims"]} == {"jump-up", "jump-down", "ramp", "sinusoid", "constant"}
+    # cached: the second run simulates nothing
+    again = run(BurgersDriftStudy.quick(), tmp_path / "out2", cache_dir=tmp_path / "cache", log=lambda s: None)
+    assert again["rows"] == res["rows"]
