@@ -159,3 +159,29 @@ def test_burgers_drift_quick_end_to_end(tmp_path):
     # cached: the second run simulates nothing
     again = run(BurgersDriftStudy.quick(), tmp_path / "out2", cache_dir=tmp_path / "cache", log=lambda s: None)
     assert again["rows"] == res["rows"]
+
+
+def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):
+    import os
+
+    from dualest.experiments.drift import CylinderDriftStudy, run_cylinder
+    from dualest.systems import cylinder as cyl
+
+    if not cyl.openfoam_available():
+        if os.environ.get("CI"):
+            pytest.fail("CI is set but OpenFOAM is missing: " + cyl.install_hint())
+        pytest.skip("OpenFOAM is not installed: " + cyl.install_hint())
+    study = CylinderDriftStudy.quick()
+    res = run_cylinder(study, tmp_path / "out", cache_dir=cylinder_quick_cache, log=lambda s: None, figures=False)
+    (sc,) = res["scenarios"]
+    assert sc["changes"] == [10.0, 20.0]
+    rows = {r["estimator"]: r for r in res["rows"]}
+    assert set(rows) >= {"rrom-kf", "jkf", "mkf", "known-p-kf", "jkf-constant-p", "mkf-constant-p"}
+    assert len(rows["jkf"]["reacquisition"]) == 2
+    assert all(np.isfinite(r["rel_mse_mean"]) for r in rows.values())
+    # the truth of the run: Re 60, 80 from t = 10, 60 again from t = 20 (snapshots every 0.25)
+    import xarray as xr
+
+    p_true = xr.load_dataset(tmp_path / "out" / "series.nc")["p_true"].values[0]
+    t = 0.25 * np.arange(p_true.size)
+    np.testing.assert_array_equal(p_true, np.where((t >= 10) & (t < 20), 80.0, 60.0))
