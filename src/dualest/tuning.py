@@ -9,8 +9,8 @@ filters are tuned (:class:`Tuning`).  Two presets name the recipes that matter:
 * ``recommended`` — the package's best recipe (what the cylinder study uses; rationale in
   ``docs/design.md``): one joint least-squares fit of ``A(p)`` with piecewise-linear weights, its
   ridge and parameter coordinate chosen by the leave-one-parameter-out error of the known-p Kalman
-  filter, the training mean as state prior, a lifted reconstruction chosen by leave-one-out, and the
-  mKF's recurrent sensitivity.
+  filter, the training mean as state prior, a lifted reconstruction chosen by leave-one-out, the
+  mKF's recurrent sensitivity, and filters of p that follow a change of p (``ParameterModel(changes=True)``).
 
 Every part is a frozen dataclass; a setting that is chosen from the training data is a
 :class:`~dualest.choice.LeaveOneOut`, and an option that does not apply is refused, not ignored.
