@@ -178,5 +178,5 @@ def test_prepare_validates_and_init_carry_is_the_jax_prior():
     c.mean[:] = 7.0  # a fresh copy: the Prepared's prior is untouched
     assert nb.init_carry(prep).mean[0, 0] == float(params.p0)
     m = nb.init_carry(nb.prepare("mkf", params, weights=W))
-    assert isinstance(m, nb.MKFCarry) and m.param.tolist() == [[float(params.p0), float(params.p_var0)]]
+    assert isinstance(m, nb.MKFCarry) and m.param.tolist() == [[float(params.p0), float(params.p_var0), 0.0]]
     assert nb.warmup(("kf",)) >= 0.0

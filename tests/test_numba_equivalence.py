@@ -59,7 +59,7 @@ def compare(spec, params, ys, tol=TOL):
         mean, cov = final.belief
     elif isinstance(final, est.DualCarry):
         mean, cov = final.state
-        assert_close(res.final.param[0], [final.param.mean[0], final.param.cov[0, 0]], tol, "final param")
+        assert_close(res.final.param[0, :2], [final.param.mean[0], final.param.cov[0, 0]], tol, "final param")
     elif isinstance(final, est.BankCarry):
         mean, cov = final.means, final.covs
         assert_close(res.final.logp[0], final.logp, tol, "final log-probabilities")
@@ -265,5 +265,5 @@ def test_a_carry_of_the_wrong_shape_is_a_clear_error():
     with pytest.raises(DataError, match=r"\(mean, cov\)"):
         nb.run(prep, ys[None], carry=(np.zeros((1, r + 1)),))
     mkf = est.engine.prepare(est.dual_ukf(SoftmaxWeights()), params)
-    with pytest.raises(DataError, match=r"\[p, var p\]"):
-        nb.run(mkf, ys[None], carry=(np.zeros((1, r)), np.eye(r)[None], np.zeros((1, 3))))
+    with pytest.raises(DataError, match=r"\[p, var p, drift\]"):
+        nb.run(mkf, ys[None], carry=(np.zeros((1, r)), np.eye(r)[None], np.zeros((1, 4))))

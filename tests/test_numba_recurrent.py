@@ -47,7 +47,7 @@ def compare_recurrent(spec, params, ys, tol=TOL):
         assert_close(getattr(out, f), getattr(ref, f), tol, f)
     assert_close(res.final.mean[0], final.state.mean, tol, "final mean")
     assert_close(res.final.cov[0], final.state.cov, tol, "final cov")
-    assert_close(res.final.param[0], [final.param.mean[0], final.param.cov[0, 0]], tol, "final param")
+    assert_close(res.final.param[0, :2], [final.param.mean[0], final.param.cov[0, 0]], tol, "final param")
     assert_close(res.final.sensitivity[0], final.sensitivity, tol, "final sensitivity")
     return out, ref, res, final
 
@@ -208,6 +208,7 @@ def test_online_recurrent_steps_equal_the_batch_filter(engine, weights):
             assert_close(getattr(out, f), getattr(batch, f)[k], TOL, f"step {k} {f}")
         if engine == "numba":
             mean, cov, param, sens = (a[0] for a in state.carry)
+            param = param[:2]  # [p, var p] (the drift, unused with a constant p: tests/test_numba_changes.py)
         else:
             mean, cov, sens = state.carry.state.mean, state.carry.state.cov, state.carry.sensitivity
             param = [state.carry.param.mean[0], state.carry.param.cov[0, 0]]

@@ -57,10 +57,12 @@ class OnlineFilter(NamedTuple):
 class OnlineState(NamedTuple):
     """Filter state after ``k + 1`` measurements (``k = -1``: the prior).
 
-    ``carry`` is, for the compiled engine, its ``Carry`` ``(mean, cov)`` (the jKF's over ``[p; x]``,
-    the parameter first), for the mKF its ``MKFCarry`` ``(mean, cov, [p, var p], sensitivity)`` or, for
-    the MMKF, its ``MMKFCarry`` ``(means, covs, logp)`` (one KF per local model, their log-probabilities),
-    NumPy arrays with a leading axis of one; for the JAX engine, the estimator's JAX carry.
+    ``carry`` is, for the compiled engine, its ``Carry`` ``(mean, cov)`` (the KFs), for the jKF its
+    ``JKFCarry`` ``(mean, cov, drift)`` (over ``[p; x]``, the parameter first; drift: the running mean of p's
+    normalised corrections), for the mKF its ``MKFCarry`` ``(mean, cov, [p, var p, drift], sensitivity)`` or,
+    for the MMKF, its ``MMKFCarry`` ``(means, covs, logp)`` (one KF per local model, their log-probabilities),
+    NumPy arrays with a leading axis of one; for the JAX engine, the estimator's JAX carry (``JointCarry``,
+    ``DualCarry`` with their drift).
     """
 
     filter: OnlineFilter

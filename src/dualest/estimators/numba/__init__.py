@@ -30,7 +30,8 @@ API (module-level functions over plain NamedTuples, all picklable)::
 Modules: :mod:`.weights` (weight functions and parameter coordinate), :mod:`.linalg`
 (Cholesky, the masked Joseph update), :mod:`.kf`, :mod:`.jkf`, :mod:`.mkf`, :mod:`.mmkf` (one step of
 each filter and its workspace), :mod:`.structs` (the kernels' argument tuples),
-:mod:`.prepare` (validation), :mod:`.runner` (whole trajectories, threads, single steps).
+:mod:`.change` (p's variance when p changes), :mod:`.prepare` (validation), :mod:`.runner` (whole
+trajectories, threads, single steps).
 
 Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
 :class:`dualest.rom.LinearInterpWeights`; sigma points:
@@ -59,7 +60,7 @@ import numpy as np
 
 from .prepare import KINDS, Prepared, check_options, init_carry, prepare, sigma_spec, weight_spec
 from .runner import MeasurementError, Result, run, step
-from .structs import Carry, MKFCarry, MMKFCarry
+from .structs import Carry, JKFCarry, MKFCarry, MMKFCarry
 from .weights import WeightArgs
 
 __all__ = [
@@ -70,6 +71,7 @@ __all__ = [
     "warmup",
     "Prepared",
     "Carry",
+    "JKFCarry",
     "MKFCarry",
     "MMKFCarry",
     "Result",

@@ -1,5 +1,11 @@
 r"""One step of the joint UKF (apROM-jKF) on ``s = [p; x]``, the parameter first.
 
+The step inflates p's row and column of the covariance by :math:`\sqrt\alpha` (the factor of
+:mod:`.change`, 1 unless p may change and its corrections run one way), predicts with the
+unscented transform below, updates exactly on the reported sensors (:func:`.linalg.linear_update`),
+moves the running mean of p's normalised corrections (when a sensor reported), then clips
+p's posterior mean to the training range.
+
 Joint UKF (apROM-jKF), transition
 ---------------------------------
 State :math:`s = [p; x]` (parameter first, as :func:`dualest.estimators.jkf_step`),
@@ -46,6 +52,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from .change import change_drift, change_inflation
 from .linalg import UpdateWork, chol_into, linear_update, symmetrize_into, update_work
 from .weights import _weights_into
 
@@ -76,7 +83,7 @@ def jkf_work(r, m, q):
 
 @njit(cache=True, _nrt=False)
 def jkf_step(mdl, wa, sig, c, y, wk, inn):
-    """Joint UKF step in place on ``c = Carry(mean (r + 1,), cov)`` (see the module docstring).
+    """Joint UKF step in place on ``c = JKFCarry(mean (r + 1,), cov, drift (1,))`` (see the module docstring).
 
     ``mdl``: one trajectory's :class:`~dualest.estimators.numba.structs.AdaptiveModel` (``opsT[j] = ops[j].T``,
     contiguous, so that every inner loop is an axpy along a row); ``wa``: its
@@ -95,6 +102,14 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
     q = ops.shape[0]
     lo = centers[0]
     hi = centers[q - 1]
+    # p's standard deviation (its row and column of P) inflated when its corrections run one way
+    alpha = change_inflation(mdl, c.drift[0], P[0, 0])
+    if alpha > 1.0:
+        g = np.sqrt(alpha)
+        P[0, 0] = P[0, 0] * g * g
+        for i in range(1, n):
+            P[0, i] *= g
+            P[i, 0] *= g
     # Square root: L L^T = (n + lambda)(P + jitter I), lower; L[0, i] = 0 for i >= 1.
     for i in range(n):
         for j in range(n):
@@ -178,7 +193,10 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
             P[1 + a, 1 + b] += 0.5 * (Q[a, b] + Q[b, a])
     for a in range(n):
         mean[a] = mp_[a]
+    p_pred, var_pred = mean[0], P[0, 0]
     nis, k = linear_update(mean, P, 1, mdl.H, mdl.R, y, wk.upd, inn)
+    if k > 0:  # the running mean of p's normalised corrections (of the unclipped posterior)
+        c.drift[0] = change_drift(mdl, c.drift[0], p_pred, var_pred, mean[0], P[0, 0])
     # clip rule on the posterior mean of p
     if mean[0] < lo:
         mean[0] = lo

@@ -1,5 +1,10 @@
 r"""One step of the modular (dual) filter apROM-mKF: a scalar parameter UKF, then a KF at ``p_hat``.
 
+The step multiplies p's variance by the factor of :mod:`.change` (1 unless p may change and its
+corrections run one way) and adds its random walk, updates p with the scalar UKF on the reported
+sensors, moves the running mean of p's normalised corrections (when a sensor reported), clips p,
+then runs the state KF with :math:`A(\hat p_k)`.
+
 Modular filter (apROM-mKF)
 --------------------------
 As :func:`dualest.estimators.mkf_step`: scalar parameter UKF (3 sigma points,
@@ -25,6 +30,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from .change import change_drift, change_inflation
 from .kf import KFWork, kf_step
 from .linalg import chol_into, mix_into, reported_into, symmetrize_into, update_work
 from .structs import Carry, KFModel
@@ -70,7 +76,7 @@ def mkf_work(r, m, q):
 
 @njit(cache=True, _nrt=False)
 def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
-    """Modular (dual) step in place on ``st = MKFCarry(mean, cov, param = [p, var p], sensitivity)``
+    """Modular (dual) step in place on ``st = MKFCarry(mean, cov, param = [p, var p, drift], sensitivity)``
     of one trajectory; returns ``(nis, n_reported)`` of the state update, whose innovation goes to ``inn (m,)``.
 
     ``mdl``: one trajectory's :class:`~dualest.estimators.numba.structs.AdaptiveModel`; ``wa``: its
@@ -95,7 +101,8 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
     lo = centers[0]
     hi = centers[q - 1]
     pm = pstate[0]
-    pv = pstate[1] + qp  # random walk
+    # random walk (p's variance inflated first when its corrections run one way)
+    pv = change_inflation(mdl, pstate[2], pstate[1]) * pstate[1] + qp
     # Observation noise of the parameter filter
     if innov:
         _weights_into(pm, centers, wkind, eps, power, wv)
@@ -226,6 +233,8 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
             for b in range(k):
                 krk += Kt[a, 0] * Rp[idx[a], idx[b]] * Kt[b, 0]
         pv_post = cov + krk
+        # the running mean of p's normalised corrections (of the unclipped posterior)
+        pstate[2] = change_drift(mdl, pstate[2], pm, pv, p_post, pv_post)
     if p_post < lo:
         p_post = lo
     if p_post > hi:

@@ -10,8 +10,9 @@ import numpy as np
 from ...errors import ConfigError, DataError
 from ...filters.unscented import MerweScaledSigmaPoints
 from ...rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
-from ..spec import MMKF_PROB_FLOOR
-from .structs import AdaptiveModel, Carry, KFModel, MKFCarry, MKFFlags, MMKFArgs, MMKFCarry, SigmaArgs
+from ..spec import CHANGE_THRESHOLD, CHANGE_WINDOW, MMKF_PROB_FLOOR
+from .structs import (AdaptiveModel, Carry, ChangeArgs, JKFCarry, KFModel, MKFCarry, MKFFlags, MMKFArgs, MMKFCarry,
+                      SigmaArgs)
 from .weights import W_LINEAR, W_SOFTMAX, WeightArgs
 
 KINDS = ("kf", "jkf", "mkf", "mmkf")
@@ -19,6 +20,9 @@ KINDS = ("kf", "jkf", "mkf", "mmkf")
 # Expected number of dimensions of each parameter leaf without a batch axis.
 _KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
 _AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0, "p_changes": 0}
+
+_CHANGE_LAMBDA = 1.0 / CHANGE_WINDOW
+_CHANGE = ChangeArgs(_CHANGE_LAMBDA, CHANGE_THRESHOLD * float(np.sqrt(_CHANGE_LAMBDA / (2.0 - _CHANGE_LAMBDA))))
 
 
 class Prepared(NamedTuple):
@@ -42,7 +46,7 @@ class Prepared(NamedTuple):
     weights: WeightArgs | None
     sigma: SigmaArgs | None
     flags: MKFFlags | MMKFArgs | None
-    prior: Carry | MKFCarry | MMKFCarry
+    prior: Carry | JKFCarry | MKFCarry | MMKFCarry
     p: np.ndarray | None
 
 
@@ -176,10 +180,11 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     r, m = lv["m0"].shape[1], lv["H"].shape[1]
     Bp = max(a.shape[0] for a in lv.values())
     model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lv["Q"], lv["q_p"], lv["H"],
-                          lv["R"])
+                          lv["R"], lv["p_var0"], lv["p_changes"], _CHANGE)
     one = None
-    if Bp == 1:
-        one = AdaptiveModel(*(a[0] for a in model))._replace(q_p=float(model.q_p[0]))
+    if Bp == 1:  # as adaptive_model_at selects it: the arrays' rows, the scalars as floats
+        one = AdaptiveModel(*(a[0] for a in model[:-1]), _CHANGE)._replace(
+            q_p=float(model.q_p[0]), p_var0=float(model.p_var0[0]), p_changes=float(model.p_changes[0]))
     if kind == "mmkf":
         q = lv["centers"].shape[1]
         prior = MMKFCarry(np.array(np.broadcast_to(batch_rows(lv["m0"], Bp)[:, None], (Bp, q, r)), order="C"),
@@ -194,8 +199,9 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
         M0[:, 1:] = lv["m0"]
         C0[:, 0, 0] = lv["p_var0"]
         C0[:, 1:, 1:] = lv["P0"]
-        return Prepared("jkf", r, m, Bp, model, one, wa, sigma_spec(scheme, r + 1), None, Carry(M0, C0), None)
-    param = np.empty((Bp, 2))
+        return Prepared("jkf", r, m, Bp, model, one, wa, sigma_spec(scheme, r + 1), None,
+                        JKFCarry(M0, C0, np.zeros((Bp, 1))), None)
+    param = np.zeros((Bp, 3))  # [p, var p, drift]
     param[:, 0] = lv["p0"]
     param[:, 1] = lv["p_var0"]
     prior = MKFCarry(batch_rows(lv["m0"], Bp), batch_rows(lv["P0"], Bp), param, np.zeros((Bp, r)))
@@ -203,9 +209,9 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     return Prepared("mkf", r, m, Bp, model, one, wa, sigma_spec(scheme, 1), flags, prior, None)
 
 
-def init_carry(prep: Prepared) -> Carry | MKFCarry | MMKFCarry:
+def init_carry(prep: Prepared) -> Carry | JKFCarry | MKFCarry | MMKFCarry:
     """The prior (``k = -1``) as new arrays with a leading axis of ``prep.batch``, as the JAX ``init``
-    (:func:`dualest.estimators.kf_init`, ``jkf_init``: ``[p; x]``, ``mkf_init``, ``mmkf_init``)."""
+    (:func:`dualest.estimators.kf_init`, ``jkf_init``: ``[p; x]``, ``mkf_init``, ``mmkf_init``; drifts zero)."""
     return prep.prior.__class__(*(a.copy() for a in prep.prior))
 
 
@@ -230,21 +236,26 @@ def _as_mmkf_carry(prep: Prepared, carry, B: int) -> MMKFCarry:
     return MMKFCarry(*arrs)
 
 
-def as_carry(prep: Prepared, carry, B: int) -> Carry | MKFCarry | MMKFCarry:
-    """A user-given carry for ``prep``, checked: a :class:`Carry` / :class:`MKFCarry` / :class:`MMKFCarry` (or a
-    plain tuple of its arrays) with leading axes of 1 or ``B``; the mKF's may omit the sensitivity (then zero).
+def as_carry(prep: Prepared, carry, B: int) -> Carry | JKFCarry | MKFCarry | MMKFCarry:
+    """A user-given carry for ``prep``, checked: a :class:`Carry` / :class:`JKFCarry` / :class:`MKFCarry` /
+    :class:`MMKFCarry` (or a plain tuple of its arrays) with leading axes of 1 or ``B``; the mKF's may omit the
+    sensitivity (then zero), the jKF's and the mKF's the drift (then zero, as in the prior: a carry without
+    it continues a run exactly only when p is constant, ``p_changes`` 0).
 
     ``(mean, cov)`` must be ``(1 or B, n)``, ``(1 or B, n, n)`` with ``n = r + 1`` for the
-    jKF (state ``[p; x]``) and ``n = r`` otherwise.  The arrays are returned as they are
+    jKF (state ``[p; x]``) and ``n = r`` otherwise; the jKF's drift ``(1 or B, 1)`` (or ``(1 or B,)``), the
+    mKF's param ``[p, var p, drift]`` (or ``[p, var p]``) ``(1 or B, 3)``.  The arrays are returned as they are
     when they already are C-contiguous float64 (the kernels only read them).
     """
     if prep.kind == "mmkf":
         return _as_mmkf_carry(prep, carry, B)
     n = state_dim(prep)
-    if prep.kind != "mkf" and len(carry) != 2:
-        raise DataError(f"a {prep.kind} carry is (mean, cov), got {len(carry)} arrays")
+    if prep.kind == "kf" and len(carry) != 2:
+        raise DataError(f"a kf carry is (mean, cov), got {len(carry)} arrays")
+    if prep.kind == "jkf" and len(carry) not in (2, 3):
+        raise DataError(f"a jkf carry is (mean, cov) or (mean, cov, drift), got {len(carry)} arrays")
     if prep.kind == "mkf" and len(carry) not in (3, 4):
-        raise DataError(f"an mKF carry is (mean, cov, [p, var p], sensitivity), got {len(carry)} arrays")
+        raise DataError(f"an mKF carry is (mean, cov, [p, var p, drift], sensitivity), got {len(carry)} arrays")
     mean = np.ascontiguousarray(carry[0], dtype=float)
     cov = np.ascontiguousarray(carry[1], dtype=float)
     if mean.ndim == 1:
@@ -257,13 +268,24 @@ def as_carry(prep: Prepared, carry, B: int) -> Carry | MKFCarry | MMKFCarry:
     for name, a in (("mean", mean), ("cov", cov)):
         if a.shape[0] not in (1, B):
             raise DataError(f"the carry's {name} has a batch axis of {a.shape[0]}, but there are {B} sequences")
-    if prep.kind != "mkf":
+    if prep.kind == "kf":
         return Carry(mean, cov)
+    if prep.kind == "jkf":
+        if len(carry) == 2:
+            return JKFCarry(mean, cov, np.zeros((1, 1)))
+        drift = np.ascontiguousarray(carry[2], dtype=float)
+        if drift.ndim < 2:
+            drift = drift.reshape(-1, 1)
+        if drift.ndim != 2 or drift.shape[1] != 1 or drift.shape[0] not in (1, B):
+            raise DataError(f"the jKF carry's drift must be (1 or {B}, 1), got shape {np.shape(carry[2])}")
+        return JKFCarry(mean, cov, drift)
     param = np.ascontiguousarray(carry[2], dtype=float)
     if param.ndim == 1:
         param = param[None]
-    if param.ndim != 2 or param.shape[1] != 2 or param.shape[0] not in (1, B):
-        raise DataError(f"the mKF carry's [p, var p] must be (1 or {B}, 2), got shape {np.shape(carry[2])}")
+    if param.ndim != 2 or param.shape[1] not in (2, 3) or param.shape[0] not in (1, B):
+        raise DataError(f"the mKF carry's [p, var p, drift] must be (1 or {B}, 3), got shape {np.shape(carry[2])}")
+    if param.shape[1] == 2:
+        param = np.concatenate([param, np.zeros((param.shape[0], 1))], axis=1)
     if len(carry) == 4 and not prep.flags.recurrent and np.asarray(carry[3]).any():
         raise DataError("a nonzero sensitivity in the carry needs the mKF's sensitivity 'recurrent'")
     if len(carry) == 3:

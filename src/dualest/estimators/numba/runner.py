@@ -29,17 +29,18 @@ from .kf import kf_step, kf_work
 from .mkf import mkf_step, mkf_work
 from .mmkf import mmkf_step, mmkf_work
 from .prepare import Prepared, as_carry, batch_rows, check_ys, init_carry
-from .structs import Carry, MKFCarry, MMKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
+from .structs import Carry, JKFCarry, MKFCarry, MMKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
 
 
 class Result(NamedTuple):
     """Output of :func:`run`: ``estimates``, an :class:`dualest.estimators.Estimate` of NumPy arrays with
     leading axes ``(batch, time)`` (``innovation`` included), and ``final``, the last posterior
-    (a :class:`~dualest.estimators.numba.structs.Carry`, :class:`~dualest.estimators.numba.structs.MKFCarry` or
-    :class:`~dualest.estimators.numba.structs.MMKFCarry`, one row per sequence)."""
+    (a :class:`~dualest.estimators.numba.structs.Carry`, :class:`~dualest.estimators.numba.structs.JKFCarry`,
+    :class:`~dualest.estimators.numba.structs.MKFCarry` or :class:`~dualest.estimators.numba.structs.MMKFCarry`,
+    one row per sequence)."""
 
     estimates: est.Estimate
-    final: Carry | MKFCarry | MMKFCarry
+    final: Carry | JKFCarry | MKFCarry | MMKFCarry
 
 
 # =========================================================================== kernels
@@ -72,11 +73,12 @@ def kf_run(rows, mdl, carry, ys, out):
 
 @njit(cache=True, nogil=True)
 def jkf_run(rows, mdl, wa, sig, carry, ys, out):
-    """The joint UKF over trajectories ``rows``; ``mdl`` a batched :class:`AdaptiveModel`, ``carry`` over ``[p; x]``."""
+    """The joint UKF over trajectories ``rows``; ``mdl`` a batched :class:`AdaptiveModel`, ``carry`` a
+    :class:`JKFCarry` over ``[p; x]``."""
     wk = jkf_work(carry.mean.shape[1] - 1, ys.shape[2], mdl.ops.shape[1])
     for b in range(rows[0], rows[1]):
         mb = adaptive_model_at(mdl, b)
-        c = Carry(carry.mean[b].copy(), carry.cov[b].copy())
+        c = JKFCarry(carry.mean[b].copy(), carry.cov[b].copy(), carry.drift[b].copy())
         for t in range(ys.shape[1]):
             nis, k = jkf_step(mb, wa, sig, c, ys[b, t], wk, out.innovation[b, t])
             _record(out, b, t, c.mean, c.cov, 1, nis, k)
@@ -84,6 +86,7 @@ def jkf_run(rows, mdl, wa, sig, carry, ys, out):
             out.p_var[b, t] = c.cov[0, 0]
         carry.mean[b] = c.mean
         carry.cov[b] = c.cov
+        carry.drift[b] = c.drift
 
 
 @njit(cache=True, nogil=True)
@@ -154,11 +157,12 @@ def kf_once(mdl, carry, y, out, wk):
 
 @njit(cache=True, _nrt=False)
 def jkf_once(mdl, wa, sig, carry, y, out, wk):
-    """One joint-UKF step of one trajectory (as :func:`kf_once`); returns ``(p, var p, nis, k)``."""
+    """One joint-UKF step of one trajectory (as :func:`kf_once`, ``carry`` a :class:`JKFCarry`); returns
+    ``(p, var p, nis, k)``."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, 0.0, 0.0, -1 - bad
-    c = Carry(carry.mean[0], carry.cov[0])
+    c = JKFCarry(carry.mean[0], carry.cov[0], carry.drift[0])
     nis, k = jkf_step(mdl, wa, sig, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 1, out)
     return c.mean[0], c.cov[0, 0], nis, k
@@ -236,7 +240,8 @@ def _launch(kernel, B: int, args: tuple, threads: int) -> None:
 def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
     """Filter every sequence of ``ys (batch, time, m)`` (NaN = missing sensor) from ``carry`` (default: the prior).
 
-    ``carry``: a :class:`~dualest.estimators.numba.structs.Carry` / ``MKFCarry`` (or tuple of its arrays,
+    ``carry``: a :class:`~dualest.estimators.numba.structs.Carry` / ``JKFCarry`` / ``MKFCarry`` / ``MMKFCarry``
+    (or tuple of its arrays,
     see :func:`dualest.estimators.numba.prepare.as_carry`) with leading axes of 1 or batch, e.g. the
     ``final`` of a previous run; ``threads``: threads across sequences (default: one per CPU).
     """
@@ -335,7 +340,7 @@ def _as_y(y, m: int) -> np.ndarray:
 _nd = np.ndarray
 
 
-def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry | MMKFCarry, est.Estimate]:
+def step(prep: Prepared, carry, y) -> tuple[Carry | JKFCarry | MKFCarry | MMKFCarry, est.Estimate]:
     """One predict/update of one sequence with the measurement ``y (m,)`` (NaN = missing sensor).
 
     ``prep`` must hold the parameters of one sequence (``prep.batch == 1``) and ``carry`` have
@@ -369,7 +374,7 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry | MMKFCarry, est.Es
             ok = (par.__class__ is _nd and sen.__class__ is _nd and par.dtype is _F8 and sen.dtype is _F8
                   and par.shape == pp.shape and sen.shape == ps.shape and par.strides == pp.strides
                   and sen.strides == ps.strides)
-        elif ok and kind == "mmkf":
+        elif ok and kind in ("jkf", "mmkf"):  # the jKF's drift, the MMKF's logp
             lp, pl = carry[2], prior[2]
             ok = lp.__class__ is _nd and lp.dtype is _F8 and lp.shape == pl.shape and lp.strides == pl.strides
     else:
@@ -386,7 +391,7 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | MKFCarry | MMKFCarry, est.Es
     x, x_var, inn = np.empty(r), np.empty(r), np.empty(prep.m)
     out = _tuple_new(StepOut, (x, x_var, inn))
     if kind == "jkf":
-        new = _tuple_new(Carry, (carry[0].copy(), carry[1].copy()))
+        new = _tuple_new(JKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy()))
         p, p_var, nis, k = ent(one, prep.weights, prep.sigma, new, y, out, wk)
     elif kind == "mkf":
         new = _tuple_new(MKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy(), carry[3].copy()))

@@ -4,7 +4,7 @@ numba compiles a NamedTuple argument to a struct of its fields, so grouping the
 kernels' arguments costs nothing at run time and makes every access a named one.
 The model tuples are used in two forms: with a leading batch axis of 1 (shared) or
 B (one entry per trajectory) on every leaf, as built by :func:`dualest.estimators.numba.prepare`
-and taken by the run kernels, and without it (one trajectory, ``q_p`` a float), as
+and taken by the run kernels, and without it (one trajectory, its scalars floats), as
 selected by :func:`kf_model_at` / :func:`adaptive_model_at` and taken by the steps.
 Every array is float64 and C-contiguous (one compiled signature per kernel).
 """
@@ -27,8 +27,20 @@ class KFModel(NamedTuple):
     R: np.ndarray  # (m, m)
 
 
+class ChangeArgs(NamedTuple):
+    """Constants of the inflation of p's variance when p changes (:data:`dualest.estimators.spec.CHANGE_WINDOW`):
+    ``lam = 1 / CHANGE_WINDOW``, the weight of a step in the running mean of p's normalised corrections, and
+    ``limit = CHANGE_THRESHOLD sqrt(lam / (2 - lam))``, the mean above which the variance is inflated (runtime
+    values, so that numba's disk cache never holds stale ones)."""
+
+    lam: float
+    limit: float
+
+
 class AdaptiveModel(NamedTuple):
-    """Polytopic model of the jKF and mKF: ``A(p) = sum_j w_j(clip p) ops[j]``, random walk ``q_p`` of p."""
+    """Polytopic model of the jKF and mKF: ``A(p) = sum_j w_j(clip p) ops[j]``, random walk ``q_p`` of p,
+    and whether p may change (``p_changes`` 1.0: p's variance is inflated, up to ``p_var0``, when its
+    corrections run one way; see :mod:`dualest.estimators.numba.change`)."""
 
     ops: np.ndarray  # (q, r, r) local operators
     opsT: np.ndarray  # (q, r, r): each one transposed, contiguous
@@ -37,6 +49,9 @@ class AdaptiveModel(NamedTuple):
     q_p: np.ndarray | float  # (batch,) or, for one trajectory, a float
     H: np.ndarray  # (m, r)
     R: np.ndarray  # (m, m)
+    p_var0: np.ndarray | float  # (batch,) or a float: p's prior variance, the cap of the inflation
+    p_changes: np.ndarray | float  # (batch,) or a float: 1.0 p may change, 0.0 constant
+    change: ChangeArgs  # shared by all trajectories
 
 
 class SigmaArgs(NamedTuple):
@@ -66,18 +81,27 @@ class MMKFArgs(NamedTuple):
 
 
 class Carry(NamedTuple):
-    """State of a KF (over x, ``n = r``) or of the jKF (over ``[p; x]``, ``n = r + 1``, the parameter first).
-
-    Batched: ``mean (batch, n)``, ``cov (batch, n, n)``; in a step kernel, one trajectory's rows.
-    """
+    """State of a KF over x: ``mean (batch, r)``, ``cov (batch, r, r)``; in a step kernel, one trajectory's rows."""
 
     mean: np.ndarray
     cov: np.ndarray
 
 
+class JKFCarry(NamedTuple):
+    """State of the jKF: ``mean (batch, n)``, ``cov (batch, n, n)`` over ``[p; x]`` (``n = r + 1``, the
+    parameter first) and ``drift (batch, 1)``, the running mean of p's normalised corrections (as
+    :class:`dualest.estimators.JointCarry`).  In a step kernel, one trajectory's rows (``drift (1,)``,
+    written in place)."""
+
+    mean: np.ndarray
+    cov: np.ndarray
+    drift: np.ndarray
+
+
 class MKFCarry(NamedTuple):
     """State of the mKF: the state filter ``mean (batch, r)``, ``cov (batch, r, r)``, the parameter
-    filter ``param (batch, 2) = [p, var p]`` and ``sensitivity (batch, r) = d x_hat / d p`` (zero unless
+    filter ``param (batch, 3) = [p, var p, drift]`` (drift: the running mean of p's normalised corrections,
+    as :class:`dualest.estimators.DualCarry`) and ``sensitivity (batch, r) = d x_hat / d p`` (zero unless
     the sensitivity is "recurrent").  In a step kernel, one trajectory's rows."""
 
     mean: np.ndarray
@@ -131,6 +155,7 @@ def kf_model_at(mdl, b):
 
 @njit(cache=True)
 def adaptive_model_at(mdl, b):
-    """Trajectory ``b``'s :class:`AdaptiveModel` of a batched one (``q_p`` a float)."""
+    """Trajectory ``b``'s :class:`AdaptiveModel` of a batched one (``q_p``, ``p_var0``, ``p_changes`` floats)."""
     return AdaptiveModel(mdl.ops[bi(mdl.ops, b)], mdl.opsT[bi(mdl.opsT, b)], mdl.centers[bi(mdl.centers, b)],
-                         mdl.Q[bi(mdl.Q, b)], mdl.q_p[bi(mdl.q_p, b)], mdl.H[bi(mdl.H, b)], mdl.R[bi(mdl.R, b)])
+                         mdl.Q[bi(mdl.Q, b)], mdl.q_p[bi(mdl.q_p, b)], mdl.H[bi(mdl.H, b)], mdl.R[bi(mdl.R, b)],
+                         mdl.p_var0[bi(mdl.p_var0, b)], mdl.p_changes[bi(mdl.p_changes, b)], mdl.change)
