@@ -66,6 +66,8 @@ def test_inflation_closed_form():
     d = jx.change_drift(jnp.asarray(0.0), 1.0, 0.5, 1.3, 0.41, 2)
     assert float(d) == pytest.approx(LAM * 0.3 / 0.3)
     assert float(jx.change_drift(jnp.asarray(0.2), 1.0, 0.5, 1.3, 0.41, 0)) == 0.2
+    # an update that says nothing about p (its variance drop below round-off) counts as z = 0
+    assert float(jx.change_drift(jnp.asarray(0.2), 1.0, 0.5, 1.3, 0.5 * (1 - 1e-15), 2)) == pytest.approx(0.2 * (1 - LAM))
 
 
 @pytest.mark.parametrize("kind", ["jkf", "mkf"])
@@ -174,7 +176,7 @@ def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):
     study = CylinderDriftStudy.quick()
     res = run_cylinder(study, tmp_path / "out", cache_dir=cylinder_quick_cache, log=lambda s: None, figures=False)
     (sc,) = res["scenarios"]
-    assert sc["changes"] == [10.0, 20.0]
+    assert list(sc["changes"]) == [10.0, 20.0]
     rows = {r["estimator"]: r for r in res["rows"]}
     assert set(rows) >= {"rrom-kf", "jkf", "mkf", "known-p-kf", "jkf-constant-p", "mkf-constant-p"}
     assert len(rows["jkf"]["reacquisition"]) == 2

@@ -61,6 +61,11 @@ SPECS = {
 }
 
 
+DRIFT_TOL = 1e-7
+"""The drift divides a correction by the square root of a variance drop, which loses the digits the drop cancels
+(a drop of 1e-8 of the variance: ~1e-9 absolute), so it is compared more loosely than the estimates."""
+
+
 def drift_of(carry):
     """The drift of a compiled jKF / mKF carry (one row)."""
     return float(carry.drift[0, 0]) if isinstance(carry, nb.JKFCarry) else float(carry.param[0, 2])
@@ -71,13 +76,17 @@ def test_compiled_filters_follow_a_jump_as_the_jax_reference(name):
     params, ys = jump_problem(seed=1)
     out, _ = compare(SPECS[name], params, ys)  # estimates and final carry to 1e-9
     final, _ = jax_run(SPECS[name], params, ys)
-    assert_close(drift_of(numba_run(SPECS[name], params, ys).final), float(final.drift), TOL, "final drift")
+    assert_close(drift_of(numba_run(SPECS[name], params, ys).final), float(final.drift), DRIFT_TOL, "final drift")
     # the inflation fired: p's variance rose well above its converged value after the jump
-    assert np.max(out.p_var[T_JUMP:]) > 10 * out.p_var[T_JUMP - 1]
-    if name != "mkf-sensor":  # (that one's parameter filter, with R alone as its noise, is overconfident here)
-        # p followed the jump, which it does not without the inflation
-        const = numba_run(SPECS[name], params._replace(p_changes=jnp.asarray(0.0)), ys).estimates
-        assert np.mean(np.abs(out.p[-100:] - P_AFTER)) < 0.1 < np.mean(np.abs(const.p[0, -100:] - P_AFTER))
+    cap = est.spec.CHANGE_MAX_STD**2 * float(params.p_var0)  # the largest variance the inflation makes
+    assert np.max(out.p_var[T_JUMP:]) > min(5 * out.p_var[T_JUMP - 1], 0.9 * cap)
+    const = numba_run(SPECS[name], params._replace(p_changes=jnp.asarray(0.0)), ys).estimates
+    err, err_const = np.mean(np.abs(out.p[-100:] - P_AFTER)), np.mean(np.abs(const.p[0, -100:] - P_AFTER))
+    if name.startswith("jkf"):  # p followed the jump, which it does not without the inflation
+        assert err < 0.1 < err_const
+    else:  # the mKF sees p through one model step: with p's std capped at CHANGE_MAX_STD of the prior's it
+        # stalls on this jump of half the range (docs/design.md), but is never pushed further off
+        assert err <= err_const + 0.05
 
 
 @pytest.mark.parametrize("name", ["jkf", "mkf-recurrent"])
@@ -135,7 +144,7 @@ def test_online_steps_equal_the_batch_filter_when_p_changes(name, engine):
         for f in est.Estimate._fields:
             assert_close(getattr(out, f), getattr(batch, f)[k], TOL, f"step {k} {f}")
         drift = drift_of(state.carry) if engine == "numba" else float(state.carry.drift)
-        assert_close(drift, float(ref.drift), TOL, f"step {k} drift")
+        assert_close(drift, float(ref.drift), DRIFT_TOL, f"step {k} drift")
     assert np.max(batch.p_var[T_JUMP:]) > 30 * batch.p_var[T_JUMP - 1]  # the inflation fired
 
 

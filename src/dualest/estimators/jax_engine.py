@@ -71,7 +71,7 @@ from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
 from .params import AdaptiveParams, Estimate, KFParams, polytopic_operator
-from .spec import CHANGE_MAX_STD, CHANGE_THRESHOLD, CHANGE_WINDOW, MMKF_PROB_FLOOR
+from .spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
 
 
 def _mask(y):
@@ -111,23 +111,23 @@ def known_p_series_filter(params: AdaptiveParams, weights: WeightFunction, p_ser
 
 # --------------------------------------------------------------------------- a parameter that changes
 
-_CHANGE_LAMBDA = 1.0 / CHANGE_WINDOW
-_CHANGE_LIMIT = CHANGE_THRESHOLD * math.sqrt(_CHANGE_LAMBDA / (2.0 - _CHANGE_LAMBDA))
-
-
 def change_inflation(params: AdaptiveParams, drift, p_var):
     """The factor on p's variance before a prediction (:data:`dualest.estimators.spec.CHANGE_WINDOW`): 1 unless
     ``params.p_changes`` and the mean normalised correction ``drift`` exceeds the threshold; never beyond
     ``CHANGE_MAX_STD^2`` times the prior variance ``p_var0``."""
-    a = (drift / _CHANGE_LIMIT) ** 2
+    a = (drift / CHANGE_LIMIT) ** 2
     cap = jnp.maximum(CHANGE_MAX_STD**2 * params.p_var0 / jnp.maximum(p_var, 1e-300), 1.0)
     return jnp.where(params.p_changes > 0, jnp.clip(a, 1.0, cap), 1.0)
 
 
 def change_drift(drift, p_pred, var_pred, p_post, var_post, k):
-    """The running mean of the normalised corrections of p after one update (unchanged by a step without sensors)."""
-    z = (p_post - p_pred) / jnp.sqrt(jnp.maximum(var_pred - var_post, 1e-300))
-    return jnp.where(k > 0, (1.0 - _CHANGE_LAMBDA) * drift + _CHANGE_LAMBDA * z, drift)
+    """The running mean of the normalised corrections of p after one update (unchanged by a step without sensors).
+    An update whose variance drop is below round-off (``<= 1e-12`` of the predicted variance: it says nothing
+    about p) counts as ``z = 0``: its correction over the rounded drop would be noise without bound."""
+    drop = var_pred - var_post
+    informative = drop > 1e-12 * var_pred
+    z = jnp.where(informative, (p_post - p_pred) / jnp.sqrt(jnp.where(informative, drop, 1.0)), 0.0)
+    return jnp.where(k > 0, (1.0 - CHANGE_LAMBDA) * drift + CHANGE_LAMBDA * z, drift)
 
 
 # --------------------------------------------------------------------------- joint UKF

@@ -13,6 +13,7 @@ the true p: the reference line, only when p is known).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -59,6 +60,10 @@ training range: 0.072 of the range).  Measured: with the whole prior's, the filt
 faster, and on the cylinder, whose wake is off every trained limit cycle for tens of time units after a jump of
 Re, p wanders over the range (the jKF's state error 1.7x that of the filter with the constant-p model, against
 1.03x with a quarter; ``docs/design.md``)."""
+
+CHANGE_LAMBDA = 1.0 / CHANGE_WINDOW
+CHANGE_LIMIT = CHANGE_THRESHOLD * math.sqrt(CHANGE_LAMBDA / (2.0 - CHANGE_LAMBDA))
+"""The weight of a step in the running mean and the mean above which p's variance is inflated (both engines)."""
 
 
 @dataclass(frozen=True)

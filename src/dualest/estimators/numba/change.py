@@ -3,9 +3,10 @@ r"""A parameter that changes: the inflation of p's variance and the running mean
 As :func:`dualest.estimators.jax_engine.change_inflation` and ``change_drift``
 (:data:`dualest.estimators.spec.CHANGE_WINDOW`): each update with at least one sensor moves
 :math:`\bar z \leftarrow (1 - \lambda) \bar z + \lambda z`, :math:`z = (p^+ - p^-) / \sqrt{P^- - P^+}`
-(the unclipped posterior), and, when ``p_changes``, the next prediction multiplies p's variance by
-:math:`\mathrm{clip}((\bar z / L)^2, 1, \max(p_{var,0} / P_{pp}, 1))`; with ``p_changes`` 0 the factor is 1
-(the filters skip the inflation) and :math:`\bar z` is kept but unused.
+(the unclipped posterior; 0 for an update whose variance drop is below round-off), and, when ``p_changes``,
+the next prediction multiplies p's variance by
+:math:`\mathrm{clip}((\bar z / L)^2, 1, \max(c\, p_{var,0} / P_{pp}, 1))`, :math:`c = \text{CHANGE\_MAX\_STD}^2`;
+with ``p_changes`` 0 the factor is 1 (the filters skip the inflation) and :math:`\bar z` is kept but unused.
 """
 
 from __future__ import annotations
@@ -17,11 +18,12 @@ from numba import njit
 @njit(cache=True, _nrt=False)
 def change_inflation(mdl, drift, p_var):
     """The factor on p's variance ``p_var`` before a prediction, for the running mean ``drift`` (1 unless
-    ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit``; never beyond ``mdl.p_var0``)."""
+    ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit``; never beyond ``mdl.change.max_var``
+    times ``mdl.p_var0``)."""
     if not mdl.p_changes > 0.0:
         return 1.0
     a = (drift / mdl.change.limit) ** 2
-    cap = max(mdl.p_var0 / max(p_var, 1e-300), 1.0)
+    cap = max(mdl.change.max_var * mdl.p_var0 / max(p_var, 1e-300), 1.0)
     return min(max(a, 1.0), cap)
 
 
@@ -29,5 +31,6 @@ def change_inflation(mdl, drift, p_var):
 def change_drift(mdl, drift, p_pred, var_pred, p_post, var_post):
     """The running mean of p's normalised corrections after an update with at least one sensor."""
     lam = mdl.change.lam
-    z = (p_post - p_pred) / np.sqrt(max(var_pred - var_post, 1e-300))
+    drop = var_pred - var_post
+    z = (p_post - p_pred) / np.sqrt(drop) if drop > 1e-12 * var_pred else 0.0
     return (1.0 - lam) * drift + lam * z

@@ -10,7 +10,7 @@ import numpy as np
 from ...errors import ConfigError, DataError
 from ...filters.unscented import MerweScaledSigmaPoints
 from ...rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
-from ..spec import CHANGE_THRESHOLD, CHANGE_WINDOW, MMKF_PROB_FLOOR
+from ..spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
 from .structs import (AdaptiveModel, Carry, ChangeArgs, JKFCarry, KFModel, MKFCarry, MKFFlags, MMKFArgs, MMKFCarry,
                       SigmaArgs)
 from .weights import W_LINEAR, W_SOFTMAX, WeightArgs
@@ -21,8 +21,7 @@ KINDS = ("kf", "jkf", "mkf", "mmkf")
 _KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
 _AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0, "p_changes": 0}
 
-_CHANGE_LAMBDA = 1.0 / CHANGE_WINDOW
-_CHANGE = ChangeArgs(_CHANGE_LAMBDA, CHANGE_THRESHOLD * float(np.sqrt(_CHANGE_LAMBDA / (2.0 - _CHANGE_LAMBDA))))
+_CHANGE = ChangeArgs(CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD**2)
 
 
 class Prepared(NamedTuple):
