@@ -40,6 +40,14 @@ use each node's own Gram block (one ``dsyrk`` per node, over the snapshots of
 its trajectories).  About ``2 power_iters + 3`` passes with k columns: far fewer flops
 than the full Gram when :math:`k \ll N`.
 
+Passes over the data
+--------------------
+The fit (:func:`fit_from_passes`) touches the snapshots only through three passes: the Gram matrix
+(of all snapshots, or of one node's), :math:`X^T W` and :math:`Z Q` for thin :math:`W, Q`.
+:class:`ArrayPasses` makes them on an in-memory array; :class:`dualest.rom.outofcore.DaskPasses`
+makes them blockwise over chunks of space of a zarr store, so the same algebra fits data larger
+than memory.
+
 """
 
 from __future__ import annotations
@@ -74,28 +82,55 @@ def _gram(M: np.ndarray) -> np.ndarray:
     return G
 
 
-def _randomized_pod(Z: np.ndarray, rank: int, oversample: int, power_iters: int, seed: int):
+class ArrayPasses:
+    """The passes over the snapshots that the tall fit makes, on an in-memory ``(m, T, n)`` array.
+
+    The fit (:func:`fit_from_passes`) touches the big matrix only through these three methods; everything
+    else is algebra on ``(snapshots x snapshots)`` or ``(snapshots x rank)`` matrices.
+    :class:`dualest.rom.outofcore.DaskPasses` is the same interface on a chunked (zarr/dask) store.
+    """
+
+    def __init__(self, Z: np.ndarray):
+        self.Z = np.ascontiguousarray(Z, dtype=float)
+        self.shape = self.Z.shape
+
+    def gram(self, trajs=None) -> np.ndarray:
+        """Gram matrix of the snapshots of trajectories ``trajs`` (all when None), row ``i*T + t``."""
+        Z = self.Z if trajs is None else self.Z[np.asarray(trajs)]
+        return _gram(Z.reshape(-1, self.shape[2]))
+
+    def xt_times(self, W: np.ndarray) -> np.ndarray:
+        """``X^T W = sum_i Z[i, :-1]^T W[i]`` for ``W (m, T-1, k)``: ``(n, k)``."""
+        out = np.zeros((self.shape[2], W.shape[-1]))
+        for i in range(self.shape[0]):
+            out += self.Z[i, :-1].T @ W[i]
+        return out
+
+    def times(self, Q: np.ndarray) -> np.ndarray:
+        """``Z Q`` for ``Q (n, k)``: ``(m, T, k)``."""
+        return np.stack([z @ Q for z in self.Z])
+
+
+def _randomized_pod(passes, rank: int, oversample: int, power_iters: int, seed: int):
     """Leading ``rank`` singular triplets of ``X`` (all but each trajectory's last snapshot) by a range finder."""
-    q, T, n = Z.shape
+    q, T, n = passes.shape
     k = min(rank + oversample, q * (T - 1))
     rng = np.random.default_rng(seed)
     Om = rng.standard_normal((q, T - 1, k))
-
-    def XT_times(W):  # X^T W: (n, k) for W (q, T-1, k)
-        return sum(Z[i, :-1].T @ W[i] for i in range(q))
-
-    def X_times(Qm):  # X Qm: (q, T-1, k)
-        return np.stack([Z[i, :-1] @ Qm for i in range(q)])
-
-    Qm = np.linalg.qr(XT_times(Om))[0]
+    Qm = np.linalg.qr(passes.xt_times(Om))[0]
     for _ in range(power_iters):
-        W = X_times(Qm)
+        W = passes.times(Qm)[:, :-1]
         W = np.linalg.qr(W.reshape(-1, k))[0].reshape(q, T - 1, k)
-        Qm = np.linalg.qr(XT_times(W))[0]
-    B = X_times(Qm).reshape(-1, k)  # = (Qm^T X)^T, (N, k)
+        Qm = np.linalg.qr(passes.xt_times(W))[0]
+    B = passes.times(Qm)[:, :-1].reshape(-1, k)  # = (Qm^T X)^T, (N, k)
     Vb, s, Ubt = scipy.linalg.svd(B, full_matrices=False, lapack_driver="gesdd", check_finite=False)
     U = Qm @ Ubt[:rank].T
     return U, s[:rank], Vb[:, :rank]
+
+
+def _check_method(method: str) -> None:
+    if method not in ("gram", "randomized"):
+        raise ConfigError(f"unknown tall ROM fit method {method!r}; expected 'gram' or 'randomized'")
 
 
 def fit_tall(train, rank: int, *, weights, local_fit: str = "dmd", local_rank: int | None = None, degree: int = 1,
@@ -105,29 +140,35 @@ def fit_tall(train, rank: int, *, weights, local_fit: str = "dmd", local_rank: i
 
     Returns :class:`Models` (and a :class:`FitInfo` when ``return_info``).
     """
-    if method not in ("gram", "randomized"):
-        raise ConfigError(f"unknown tall ROM fit method {method!r}; expected 'gram' or 'randomized'")
+    _check_method(method)
+    nodes = training_nodes(train.params)
+    passes = ArrayPasses(np.asarray(train.snapshots, dtype=float)[nodes.order])
+    return fit_from_passes(passes, nodes, rank, weights=weights, local_fit=local_fit, local_rank=local_rank,
+                           degree=degree, ridge=ridge, method=method, oversample=oversample,
+                           power_iters=power_iters, seed=seed, return_info=return_info)
+
+
+def fit_from_passes(passes, nodes, rank: int, *, weights, local_fit: str = "dmd", local_rank: int | None = None,
+                    degree: int = 1, ridge: float | LeaveOneOut = LeaveOneOut(), method: str = "gram",
+                    oversample: int = 10, power_iters: int = 2, seed: int = 0, return_info: bool = False):
+    """The tall fit (module docstring) from ``passes`` over the snapshots in node order
+    (``Z[nodes.order]``: :class:`ArrayPasses` in memory, :class:`dualest.rom.outofcore.DaskPasses` chunked)."""
+    _check_method(method)
     local_rank = rank if local_rank is None else local_rank
     local_dmd = local_fit == "dmd" or return_info  # the local SVDs: the paper's operators, or diagnostics
-    nodes = training_nodes(train.params)
-    Z = np.ascontiguousarray(np.asarray(train.snapshots, dtype=float)[nodes.order])
-    params = np.asarray(train.params, dtype=float)[nodes.order]
-    m, T, n = Z.shape  # m trajectories at len(nodes.values) nodes
+    params = np.asarray(nodes.values, dtype=float)[nodes.index]  # each trajectory's parameter, in node order
+    m, T, n = passes.shape  # m trajectories at len(nodes.values) nodes
     if T < 2:
         raise DataError("each training trajectory needs at least two snapshots")
-    Zf = Z.reshape(m * T, n)
-    xi = np.concatenate([np.arange(i * T, i * T + T - 1) for i in range(m)])  # rows of X in Zf
+    xi = np.concatenate([np.arange(i * T, i * T + T - 1) for i in range(m)])  # rows of X in Z flattened
     if method == "gram":
-        G = _gram(Zf)
+        G = passes.gram()
         s, V = top_eigh(G[np.ix_(xi, xi)], rank, "the training snapshots")
-        U = np.zeros((n, rank))
-        for i in range(m):
-            U += Z[i, :-1].T @ V[i * (T - 1) : (i + 1) * (T - 1)]
-        U /= s
+        U = passes.xt_times(V.reshape(m, T - 1, rank)) / s
         ZU = (G[:, xi] @ V) / s  # reduced coordinates of every snapshot
     else:
-        U, s, V = _randomized_pod(Z, rank, oversample, power_iters, seed)
-        ZU = Zf @ U
+        U, s, V = _randomized_pod(passes, rank, oversample, power_iters, seed)
+        ZU = passes.times(U).reshape(m * T, rank)
     signs = mode_signs(U)
     U, V, ZU = U * signs, V * signs, ZU * signs
     xs = ZU.reshape(m, T, rank)
@@ -141,7 +182,7 @@ def fit_tall(train, rank: int, *, weights, local_fit: str = "dmd", local_rank: i
             rows = (g[:, None] * T + np.arange(T)).reshape(-1)
             Gk = G[np.ix_(rows, rows)]
         else:
-            Gk = _gram(Z[g].reshape(-1, n))
+            Gk = passes.gram(g)
         lx = (np.arange(len(g))[:, None] * T + np.arange(T - 1)).reshape(-1)  # rows of X_k in the block
         what = f"the training trajectories {nodes.order[g].tolist()} (at p = {nodes.values[k]:g})"
         sk, Vk = top_eigh(Gk[np.ix_(lx, lx)], local_rank, what)
