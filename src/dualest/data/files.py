@@ -22,10 +22,14 @@ def checksum(array: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(array).tobytes()).hexdigest()
 
 
-def _default_mode() -> int:
+def _umask() -> int:
     umask = os.umask(0)
     os.umask(umask)
-    return 0o666 & ~umask
+    return umask
+
+
+def _default_mode() -> int:
+    return 0o666 & ~_umask()
 
 
 @contextmanager
@@ -43,6 +47,34 @@ def atomic_path(path):
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        raise
+
+
+@contextmanager
+def atomic_dir(path, overwrite: bool = False):
+    """A temporary folder beside ``path`` to write a store (e.g. zarr) into, renamed onto ``path`` when the
+    block succeeds and removed when it fails: a reader finds the complete store or none (a killed write
+    leaves only the hidden ``.NAME.tmp-*`` folder, never read).  An existing ``path`` is an error unless
+    ``overwrite``; then it is replaced (moved aside, the new one renamed in, the old one removed)."""
+    import shutil
+
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise DataError(f"{path} exists; pass overwrite=True to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp"))
+    try:
+        yield tmp
+        os.chmod(tmp, 0o777 & ~_umask())  # mkdtemp creates 0700
+        if path.exists():
+            old = Path(tempfile.mkdtemp(dir=path.parent, prefix=f".{path.name}.", suffix=".old"))
+            os.replace(path, old / "store")
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
         raise
 
 

@@ -12,7 +12,8 @@ their concatenations over the training parameters.
 * Polytopic ROM: :math:`\bar A_r(p) = \sum_i w_i(p) A_r^{(i)}` with a weight function
   (:mod:`.weights`) in a coordinate of the parameter (:mod:`.coordinate`).
 * Beyond the paper: node operators from one joint fit over all trajectories (:mod:`.joint`), a
-  fit from one Gram matrix for data tall in space (:mod:`.tall`), and a reconstruction lift
+  fit from one Gram matrix for data tall in space (:mod:`.tall`), the same fit out of core from a
+  chunked zarr store by dask (:mod:`.outofcore`), and a reconstruction lift
   beyond the POD span (:mod:`.lift`).
 
 :func:`fit_models` is the one entry point that fits both models.
@@ -31,12 +32,15 @@ from .fit import (
 from .joint import RIDGE_GRID, fit_joint_operators
 from .lift import LIFT_DEGREES, Lift, LiftSystem, fit_lift, lift_label
 from .models import LinearROM, Models, PolytopicROM
+from .outofcore import SnapshotStore, fit_models_outofcore, open_snapshots, write_snapshots
 from .pod import ThinSVD, thin_svd
 from .weights import WEIGHT_FUNCTIONS, LinearInterpWeights, SoftmaxWeights, WeightFunction, make_weights
 
 __all__ = [
     "DMD", "LIFT_DEGREES", "LOCAL_FITS", "POWER_GRID", "RIDGE_GRID", "WEIGHT_FUNCTIONS", "Lift", "LiftSystem",
-    "LinearInterpWeights", "LinearROM", "Models", "PolytopicROM", "SoftmaxWeights", "ThinSVD", "WeightFunction",
+    "LinearInterpWeights", "LinearROM", "Models", "PolytopicROM", "SnapshotStore", "SoftmaxWeights", "ThinSVD",
+    "WeightFunction",
     "check_coordinate", "dmd", "fit_joint_operators", "fit_lift", "fit_models", "fit_pod", "fit_polytopic_rom",
-    "fit_robust_rom", "leave_one_out_residual_cov", "lift_label", "make_weights", "param_coordinate", "thin_svd",
+    "fit_models_outofcore", "fit_robust_rom", "leave_one_out_residual_cov", "lift_label", "make_weights",
+    "open_snapshots", "param_coordinate", "thin_svd", "write_snapshots",
 ]
