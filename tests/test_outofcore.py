@@ -69,7 +69,7 @@ def test_outofcore_fit_on_a_distributed_cluster_and_from_chunks(tmp_path):
     assert st.snapshots.shape == ts.snapshots.shape and st.dt == ts.dt
     ref = fit_models(ts, 6, method="gram")
     with distributed.Client(distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                                     dashboard_address=None)):
+                                                     dashboard_address=":0")):
         got = fit_models_outofcore(st, 6, block_mb=0.02)
     assert rel(got.robust.A, ref.robust.A) < 1e-10
     assert rel(got.polytopic.operators, ref.polytopic.operators) < 1e-10
@@ -113,3 +113,75 @@ def test_the_store_is_written_atomically_and_checked_on_reading(tmp_path):
     zarr.open_group(str(tmp_path / "o.zarr"), mode="w")
     with pytest.raises(DataError, match="not a dualest snapshot store"):
         open_snapshots(tmp_path / "o.zarr")
+
+
+def stream_problem(r=4, m=3, q=4, S=23, T=40, seed=1):
+    """A small polytopic ROM, its robust KF model and ``S`` measurement streams (some sensors missing)."""
+    from dualest import estimators as est
+
+    rng = np.random.default_rng(seed)
+    centers = np.linspace(0.0, 1.0, q)
+    basis = np.linalg.qr(rng.standard_normal((r, r)))[0]
+    ops = []
+    for p in centers:
+        M = np.zeros((r, r))
+        for j, f in enumerate(0.05 * (1 + np.arange(r // 2)) * (1 + 0.5 * p)):
+            M[2 * j : 2 * j + 2, 2 * j : 2 * j + 2] = 0.99 * np.array([[np.cos(f), -np.sin(f)], [np.sin(f), np.cos(f)]])
+        ops.append(basis @ M @ basis.T)
+    ops = np.array(ops)
+    H = rng.standard_normal((m, r)) / np.sqrt(r)
+    Q, R = 1e-4 * np.eye(r), 0.05**2 * np.eye(m)
+    adaptive = est.AdaptiveParams(ops, centers, Q, H, R, np.zeros(r), np.eye(r), np.asarray(0.5), np.asarray(1 / 12),
+                                  np.asarray(1e-8))
+    robust = est.KFParams(ops[1], Q, H, R, np.zeros(r), np.eye(r), np.asarray(0.4))
+    ys = rng.standard_normal((S, T, m)) * 0.3
+    ys[rng.random(ys.shape) < 0.05] = np.nan
+    return est.FilterParams(robust, adaptive), ys
+
+
+@pytest.mark.parametrize("which", ["jkf", "rrom-kf", "known-p-kf"])
+def test_run_streams_equals_the_in_process_batched_run(tmp_path, which):
+    import dask.array as da
+
+    from dualest import estimators as est
+    from dualest.rom import SoftmaxWeights
+
+    fp, ys = stream_problem()
+    spec = {"jkf": est.joint_ukf(), "rrom-kf": est.rrom_kf(), "known-p-kf": est.known_p_kf(SoftmaxWeights())}[which]
+    p_true = np.linspace(0.1, 0.9, ys.shape[0]) if which == "known-p-kf" else None
+    ref = est.run(spec, est.params_for(spec, fp, p_true), ys, engine="numba")
+    out = est.run_streams(fp, spec, da.from_array(ys, chunks=(5, 40, 3)), tmp_path / "est.zarr", p_true=p_true)
+    got = est.open_estimates(out)
+    for f in got:
+        np.testing.assert_array_equal(got[f][...], np.asarray(getattr(ref, f)), err_msg=f)
+    assert "x" in got and "p" in got
+
+
+def test_run_streams_on_a_cluster_and_its_errors(tmp_path):
+    import dask.array as da
+    distributed = pytest.importorskip("distributed")
+
+    from dualest import estimators as est
+    from dualest.errors import ConfigError
+
+    fp, ys = stream_problem(S=11, T=25)
+    spec = est.joint_ukf()
+    ref = est.run(spec, fp.adaptive, ys, engine="numba")
+    with distributed.Client(distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                                     dashboard_address=":0")) as client:
+        out = est.run_streams(fp, spec, da.from_array(ys, chunks=(4, 25, 3)), tmp_path / "e.zarr", client=client,
+                              fields=["x", "p"])
+    got = est.open_estimates(out)
+    assert sorted(got) == ["p", "x"]
+    np.testing.assert_array_equal(got["x"][...], ref.x)
+    with pytest.raises(DataError, match="exists"):
+        est.run_streams(fp, spec, ys, out)
+    with pytest.raises(DataError, match=r"\(streams, time, m\)"):
+        est.run_streams(fp, spec, ys[0], tmp_path / "f.zarr")
+    with pytest.raises(DataError):  # the wrong number of sensors
+        est.run_streams(fp, spec, ys[:, :, :2], tmp_path / "f.zarr")
+    with pytest.raises(ConfigError, match="unknown estimate fields"):
+        est.run_streams(fp, spec, ys, tmp_path / "f.zarr", fields=["x", "xx"])
+    with pytest.raises(DataError, match="one value per stream"):
+        est.run_streams(fp, est.known_p_kf(spec.weights), ys, tmp_path / "f.zarr", p_true=[0.5])
+    assert not (tmp_path / "f.zarr").exists()

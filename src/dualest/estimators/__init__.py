@@ -4,7 +4,9 @@
   :class:`FilterParams`) and the per-step :class:`Estimate`;
 * :mod:`.spec` — :class:`EstimatorSpec`: kind, parameters, weights, sigma points, options;
 * :mod:`.jax_engine` — the reference: pure ``init``/``step`` functions run by ``lax.scan``;
-* :mod:`.engine` — :func:`run` a spec on ``engine="jax"`` or ``"numba"`` (the compiled kernels).
+* :mod:`.engine` — :func:`run` a spec on ``engine="jax"`` or ``"numba"`` (the compiled kernels);
+* :mod:`.streams` — :func:`run_streams`: many streams (a dask array) chunk by chunk to the compiled
+  kernels, the estimates to zarr.
 """
 
 from .params import AdaptiveParams, Estimate, FilterParams, KFParams, known_p_params, polytopic_operator
@@ -36,10 +38,12 @@ from .jax_engine import (
     mmkf_step,
 )
 from .engine import ENGINES, build, params_for, run
+from .streams import open_estimates, run_streams
 
 __all__ = [
     "ADAPTIVE_IDS", "BASELINE_IDS", "ENGINES", "LABELS", "MMKF_PROB_FLOOR", "AdaptiveParams", "BankCarry", "DualCarry",
     "Estimate", "Estimator", "EstimatorSpec", "FilterParams", "JointCarry", "KFParams", "MKFOptions", "build",
     "dual_ukf", "jkf_init", "jkf_step", "joint_ukf", "kf_init", "kf_step", "known_p_kf", "known_p_params", "mkf_init",
-    "mkf_step", "mmkf_init", "mmkf_step", "multiple_model_kf", "params_for", "polytopic_operator", "rrom_kf", "run",
+    "mkf_step", "mmkf_init", "mmkf_step", "multiple_model_kf", "open_estimates", "params_for", "polytopic_operator",
+    "rrom_kf", "run", "run_streams",
 ]
