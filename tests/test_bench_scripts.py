@@ -4,6 +4,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -26,3 +28,11 @@ def test_bench_startup_runs():
                          capture_output=True, text=True, timeout=600, cwd=ROOT)
     assert res.returncode == 0, res.stderr
     assert "first_estimate_s" in res.stdout
+
+
+def test_bench_outofcore_tiny():
+    pytest.importorskip("distributed")
+    res = subprocess.run([sys.executable, "-m", "benchmarks.bench_outofcore", "--tiny", "--no-write"],
+                         capture_output=True, text=True, timeout=600, cwd=ROOT)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "first_chunk_equal_bitwise\": true" in res.stdout and "workers_peak_rss_sum_sampled_bytes" in res.stdout

@@ -149,6 +149,9 @@ class DaskPasses:
         m, T, n = Z.shape
         N = m * T
         nc = max(1, min(n, int(block_mb * 2**20 / (8 * N))))
+        stored = Z.chunks[2][0]
+        if stored <= nc:  # whole stored chunks per block: the rechunk only joins, it never splits a chunk
+            nc = stored * (nc // stored)
         self.shape = (m, T, n)
         self.Zc = Z.astype(float).rechunk({0: 1, 1: -1}).reshape(N, n).rechunk((N, nc))
 
