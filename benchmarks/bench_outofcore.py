@@ -81,8 +81,30 @@ class PeakRSS:
         self._t.join()
 
 
-def _maxrss_bytes():
+def _reset_peak() -> bool:
+    """Reset this process's peak RSS (Linux ``VmHWM``) to its current RSS (``clear_refs`` 5)."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_bytes():
+    """This process's peak RSS since its start or the last :func:`_reset_peak` (``VmHWM``), else ru_maxrss."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _rss_bytes():
+    import psutil
+
+    return psutil.Process().memory_info().rss
 
 
 def _cluster(limit_bytes_per_worker):
@@ -102,7 +124,7 @@ def case_memory(gb: float, limit_gb: float, rank: int, folder: Path, tiny: bool 
     from dualest.data import TrajectorySet
     from dualest.rom import fit_models, fit_models_outofcore, write_snapshots
 
-    q, reps, T = (6, 1, 41) if tiny else (6, 4, 126)
+    q, reps, T = (6, 1, 41) if tiny else (6, 2, 126)
     n_small, T_small = (3000, 41) if tiny else (20000, 101)
     n = int(gb * 1e9 / (8 * q * reps * T))
     t0 = time.perf_counter()
@@ -118,16 +140,19 @@ def case_memory(gb: float, limit_gb: float, rank: int, folder: Path, tiny: bool 
     cluster, client = _cluster(limit)
     try:
         pids = list(client.run(os.getpid).values())
-        client_rss0 = _maxrss_bytes()
+        exact = all(client.run(_reset_peak).values()) and _reset_peak()
+        worker_rss0, client_rss0 = list(client.run(_rss_bytes).values()), _rss_bytes()
         fit = {}
         with PeakRSS(pids) as workers_peak, PeakRSS([os.getpid()]) as client_peak:
             t0 = time.perf_counter()
             models, info = fit_models_outofcore(path, rank, method="gram", return_info=True)
             fit["gram_s"] = time.perf_counter() - t0
-        worker_maxrss = list(client.run(_maxrss_bytes).values())
+        worker_maxrss = list(client.run(_peak_rss_bytes).values())
+        client_maxrss = _peak_rss_bytes()
         restarts = sorted(set(client.run(os.getpid).values()) ^ set(pids))
         log(f"  out-of-core gram fit {fit['gram_s']:.0f} s; workers' peak RSS together {workers_peak.peak / 1e9:.2f} GB "
-            f"(limit {limit_gb} GB), each {[round(x / 1e9, 2) for x in worker_maxrss]} GB; client {client_peak.peak / 1e9:.2f} GB")
+            f"(limit {limit_gb} GB), each {[round(x / 1e9, 2) for x in worker_maxrss]} GB (VmHWM, reset {exact}); "
+            f"client {client_peak.peak / 1e9:.2f} GB sampled, {client_maxrss / 1e9:.2f} GB VmHWM")
         got, ginfo = fit_models_outofcore(small_path, 10, method="gram", return_info=True)
         got_r, rinfo = fit_models_outofcore(small_path, 10, method="randomized", return_info=True)
     finally:
@@ -152,7 +177,9 @@ def case_memory(gb: float, limit_gb: float, rank: int, folder: Path, tiny: bool 
     return {"snapshots_bytes": nbytes, "shape": [q * reps, T, n], "rank": rank, "write_s": write_s,
             "fit_s": fit["gram_s"], "worker_limit_bytes_total": 2 * limit, "workers": 2, "threads_per_worker": 1,
             "workers_peak_rss_sum_sampled_bytes": workers_peak.peak, "worker_maxrss_bytes": worker_maxrss,
-            "client_peak_rss_sampled_bytes": client_peak.peak, "client_maxrss_before_fit_bytes": client_rss0,
+            "client_peak_rss_sampled_bytes": client_peak.peak, "client_peak_rss_bytes": client_maxrss,
+            "peaks_reset_at_fit_start": exact, "worker_rss_at_fit_start_bytes": worker_rss0,
+            "client_rss_at_fit_start_bytes": client_rss0,
             "worker_restarts": restarts, "leading_singular_values": [float(x) for x in info.singular_values[:3]],
             "agreement_shape": [q, T_small, n_small], "agreement": agree}
 
@@ -227,12 +254,21 @@ def render(rec: dict) -> str:
             f"Written in {a['write_s']:.0f} s; `fit_models_outofcore(method=\"gram\")`, r = {a['rank']}, in "
             f"{a['fit_s']:.0f} s.",
             "",
-            "| workers' peak RSS together (sampled 0.1 s) | each worker's peak RSS (ru_maxrss) | limit in all | client peak RSS during the fit (sampled) | worker restarts |",
-            "|---|---|---|---|---|",
+            "| workers' peak RSS together (sampled 0.1 s) | each worker's peak RSS during the fit (VmHWM) | "
+            "each worker's RSS at the start | limit in all | client peak RSS during the fit (VmHWM; at the start) | "
+            "worker restarts |",
+            "|---|---|---|---|---|---|",
             f"| {a['workers_peak_rss_sum_sampled_bytes'] / gb:.2f} GB | "
-            + ", ".join(f"{x / gb:.2f} GB" for x in a["worker_maxrss_bytes"])
-            + f" | {a['worker_limit_bytes_total'] / gb:.2f} GB | {a['client_peak_rss_sampled_bytes'] / gb:.2f} GB | "
-            f"{len(a['worker_restarts'])} |",
+            + ", ".join(f"{x / gb:.2f} GB" for x in a["worker_maxrss_bytes"]) + " | "
+            + ", ".join(f"{x / gb:.2f} GB" for x in a["worker_rss_at_fit_start_bytes"])
+            + f" | {a['worker_limit_bytes_total'] / gb:.2f} GB | {a['client_peak_rss_bytes'] / gb:.2f} GB; "
+            f"{a['client_rss_at_fit_start_bytes'] / gb:.2f} GB | {len(a['worker_restarts'])} |",
+            "",
+            "Peak RSS is the kernel's high-water mark (`VmHWM` of /proc/PID/status, reset to the current RSS with "
+            "`clear_refs` at the start of the fit" + ("" if a["peaks_reset_at_fit_start"] else " -- THE RESET FAILED, "
+            "so these include earlier peaks") + "). A worker's RSS at the start is Python and dask.distributed; its "
+            "first task imports dualest (JAX among its imports, about 0.15 GB), inside the peak. The client holds the Gram matrix, U (space x r) and the small "
+            "matrices; its RSS at the start includes what writing the store left allocated.",
             "",
             f"Agreement on a set that fits both ways ({a['agreement_shape'][0]} x {a['agreement_shape'][1]} x "
             f"{a['agreement_shape'][2]}, r = 10, same cluster), relative max difference:",

@@ -7,13 +7,14 @@ and :func:`fit_models_outofcore` fits the same :class:`dualest.rom.models.Models
 here fed by :class:`DaskPasses`, which makes each pass over the data blockwise over chunks of space:
 
 * the Gram matrix :math:`G = Z Z^T = \sum_b Z_{:,b} Z_{:,b}^T` (one ``dsyrk`` per space block, the
-  ``N x N`` partial sums added by a tree reduction);
+  ``N x N`` partial sums added pairwise);
 * :math:`U = X^T W` (``W`` the small ``N x r`` matrix :math:`V \Sigma^{-1}`): one block of rows of ``U``
   per space block, no reduction;
-* :math:`Z Q` (randomized POD, reduced coordinates): a product per space block, tree-summed.
+* :math:`Z Q` (randomized POD, reduced coordinates): a product per space block, added pairwise.
 
-A task holds one block of all ``N`` snapshots over ``block_mb`` of space plus an ``N x N`` partial
-Gram matrix, so peak memory is bounded by the block size and the Gram matrix, not by the data.
+A task reads one region of the store (all ``N`` snapshots over about ``block_mb`` of space) and
+makes an ``N x N`` partial Gram matrix; an addition holds two partials and their sum.  Peak memory
+per worker is therefore a few ``N x N`` matrices plus a block, whatever the size of the data.
 The computations run on dask's current scheduler: a ``dask.distributed`` client when one is active
 (e.g. ``Client(LocalCluster(...))`` or ``Client(address)``), else dask's threads.
 """
@@ -136,51 +137,88 @@ def open_snapshots(path) -> SnapshotStore:
     return SnapshotStore(da.from_zarr(snaps), params, float(g.attrs["dt"]), path)
 
 
-def _gram_block(b: np.ndarray) -> np.ndarray:
-    return _gram(np.ascontiguousarray(b))[None]
+def _block(b: np.ndarray, order) -> np.ndarray:
+    """One block ``(m, T, nc)`` of the store, its trajectories in node order, as ``(m T, nc)`` rows."""
+    b = b if order is None else b[order]
+    return np.ascontiguousarray(b).reshape(-1, b.shape[2])
+
+
+def _gram_block(b, order, rows=None):
+    Zb = _block(b, order)
+    return _gram(Zb if rows is None else Zb[rows])
+
+
+def _xt_block(b, order, xi, W):
+    return _block(b, order)[xi].T @ W
+
+
+def _times_block(b, order, Q):
+    return _block(b, order) @ Q
+
+
+def _tree_sum(parts):
+    """The sum of delayed arrays, added pairwise (each addition holds two partial sums and their sum)."""
+    from dask import delayed
+
+    add = delayed(np.add, pure=True)
+    while len(parts) > 1:
+        parts = [add(parts[i], parts[i + 1]) if i + 1 < len(parts) else parts[i] for i in range(0, len(parts), 2)]
+    return parts[0]
+
+
+def block_width(N: int, n: int, stored: int, block_mb: float) -> int:
+    """Columns of space per task: about ``block_mb`` of all ``N`` snapshots, in whole stored chunks of
+    ``stored`` columns when one fits (so a task reads whole chunks and nothing is rechunked)."""
+    nc = max(1, min(n, int(block_mb * 2**20 / (8 * N))))
+    return stored * (nc // stored) if stored <= nc else nc
 
 
 class DaskPasses:
     """The passes of :func:`dualest.rom.tall.fit_from_passes` (see :class:`dualest.rom.tall.ArrayPasses`)
-    over a dask array ``Z (m, T, n)``, blockwise over blocks of space of about ``block_mb`` (all the
-    ``m T`` snapshots of a block in one task)."""
+    over a dask array ``Z (m, T, n)`` in stored order, ``order`` its trajectories' node order: one task
+    per block of space (all ``m T`` snapshots of about ``block_mb`` of space; a store read with
+    :func:`block_width`'s chunks is read region by region, nothing rechunked), partial sums added pairwise,
+    so a worker holds a block and a few ``N x N`` partial Gram matrices at most."""
 
-    def __init__(self, Z, block_mb: float = 64.0):
+    def __init__(self, Z, order=None, block_mb: float = 64.0):
         m, T, n = Z.shape
-        N = m * T
-        nc = max(1, min(n, int(block_mb * 2**20 / (8 * N))))
-        stored = Z.chunks[2][0]
-        if stored <= nc:  # whole stored chunks per block: the rechunk only joins, it never splits a chunk
-            nc = stored * (nc // stored)
+        nc = block_width(m * T, n, Z.chunks[2][0], block_mb)
         self.shape = (m, T, n)
-        self.Zc = Z.astype(float).rechunk({0: 1, 1: -1}).reshape(N, n).rechunk((N, nc))
+        self.Z = Z.rechunk((m, T, nc))  # a no-op for a store read with these chunks
+        self.order = None if order is None or np.array_equal(order, np.arange(m)) else np.asarray(order)
+        self.blocks = list(self.Z.to_delayed().ravel())
+
+    def _compute(self, x):
+        import dask
+
+        return dask.compute(x)[0]
 
     def gram(self, trajs=None) -> np.ndarray:
-        import dask.array as da
+        from dask import delayed
 
-        Z = self.Zc
-        if trajs is not None:
-            T = self.shape[1]
-            Z = Z[(np.asarray(trajs)[:, None] * T + np.arange(T)).reshape(-1)]
-        parts = da.blockwise(_gram_block, "bij", Z, "ib", new_axes={"j": Z.shape[0]}, adjust_chunks={"b": 1},
-                             dtype=float, meta=np.empty((0, 0, 0)))
-        return parts.sum(axis=0).compute()
+        T = self.shape[1]
+        rows = None if trajs is None else (np.asarray(trajs)[:, None] * T + np.arange(T)).reshape(-1)
+        f = delayed(_gram_block, pure=True)
+        return self._compute(_tree_sum([f(b, self.order, rows) for b in self.blocks]))
 
     def xt_times(self, W: np.ndarray) -> np.ndarray:
-        import dask.array as da
+        from dask import delayed
 
         m, T, _ = self.shape
         xi = (np.arange(m)[:, None] * T + np.arange(T - 1)).reshape(-1)
-        Wf = np.asarray(W, dtype=float).reshape(len(xi), -1)
-        return (self.Zc[xi].T @ da.from_array(Wf, chunks=Wf.shape)).compute()
+        Wd = delayed(np.asarray(W, dtype=float).reshape(len(xi), -1), pure=True)
+        f = delayed(_xt_block, pure=True)
+        return np.concatenate(self._compute([f(b, self.order, xi, Wd) for b in self.blocks]))
 
     def times(self, Q: np.ndarray) -> np.ndarray:
         import dask.array as da
+        from dask import delayed
 
         m, T, _ = self.shape
         Q = np.asarray(Q, dtype=float)
-        out = (self.Zc @ da.from_array(Q, chunks=(self.Zc.chunks[1], Q.shape[1]))).compute()
-        return out.reshape(m, T, -1)
+        Qs = da.from_array(Q, chunks=(self.Z.chunks[2], Q.shape[1])).to_delayed().ravel()
+        f = delayed(_times_block, pure=True)
+        return self._compute(_tree_sum([f(b, self.order, q) for b, q in zip(self.blocks, Qs)])).reshape(m, T, -1)
 
 
 def fit_models_outofcore(store, rank: int, *, weights: WeightFunction | None = None, local_fit: str = "dmd",
@@ -199,11 +237,15 @@ def fit_models_outofcore(store, rank: int, *, weights: WeightFunction | None = N
         raise ConfigError(f"rank must be a positive integer, got {rank!r}")
     if local_fit not in ("dmd", "joint"):
         raise ConfigError(f"unknown local_fit {local_fit!r}; expected 'dmd' or 'joint'")
+    import dask.array as da
+
     if not isinstance(store, SnapshotStore):
         store = open_snapshots(store)
     nodes = training_nodes(store.params)
-    Z = store.snapshots[nodes.order] if np.any(nodes.order != np.arange(len(nodes.order))) else store.snapshots
-    return fit_from_passes(DaskPasses(Z, block_mb), nodes, rank,
+    m, T, n = store.snapshots.shape
+    nc = block_width(m * T, n, store.snapshots.chunks[2][0], block_mb)
+    Z = da.from_zarr(str(store.path), component="snapshots", chunks=(m, T, nc))  # a task reads its region
+    return fit_from_passes(DaskPasses(Z, nodes.order, block_mb), nodes, rank,
                            weights=SoftmaxWeights() if weights is None else weights, local_fit=local_fit,
                            local_rank=local_rank, degree=degree, ridge=ridge, method=method, oversample=oversample,
                            power_iters=power_iters, seed=seed, return_info=return_info)
