@@ -39,6 +39,31 @@ def data(tmp_path_factory):
     return ts, path
 
 
+def test_a_killed_write_leaves_nothing_that_is_read(tmp_path):
+    """A writer process killed (SIGKILL) mid-write leaves only its hidden temporary folder."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = tmp_path / "s.zarr"
+    code = (f"import time, numpy as np\nfrom dualest.rom import write_snapshots\n"
+            f"def chunks():\n    for i in range(1000):\n        yield np.ones((1, 5, 64)), [float(i % 2)]\n"
+            f"        print(i, flush=True); time.sleep(0.05)\n"
+            f"write_snapshots({str(path)!r}, chunks(), dt=1.0)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, env=os.environ.copy())
+    for _ in range(3):  # three trajectories written
+        proc.stdout.readline()
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    time.sleep(0.1)
+    assert not path.exists()
+    assert [p.name.startswith(".s.zarr.") for p in tmp_path.iterdir()] == [True]
+    with pytest.raises(DataError, match="no snapshot store"):
+        open_snapshots(path)
+
+
 @pytest.mark.parametrize("method", ["gram", "randomized"])
 def test_outofcore_fit_equals_the_in_memory_fit(data, method):
     ts, path = data

@@ -231,6 +231,9 @@ def fit_models_outofcore(store, rank: int, *, weights: WeightFunction | None = N
     :func:`dualest.rom.fit_models` with ``method`` ``"gram"`` (method of snapshots) or ``"randomized"``
     on the data in memory (equal to round-off); the options are :func:`dualest.rom.fit_models`'s.
     ``block_mb`` bounds the snapshots one task holds (see the module docstring for peak memory).
+    Passes over the store: two for ``"gram"``; for ``"randomized"`` about ``2 power_iters + 3`` plus one
+    per node (each node's Gram block reads every region and keeps that node's rows), so out of core the
+    method of snapshots is the cheaper one unless the Gram matrix itself is too big for a worker.
     """
     _check_method(method)
     if not isinstance(rank, (int, np.integer)) or rank < 1:
