@@ -16,7 +16,7 @@ from dualest.estimators import jax_engine as jx
 from dualest.estimators.params import FilterParams, KFParams, known_p_params, polytopic_operator
 from dualest.estimators.spec import CHANGE_MAX_STD, CHANGE_THRESHOLD, CHANGE_WINDOW, dual_ukf, joint_ukf, known_p_kf, rrom_kf
 from dualest.rom import LinearInterpWeights
-from dualest.tuning import ParameterModel, paper, recommended
+from dualest.tuning import PRESETS, ParameterModel, changing, paper, recommended
 
 W = LinearInterpWeights()
 LAM = 1.0 / CHANGE_WINDOW
@@ -138,7 +138,9 @@ def test_references_carry_the_true_p_of_every_step():
 
 
 def test_the_parameter_model_option_and_the_presets():
-    assert recommended().tuning.parameter.changes and not paper().tuning.parameter.changes
+    assert changing().tuning.parameter.changes
+    assert not recommended().tuning.parameter.changes and not paper().tuning.parameter.changes
+    assert changing() == type(changing())(recommended().rom, changing().tuning) and PRESETS["changing"] is changing
     with pytest.raises(ConfigError, match="changes must be True or False"):
         ParameterModel(changes="yes")
 

@@ -1,7 +1,7 @@
 """Command-line interface: a thin dispatcher over the experiment registry.
 
     dualest list
-    dualest reproduce burgers [--out DIR] [--quick] [--preset paper|recommended] [--engine numba|jax]
+    dualest reproduce burgers [--out DIR] [--quick] [--preset paper|recommended|changing] [--engine numba|jax]
                               [--overwrite] [--no-cache] [--cache-dir DIR]
     dualest ablate burgers [--quick] [--out FILE] [--variants NAME,NAME] [--engine numba|jax]
                            [--overwrite] [--cache-dir DIR]
@@ -73,8 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--cache-dir", type=Path, default=None, help="data cache folder")
     rp.add_argument("--no-figures", action="store_true", help="skip the figures")
     rp.add_argument("--preset", choices=sorted(PRESETS), default=None,
-                    help="the method's recipe: 'paper' (the paper's exactly) or 'recommended' (the package's best); "
-                         "default: the study's own (burgers: paper, cylinder: recommended)")
+                    help="the method's recipe: 'paper' (the paper's exactly), 'recommended' (the package's best) or "
+                         "'changing' (recommended, with filters of p that follow a change of p); default: the study's "
+                         "own (burgers: paper, cylinder: recommended, the drift studies: changing)")
     rp.add_argument("--engine", choices=ENGINES, default="numba",
                     help="estimator engine for the whole study (default: numba, the compiled kernels; jax: the reference)")
     rp.add_argument("--jobs", type=int, default=None, help="parallel full-order simulations (default: one per core)")
@@ -106,7 +107,8 @@ def _add_model_verbs(sub) -> None:
     fp.add_argument("--param", default="param", help="the parameter coordinate along trajectory (default: param)")
     fp.add_argument("--rank", type=int, default=10, help="POD rank (default 10)")
     fp.add_argument("--preset", choices=sorted(PRESETS), default="recommended",
-                    help="'recommended' (the package's best, default) or 'paper' (the paper's recipe exactly)")
+                    help="'recommended' (the package's best, default), 'paper' (the paper's recipe exactly) or "
+                         "'changing' (recommended, with filters of p that follow a change of p while the system runs)")
     fp.add_argument("--sensors", required=True,
                     help="grid indices (0,64,128), 1D coordinates (x=0.0,1.57), a CSV file of points with a header "
                          "naming the coordinates, or d-optimal:N[,region=x0:x1/y0:y1][,min-dist=D]")

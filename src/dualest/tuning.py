@@ -9,8 +9,9 @@ filters are tuned (:class:`Tuning`).  Two presets name the recipes that matter:
 * ``recommended`` — the package's best recipe (what the cylinder study uses; rationale in
   ``docs/design.md``): one joint least-squares fit of ``A(p)`` with piecewise-linear weights, its
   ridge and parameter coordinate chosen by the leave-one-parameter-out error of the known-p Kalman
-  filter, the training mean as state prior, a lifted reconstruction chosen by leave-one-out, the
-  mKF's recurrent sensitivity, and filters of p that follow a change of p (``ParameterModel(changes=True)``).
+  filter, the training mean as state prior, a lifted reconstruction chosen by leave-one-out, and the
+  mKF's recurrent sensitivity.  For a p that may change while the system runs, :func:`changing` is
+  it with ``ParameterModel(changes=True)``.
 
 Every part is a frozen dataclass; a setting that is chosen from the training data is a
 :class:`~dualest.choice.LeaveOneOut`, and an option that does not apply is refused, not ignored.
@@ -283,12 +284,21 @@ def recommended() -> Recipe:
     return Recipe(
         rom=RomChoice(weights=LinearInterpWeights(), local_fit="joint", degree=1,
                       ridge=LeaveOneOut(RIDGE_GRID, "filter"), coordinate=LeaveOneOut(POWER_GRID, "filter")),
-        tuning=Tuning(state_prior=StatePrior("training-mean"), parameter=ParameterModel(changes=True),
-                      mkf=MKFOptions(sensitivity="recurrent"), reconstruction=Reconstruction("lifted")),
+        tuning=Tuning(state_prior=StatePrior("training-mean"), mkf=MKFOptions(sensitivity="recurrent"),
+                      reconstruction=Reconstruction("lifted")),
     )
 
 
-PRESETS = {"paper": paper, "recommended": recommended}
+def changing() -> Recipe:
+    """:func:`recommended` with filters of p that follow a change of p (``ParameterModel(changes=True)``): for a
+    system whose p may jump or drift while it runs.  Not the default: on a constant p where the model's own
+    error exceeds the filters' uncertainty (Burgers p <= 0.15), the test that detects a change fires on that
+    error and p-hat wanders (``docs/design.md``, "Parameters that change")."""
+    rec = recommended()
+    return replace(rec, tuning=replace(rec.tuning, parameter=ParameterModel(changes=True)))
+
+
+PRESETS = {"paper": paper, "recommended": recommended, "changing": changing}
 
 
 def preset(name: str) -> Recipe:

@@ -46,9 +46,9 @@ REGISTRY: dict[str, Entry] = {
                             "midpoints), recommended preset with the paper's beside it", "recommended",
                             full="dense", quick="dense_quick"),
     "burgers-drift": _entry("drift", "BurgersDriftStudy", "forced Burgers whose p jumps, ramps or oscillates while "
-                            "it runs (the model of burgers-dense)", "recommended"),
+                            "it runs (the model of burgers-dense)", "changing"),
     "cylinder-drift": _entry("drift", "CylinderDriftStudy", "the cylinder whose Re jumps 60 -> 80 -> 60 while it "
-                             "runs (OpenFOAM restarts; the model of cylinder)", "recommended", param_label="Re",
+                             "runs (OpenFOAM restarts; the model of cylinder)", "changing", param_label="Re",
                              run="run_cylinder"),
     "cylinder": _entry("cylinder", "CylinderStudy", "2D flow past a cylinder with OpenFOAM, Re in [50, 100] "
                        "(paper Sec. V-B)", "recommended", param_label="Re"),

@@ -25,7 +25,7 @@ from ..errors import ConfigError, CorruptDataError
 from ..schedule import Schedule
 from ..study.drift import Scenario
 from ..systems import burgers
-from ..tuning import Recipe, recommended
+from ..tuning import Recipe, changing
 from .burgers import BurgersStudy
 from .cylinder import CylinderStudy
 
@@ -38,7 +38,7 @@ class BurgersDriftStudy:
 
     name: str = "burgers-drift"
     base: BurgersStudy = field(default_factory=BurgersStudy.dense)
-    recipe: Recipe = field(default_factory=recommended)
+    recipe: Recipe = field(default_factory=changing)
     low: float = 0.3
     high: float = 0.7
     ramp_rate: float = 0.01  # per time unit
@@ -230,7 +230,7 @@ class CylinderDriftStudy:
 
     name: str = "cylinder-drift"
     base: CylinderStudy = field(default_factory=CylinderStudy)
-    recipe: Recipe = field(default_factory=recommended)
+    recipe: Recipe = field(default_factory=changing)
     low: float = 60.0
     high: float = 80.0
     change: float = 30.0
