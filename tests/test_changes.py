@@ -159,7 +159,8 @@ def test_burgers_drift_quick_end_to_end(tmp_path):
         assert rows[("constant", name)]["rel_mse_mean"] <= 1.01 * rows[("constant", name + "-constant-p")]["rel_mse_mean"]
     # the known-p(t) KF is the floor of the adaptive filters after the jump
     assert rows[("jump-up", "known-p-kf")]["rel_mse_last_third"] < rows[("jump-up", "rrom-kf")]["rel_mse_last_third"]
-    assert {c["scenario"] for c in res["claims"]} == {"jump-up", "jump-down", "ramp", "sinusoid", "constant"}
+    assert {c["scenario"] for c in res["claims"]} == {"jump-up", "jump-down", "ramp", "sinusoid", "constant",
+                                                      "constant-low"}
     # cached: the second run simulates nothing
     again = run(BurgersDriftStudy.quick(), tmp_path / "out2", cache_dir=tmp_path / "cache", log=lambda s: None)
     assert again["rows"] == res["rows"]

@@ -43,6 +43,7 @@ class BurgersDriftStudy:
     high: float = 0.7
     ramp_rate: float = 0.01  # per time unit
     sinusoid_period: float = 100.0
+    low_constant: float = 0.1  # a constant p where the model's own error exceeds the filters' uncertainty
     pre_time: float = 50.0
     post_time: float = 100.0
     n_initial_conditions: int = 5
@@ -93,6 +94,7 @@ class BurgersDriftStudy:
             (Scenario("ramp", "ramp", (c,), self.ramp_rate), Schedule.ramp(lo, self.ramp_rate, c, c + (hi - lo) / self.ramp_rate)),
             (Scenario("sinusoid", "sinusoid", (c,)), Schedule.sinusoid(mid, 0.5 * (hi - lo), self.sinusoid_period, end, start=c)),
             (Scenario("constant", "constant"), Schedule.constant(mid)),
+            (Scenario("constant-low", "constant"), Schedule.constant(self.low_constant)),
         ]
 
     def offsets(self, p: float) -> list[int]:
@@ -168,7 +170,8 @@ def run(study: BurgersDriftStudy, out, cache_dir=None, overwrite=False, log=prin
         f"{study.recipe.tuning.parameter.changes}) on runs of {study.pre_time + study.post_time:g} time units whose "
         f"p changes at t = {study.pre_time:g}: a jump {study.low:g} -> {study.high:g} and back, a ramp of "
         f"{study.ramp_rate:g} per time unit, a sinusoid of period {study.sinusoid_period:g} between them, and a "
-        f"constant p; {study.n_initial_conditions} initial conditions x {study.noise_draws} noise draws each."
+        f"constant p at {0.5 * (study.low + study.high):g} and at {study.low_constant:g}; "
+        f"{study.n_initial_conditions} initial conditions x {study.noise_draws} noise draws each."
     )
     return _finish(study, out, model, sets, [sc for sc, _ in pairs], b.solver.dt, time.perf_counter() - t0,
                    t_start, f"Burgers with a parameter that changes: `{study.name}`", description, "p", figures,
