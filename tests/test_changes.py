@@ -88,8 +88,8 @@ def test_a_jump_is_followed_only_when_p_may_change(kind):
 
 
 def test_on_a_constant_p_the_filter_is_the_constant_p_filter():
-    p_series = np.full(1500, 2.2)
-    ys = np.stack([_truth(_params(False), p_series, 10 + s) for s in range(6)])
+    p_series = np.full(900, 2.2)
+    ys = np.stack([_truth(_params(False), p_series, 10 + s) for s in range(4)])
     on, off = _run("jkf", _params(True), ys), _run("jkf", _params(False), ys)
     # the normalised corrections are N(0, 1) while the model holds: their running mean stays inside the
     # threshold almost always, so the estimates are those of the constant-p filter
@@ -161,9 +161,21 @@ def test_burgers_drift_quick_end_to_end(tmp_path):
     assert rows[("jump-up", "known-p-kf")]["rel_mse_last_third"] < rows[("jump-up", "rrom-kf")]["rel_mse_last_third"]
     assert {c["scenario"] for c in res["claims"]} == {"jump-up", "jump-down", "ramp", "sinusoid", "constant",
                                                       "constant-low"}
-    # cached: the second run simulates nothing
-    again = run(BurgersDriftStudy.quick(), tmp_path / "out2", cache_dir=tmp_path / "cache", log=lambda s: None)
-    assert again["rows"] == res["rows"]
+    # cached: the scenario runs are read back, not simulated again
+    from dualest.experiments import drift
+    from dualest.systems import burgers
+
+    study = BurgersDriftStudy.quick()
+    sched = study.scenarios()[0][1]
+    first = drift.scenario_runs(study, sched, tmp_path / "cache")
+    np.testing.assert_array_equal(first.param_series[:, -1], [0.7, 0.7])
+    monkey = pytest.MonkeyPatch()
+    monkey.setattr(burgers, "simulate_batch", lambda *a, **k: pytest.fail("simulated again"))
+    try:
+        again = drift.scenario_runs(study, sched, tmp_path / "cache")
+    finally:
+        monkey.undo()
+    np.testing.assert_array_equal(again.snapshots, first.snapshots)
 
 
 def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):

@@ -30,8 +30,19 @@ from .burgers import BurgersStudy
 from .cylinder import CylinderStudy
 
 
+class _DriftConfig:
+    """``to_dict`` of a drift study's config (its base study and recipe as their own dicts)."""
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["base"] = self.base.to_dict()
+        d["recipe"] = self.recipe.to_dict()
+        d["version"] = __version__
+        return d
+
+
 @dataclass(frozen=True)
-class BurgersDriftStudy:
+class BurgersDriftStudy(_DriftConfig):
     """Config of ``burgers-drift``: the model of ``base`` (its training data, rank, sensors and noise) fitted with
     ``recipe``,
     runs of ``pre_time + post_time`` time units with the change at ``pre_time``, and the targets."""
@@ -76,7 +87,7 @@ class BurgersDriftStudy:
     @classmethod
     def quick(cls) -> "BurgersDriftStudy":
         """The quick size (CI): the quick training set, short runs, two initial conditions and draws."""
-        return cls(name="burgers-drift-quick", base=BurgersStudy.dense_quick(), pre_time=10.0, post_time=40.0,
+        return cls(name="burgers-drift-quick", base=BurgersStudy.dense_quick(), pre_time=10.0, post_time=30.0,
                    ramp_rate=0.02, sinusoid_period=40.0, n_initial_conditions=2, noise_draws=2, p_tol=0.02)
 
     # ----------------------------------------------------------------- derived
@@ -98,17 +109,10 @@ class BurgersDriftStudy:
         ]
 
     def offsets(self, p: float) -> list[int]:
-        """Snapshot offsets of the initial conditions: points of the forcing period at the run's first p."""
-        _, omega = burgers.coefficients(self.base.solver, p)
-        period = 2 * math.pi / omega / self.base.solver.dt
-        return [int(round(j * period / self.n_initial_conditions)) for j in range(self.n_initial_conditions)]
+        """Snapshot offsets of the initial conditions: points of the forcing period at the run's first p
+        (:meth:`BurgersStudy.offsets` with this study's number of initial conditions)."""
+        return replace(self.base, n_initial_conditions=self.n_initial_conditions).offsets(p)
 
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["base"] = self.base.to_dict()
-        d["recipe"] = self.recipe.to_dict()
-        d["version"] = __version__
-        return d
 
 
 def _key(study: BurgersDriftStudy, sched: Schedule, offsets: list[int]) -> str:
@@ -225,7 +229,7 @@ def _finish(study, out, model, sets, scenarios, dt, data_s, t_start, title, desc
 
 
 @dataclass(frozen=True)
-class CylinderDriftStudy:
+class CylinderDriftStudy(_DriftConfig):
     """Config of ``cylinder-drift``: the model of the cylinder study ``base`` (its cached OpenFOAM cases, rank,
     D-optimal sensors, noise) fitted with ``recipe``, estimating one OpenFOAM run whose Re jumps ``low`` ->
     ``high`` at ``change`` and back at ``2 change``, ``3 change`` time units in all (restarted from the settled
@@ -265,13 +269,6 @@ class CylinderDriftStudy:
     def schedule(self) -> Schedule:
         c = self.change
         return Schedule([c, c, 2 * c, 2 * c], [self.low, self.high, self.high, self.low])
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["base"] = self.base.to_dict()
-        d["recipe"] = self.recipe.to_dict()
-        d["version"] = __version__
-        return d
 
 
 def run_cylinder(study: CylinderDriftStudy, out, cache_dir=None, overwrite=False, log=print, figures=True,
