@@ -189,7 +189,7 @@ def drift_claims(rows: list[dict], scenarios: Sequence[Scenario], *, max_reacqui
                   f"{coverage[0]:.0%}-{coverage[1]:.0%}")
             if sc.kind == "constant":
                 c = table[(sc.name, name + CONSTANT_SUFFIX)]
-                for key, what in (("p_final_abs_error_max", "final |p error|"), ("rel_mse_mean", "relative MSE")):
+                for key, what in (("p_final_abs_error_max", "final abs. p error"), ("rel_mse_mean", "relative MSE")):
                     ratio = r[key] / c[key] if c[key] > 0 else 1.0
                     claim(f"{what} / the constant-p model's", ratio, ratio <= max_constant_ratio,
                           f"<= {max_constant_ratio:g}")
