@@ -88,8 +88,10 @@ class ParameterModel:
     ``walk_std_per_step``: the standard deviation of p's random walk per step, as a fraction of
     ``dp`` (the variance per step is ``(walk_std_per_step * dp)^2``); ``changes``: whether p may change
     while the system runs faster than that walk (a jump, a drift): the filters then inflate p's variance when
-    its corrections run one way (:data:`dualest.estimators.spec.CHANGE_WINDOW`); on a p that stays constant
-    they give the same estimates to within the rare inflation a false alarm causes.
+    its corrections run one way (:data:`dualest.estimators.spec.CHANGE_WINDOW`).  On a constant p they give
+    the constant-p estimates where the model's own error in p is below the filters' uncertainty, but where it
+    is above it the test fires on that error and p-hat wanders (Burgers p <= 0.15): hence off by default, and
+    on in the :func:`changing` preset.
     """
 
     prior_mean: float | None = None
