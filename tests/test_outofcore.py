@@ -182,6 +182,21 @@ def test_run_streams_equals_the_in_process_batched_run(tmp_path, which):
     assert "x" in got and "p" in got
 
 
+def test_run_streams_reports_the_model_error_in_p_as_the_pipeline(tmp_path):
+    import dask.array as da
+
+    from dualest import estimators as est
+    from dualest import pipeline
+
+    fp, ys = stream_problem()
+    fp = fp._replace(p_model_var=np.linspace(1e-4, 4e-4, np.size(fp.adaptive.centers)))
+    spec = est.joint_ukf()
+    ref = pipeline.run(fp, ys, [spec])["jkf"]
+    got = est.open_estimates(est.run_streams(fp, spec, da.from_array(ys, chunks=(5, 40, 3)), tmp_path / "e.zarr"))
+    np.testing.assert_array_equal(got["p_var"][...], ref.p_var)
+    assert np.all(got["p_var"][...] >= 1e-4)
+
+
 def test_run_streams_on_a_cluster_and_its_errors(tmp_path):
     import dask.array as da
     distributed = pytest.importorskip("distributed")

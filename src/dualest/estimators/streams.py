@@ -5,7 +5,7 @@ memory), chunk of streams by chunk of streams: each task runs the compiled engin
 (:func:`dualest.estimators.engine.run`, ``engine="numba"``) on its chunk and writes the rows of every
 :class:`~dualest.estimators.params.Estimate` field into a zarr store, so neither the measurements nor the
 estimates are ever held whole.  Each stream is independent, so the estimates equal those of one
-in-process batched run, bit for bit.  The tasks run on the given ``dask.distributed`` client, else on
+in-process batched run (:func:`dualest.pipeline.run`: ``p_var`` includes ``fp.p_model_var``), bit for bit.  The tasks run on the given ``dask.distributed`` client, else on
 dask's current scheduler (an active client, or threads); on a cluster of several machines ``out`` must be
 on storage they share.
 """
@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import ConfigError, DataError
 from .engine import params_for, run
-from .params import Estimate
+from .params import Estimate, with_model_error
 from .spec import EstimatorSpec
 
 FORMAT = "dualest-stream-estimates/1"
@@ -31,6 +31,8 @@ def _run_block(ys, *, fp, spec, p_true, path, fields, threads, block_info=None):
     lo, hi = block_info[0]["array-location"][0]
     params = params_for(spec, fp, None if p_true is None else p_true[lo:hi])
     est = run(spec, params, ys, engine="numba", threads=threads)
+    if spec.estimates_p:  # as dualest.pipeline.run: every estimate of p reports the model's own error too
+        est = with_model_error(est, fp.adaptive.centers, fp.p_model_var)
     g = zarr.open_group(path, mode="r+")
     for f in fields:
         g[f][lo:hi] = np.asarray(getattr(est, f))

@@ -80,6 +80,7 @@ def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Sce
         est[k + CONSTANT_SUFFIX] = e
         if k in lifts:
             lifts[k + CONSTANT_SUFFIX] = lifts[k]
+    estimates_p = {s.id for s in specs if s.estimates_p} | {s.id + CONSTANT_SUFFIX for s in adaptive}
     log(f"{len(est)} estimators over {R} runs x {n_draws} noise draws x {refs.n_steps} steps")
     stats = reference_stats(refs, model.models.robust.U, lifts)
     errs = {}
@@ -112,7 +113,7 @@ def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Sce
                 row["ratio_to_rrom_max"] = float(ratio[quiet].max())
                 row["ratio_to_rrom_max_time"] = float(t[quiet][np.argmax(ratio[quiet])])
             curves[(sc.name, name)] = mean
-            if name in est and est[name].p_var is not None and np.any(np.asarray(est[name].p_var) > 0):
+            if name in estimates_p:
                 ph, pv = np.asarray(est[name].p)[sel], np.asarray(est[name].p_var)[sel]
                 err = np.abs(ph - pt)
                 row["p_final_abs_error_max"] = float(err[:, -1].max())
