@@ -77,9 +77,11 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
     lo, hi = models.polytopic.p_range
     dp = hi - lo
     pm = tuning.parameter
-    p_var0 = pm.prior_var if pm.prior_var is not None else dp**2 / 12.0
-    p0 = float(np.mean(models.polytopic.params)) if pm.prior_mean is None else pm.prior_mean
-    if not lo <= p0 <= hi:
+    d = models.polytopic.n_params
+    p_var0 = _per_component(pm.prior_var, d, "prior_var") if pm.prior_var is not None else dp**2 / 12.0
+    p0 = (np.mean(models.polytopic.params, axis=0) if d else float(np.mean(models.polytopic.params))) \
+        if pm.prior_mean is None else _per_component(pm.prior_mean, d, "prior_mean")
+    if not np.all((lo <= p0) & (p0 <= hi)):
         raise ConfigError(f"ParameterModel.prior_mean = {p0} is outside the training range [{lo}, {hi}]")
     pn = tuning.process_noise
     if pn.source == "robust":
@@ -101,6 +103,17 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
     return FilterParams(robust, adaptive)
 
 
+def _per_component(v, d: int | None, name: str):
+    """A :class:`~dualest.tuning.ParameterModel` value for a scalar parameter, or one per component of a vector."""
+    if d is None:
+        return v
+    a = np.asarray(v, dtype=float)
+    if a.shape != (d,):
+        raise ConfigError(f"ParameterModel.{name} must give one value per component of the {d}-component parameter, "
+                          f"got {v!r}")
+    return a
+
+
 def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, engine: str = "numba",
         threads: int | None = None) -> dict[str, Estimate]:
     """The estimators ``specs`` over ``ys (batch, time, m)`` on ``engine``; returns ``{spec.id: Estimate}``,
@@ -111,7 +124,18 @@ def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, en
     eng.check_engine(engine)
     ys = check_measurements(ys, int(np.shape(fp.robust.H)[0]))
     series = None
-    if p_true is not None:
+    d = np.shape(fp.adaptive.centers)[1] if np.ndim(fp.adaptive.centers) == 2 else None
+    if p_true is not None and d is not None:  # a vector parameter: one (d,) vector per sequence
+        p_true = np.asarray(p_true, dtype=float)
+        if p_true.shape != (ys.shape[0], d) or not np.isfinite(p_true).all():
+            raise DataError(f"p_true must be finite with shape ({ys.shape[0]}, {d}), one {d}-component parameter per "
+                            f"measurement sequence; got {p_true.shape}")
+        lo, hi = np.min(fp.adaptive.centers, axis=0), np.max(fp.adaptive.centers, axis=0)
+        out = np.flatnonzero(np.any((p_true < lo) | (p_true > hi), axis=1))
+        if out.size and any(s.params == "known-p" for s in specs):
+            warnings.warn(f"true p of sequences {out.tolist()} outside the training box: the known-p reference runs "
+                          "at the clipped value", stacklevel=2)
+    elif p_true is not None:
         p_true = np.asarray(p_true, dtype=float)
         if p_true.shape == ys.shape[:2]:
             if np.all(p_true == p_true[:, :1]):

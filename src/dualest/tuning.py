@@ -225,7 +225,7 @@ class RomChoice:
 
     def check_params(self, params) -> None:
         """The coordinate ``p^a`` with ``a != 1`` needs positive parameters."""
-        check_coordinate(self.weights.power, params)
+        check_coordinate(getattr(self.weights, "power", 1.0), params)
 
 
 @dataclass(frozen=True)

@@ -105,7 +105,10 @@ def to_dataset(ts: TrajectorySet, dtype=np.float64):
     else:
         sdims = ("space",)
         data = snaps
-    coords: dict[str, Any] = {"param": ("trajectory", ts.params)}
+    if ts.n_params is None:
+        coords: dict[str, Any] = {"param": ("trajectory", ts.params)}
+    else:
+        coords = {"param": (("trajectory", "parameter"), ts.params), "parameter": ("parameter", list(ts.param_names))}
     if np.all(ts.t0 == ts.t0[0]):
         coords["time"] = ("time", ts.times[0])
     else:
@@ -185,16 +188,21 @@ def from_own_dataset(ds, path) -> TrajectorySet:
         if attrs["format"] == _FORMAT_V1:
             params = ds["params"].values
             coords = {n[len("coord_"):]: ds[n].values for n in ds.data_vars if n.startswith("coord_")}
-            t0, sdims, coord_dims = 0.0, (), {}
+            t0, sdims, coord_dims, names = 0.0, (), {}, ()
         else:
-            params = ds["param"].values
+            names = ()
+            if ds["param"].ndim == 2:
+                params = ds["param"].transpose("trajectory", "parameter").values
+                names = tuple(str(v) for v in ds["parameter"].values)
+            else:
+                params = ds["param"].values
             t0 = ds["t0"].values if "t0" in ds.coords else float(ds["time"].values[0])
             sdims = tuple(str(d) for d in ds["snapshots"].dims[2:])
             if sdims == ("space",):
                 sdims = ()
             coords, coord_dims = {}, {}
             for name, c in ds.coords.items():
-                if name in ("param", "time", "t0"):
+                if name in ("param", "time", "t0", "parameter"):
                     continue
                 coords[str(name)] = c.values
                 if sdims and c.dims and set(c.dims) <= set(sdims):
@@ -212,4 +220,4 @@ def from_own_dataset(ds, path) -> TrajectorySet:
         raise CorruptDataError(f"checksum mismatch of param_series in {path}: the file is corrupt")
     flat = snaps.reshape(snaps.shape[0], snaps.shape[1], -1)
     layout = {"space_dims": sdims, "space_shape": snaps.shape[2:] if sdims else (), "coord_dims": coord_dims}
-    return TrajectorySet(flat, params, dt, coords, provenance, t0=t0, param_series=series, **layout)
+    return TrajectorySet(flat, params, dt, coords, provenance, t0=t0, param_series=series, param_names=names, **layout)

@@ -67,17 +67,21 @@ FORMAT_SERIES = "dualest.TrajectorySet/3"  # /2 plus the data variable param_ser
 FORMATS = (FORMAT_SERIES, FORMAT, _FORMAT_V1)
 
 # names the file layout uses itself; a coordinate of the set cannot take them
-_RESERVED = ("trajectory", "time", "param", "t0", "snapshots", "space", "param_series")
+_RESERVED = ("trajectory", "time", "param", "t0", "snapshots", "space", "param_series", "parameter")
 
 
 @dataclass(frozen=True)
 class TrajectorySet:
-    """A set of trajectories of one system, labelled by a scalar parameter.
+    """A set of trajectories of one system, labelled by a parameter: a number, or a vector of d named
+    components (``params (trajectory, d)``, ``param_names``).
 
     Attributes:
         snapshots: ``(trajectory, time, space)`` array.
         params: ``(trajectory,)`` physical parameter of each trajectory (finite;
-            several trajectories may share a value).
+            several trajectories may share a value), or ``(trajectory, d)`` for a
+            parameter of d components (a vector per trajectory).
+        param_names: the names of the parameter's components (``d`` distinct
+            strings; default ``p1 .. pd``); for a scalar parameter empty or one name.
         dt: time between consecutive snapshots.
         coords: arrays describing the space axis (e.g. ``{"x": grid}``).
         provenance: JSON-serialisable description of what produced the data.
@@ -108,6 +112,7 @@ class TrajectorySet:
     space_shape: tuple[int, ...] = ()
     coord_dims: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
     param_series: np.ndarray | None = None
+    param_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         snaps = np.asarray(self.snapshots)
@@ -119,11 +124,13 @@ class TrajectorySet:
             params = np.asarray(self.params, dtype=float)
         except (TypeError, ValueError) as exc:
             raise DataError(f"params must be numbers, got {self.params!r}") from exc
-        if params.shape != (snaps.shape[0],):
+        if params.ndim not in (1, 2) or params.shape[0] != snaps.shape[0] or params.ndim == 2 and params.shape[1] < 1:
             raise DataError(
-                f"params must have shape ({snaps.shape[0]},) to match snapshots, got {params.shape}"
+                f"params must have shape ({snaps.shape[0]},), one value per trajectory, or ({snaps.shape[0]}, d), "
+                f"a vector of d components per trajectory, to match snapshots; got {params.shape}"
             )
-        bad = np.flatnonzero(~np.isfinite(params))
+        names = _check_names(self.param_names, params)
+        bad = np.flatnonzero(~np.isfinite(params.reshape(len(params), -1)).all(axis=1))
         if bad.size:
             listed = ", ".join(f"trajectory {i} ({params[i]})" for i in bad[:5])
             raise DataError(
@@ -140,6 +147,9 @@ class TrajectorySet:
             raise DataError(f"t0 must be a number or one per trajectory ({snaps.shape[0]}), got {self.t0!r}") from exc
         if not np.isfinite(t0).all():
             raise DataError(f"t0 must be finite, got {t0}")
+        if params.ndim == 2 and self.param_series is not None:
+            raise DataError("param_series (a parameter that changes along a trajectory) is for a scalar parameter; "
+                            f"this set's parameter has {params.shape[1]} components")
         series = _check_series(self.param_series, params, snaps.shape[:2])
         space_dims, space_shape, coord_dims = _check_layout(
             snaps.shape[2], self.space_dims, self.space_shape, self.coords, self.coord_dims
@@ -152,6 +162,7 @@ class TrajectorySet:
         object.__setattr__(self, "space_shape", space_shape)
         object.__setattr__(self, "coord_dims", coord_dims)
         object.__setattr__(self, "param_series", series)
+        object.__setattr__(self, "param_names", names)
         if not space_dims:
             hint = transposition_hint(snaps.shape[1], snaps.shape[2], self.coords)
             if hint:
@@ -170,16 +181,22 @@ class TrajectorySet:
         return self.snapshots.shape[2]
 
     @property
+    def n_params(self) -> int | None:
+        """The number of components of a vector parameter; ``None`` for a scalar one."""
+        return self.params.shape[1] if self.params.ndim == 2 else None
+
+    @property
     def times(self) -> np.ndarray:
         """``(trajectory, time)`` time of every snapshot, ``t0[i] + k * dt``."""
         return self.t0[:, None] + self.dt * np.arange(self.n_time)
 
     @property
     def true_params(self) -> np.ndarray:
-        """``(trajectory, time)`` true parameter at every snapshot (``params`` repeated when constant)."""
+        """``(trajectory, time)`` true parameter at every snapshot (``params`` repeated when constant);
+        ``(trajectory, time, d)`` for a vector parameter."""
         if self.param_series is not None:
             return self.param_series
-        return np.broadcast_to(self.params[:, None], (self.n_traj, self.n_time))
+        return np.broadcast_to(self.params[:, None], (self.n_traj, self.n_time) + self.params.shape[1:])
 
     @property
     def varying(self) -> np.ndarray:
@@ -255,7 +272,10 @@ class TrajectorySet:
         coordinates on them are kept (:meth:`unflatten`).  ``var=None`` picks
         the only data variable with both a ``trajectory`` and a ``time``
         dimension.  The parameter is the coordinate (or a data variable of a
-        Dataset) ``param`` along ``trajectory``; the time coordinate ``time``
+        Dataset) ``param`` along ``trajectory``; a vector parameter is a tuple of
+        names, one coordinate along ``trajectory`` per component
+        (``param=("nu", "omega")``; :meth:`unflatten` writes it so), or one
+        variable on ``(trajectory, <component dim>)``; the time coordinate ``time``
         must be equally spaced (numbers, or datetimes/timedeltas counted in
         seconds); ``dt`` and ``t0`` come from it.  Coordinates on other
         dimensions than the spatial ones are not kept (their names are listed
@@ -298,8 +318,15 @@ class TrajectorySet:
         series = _series(ds, da, param_series, trajectory, time)
         if series is not None and param not in da.coords and not (ds is not None and param in ds.variables):
             params = series[:, 0].copy()
+        elif isinstance(param, (tuple, list)):  # a vector parameter, one coordinate per component
+            names = tuple(str(n) for n in param)
+            params = np.stack([_parameter(ds, da, n, trajectory, n_traj) for n in names], axis=1)
         else:
             params = _parameter(ds, da, param, trajectory, n_traj)
+        if not isinstance(param, (tuple, list)):
+            names = ()
+            if isinstance(params, tuple):
+                params, names = params
         dt, t0, time_note = _time_step(da, time)
         da = da.transpose(trajectory, time, *space_dims)
         values = np.asarray(da.values)
@@ -314,7 +341,8 @@ class TrajectorySet:
             )
         coords, coord_dims, dropped = {}, {}, []
         for cname, c in da.coords.items():
-            if cname in (param, time) or (series is not None and cname == param_series):
+            skip = tuple(param) if isinstance(param, (tuple, list)) else (param, *_component_dims(ds, da, param))
+            if cname in skip or cname == time or (series is not None and cname == param_series):
                 continue
             if c.dims and set(c.dims) <= set(space_dims):
                 coords[str(cname)] = np.asarray(c.values)
@@ -341,6 +369,7 @@ class TrajectorySet:
             space_shape=shape,
             coord_dims=coord_dims,
             param_series=series,
+            param_names=names,
         )
 
     def unflatten(self, values, dims: Sequence[str] | None = None):
@@ -390,13 +419,40 @@ class TrajectorySet:
                     coords[cname] = ("space", c)
         for d, n in zip(dims, lead):
             if d == "trajectory" and n == self.n_traj:
-                coords["param"] = ("trajectory", self.params)
+                if self.n_params is None:
+                    coords["param"] = ("trajectory", self.params)
+                else:  # one coordinate per component, named by it (read back with from_xarray(param=names))
+                    clash = set(self.param_names) & (set(coords) | set(sdims) | set(dims))
+                    if clash:
+                        raise DataError(f"parameter names {sorted(clash)} clash with the array's own names")
+                    coords.update({n: ("trajectory", self.params[:, j]) for j, n in enumerate(self.param_names)})
             if d == "time" and n == self.n_time and np.all(self.t0 == self.t0[0]):
                 coords["time"] = ("time", self.times[0])
         if (self.param_series is not None and ("trajectory", self.n_traj) in zip(dims, lead)
                 and ("time", self.n_time) in zip(dims, lead)):
             coords["param_series"] = (("trajectory", "time"), self.param_series)
         return xr.DataArray(v.reshape(*lead, *sshape), dims=(*dims, *sdims), coords=coords)
+
+
+def _check_names(names, params) -> tuple[str, ...]:
+    """The parameter's component names: ``d`` distinct non-empty strings (default ``p1 .. pd``) for a vector
+    parameter, none or one for a scalar."""
+    names = tuple(str(n) for n in (names or ()))
+    if params.ndim == 1:
+        if len(names) > 1:
+            raise DataError(f"param_names names {len(names)} components, but params has one value per trajectory")
+        return names
+    d = params.shape[1]
+    names = names or tuple(f"p{j + 1}" for j in range(d))
+    if len(names) != d or len(set(names)) != d or not all(names):
+        raise DataError(f"param_names must be {d} distinct non-empty names (params has {d} components), got {names}")
+    return names
+
+
+def _component_dims(ds, da, param) -> tuple:
+    """The dimension (and coordinate) along a vector parameter's components, if ``param`` is one."""
+    p = da.coords[param] if param in da.coords else (ds[param] if ds is not None and param in ds.variables else None)
+    return tuple(str(d) for d in p.dims[1:]) if p is not None and p.ndim == 2 else ()
 
 
 def _check_series(series, params, shape) -> np.ndarray | None:
@@ -534,8 +590,10 @@ def _pick_variable(ds, var, time, trajectory):
     )
 
 
-def _parameter(ds, da, param, trajectory, n_traj) -> np.ndarray:
-    """The ``(n_traj,)`` values of the parameter ``param`` (coordinate or Dataset variable)."""
+def _parameter(ds, da, param, trajectory, n_traj):
+    """The ``(n_traj,)`` values of the parameter ``param`` (coordinate or Dataset variable); for one on
+    ``(trajectory, <components>)``, ``((n_traj, d) values, component names)`` (the names from the components'
+    coordinate, else ``<dim>0 ..``)."""
     if param in da.coords:
         p = da.coords[param]
     elif ds is not None and param in ds.variables:
@@ -552,6 +610,15 @@ def _parameter(ds, da, param, trajectory, n_traj) -> np.ndarray:
         values = np.full(n_traj, p.values)
     elif p.dims == (trajectory,):
         values = np.asarray(p.values)
+    elif p.ndim == 2 and trajectory in p.dims:
+        other = next(str(d) for d in p.dims if d != trajectory)
+        values = np.asarray(p.transpose(trajectory, other).values)
+        if not np.issubdtype(values.dtype, np.number):
+            raise DataError(f"parameter {param!r} must hold numbers, its dtype is {values.dtype}")
+        src = ds if ds is not None and other in ds.coords else da
+        names = ([str(v) for v in np.asarray(src.coords[other].values)] if other in src.coords
+                 else [f"{other}{j}" for j in range(values.shape[1])])
+        return values.astype(float), tuple(names)
     else:
         raise DataError(f"parameter {param!r} must lie along {trajectory!r} only, its dimensions are {p.dims}")
     if not np.issubdtype(values.dtype, np.number):

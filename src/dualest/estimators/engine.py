@@ -69,11 +69,19 @@ _LEAF_NDIM = {
 
 
 def _batch_axes(params):
-    """vmap ``in_axes`` of a parameter pytree: 0 for a leaf with a leading batch axis, else None."""
+    """vmap ``in_axes`` of a parameter pytree: 0 for a leaf with a leading batch axis, else None.  The
+    parameter's leaves of a vector parameter have one axis more (its components): ``KFParams.p`` is batched
+    with ``A``; an ``AdaptiveParams`` is vector when ``centers`` has two axes beyond the operators' batch."""
     nds = _LEAF_NDIM.get(type(params))
     if nds is None:
         raise ConfigError(f"params must be KFParams or AdaptiveParams, got {type(params).__name__}")
-    return type(params)(*(0 if np.ndim(leaf) == nd + 1 else None for leaf, nd in zip(params, nds)))
+    axes = [0 if np.ndim(leaf) == nd + 1 else None for leaf, nd in zip(params, nds)]
+    if isinstance(params, KFParams):
+        axes[-1] = axes[0]
+    elif np.ndim(params.centers) - (np.ndim(params.operators) - 3) == 2:  # a vector parameter
+        axes = [0 if np.ndim(leaf) == nd + 1 + (i in (1, 7, 8, 9)) else None
+                for i, (leaf, nd) in enumerate(zip(params, nds))]
+    return type(params)(*axes)
 
 
 @lru_cache(maxsize=64)
@@ -124,6 +132,10 @@ def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", t
 def prepare(spec: EstimatorSpec, params, batch: int | None = None):
     """``params`` validated and laid out for the compiled kernels of ``spec`` (the same checks serve the JAX
     engine's online use)."""
+    if (isinstance(params, AdaptiveParams) and np.ndim(params.centers) == 2
+            or isinstance(params, KFParams) and np.ndim(params.A) - np.ndim(params.p) == 1):
+        raise ConfigError(f"estimator {spec.id!r}: a vector parameter runs on the JAX engine (engine='jax'); the "
+                          "compiled kernels take a scalar parameter")
     kw = {} if spec.kind in ("kf", "mmkf") else {"weights": spec.weights, "scheme": spec.sigma_points}
     if spec.mkf is not None:
         kw |= {"param_noise": spec.mkf.param_noise, "sensitivity": spec.mkf.sensitivity}

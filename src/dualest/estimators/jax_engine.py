@@ -48,6 +48,13 @@ Estimators (Mowlavi & Benosman, Sec. IV):
   prior), weighted by Bayesian model probabilities updated with each filter's
   innovation likelihood; see :func:`mmkf_step`.
 
+A vector parameter of d components (``AdaptiveParams.centers (q, d)``): the same filters with p in
+:math:`R^d`.  The jKF's joint state is :math:`[p; x]` with the d components first (the lower Cholesky
+factor's first d columns are the only ones with p entries, so all sigma points but 2d share
+:math:`p = m_p`); the mKF's parameter filter is a d-dimensional UKF (its recurrent sensitivity an
+``(r, d)`` matrix); the MMKF's mixture means and variances are per component; the change test runs on
+each component.  The code is one: a scalar parameter is the case d = 1 (:func:`_vec` / :func:`_as_model`).
+
 Parameter constraint: the transition always evaluates
 :math:`\bar A_r(\mathrm{clip}(p, p_{min}, p_{max}))` and the posterior mean of
 p is clipped to the training range after every update (rule ``"clip"``).
@@ -70,7 +77,7 @@ from ..errors import ConfigError
 from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
-from .params import AdaptiveParams, Estimate, KFParams, polytopic_operator
+from .params import AdaptiveParams, Estimate, KFParams, p_bounds, polytopic_operator
 from .spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
 
 
@@ -90,7 +97,7 @@ def kf_step(params: KFParams, carry: Gaussian, y) -> tuple[Gaussian, Estimate]:
     y, mask = _mask(y)
     pred = kf_predict(carry, params.A, params.Q)
     post, info = kf_update(pred, y, params.H, params.R, mask)
-    out = Estimate(post.mean, jnp.diag(post.cov), params.p, jnp.zeros(()), info.nis, mask.sum(), info.innovation)
+    out = Estimate(post.mean, jnp.diag(post.cov), params.p, jnp.zeros_like(params.p), info.nis, mask.sum(), info.innovation)
     return post, out
 
 
@@ -107,6 +114,22 @@ def known_p_series_filter(params: AdaptiveParams, weights: WeightFunction, p_ser
         return kf_step(kp, carry, y)
 
     return jax.lax.scan(body, Gaussian(params.m0, params.P0), (ys, before, ps))[1]
+
+
+# --------------------------------------------------------------------------- the parameter as a vector
+
+def _vec(v):
+    """A parameter quantity as a vector over the components: ``()`` -> ``(1,)``, ``(d,)`` unchanged."""
+    return jnp.atleast_1d(v)
+
+
+def _as_model(params: AdaptiveParams, v):
+    """A ``(d,)`` quantity in the shape of the model's parameter: itself for a vector, its one entry for a scalar."""
+    return v if params.centers.ndim == 2 else v[0]
+
+
+def _dim(params: AdaptiveParams) -> int:
+    return params.centers.shape[1] if params.centers.ndim == 2 else 1
 
 
 # --------------------------------------------------------------------------- a parameter that changes
@@ -134,15 +157,15 @@ def change_drift(drift, p_pred, var_pred, p_post, var_post, k):
 
 
 class JointCarry(NamedTuple):
-    belief: Gaussian  # over s = [p; x], (r+1,): index 0 is the parameter, 1..r the reduced state
-    drift: jax.Array = jnp.zeros(())  # () running mean of p's normalised corrections (see change_drift)
+    belief: Gaussian  # over s = [p; x], (d+r,): indices 0..d-1 the parameter (d = 1: scalar), then the reduced state
+    drift: jax.Array = jnp.zeros(())  # () running mean of p's normalised corrections (see change_drift); (d,)
 
 
 def jkf_init(params: AdaptiveParams) -> JointCarry:
-    r = params.m0.shape[0]
-    mean = jnp.concatenate([params.p0[None], params.m0])
-    cov = jnp.zeros((r + 1, r + 1)).at[0, 0].set(params.p_var0).at[1:, 1:].set(params.P0)
-    return JointCarry(Gaussian(mean, cov), jnp.zeros(()))
+    r, d = params.m0.shape[0], _dim(params)
+    mean = jnp.concatenate([_vec(params.p0), params.m0])
+    cov = jnp.zeros((r + d, r + d)).at[:d, :d].set(jnp.diag(_vec(params.p_var0))).at[d:, d:].set(params.P0)
+    return JointCarry(Gaussian(mean, cov), _as_model(params, jnp.zeros(d)))
 
 
 def jkf_step(
@@ -154,25 +177,27 @@ def jkf_step(
     scheme: SigmaPointScheme,
 ) -> tuple[JointCarry, Estimate]:
     """One joint UKF step on ``s = [p; x]`` (parameter first: see the module docstring)."""
-    r = params.m0.shape[0]
-    lo, hi = params.centers[0], params.centers[-1]
+    r, d = params.m0.shape[0], _dim(params)
+    lo, hi = p_bounds(params)
     y, mask = _mask(y)
 
     def f(s):
-        return jnp.concatenate([s[:1], polytopic_operator(params, weights, s[0]) @ s[1:]])
+        return jnp.concatenate([s[:d], polytopic_operator(params, weights, _as_model(params, s[:d])) @ s[d:]])
 
-    Qj = jnp.zeros((r + 1, r + 1)).at[0, 0].set(params.q_p).at[1:, 1:].set(params.Q)
-    # p's standard deviation (its row and column) inflated when its corrections run one way
-    g = jnp.ones(r + 1).at[0].set(jnp.sqrt(change_inflation(params, carry.drift, carry.belief.cov[0, 0])))
+    Qj = jnp.zeros((r + d, r + d)).at[:d, :d].set(jnp.diag(_vec(params.q_p))).at[d:, d:].set(params.Q)
+    # p's standard deviation (its rows and columns) inflated when its corrections run one way
+    var = jnp.diag(carry.belief.cov)[:d]
+    g = jnp.ones(r + d).at[:d].set(jnp.sqrt(_vec(change_inflation(params, carry.drift, _as_model(params, var)))))
     prior = Gaussian(carry.belief.mean, carry.belief.cov * g[:, None] * g[None, :])
     pred = ukf_predict(prior, f, Qj, scheme)
-    Hj = jnp.concatenate([jnp.zeros((params.H.shape[0], 1)), params.H], axis=1)
+    Hj = jnp.concatenate([jnp.zeros((params.H.shape[0], d)), params.H], axis=1)
     post, info = kf_update(pred, y, Hj, params.R, mask)
-    drift = change_drift(carry.drift, pred.mean[0], pred.cov[0, 0], post.mean[0], post.cov[0, 0], mask.sum())
-    post = Gaussian(post.mean.at[0].set(jnp.clip(post.mean[0], lo, hi)), post.cov)
-    out = Estimate(
-        post.mean[1:], jnp.diag(post.cov)[1:], post.mean[0], post.cov[0, 0], info.nis, mask.sum(), info.innovation
-    )
+    p_pred, v_pred = _as_model(params, pred.mean[:d]), _as_model(params, jnp.diag(pred.cov)[:d])
+    p_post, v_post = _as_model(params, post.mean[:d]), _as_model(params, jnp.diag(post.cov)[:d])
+    drift = change_drift(carry.drift, p_pred, v_pred, p_post, v_post, mask.sum())
+    post = Gaussian(post.mean.at[:d].set(_vec(jnp.clip(p_post, lo, hi))), post.cov)
+    out = Estimate(post.mean[d:], jnp.diag(post.cov)[d:], _as_model(params, post.mean[:d]), v_post, info.nis,
+                   mask.sum(), info.innovation)
     return JointCarry(post, drift), out
 
 
@@ -181,17 +206,18 @@ def jkf_step(
 
 class DualCarry(NamedTuple):
     state: Gaussian  # (r,)
-    param: Gaussian  # (1,)
-    sensitivity: jax.Array  # (r,) d x_hat / d p of the state posterior mean (zeros unless "recurrent")
-    drift: jax.Array = jnp.zeros(())  # () running mean of p's normalised corrections (see change_drift)
+    param: Gaussian  # (d,): d = 1 for a scalar parameter
+    sensitivity: jax.Array  # (r,) d x_hat / d p of the state posterior mean (zeros unless "recurrent"); (r, d)
+    drift: jax.Array = jnp.zeros(())  # () running mean of p's normalised corrections (see change_drift); (d,)
 
 
 def mkf_init(params: AdaptiveParams) -> DualCarry:
+    d = _dim(params)
     return DualCarry(
         Gaussian(params.m0, params.P0),
-        Gaussian(params.p0[None], params.p_var0[None, None]),
-        jnp.zeros_like(params.m0),
-        jnp.zeros(()),
+        Gaussian(_vec(params.p0), jnp.diag(_vec(params.p_var0))),
+        jnp.zeros_like(params.m0) if params.centers.ndim == 1 else jnp.zeros(params.m0.shape + (d,)),
+        _as_model(params, jnp.zeros(d)),
     )
 
 
@@ -217,17 +243,26 @@ def mkf_step(
     through the state filter (``K_k`` its gain), so the parameter filter sees the
     accumulated effect of ``p`` on the state estimate.
     """
-    lo, hi = params.centers[0], params.centers[-1]
+    lo, hi = p_bounds(params)
+    vector = params.centers.ndim == 2
     y, mask = _mask(y)
     x_prev, P_prev = carry.state
-    p_prev = carry.param.mean[0]
-    s_prev = carry.sensitivity
+    p_prev = carry.param.mean  # (d,)
+    S_prev = carry.sensitivity if vector else carry.sensitivity[:, None]  # (r, d)
+
+    def A_of(pv):  # (d,) -> A(p)
+        return polytopic_operator(params, weights, _as_model(params, pv))
+
     # Parameter filter: random walk (p's variance inflated when its corrections run one way), then update
     # with y_k = H A(p) x_{k-1}(p) + nu.
-    alpha = change_inflation(params, carry.drift, carry.param.cov[0, 0])
-    p_pred = Gaussian(carry.param.mean, alpha * carry.param.cov + params.q_p)
+    alpha = _vec(change_inflation(params, carry.drift, _as_model(params, jnp.diag(carry.param.cov))))
+    if vector:  # each component's standard deviation scaled, their correlations kept
+        g = jnp.sqrt(alpha)
+        p_pred = Gaussian(carry.param.mean, carry.param.cov * g[:, None] * g[None, :] + jnp.diag(_vec(params.q_p)))
+    else:
+        p_pred = Gaussian(carry.param.mean, alpha * carry.param.cov + params.q_p)
     if param_noise == "innovation":
-        A_pred = polytopic_operator(params, weights, p_pred.mean[0])
+        A_pred = A_of(p_pred.mean)
         R_p = params.R + params.H @ (A_pred @ P_prev @ A_pred.T + params.Q) @ params.H.T
     elif param_noise == "sensor":
         R_p = params.R
@@ -235,35 +270,37 @@ def mkf_step(
         raise ConfigError(f"param_noise must be 'innovation' or 'sensor', got {param_noise!r}")
 
     def h(p):
-        return params.H @ (polytopic_operator(params, weights, p[0]) @ (x_prev + s_prev * (p[0] - p_prev)))
+        return params.H @ (A_of(p) @ (x_prev + S_prev @ (p - p_prev)))
 
     p_post, _ = ukf_update(p_pred, y, h, R_p, scheme, mask)
-    drift = change_drift(carry.drift, p_pred.mean[0], p_pred.cov[0, 0], p_post.mean[0], p_post.cov[0, 0], mask.sum())
+    drift = change_drift(carry.drift, _as_model(params, p_pred.mean), _as_model(params, jnp.diag(p_pred.cov)),
+                         _as_model(params, p_post.mean), _as_model(params, jnp.diag(p_post.cov)), mask.sum())
     p_post = Gaussian(jnp.clip(p_post.mean, lo, hi), p_post.cov)
     # State filter with the current parameter estimate.
-    p_hat = p_post.mean[0]
-    A = polytopic_operator(params, weights, p_hat)
+    p_hat = p_post.mean
+    A = A_of(p_hat)
     if sensitivity == "recurrent":
-        dA = jax.jacfwd(lambda p: polytopic_operator(params, weights, p))(p_hat)
-        g = dA @ x_prev
-        Q = params.Q + p_post.cov[0, 0] * jnp.outer(g, g)
+        G = jnp.einsum("ijk,j->ik", jax.jacfwd(A_of)(p_hat), x_prev)  # (r, d): d (A(p) x_prev) / d p
+        Q = params.Q + (G @ p_post.cov @ G.T if vector else p_post.cov[0, 0] * jnp.outer(G[:, 0], G[:, 0]))
     else:
         Q = params.Q
     pred = kf_predict(carry.state, A, Q)
     post, info = kf_update(pred, y, params.H, params.R, mask)
     if sensitivity == "recurrent":
-        d = A @ s_prev + g
-        # (I - K H) d: the posterior mean's response to a shift d of the prior mean (y fixed).
-        shifted, _ = kf_update(Gaussian(pred.mean + d, pred.cov), y, params.H, params.R, mask)
-        s_new = shifted.mean - post.mean
+        D = A @ S_prev + G
+
+        def respond(dcol):  # (I - K H) d: the posterior mean's response to a shift d of the prior mean (y fixed)
+            shifted, _ = kf_update(Gaussian(pred.mean + dcol, pred.cov), y, params.H, params.R, mask)
+            return shifted.mean - post.mean
+
+        S_new = jax.vmap(respond, in_axes=1, out_axes=1)(D)
     elif sensitivity == "none":
-        s_new = s_prev
+        S_new = S_prev
     else:
         raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
-    out = Estimate(
-        post.mean, jnp.diag(post.cov), p_hat, p_post.cov[0, 0], info.nis, mask.sum(), info.innovation
-    )
-    return DualCarry(post, p_post, s_new, drift), out
+    out = Estimate(post.mean, jnp.diag(post.cov), _as_model(params, p_hat), _as_model(params, jnp.diag(p_post.cov)),
+                   info.nis, mask.sum(), info.innovation)
+    return DualCarry(post, p_post, S_new if vector else S_new[:, 0], drift), out
 
 
 # --------------------------------------------------------------------------- multiple-model KF bank

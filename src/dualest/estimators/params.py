@@ -15,12 +15,13 @@ from ..rom.weights import WeightFunction
 
 
 class Estimate(NamedTuple):
-    """Per-step output of every estimator (a batch/time axis is prepended by scan/vmap)."""
+    """Per-step output of every estimator (a batch/time axis is prepended by scan/vmap).  A vector parameter
+    of d components has ``p (d,)`` and ``p_var (d,)`` (the variance of each component)."""
 
     x: jax.Array  # (r,) posterior mean of the reduced state
     x_var: jax.Array  # (r,) posterior variances (diagonal of the covariance)
-    p: jax.Array  # () posterior mean of the parameter (the fixed one for KFs)
-    p_var: jax.Array  # () its variance (0 for KFs)
+    p: jax.Array  # () posterior mean of the parameter (the fixed one for KFs); (d,) for a vector parameter
+    p_var: jax.Array  # () its variance (0 for KFs); (d,) the variance of each component
     nis: jax.Array  # () normalised innovation squared of the state update
     n_reported: jax.Array  # () number of sensors used at this step
     innovation: jax.Array | None = None  # (m,) y - H x_pred of the state update (0 where missing)
@@ -33,12 +34,16 @@ class KFParams(NamedTuple):
     R: jax.Array  # (m, m)
     m0: jax.Array  # (r,)
     P0: jax.Array  # (r, r)
-    p: jax.Array  # () the parameter the model stands for (reported only)
+    p: jax.Array  # () the parameter the model stands for (reported only); (d,) a vector parameter
 
 
 class AdaptiveParams(NamedTuple):
+    """The polytopic model's filters' parameters.  A vector parameter of d components (``centers (q, d)``)
+    has ``p0``, ``p_var0`` and ``q_p`` of shape ``(d,)``: the prior mean, the prior variance and the random
+    walk's variance per step of each component (independent a priori)."""
+
     operators: jax.Array  # (q, r, r) local ROM operators
-    centers: jax.Array  # (q,) sorted training parameters
+    centers: jax.Array  # (q,) sorted training parameters; (q, d) the nodes of a vector parameter
     Q: jax.Array  # (r, r)
     H: jax.Array  # (m, r)
     R: jax.Array  # (m, m)
@@ -75,21 +80,37 @@ def with_model_error(estimate: Estimate, centers, p_model_var) -> Estimate:
     make p-hat noisier without making it more accurate."""
     if p_model_var is None:
         return estimate
+    if np.ndim(centers) == 2:
+        raise NotImplementedError("the model's error in p is measured for a scalar parameter only")
     p = np.asarray(estimate.p, dtype=float)
     extra = np.interp(p, np.asarray(centers, dtype=float), np.asarray(p_model_var, dtype=float))
     return estimate._replace(p_var=np.asarray(estimate.p_var, dtype=float) + extra)
 
 
+def n_params(params: AdaptiveParams) -> int | None:
+    """The number of components of a vector parameter; ``None`` for a scalar one."""
+    return params.centers.shape[1] if params.centers.ndim == 2 else None
+
+
+def p_bounds(params: AdaptiveParams):
+    """The training range ``(lo, hi)`` of p: numbers, or ``(d,)`` arrays for a vector parameter."""
+    if params.centers.ndim == 2:
+        return params.centers.min(axis=0), params.centers.max(axis=0)
+    return params.centers[0], params.centers[-1]
+
+
 def polytopic_operator(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
-    """``A_r(clip(p)) = sum_i w_i(clip(p)) A_r^(i)``."""
-    lo, hi = params.centers[0], params.centers[-1]
+    """``A_r(clip(p)) = sum_i w_i(clip(p)) A_r^(i)`` (a vector parameter clipped to the box of its ranges)."""
+    lo, hi = p_bounds(params)
     w = weights(jnp.clip(p, lo, hi), params.centers, hi - lo)
     return jnp.tensordot(w, params.operators, axes=1)
 
 
 def known_p_params(adaptive: AdaptiveParams, weights: WeightFunction, p) -> KFParams:
-    """Batched :class:`KFParams` of the KF on ``A(p_b)`` for each ``p (batch,)``: the known-p reference."""
-    p = jnp.asarray(p, dtype=float).reshape(-1)
+    """Batched :class:`KFParams` of the KF on ``A(p_b)`` for each ``p (batch,)`` (``(batch, d)`` for a vector
+    parameter): the known-p reference."""
+    d = n_params(adaptive)
+    p = jnp.asarray(p, dtype=float).reshape((-1,) if d is None else (-1, d))
     A = jax.vmap(lambda pb: polytopic_operator(adaptive, weights, pb))(p)
     b = p.shape[0]
 

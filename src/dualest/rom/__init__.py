@@ -34,13 +34,15 @@ from .lift import LIFT_DEGREES, Lift, LiftSystem, fit_lift, lift_label
 from .models import LinearROM, Models, PolytopicROM
 from .outofcore import SnapshotStore, fit_models_outofcore, open_snapshots, write_snapshots
 from .pod import ThinSVD, thin_svd
-from .weights import WEIGHT_FUNCTIONS, LinearInterpWeights, SoftmaxWeights, WeightFunction, make_weights
+from .weights import (WEIGHT_FUNCTIONS, BarycentricWeights, LinearInterpWeights, SoftmaxWeights, WeightFunction,
+                      check_tensor_grid, make_weights)
 
 __all__ = [
-    "DMD", "LIFT_DEGREES", "LOCAL_FITS", "POWER_GRID", "RIDGE_GRID", "WEIGHT_FUNCTIONS", "Lift", "LiftSystem",
+    "BarycentricWeights", "DMD", "LIFT_DEGREES", "LOCAL_FITS", "POWER_GRID", "RIDGE_GRID", "WEIGHT_FUNCTIONS", "Lift",
+    "LiftSystem",
     "LinearInterpWeights", "LinearROM", "Models", "PolytopicROM", "SnapshotStore", "SoftmaxWeights", "ThinSVD",
     "WeightFunction",
-    "check_coordinate", "dmd", "fit_joint_operators", "fit_lift", "fit_models", "fit_pod", "fit_polytopic_rom",
+    "check_coordinate", "check_tensor_grid", "dmd", "fit_joint_operators", "fit_lift", "fit_models", "fit_pod", "fit_polytopic_rom",
     "fit_models_outofcore", "fit_robust_rom", "leave_one_out_residual_cov", "lift_label", "make_weights",
     "open_snapshots", "param_coordinate", "thin_svd", "write_snapshots",
 ]

@@ -20,7 +20,7 @@ from .dmd import _split_xy, dmd
 from .joint import fit_joint_operators, training_nodes
 from .models import LinearROM, PolytopicROM, _residual_cov
 from .pod import ThinSVD, thin_svd
-from .weights import SoftmaxWeights, WeightFunction
+from .weights import BarycentricWeights, SoftmaxWeights, WeightFunction
 
 
 def _check_training(trajectories: np.ndarray, params=None) -> np.ndarray:
@@ -36,9 +36,10 @@ def _check_training(trajectories: np.ndarray, params=None) -> np.ndarray:
         raise DataError("training snapshots contain non-finite values")
     if params is not None:
         params = np.asarray(params, dtype=float)
-        if params.shape != (Z.shape[0],):
-            raise DataError(f"need one parameter per trajectory: {params.shape} vs {Z.shape[0]} trajectories")
-        bad = np.flatnonzero(~np.isfinite(params))
+        if params.ndim not in (1, 2) or params.shape[0] != Z.shape[0]:
+            raise DataError(f"need one parameter (or parameter vector) per trajectory: {params.shape} vs "
+                            f"{Z.shape[0]} trajectories")
+        bad = np.flatnonzero(~np.isfinite(params.reshape(len(params), -1)).all(axis=1))
         if bad.size:
             raise DataError(f"the parameter of training trajectory {bad[0]} is {params[bad[0]]}: training "
                             "parameters must be finite")
@@ -95,6 +96,8 @@ def fit_polytopic_rom(
         raise ConfigError(f"unknown local_fit {local_fit!r}; expected one of {list(LOCAL_FITS)}")
     Z = Z[nodes.order]
     params = np.asarray(params, dtype=float)[nodes.order]
+    if isinstance(weights, BarycentricWeights) and not weights.simplices:
+        weights = BarycentricWeights.on(nodes.values)  # the triangulation of these nodes
     U = fit_pod(Z, rank, svd_method).U if basis is None else np.asarray(basis)
     if U.shape != (Z.shape[2], rank):
         raise DataError(f"basis must be (space, rank) = {(Z.shape[2], rank)}, got {U.shape}")
@@ -134,14 +137,14 @@ def leave_one_out_residual_cov(rom: PolytopicROM, trajectories, params=None) -> 
         raise DataError(f"the trajectories' parameter values {nodes.values.tolist()} are not the model's nodes "
                         f"{np.asarray(rom.params).tolist()}")
     q = len(rom.params)
-    if q < 3:
-        raise DataError("leave-one-out residuals need at least three training parameters")
+    if not len(nodes.interior):
+        raise DataError("leave-one-out residuals need at least three training parameters (in each component)")
     joint = (rom.fit_info or {}).get("local_fit") == "joint"
     Z = Z[nodes.order]
     params = np.asarray(params, dtype=float)[nodes.order]
     all_xs = [z @ rom.U for z in Z]
     xs, As = [], []
-    for i in range(1, q - 1):
+    for i in nodes.interior:
         if joint:
             keep = np.flatnonzero(nodes.index != i)
             A, _ = fit_joint_operators(
@@ -151,13 +154,25 @@ def leave_one_out_residual_cov(rom: PolytopicROM, trajectories, params=None) -> 
             A = A[0]
         else:
             keep = np.array([j for j in range(q) if j != i])
-            lo, hi = rom.params[keep][0], rom.params[keep][-1]
-            w = np.asarray(rom.weights(rom.params[i], jnp.asarray(rom.params[keep]), hi - lo))
+            others = rom.params[keep]
+            w = np.asarray(_without(rom.weights, others)(rom.params[i], jnp.asarray(others),
+                                                          jnp.asarray(others.max(axis=0) - others.min(axis=0))))
             A = np.tensordot(w, rom.operators[keep], axes=1)
         for j in nodes.groups[i]:
             xs.append(all_xs[j])
             As.append(A)
     return _residual_cov(xs, As)
+
+
+def _without(weights, nodes):
+    """``weights`` for a node set with one node left out: a triangulation of the others (the tensor grid of
+    multilinear weights has a hole then, so leave-one-out of a vector model with them needs the joint fit)."""
+    if isinstance(weights, BarycentricWeights):
+        return BarycentricWeights.on(nodes)
+    if np.ndim(nodes) == 2 and not isinstance(weights, SoftmaxWeights):
+        raise ConfigError("leave-one-out residuals of local DMD models of a vector parameter need softmax or "
+                          "barycentric weights (a tensor grid without one node is no grid); use the joint fit")
+    return weights
 
 
 def fit_models(

@@ -33,32 +33,57 @@ class TrainingNodes(NamedTuple):
     """The nodes of a polytopic model and the trajectories at each.
 
     ``order`` sorts the trajectories by parameter (stable: trajectories of one node keep their
-    order); ``index`` and ``groups`` refer to the trajectories in that sorted order.
+    order; a vector parameter lexicographically, first component first); ``index`` and ``groups``
+    refer to the trajectories in that sorted order.
     """
 
-    values: np.ndarray  # (q,) the distinct training parameters, increasing
+    values: np.ndarray  # (q,) the distinct training parameters, increasing; (q, d) for a vector parameter
     order: np.ndarray  # (trajectories,) a stable sort of the trajectories by parameter
     index: np.ndarray  # (trajectories,) the node of each sorted trajectory
     groups: list  # q index arrays: the sorted trajectories at each node
 
+    @property
+    def interior(self) -> np.ndarray:
+        """The nodes strictly inside the training range in every component (those leave-one-out holds out)."""
+        v = self.values if self.values.ndim == 2 else self.values[:, None]
+        inside = (v > v.min(axis=0)) & (v < v.max(axis=0))
+        return np.flatnonzero(inside.all(axis=1))
+
 
 def training_nodes(params, min_nodes: int = 2) -> TrainingNodes:
     """The distinct training parameter values (the polytopic model's nodes) and which trajectories
-    lie at each; ``params`` has one finite value per trajectory, in any order, repeats allowed."""
+    lie at each; ``params`` has one finite value per trajectory, ``(trajectories,)``, or one finite
+    vector, ``(trajectories, d)``, in any order, repeats allowed."""
     params = np.asarray(params, dtype=float)
-    if params.ndim != 1:
-        raise DataError(f"training parameters must be one value per trajectory (1-D), got shape {params.shape}")
-    bad = np.flatnonzero(~np.isfinite(params))
+    if params.ndim not in (1, 2):
+        raise DataError(f"training parameters must be one value (1-D) or one vector (2-D: trajectory, component) per "
+                        f"trajectory, got shape {params.shape}")
+    bad = np.flatnonzero(~np.isfinite(params.reshape(len(params), -1)).all(axis=1))
     if bad.size:
         raise DataError(f"the parameter of training trajectory {bad[0]} is {params[bad[0]]}: training parameters "
                         "must be finite")
-    order = np.argsort(params, kind="stable")
-    values, index = np.unique(params[order], return_inverse=True)
+    if params.ndim == 1:
+        order = np.argsort(params, kind="stable")
+        values, index = np.unique(params[order], return_inverse=True)
+    else:
+        order = np.lexsort(params.T[::-1])  # stable; first component first
+        values, index = np.unique(params[order], axis=0, return_inverse=True)
     if len(values) < min_nodes:
         raise DataError(f"need at least {min_nodes} distinct training parameter values, got {len(values)} "
                         f"({values.tolist()}) over {len(params)} trajectories")
     index = index.reshape(-1)
     return TrainingNodes(values, order, index, [np.flatnonzero(index == k) for k in range(len(values))])
+
+
+def _features(c: np.ndarray, degree: int) -> np.ndarray:
+    """The joint fit's polynomial features of the scaled coordinate ``c`` (scalar, or ``(d,)``): ``c^m``,
+    ``m = 0..degree``; for a vector, every product ``prod_j c_j^{a_j}`` with each ``a_j <= degree`` (the tensor
+    product: degree 1 in two components is ``1, c_2, c_1, c_1 c_2``, bilinear), constant first."""
+    c = np.atleast_1d(np.asarray(c, dtype=float))
+    f = np.ones(1)
+    for cj in c:
+        f = np.outer(f, cj ** np.arange(degree + 1)).reshape(-1)
+    return f
 
 
 def fit_joint_operators(
@@ -96,6 +121,11 @@ def fit_joint_operators(
     ``info["selection_notes"]`` (a list of sentences, empty when the best is interior and clear).
     ``d = 0`` is the robust ROM's least-squares operator on every node.
 
+    A vector parameter (``params (trajectories, k)``): each component has its own coordinate, scaled to
+    [-1, 1] on its own range, and the model is the tensor product polynomial of :func:`_features` (degree 1:
+    bilinear, which equals multilinear weights on a tensor grid between the nodes); the interior nodes that
+    leave-one-out holds out are those inside the range in every component (:attr:`TrainingNodes.interior`).
+
     Returns ``(operators (q, r, r), info)``, one operator per node (the distinct values of
     ``params``, increasing); ``info`` holds the degree, the ridge used and the leave-one-out error
     per ridge tried.  ``at`` (optional) evaluates the fitted model at these parameters instead.
@@ -105,53 +135,63 @@ def fit_joint_operators(
         raise DataError(f"need one parameter per trajectory: {len(nodes.order)} parameters vs {len(xs)} trajectories")
     xs = [np.asarray(xs[j], dtype=float) for j in nodes.order]
     q = len(nodes.values)
-    if not isinstance(degree, (int, np.integer)) or not 0 <= degree < q:
-        raise ConfigError(f"joint fit degree must be an integer in [0, {q - 1}] for {q} distinct training parameters, "
-                          f"got {degree}")
+    vector = nodes.values.ndim == 2
+    # the distinct values along each component bound the degree (one component for a scalar)
+    per_axis = [len(np.unique(col)) for col in (nodes.values.T if vector else nodes.values[None])]
+    if not isinstance(degree, (int, np.integer)) or not 0 <= degree < min(per_axis):
+        raise ConfigError(f"joint fit degree must be an integer in [0, {min(per_axis) - 1}] for "
+                          f"{' x '.join(map(str, per_axis))} distinct training parameters, got {degree}")
     power = _check_power(power)
     check_coordinate(power, nodes.values)
-    lo, hi = nodes.values[0], nodes.values[-1]
+    lo, hi = nodes.values.min(axis=0), nodes.values.max(axis=0)
 
     def coord(p):
         return (2.0 * param_coordinate(np.asarray(p, dtype=float), lo, hi, power) - lo - hi) / (hi - lo)
 
     c_nodes = coord(nodes.values)
     r = xs[0].shape[1]
-    nb = degree + 1
+    nb = len(_features(c_nodes[0], degree))
     # Per-trajectory normal equations with the polynomial features [x, c x, c^2 x, ...].
     Gs, Cs, traces = [], [], []
     for ci, x in zip(c_nodes[nodes.index], xs):
         X, Y = x[:-1], x[1:]
         XX, XY = X.T @ X, X.T @ Y
-        pw = ci ** np.arange(2 * degree + 1)
-        Gs.append(np.block([[pw[m + n] * XX for n in range(nb)] for m in range(nb)]))
-        Cs.append(np.concatenate([pw[m] * XY for m in range(nb)]))
+        if vector:
+            phi = _features(ci, degree)
+            Gs.append(np.block([[phi[m] * phi[n] * XX for n in range(nb)] for m in range(nb)]))
+            Cs.append(np.concatenate([phi[m] * XY for m in range(nb)]))
+        else:
+            pw = ci ** np.arange(2 * degree + 1)
+            Gs.append(np.block([[pw[m + n] * XX for n in range(nb)] for m in range(nb)]))
+            Cs.append(np.concatenate([pw[m] * XY for m in range(nb)]))
         traces.append(np.trace(XX) / r)
 
     def solve(lam, keep):
         keep = list(keep)
         G = sum(Gs[j] for j in keep)
         C = sum(Cs[j] for j in keep)
-        pen = np.concatenate([np.zeros(r), np.full(degree * r, lam * sum(traces[j] for j in keep))])
+        pen = np.concatenate([np.zeros(r), np.full((nb - 1) * r, lam * sum(traces[j] for j in keep))])
         B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T  # (r, nb r)
         return B.reshape(r, nb, r).transpose(1, 0, 2)  # (nb, r, r)
 
     def at_(B, ci):
+        if vector:
+            return np.tensordot(_features(ci, degree), B, axes=1)
         return sum(ci**m * B[m] for m in range(nb))
 
     info: dict = {"degree": int(degree), "power": power}
     if isinstance(ridge, LeaveOneOut):
         if ridge.criterion != "one-step":
             raise ConfigError(f"the joint fit chooses its ridge by one-step error; {ridge.criterion!r} is chosen by dualest.selection")
-        if q < 3:
-            raise DataError(f"choosing the ridge by leave-one-out needs at least three training parameters "
-                            f"(distinct values), got {q}")
+        if not len(nodes.interior):
+            raise DataError(f"choosing the ridge by leave-one-out needs at least three training parameters (distinct "
+                            f"values; of each component of a vector parameter), got {q} nodes")
         if degree == 0:
             lam = 0.0
         else:
             def score(lam_):
                 errs = []
-                for i in range(1, q - 1):
+                for i in nodes.interior:
                     A = at_(solve(lam_, np.flatnonzero(nodes.index != i)), c_nodes[i])
                     held = [xs[j] for j in nodes.groups[i]]
                     res = sum(np.sum((x[1:] - x[:-1] @ A.T) ** 2) for x in held)
@@ -172,5 +212,5 @@ def fit_joint_operators(
             raise ConfigError(f"ridge must be a number >= 0 or a LeaveOneOut, got {ridge!r}")
     B = solve(lam, range(len(xs)))
     info["ridge"] = float(lam)
-    c_out = c_nodes if at is None else coord(np.asarray(at, dtype=float).reshape(-1))
+    c_out = c_nodes if at is None else coord(np.asarray(at, dtype=float).reshape((-1,) + nodes.values.shape[1:]))
     return np.stack([at_(B, ci) for ci in c_out]), info
