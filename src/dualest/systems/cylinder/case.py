@@ -8,7 +8,10 @@ initial velocity needs the mesh and is written by
 
 Boundary conditions: uniform velocity at the inlet, zero-gradient velocity and
 ``p = 0`` at the outlet, ``symmetryPlane`` at the lateral boundaries, no-slip on
-the cylinder.
+the cylinder, or for a rotation rate ``alpha != 0`` OpenFOAM's
+``rotatingWallVelocity`` about the cylinder's axis (origin ``(0 0 0)``, axis
+``(0 0 1)``, ``omega = 2 U alpha / D``: surface speed ``alpha U``,
+counter-clockwise for ``alpha > 0``).
 
 Diagnostics recorded at every solver step by OpenFOAM function objects: the
 force coefficients of the cylinder (``forceCoeffs``: lift ``Cl`` and drag
@@ -27,10 +30,10 @@ import os
 import shutil
 from pathlib import Path
 
-from .config import CASE_FORMAT_VERSION, CylinderConfig, config_hash
+from .config import CASE_FORMAT_VERSION, CylinderConfig, check_rotation_rate, config_hash
 from .mesh import block_mesh_dict
 
-__all__ = ["case_name", "make_case"]
+__all__ = ["case_name", "cylinder_velocity_bc", "make_case"]
 
 
 def _control_dict(cfg: CylinderConfig, end_time: float | None = None) -> dict[str, object]:
@@ -146,7 +149,26 @@ def _fv_solution(cfg: CylinderConfig) -> dict[str, object]:
     return out
 
 
-def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str]) -> Path:
+def cylinder_velocity_bc(alpha: float = 0.0) -> dict[str, object]:
+    """The cylinder patch's entry in ``0/U``: no-slip, or a wall rotating at rate ``alpha``.
+
+    ``alpha = Omega D / (2 U)`` (counter-clockwise positive); with ``U = D = 1``
+    the angular velocity is ``omega = 2 alpha`` about ``+z`` through the origin.
+    """
+    alpha = check_rotation_rate(alpha)
+    if alpha == 0.0:
+        return {"type": "noSlip"}
+    return {
+        "type": "rotatingWallVelocity",
+        "origin": [0.0, 0.0, 0.0],
+        "axis": [0.0, 0.0, 1.0],
+        "omega": 2.0 * alpha,  # 2 U alpha / D
+        "value": [0.0, 0.0, 0.0],  # the patch value before the first update
+    }
+
+
+def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str],
+              alpha: float = 0.0) -> Path:
     """Write a complete OpenFOAM case for ``cfg`` at Reynolds number ``Re`` into ``path``.
 
     Only files are written (no OpenFOAM process runs): ``system/`` (blockMeshDict,
@@ -155,11 +177,18 @@ def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str]) -> P
     ``0/p`` with uniform internal fields.  The perturbed initial velocity needs
     the mesh and is written by :func:`run_case` after ``blockMesh``.  An existing
     ``path`` is replaced.  Returns ``path``.
+
+    ``alpha`` is the cylinder's rotation rate (:func:`cylinder_velocity_bc`);
+    ``alpha = 0`` writes exactly the files of a non-rotating case.  A
+    non-finite ``alpha`` or ``|alpha| > MAX_ROTATION_RATE`` raises
+    :class:`~dualest.errors.ConfigError`.
     """
     from foamlib import Dimensioned, FoamFile
 
     if Re <= 0:
         raise ValueError(f"Re must be positive, got {Re}")
+    cylinder_bc = cylinder_velocity_bc(alpha)
+    alpha = check_rotation_rate(alpha)
     path = Path(path)
     if path.exists():
         shutil.rmtree(path)
@@ -201,7 +230,7 @@ def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str]) -> P
                 "outlet": {"type": "zeroGradient"},
                 "top": lateral,
                 "bottom": lateral,
-                "cylinder": {"type": "noSlip"},
+                "cylinder": cylinder_bc,
                 "frontAndBack": {"type": "empty"},
             },
         },
@@ -224,13 +253,21 @@ def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str]) -> P
         cls="volScalarField",
     )
     (path / "case.foam").touch()  # for ParaView
-    (path / "dualest-case.json").write_text(
-        json.dumps({"Re": float(Re), "config": dataclasses.asdict(cfg),
-                    "hash": config_hash(cfg, Re), "format": CASE_FORMAT_VERSION}, indent=1)
-    )
+    meta: dict[str, object] = {"Re": float(Re), "config": dataclasses.asdict(cfg),
+                               "hash": config_hash(cfg, Re, alpha), "format": CASE_FORMAT_VERSION}
+    if alpha != 0.0:
+        meta["alpha"] = alpha
+    (path / "dualest-case.json").write_text(json.dumps(meta, indent=1))
     return path
 
 
-def case_name(cfg: CylinderConfig, Re: float) -> str:
-    """Directory name of the cached case for ``(cfg, Re)``: ``Re<Re>-<hash>``."""
-    return f"Re{float(Re):g}-{config_hash(cfg, Re)[:8]}"
+def case_name(cfg: CylinderConfig, Re: float, alpha: float = 0.0) -> str:
+    """Directory name of the cached case for ``(cfg, Re, alpha)``.
+
+    ``Re<Re>-<hash>`` without rotation (``alpha = 0``), ``Re<Re>-a<alpha>-<hash>`` with it.
+    """
+    alpha = check_rotation_rate(alpha)
+    key = config_hash(cfg, Re, alpha)[:8]
+    if alpha == 0.0:
+        return f"Re{float(Re):g}-{key}"
+    return f"Re{float(Re):g}-a{alpha:g}-{key}"

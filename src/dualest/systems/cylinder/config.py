@@ -12,12 +12,18 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
+import numbers
 from dataclasses import dataclass
+
+from ...errors import ConfigError
 
 __all__ = [
     "CASE_FORMAT_VERSION",
     "MARKER_NAME",
+    "MAX_ROTATION_RATE",
     "CylinderConfig",
+    "check_rotation_rate",
     "config_hash",
     "mesh_cell_count",
 ]
@@ -27,6 +33,27 @@ CASE_FORMAT_VERSION = 1
 
 #: Name of the marker file written (atomically) after a successful run.
 MARKER_NAME = "dualest-run.json"
+
+#: Largest accepted ``|alpha|`` (dimensionless rotation rate ``Omega D / (2 U)``).
+#: Periodic shedding behind a rotating cylinder stops near ``alpha = 1.8``
+#: at ``Re = 100`` and at lower ``alpha`` for lower ``Re`` (Kang, Choi & Lee
+#: 1999; about 1.9 at ``Re = 200``, Mittal & Kumar 2003), so no run beyond it
+#: can give a settled shedding cycle.
+MAX_ROTATION_RATE = 2.0
+
+
+def check_rotation_rate(alpha: object) -> float:
+    """``alpha`` as a float; :class:`ConfigError` naming it if not a finite real of ``|alpha| <= 2``."""
+    if isinstance(alpha, bool) or not isinstance(alpha, numbers.Real):
+        raise ConfigError(f"alpha (rotation rate) must be a real number, got {alpha!r}")
+    a = float(alpha)
+    if not math.isfinite(a):
+        raise ConfigError(f"alpha (rotation rate) must be finite, got {a!r}")
+    if abs(a) > MAX_ROTATION_RATE:
+        raise ConfigError(
+            f"alpha = {a:g} is beyond the accepted |alpha| <= {MAX_ROTATION_RATE:g}: periodic "
+            f"shedding stops near alpha = 1.8 for Re <= 100 (Kang, Choi & Lee 1999)")
+    return a + 0.0  # -0.0 -> 0.0
 
 
 @dataclass(frozen=True)
@@ -191,12 +218,19 @@ def mesh_cell_count(cfg: CylinderConfig) -> int:
     return ring + nf * nu + nb * nw + 2 * ns * nl + 2 * nl * (nu + nw)
 
 
-def config_hash(cfg: CylinderConfig, Re: float | None = None) -> str:
-    """Stable 16-hex-digit hash of the config (and ``Re``), used by the case cache."""
-    payload = {
+def config_hash(cfg: CylinderConfig, Re: float | None = None, alpha: float = 0.0) -> str:
+    """Stable 16-hex-digit hash of the config (and ``Re``, ``alpha``), used by the case cache.
+
+    ``alpha = 0`` (no rotation) hashes as before the rotation rate existed, so
+    the caches of non-rotating runs stay valid.
+    """
+    alpha = check_rotation_rate(alpha)
+    payload: dict[str, object] = {
         "config": dataclasses.asdict(cfg),
         "Re": None if Re is None else float(Re),
         "format": CASE_FORMAT_VERSION,
     }
+    if alpha != 0.0:
+        payload["alpha"] = alpha
     blob = json.dumps(payload, sort_keys=True, default=list).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

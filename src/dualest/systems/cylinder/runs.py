@@ -1,9 +1,11 @@
-"""Finished, post-processed runs, cached per Reynolds number: :func:`simulate_cylinder`.
+"""Finished, post-processed runs, cached per ``(Re, alpha)``: :func:`simulate_cylinder`.
 
 :func:`postprocess_case` measures the transient and the Strouhal number of a
 solved case and chooses the kept snapshots; :func:`simulate_cylinder` makes,
 runs (continuing runs whose transient needs longer), post-processes and
-caches one case per Reynolds number, side by side.
+caches one case per Reynolds number (at one rotation rate ``alpha``), side
+by side; :func:`simulate_cylinder_grid` does the same for a tensor grid of
+``(Re, alpha)`` and returns the kept snapshots as arrays (:class:`CylinderGrid`).
 """
 
 from __future__ import annotations
@@ -24,17 +26,19 @@ from numpy.typing import NDArray
 
 from ...errors import NotSettledError, RunTooShortError
 from .case import case_name, make_case
-from .config import MARKER_NAME, CylinderConfig, config_hash, mesh_cell_count
+from .config import MARKER_NAME, CylinderConfig, check_rotation_rate, config_hash, mesh_cell_count
 from .foam import _time_dirs, extend_case, run_case
 from .reader import cell_centres, lift_coefficient, probe_velocity, read_snapshots, snapshot_times
 from .signals import settled_time, strouhal, williamson_strouhal
 
 __all__ = [
+    "CylinderGrid",
     "CylinderRun",
     "RunTooShortError",
     "load_run",
     "postprocess_case",
     "simulate_cylinder",
+    "simulate_cylinder_grid",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -50,7 +54,10 @@ class CylinderRun:
     ``settled_time``, ``strouhal_probe`` on the transverse velocity at the first
     probe point; ``end_time`` is the time simulated (``cfg.end_time`` or more
     if the run had to be continued); ``wall_time_s`` is the wall time of the
-    OpenFOAM runs.
+    OpenFOAM runs; ``alpha`` the cylinder's rotation rate ``Omega D / (2 U)``
+    (:func:`~dualest.systems.cylinder.case.make_case`).  ``williamson`` is the
+    fit for the non-rotating cylinder at ``Re`` whatever ``alpha`` is, so for
+    ``alpha != 0`` :attr:`strouhal_error` measures the change the rotation makes.
     """
 
     Re: float
@@ -65,6 +72,7 @@ class CylinderRun:
     end_time: float
     wall_time_s: float
     cached: bool = False
+    alpha: float = 0.0
 
     @property
     def strouhal_error(self) -> float:
@@ -84,11 +92,13 @@ class CylinderRun:
         d["case"] = str(self.case)
         d["snapshot_times"] = [float(x) for x in self.snapshot_times]
         d.pop("cached")
+        if self.alpha == 0.0:  # the marker of a non-rotating run is laid out as it always was
+            d.pop("alpha")
         return d
 
 
 def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: float,
-                     wall_time_s: float = float("nan")) -> CylinderRun:
+                     wall_time_s: float = float("nan"), alpha: float = 0.0) -> CylinderRun:
     """Measure the transient and the Strouhal number; choose the kept snapshots.
 
     The transient ends at :func:`settled_time` of the lift coefficient; the
@@ -97,7 +107,9 @@ def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: floa
     ``cfg.n_snapshots`` written at or after it.  Raises
     :class:`RunTooShortError` (a ``ValueError``, with the end time that should
     suffice) if the envelope has not settled or too few snapshots follow.
+    ``alpha`` is the rotation rate the case was made with (recorded in the run).
     """
+    alpha = check_rotation_rate(alpha)
     case = Path(case)
     t, cl = lift_coefficient(case)
     try:
@@ -121,7 +133,8 @@ def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: floa
             need,
         )
     return CylinderRun(
-        Re=float(Re), case=case, config_hash=config_hash(cfg, Re), n_cells=mesh_cell_count(cfg),
+        Re=float(Re), alpha=alpha, case=case, config_hash=config_hash(cfg, Re, alpha),
+        n_cells=mesh_cell_count(cfg),
         settled_time=t_set, strouhal=st, strouhal_probe=st_probe,
         williamson=float(williamson_strouhal(Re)), snapshot_times=kept,
         end_time=float(t[-1]), wall_time_s=wall_time_s,
@@ -135,17 +148,18 @@ def _write_marker(run: CylinderRun) -> None:
 
 
 def load_run(case: str | os.PathLike[str], cfg: CylinderConfig | None = None,
-             Re: float | None = None) -> CylinderRun | None:
+             Re: float | None = None, alpha: float = 0.0) -> CylinderRun | None:
     """The cached :class:`CylinderRun` of ``case``, or ``None`` if absent or stale.
 
-    With ``cfg`` and ``Re`` given, the marker's config hash must match.
+    With ``cfg`` and ``Re`` given, the marker's config hash must match that of
+    ``(cfg, Re, alpha)``.  A marker without ``alpha`` is a non-rotating run.
     """
     marker = Path(case) / MARKER_NAME
     try:
         d = json.loads(marker.read_text())
     except (OSError, ValueError):
         return None
-    if cfg is not None and Re is not None and d.get("config_hash") != config_hash(cfg, Re):
+    if cfg is not None and Re is not None and d.get("config_hash") != config_hash(cfg, Re, alpha):
         return None
     d["case"] = Path(case)
     d["snapshot_times"] = np.asarray(d["snapshot_times"], dtype=float)
@@ -169,6 +183,7 @@ def simulate_cylinder(
     Re_values: Sequence[float],
     workdir: str | os.PathLike[str],
     *,
+    alpha: float = 0.0,
     n_jobs: int | None = None,
     nice: int | None = 19,
     force: bool = False,
@@ -178,7 +193,8 @@ def simulate_cylinder(
 ) -> list[CylinderRun]:
     """Run (or load from cache) one case per Reynolds number; return them in order.
 
-    Cases live in ``workdir/Re<Re>-<hash>``.  A case whose marker file
+    Cases live in ``workdir/<case_name(cfg, Re, alpha)>`` (``Re<Re>-<hash>``
+    without rotation).  A case whose marker file
     (``dualest-run.json``, written atomically after a successful run and
     post-processing) carries the current config hash is reused; any other
     directory there (an interrupted or stale run) is regenerated from scratch,
@@ -189,30 +205,53 @@ def simulate_cylinder(
     deleted after post-processing.  ``force`` reruns cached cases.  A run
     that ends before its transient settles or before ``cfg.n_snapshots``
     snapshots follow it is continued (:func:`extend_case`) up to
-    ``max_end_time`` (default ``3 * cfg.end_time``).
+    ``max_end_time`` (default ``3 * cfg.end_time``).  ``alpha`` is the
+    cylinder's rotation rate, the same for every run
+    (:func:`~dualest.systems.cylinder.case.make_case`; a bad one raises
+    :class:`~dualest.errors.ConfigError` before anything runs).
     """
+    alpha = check_rotation_rate(alpha)
+    return _simulate_points(cfg, [(float(r), alpha) for r in Re_values], workdir, n_jobs=n_jobs,
+                            nice=nice, force=force, prune=prune, progress=progress,
+                            max_end_time=max_end_time)
+
+
+def _simulate_points(
+    cfg: CylinderConfig,
+    points: Sequence[tuple[float, float]],
+    workdir: str | os.PathLike[str],
+    *,
+    n_jobs: int | None,
+    nice: int | None,
+    force: bool,
+    prune: bool,
+    progress: bool,
+    max_end_time: float | None,
+) -> list[CylinderRun]:
+    """:func:`simulate_cylinder` for a list of ``(Re, alpha)`` points (checked alphas)."""
     workdir = Path(workdir)
     workdir.mkdir(parents=True, exist_ok=True)
-    Re_values = [float(r) for r in Re_values]
+    points = [(float(Re), float(a)) for Re, a in points]
     if n_jobs is None:
-        n_jobs = min(len(Re_values), os.cpu_count() or 1)
+        n_jobs = min(len(points), os.cpu_count() or 1)
     n_jobs = max(1, n_jobs)
 
-    def one(Re: float) -> CylinderRun:
-        path = workdir / case_name(cfg, Re)
+    def one(point: tuple[float, float]) -> CylinderRun:
+        Re, alpha = point
+        path = workdir / case_name(cfg, Re, alpha)
         if not force:
-            cached = load_run(path, cfg, Re)
+            cached = load_run(path, cfg, Re, alpha)
             if cached is not None:
                 if progress:
                     print(f"[{path.name}] cached: St = {cached.strouhal:.4f}", file=sys.stderr)
                 return cached
-        make_case(cfg, Re, path)
+        make_case(cfg, Re, path, alpha=alpha)
         wall = run_case(path, cfg, nice=nice, progress=progress)
         limit = max_end_time if max_end_time is not None else 3.0 * cfg.end_time
         end = cfg.end_time
         while True:
             try:
-                run = postprocess_case(path, cfg, Re, wall_time_s=wall)
+                run = postprocess_case(path, cfg, Re, wall_time_s=wall, alpha=alpha)
                 break
             except RunTooShortError as exc:
                 if end >= limit - 1e-9:
@@ -231,7 +270,7 @@ def simulate_cylinder(
                   f"{100 * run.strouhal_error:+.2f}%)", file=sys.stderr)
         return run
 
-    if n_jobs == 1 or len(Re_values) == 1:
-        return [one(Re) for Re in Re_values]
+    if n_jobs == 1 or len(points) == 1:
+        return [one(p) for p in points]
     with ThreadPoolExecutor(max_workers=n_jobs) as pool:
-        return list(pool.map(one, Re_values))
+        return list(pool.map(one, points))
