@@ -28,9 +28,24 @@ Workflow (each step is a plain function)::
     xy = cell_centres(case)                      # (ncells, 2)
 
 or, for several Reynolds numbers side by side with caching,
-:func:`simulate_cylinder`; for a Reynolds number that jumps during the run
-(continued from the settled case of the first one),
+:func:`simulate_cylinder`; for a tensor grid of ``(Re, alpha)`` returned as
+arrays, :func:`simulate_cylinder_grid`; for a Reynolds number that jumps
+during the run (continued from the settled case of the first one),
 :func:`simulate_cylinder_schedule`.
+
+Rotation: a second parameter of a run is the cylinder's dimensionless
+rotation rate ``alpha = Omega D / (2 U)`` (the surface speed over the free
+stream, counter-clockwise positive; ``make_case(cfg, Re, path, alpha=...)``,
+``simulate_cylinder(..., alpha=...)``), imposed on the cylinder wall by
+OpenFOAM's ``rotatingWallVelocity``.  With ``alpha > 0`` the mean lift is
+negative (towards ``-y``, the Magnus effect).  ``alpha = 0`` is the
+non-rotating case, with the same files, case names and cache keys as
+without the parameter.  ``|alpha|`` is limited to ``MAX_ROTATION_RATE = 2``
+(:class:`~dualest.errors.ConfigError` beyond it or for a non-finite value):
+periodic shedding stops near ``alpha = 1.8`` at ``Re = 100`` (Kang, Choi &
+Lee 1999), earlier at lower ``Re``, and a run without shedding never
+settles (:class:`RunTooShortError`).  Measured on the CI mesh:
+``docs/cylinder_rotation.md``.
 
 Snapshot layout: see :mod:`.reader`; ``Z`` is ``(time, space)`` with the
 ``u_x`` block of all cells followed by the ``u_y`` block.  Validation of the
@@ -48,6 +63,7 @@ The package, one module per job (each depends only on those above it;
 * :mod:`.reader`: reading snapshots, cell centres, lift and probe signals;
 * :mod:`.signals`: end of the transient and Strouhal number of a signal;
 * :mod:`.runs`: post-processed, cached runs (:func:`simulate_cylinder`);
+* :mod:`.grid`: a cached ``(Re, alpha)`` grid as arrays (:func:`simulate_cylinder_grid`);
 * :mod:`.scheduled`: cached runs whose ``Re`` follows a piecewise-constant
   :class:`~dualest.schedule.Schedule` (:func:`simulate_cylinder_schedule`).
 
@@ -58,18 +74,28 @@ see ``scripts/install_openfoam.sh``) and the Python package ``foamlib`` (with
 """
 
 from ...errors import NotSettledError, OpenFOAMError, OpenFOAMNotFoundError, RunTooShortError
-from .case import case_name, make_case
-from .config import CASE_FORMAT_VERSION, CylinderConfig, config_hash, mesh_cell_count
+from .case import case_name, cylinder_velocity_bc, make_case
+from .config import (
+    CASE_FORMAT_VERSION,
+    MAX_ROTATION_RATE,
+    CylinderConfig,
+    check_rotation_rate,
+    config_hash,
+    mesh_cell_count,
+)
 from .foam import extend_case, install_hint, openfoam_available, require_openfoam, run_case
 from .mesh import block_mesh_dict, geometric_expansion, initial_velocity
 from .reader import cell_centres, lift_coefficient, probe_velocity, read_snapshots, snapshot_times
+from .grid import CylinderGrid, simulate_cylinder_grid
 from .runs import CylinderRun, load_run, postprocess_case, simulate_cylinder
 from .scheduled import ScheduledRun, load_scheduled_run, schedule_segments, simulate_cylinder_schedule
 from .signals import settled_time, shedding_cycles, strouhal, williamson_strouhal
 
 __all__ = [
     "CASE_FORMAT_VERSION",
+    "MAX_ROTATION_RATE",
     "CylinderConfig",
+    "CylinderGrid",
     "CylinderRun",
     "OpenFOAMError",
     "NotSettledError",
@@ -79,7 +105,9 @@ __all__ = [
     "block_mesh_dict",
     "case_name",
     "cell_centres",
+    "check_rotation_rate",
     "config_hash",
+    "cylinder_velocity_bc",
     "extend_case",
     "geometric_expansion",
     "initial_velocity",
@@ -99,6 +127,7 @@ __all__ = [
     "settled_time",
     "shedding_cycles",
     "simulate_cylinder",
+    "simulate_cylinder_grid",
     "simulate_cylinder_schedule",
     "snapshot_times",
     "strouhal",
