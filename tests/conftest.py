@@ -45,3 +45,19 @@ def cylinder_quick_cache(tmp_path_factory):
     """One data cache for every test that runs the quick cylinder study's OpenFOAM cases (CI mesh): the
     first such test simulates them, the others read them (the cache is keyed by each case's config)."""
     return tmp_path_factory.mktemp("cylinder-quick-cache")
+
+
+@pytest.fixture(scope="session")
+def cylinder_ci_run(tmp_path_factory):
+    """``(cfg, run)``: the CI-mesh cylinder at Re = 100 without rotation, simulated once per session
+    (about 90 s of OpenFOAM) for tests/test_cylinder.py and tests/test_cylinder_rotation.py; skipped
+    without OpenFOAM locally, failed in CI."""
+    from pathlib import Path
+
+    from dualest.systems import cylinder as cyl
+
+    _shared.require_openfoam()
+    workdir = Path(tmp_path_factory.mktemp("cylinder"))
+    cfg = cyl.CylinderConfig.ci()
+    (run,) = cyl.simulate_cylinder(cfg, [100.0], workdir, progress=False)
+    return cfg, run

@@ -10,11 +10,9 @@ installs OpenFOAM with scripts/install_openfoam.sh), where it fails instead.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-from _shared import require_openfoam
 
 from dualest.systems import cylinder as cyl
 from dualest.systems.cylinder import (
@@ -273,12 +271,9 @@ def test_missing_openfoam_message(monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def ci_run(tmp_path_factory):
-    require_openfoam()
-    workdir = Path(tmp_path_factory.mktemp("cylinder"))
-    cfg = CylinderConfig.ci()
-    (run,) = cyl.simulate_cylinder(cfg, [100.0], workdir, progress=False)
-    return cfg, run
+def ci_run(cylinder_ci_run):
+    # simulated once per session (tests/conftest.py), shared with tests/test_cylinder_rotation.py
+    return cylinder_ci_run
 
 
 def test_ci_recipe_end_to_end(ci_run):
