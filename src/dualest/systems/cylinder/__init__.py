@@ -38,14 +38,15 @@ rotation rate ``alpha = Omega D / (2 U)`` (the surface speed over the free
 stream, counter-clockwise positive; ``make_case(cfg, Re, path, alpha=...)``,
 ``simulate_cylinder(..., alpha=...)``), imposed on the cylinder wall by
 OpenFOAM's ``rotatingWallVelocity``.  With ``alpha > 0`` the mean lift is
-negative (towards ``-y``, the Magnus effect).  ``alpha = 0`` is the
-non-rotating case, with the same files, case names and cache keys as
-without the parameter.  ``|alpha|`` is limited to ``MAX_ROTATION_RATE = 2``
+negative (towards ``-y``, the Magnus effect).  ``alpha = 0`` (the default)
+is the non-rotating case: a no-slip wall and the case ``Re<Re>-<hash>``;
+other values enter the cache key and the name (``Re<Re>-a<alpha>-<hash>``).
+``|alpha|`` is limited to ``MAX_ROTATION_RATE = 2``
 (:class:`~dualest.errors.ConfigError` beyond it or for a non-finite value):
 periodic shedding stops near ``alpha = 1.8`` at ``Re = 100`` (Kang, Choi &
-Lee 1999), earlier at lower ``Re``, and a run without shedding never
-settles (:class:`RunTooShortError`).  Measured on the CI mesh:
-``docs/cylinder_rotation.md``.
+Lee 1999) and earlier at lower ``Re``, so near the limit there may be no
+shedding cycle to settle on.  Measured on the CI mesh, with the range
+recommended for a two-parameter study: ``docs/cylinder_rotation.md``.
 
 Snapshot layout: see :mod:`.reader`; ``Z`` is ``(time, space)`` with the
 ``u_x`` block of all cells followed by the ``u_y`` block.  Validation of the

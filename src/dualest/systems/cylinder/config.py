@@ -37,8 +37,9 @@ MARKER_NAME = "dualest-run.json"
 #: Largest accepted ``|alpha|`` (dimensionless rotation rate ``Omega D / (2 U)``).
 #: Periodic shedding behind a rotating cylinder stops near ``alpha = 1.8``
 #: at ``Re = 100`` and at lower ``alpha`` for lower ``Re`` (Kang, Choi & Lee
-#: 1999; about 1.9 at ``Re = 200``, Mittal & Kumar 2003), so no run beyond it
-#: can give a settled shedding cycle.
+#: 1999; at 1.91 for ``Re = 200``, Mittal & Kumar 2003, who find a second,
+#: one-sided shedding only for ``4.34 < alpha < 4.70``), so a run beyond it
+#: has no shedding cycle to settle on.
 MAX_ROTATION_RATE = 2.0
 
 
