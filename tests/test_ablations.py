@@ -69,9 +69,9 @@ def _new_values(before, after) -> dict:
 
 
 def test_every_study_registers_its_variants_and_data_loader():
-    drift = {"burgers-drift", "cylinder-drift"}  # no ablations: the studies of a p that changes
+    none = {"burgers-drift", "cylinder-drift", "burgers-2p"}  # no ablations: a p that changes; a vector p
     for name, entry in REGISTRY.items():
-        if name in drift:
+        if name in none:
             assert not entry.variants and entry.ablation_data is None, name
             with pytest.raises(ConfigError, match="has no ablation variants"):
                 resolve(name)

@@ -175,6 +175,10 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
     from threadpoolctl import threadpool_limits
 
     recipe = preset(recipe) if isinstance(recipe, str) else recipe
+    if getattr(train, "n_params", None) is not None:
+        raise ConfigError(f"a model (and its file) holds a scalar parameter; this training set's has {train.n_params} "
+                          "components: fit and run it with dualest.pipeline (fit_roms, filter_params, run) on the JAX "
+                          "engine, as the burgers-2p study does")
     timings = {}
     t0 = time.perf_counter()
     # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning

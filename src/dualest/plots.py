@@ -261,3 +261,72 @@ def field_final(ds, folder: Path, n_rows: int = 3) -> list[Path]:
 def twin_figures(series_path: Path, folder: Path) -> list[Path]:
     """The figures of a twin experiment on a user's model and data (any grid)."""
     return _draw(series_path, folder, (field_final, error_vs_time, param_vs_time, error_vs_param))
+
+
+# ------------------------------------------------------------------ two parameters (burgers-2p)
+
+
+def error_vs_time_2p(ds, folder: Path) -> list[Path]:
+    """Relative error against time at each test point (mean over the initial conditions)."""
+    plt = _plt()
+    pts = ds["point"].values
+    fig, axes = plt.subplots(1, len(pts), figsize=(3.0 * len(pts), 2.8), sharey=True, squeeze=False)
+    for ax, pt in zip(axes[0], pts):
+        for est in ds["estimator"].values:
+            ax.semilogy(ds["time"], ds["rel_mse_mean"].sel(estimator=est, point=pt), color=COLORS.get(est),
+                        ls="--" if est in BOUNDS else "-", lw=1, label=est)
+        ax.set_title(f"p = {pt}", fontsize=8)
+        ax.set_xlabel("t")
+    axes[0, 0].set_ylabel("relative MSE")
+    axes[0, 0].legend(fontsize=6)
+    return _save(fig, folder, "error_vs_time")
+
+
+def param_plane(ds, folder: Path) -> list[Path]:
+    """The estimates of p in the (p_1, p_2) plane over time (each initial condition), the training grid and the truth."""
+    plt = _plt()
+    names = list(ds["component"].values)
+    fig, axes = plt.subplots(1, len(ds["adaptive"]), figsize=(3.6 * len(ds["adaptive"]), 3.4), squeeze=False)
+    nodes = ds["train_params"].values
+    for ax, est in zip(axes[0], ds["adaptive"].values):
+        ax.plot(nodes[:, 0], nodes[:, 1], "o", color="0.7", ms=4, label="training grid")
+        for k, pt in enumerate(ds["point"].values):
+            c = f"C{k}"
+            for ic in ds["ic"].values:
+                ph = ds["p_hat"].sel(adaptive=est, point=pt, ic=ic).values
+                ax.plot(ph[:, 0], ph[:, 1], color=c, lw=0.6, alpha=0.6)
+                ax.plot(ph[-1, 0], ph[-1, 1], "o", color=c, ms=3)
+            tp = ds["p_true"].sel(point=pt).values
+            ax.plot(tp[0], tp[1], "*", color=c, ms=11, mec="k", mew=0.5)
+        ax.set_title(est, fontsize=9)
+        ax.set_xlabel(names[0])
+        ax.set_ylabel(names[1])
+        ax.set_aspect("equal")
+    axes[0, 0].legend(fontsize=6, loc="upper left")
+    return _save(fig, folder, "param_plane")
+
+
+def param_components_vs_time(ds, folder: Path) -> list[Path]:
+    """Each component's estimate against time with its 95% interval (first initial condition), truth dashed."""
+    plt = _plt()
+    pts, comps = ds["point"].values, ds["component"].values
+    fig, axes = plt.subplots(len(comps), len(pts), figsize=(2.8 * len(pts), 2.2 * len(comps)), sharex=True,
+                             squeeze=False)
+    ic = ds["ic"].values[0]
+    for j, comp in enumerate(comps):
+        for ax, pt in zip(axes[j], pts):
+            for est in ds["adaptive"].values:
+                m = ds["p_hat"].sel(adaptive=est, point=pt, ic=ic, component=comp).values
+                s = ds["p_std"].sel(adaptive=est, point=pt, ic=ic, component=comp).values
+                ax.plot(ds["time"], m, color=COLORS.get(est), lw=1, label=est)
+                ax.fill_between(ds["time"], m - 1.96 * s, m + 1.96 * s, color=COLORS.get(est), alpha=0.15, lw=0)
+            ax.axhline(float(ds["p_true"].sel(point=pt, component=comp)), color="k", ls="--", lw=0.8)
+            ax.set_title(f"{comp}, p = {pt}", fontsize=7)
+            ax.set_ylim(-0.05, 1.05)
+    axes[-1, 0].set_xlabel("t")
+    axes[0, 0].legend(fontsize=6)
+    return _save(fig, folder, "param_vs_time")
+
+
+def burgers_2p_figures(series_path: Path, folder: Path) -> list[Path]:
+    return _draw(series_path, folder, (error_vs_time_2p, param_plane, param_components_vs_time))

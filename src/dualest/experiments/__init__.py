@@ -45,6 +45,9 @@ REGISTRY: dict[str, Entry] = {
     "burgers-dense": _entry("burgers", "BurgersStudy", "forced Burgers, test p every 0.05 (beyond the paper's "
                             "midpoints), recommended preset with the paper's beside it", "recommended",
                             full="dense", quick="dense_quick"),
+    "burgers-2p": _entry("burgers2p", "Burgers2pStudy", "forced Burgers with the viscosity and the forcing "
+                         "frequency as two independent unknown parameters (a vector p), trained on a 4 x 4 grid",
+                         "recommended"),
     "burgers-drift": _entry("drift", "BurgersDriftStudy", "forced Burgers whose p jumps, ramps or oscillates while "
                             "it runs (the model of burgers-dense)", "changing"),
     "cylinder-drift": _entry("drift", "CylinderDriftStudy", "the cylinder whose Re jumps 60 -> 80 -> 60 while it "

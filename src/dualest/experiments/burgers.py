@@ -23,6 +23,7 @@ import json
 import math
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
+from typing import ClassVar
 
 import numpy as np
 
@@ -64,6 +65,7 @@ class BurgersStudy(StudyConfig):
     expected_max_known_p_ratio: float | None = None
     # Presets also run on the same data and sensors, reported beside the study's recipe.
     compare_presets: tuple[str, ...] = ()
+    param_names: ClassVar[tuple[str, ...]] = ()  # the components of a vector parameter (burgers-2p)
 
     def __post_init__(self):
         all_p = list(self.train_params) + list(self.test_params)
@@ -153,10 +155,16 @@ class BurgersStudy(StudyConfig):
 
 
 
-def trajectory_key(study: BurgersStudy, p: float) -> str:
+def _p_key(p):
+    """A parameter as a JSON value and a dict key: a float, or a tuple of floats (a vector parameter)."""
+    return tuple(float(v) for v in p) if np.ndim(p) else float(p)
+
+
+def trajectory_key(study: BurgersStudy, p) -> str:
     """Cache key of the post-transient trajectory at ``p`` (hash of everything it depends on)."""
     cfg = study.data_config()
-    cfg = {k: v for k, v in cfg.items() if k != "params"} | {"p": float(p)}
+    key = _p_key(p)
+    cfg = {k: v for k, v in cfg.items() if k != "params"} | {"p": list(key) if isinstance(key, tuple) else key}
     return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -170,6 +178,7 @@ def generate(study: BurgersStudy, params=None) -> TrajectorySet:
     return TrajectorySet(
         snapshots=Z,
         params=ps,
+        param_names=study.param_names,
         dt=cfg.dt,
         coords={"x": burgers.grid(cfg)},
         provenance={**study.data_config(), "params": ps.tolist(), "t_start": study.transient_time,
@@ -195,8 +204,8 @@ def load_or_generate(
     folder = Path(cache_dir) / "burgers"
     for stale in folder.glob(".*.tmp"):  # left by a run killed mid-write
         stale.unlink(missing_ok=True)
-    found: dict[float, np.ndarray] = {}
-    for p in ps:
+    found: dict = {}
+    for p in map(_p_key, ps):
         path = folder / f"{trajectory_key(study, p)}.nc"
         if not path.exists():
             continue
@@ -205,25 +214,26 @@ def load_or_generate(
         except CorruptDataError as exc:
             log(f"cache entry failed verification ({exc}); simulating it again")
             continue
-        if ts.params.tolist() == [float(p)] and ts.n_time == study.n_keep:
+        if ts.params.tolist() == [list(p) if isinstance(p, tuple) else p] and ts.n_time == study.n_keep:
             found[p] = ts.snapshots[0]
         else:
             log(f"cache entry {path} does not match its config; simulating it again")
-    missing = [p for p in ps if p not in found]
+    missing = [p for p in map(_p_key, ps) if p not in found]
     if found:
         log(f"data cache: {len(found)} of {len(ps)} trajectories found in {folder}")
     for i in range(0, len(missing), batch):
         chunk = missing[i : i + batch]
         padded = chunk + [chunk[-1]] * (batch - len(chunk))  # same batch shape: one compilation
-        log(f"simulating p = {', '.join(f'{p:g}' for p in chunk)} ({i + len(chunk)}/{len(missing)})")
+        log(f"simulating p = {', '.join(_p_text(p) for p in chunk)} ({i + len(chunk)}/{len(missing)})")
         ts = generate(study, padded)
         for j, p in enumerate(chunk):
             one = ts.select([j])
             save_trajectories(one, folder / f"{trajectory_key(study, p)}.nc")
             found[p] = one.snapshots[0]
     data = TrajectorySet(
-        snapshots=np.stack([found[p] for p in ps]),
-        params=np.array(ps),
+        snapshots=np.stack([found[_p_key(p)] for p in ps]),
+        params=np.array(ps, dtype=float),
+        param_names=study.param_names,
         dt=study.solver.dt,
         coords={"x": burgers.grid(study.solver)},
         provenance={**study.data_config(), "t_start": study.transient_time, "dualest": __version__},
@@ -231,17 +241,21 @@ def load_or_generate(
     return data, not missing
 
 
+def _p_text(p) -> str:
+    return f"({', '.join(f'{v:.4g}' for v in p)})" if isinstance(p, tuple) else f"{p:g}"
+
+
 def split(study: BurgersStudy, data: TrajectorySet):
     """Training set, and the reference runs (:class:`dualest.data.References`, windows of ``data``)."""
     from ..data import References
 
-    p_index = {float(p): i for i, p in enumerate(data.params)}
-    train_idx = [p_index[float(p)] for p in study.train_params]
+    p_index = {_p_key(p): i for i, p in enumerate(data.params)}
+    train_idx = [p_index[_p_key(p)] for p in study.train_params]
     train = data.select(train_idx).window(0, study.n_train_snapshots)
     run_traj, starts, ics = [], [], []
     for p in study.all_params:
         for j, off in enumerate(study.offsets(p)):
-            run_traj.append(p_index[float(p)])
+            run_traj.append(p_index[_p_key(p)])
             starts.append(off)
             ics.append(j)
     refs = References(data.snapshots, data.params, np.array(run_traj), np.array(starts), np.array(ics), study.n_steps)

@@ -18,13 +18,15 @@ def measurements(refs: References, sensors: PointSensors, std: float, seed: int,
     """Noisy sensor readings of every reference run, each seeded by (seed, p index, ic) for
     ``draw = 0`` (the study's measurements) and by (seed, p index, ic, draw) for the extra
     noise draws of :func:`noise_draw_robustness`."""
-    p_vals = np.unique(refs.p)
+    p = np.asarray(refs.p)
+    p_index = (np.unique(p, axis=0, return_inverse=True)[1].reshape(-1) if p.ndim == 2  # a vector: its row
+               else np.searchsorted(np.unique(p), p))
     ys = [
         noisy_measurements(
             refs.z(i), sensors, std,
-            np.random.SeedSequence([seed, int(np.searchsorted(p_vals, p)), int(j)] + ([int(draw)] if draw else [])),
+            np.random.SeedSequence([seed, int(k), int(j)] + ([int(draw)] if draw else [])),
         )
-        for i, (p, j) in enumerate(zip(refs.p, refs.ic))
+        for i, (k, j) in enumerate(zip(p_index, refs.ic))
     ]
     return np.stack(ys)
 

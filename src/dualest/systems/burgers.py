@@ -146,10 +146,18 @@ def dealias_mask(cfg: BurgersConfig) -> np.ndarray:
 def coefficients(cfg: BurgersConfig, p):
     """``(nu, omega)`` for parameter ``p`` (linear interpolation between the endpoints).
 
+    ``p`` is a number (the paper's: it moves both together) or a pair ``(p_nu, p_omega)``, shape ``(2,)``
+    (two independent parameters, each in [0, 1]: ``nu`` from the first, ``omega`` from the second).
     Works for Python floats, numpy arrays and traced JAX scalars alike.
     """
-    nu = cfg.nu1 + (cfg.nu2 - cfg.nu1) * p
-    omega = cfg.omega1 + (cfg.omega2 - cfg.omega1) * p
+    if np.ndim(p) == 1:
+        if np.shape(p) != (2,):
+            raise ValueError(f"a Burgers parameter vector is (p_nu, p_omega), got shape {np.shape(p)}")
+        p_nu, p_omega = p[0], p[1]
+    else:
+        p_nu = p_omega = p
+    nu = cfg.nu1 + (cfg.nu2 - cfg.nu1) * p_nu
+    omega = cfg.omega1 + (cfg.omega2 - cfg.omega1) * p_omega
     return nu, omega
 
 
@@ -396,7 +404,7 @@ def simulate_batch(
     """Batched :func:`simulate` (one vmapped, jit-compiled call): shape ``(b, n_snapshots, n)``.
 
     Args:
-        ps: parameters, shape ``(b,)``; or a sequence of
+        ps: parameters, shape ``(b,)``, or ``(b, 2)`` pairs ``(p_nu, p_omega)`` (:func:`coefficients`); or a sequence of
             :class:`~dualest.schedule.Schedule` (numbers allowed among them, as
             constant schedules), padded to one length (one compilation per
             ``(cfg, n_snapshots, b, length)``).
@@ -409,8 +417,8 @@ def simulate_batch(
     if not isinstance(ps, (np.ndarray, jax.Array)) and any(isinstance(q, Schedule) for q in ps):
         return _simulate_schedule_batch(cfg, list(ps), u0s, n_snapshots, t0s, allow_extrapolation)
     ps_arr = jnp.asarray(ps, dtype=float)
-    if ps_arr.ndim != 1:
-        raise ValueError(f"ps must be one-dimensional (b,), got shape {tuple(ps_arr.shape)}")
+    if ps_arr.ndim != 1 and not (ps_arr.ndim == 2 and ps_arr.shape[1] == 2):
+        raise ValueError(f"ps must be (b,) or (b, 2) pairs (p_nu, p_omega), got shape {tuple(ps_arr.shape)}")
     b = ps_arr.shape[0]
     _check_p(ps, allow_extrapolation, name="ps")
     _check_u0(cfg, u0s, (b, cfg.n), "u0s")

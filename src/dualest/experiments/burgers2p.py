@@ -1,0 +1,317 @@
+"""Two unknown parameters at once: the forced Burgers equation with the viscosity and the forcing
+frequency independent (issue 17, ``dualest reproduce burgers-2p``).
+
+``p = (p_nu, p_omega)`` in [0, 1]^2, ``nu = 0.01 + 0.09 p_nu`` and ``omega = (0.2 + 0.2 p_omega) pi``
+(:func:`dualest.systems.burgers.coefficients`; the paper's Burgers moves both with one p).  Training
+on a tensor grid of both (4 x 4 by default), tests at points inside the grid's cells, off every grid
+line; each test point from ``n_initial_conditions`` phases of its limit cycle, as in the 1-parameter
+study (:mod:`dualest.experiments.burgers`, whose data generation, cache and split this study shares).
+
+The model: the polytopic ROM with multilinear weights on the tensor grid and the joint fit of degree
+one in each component (bilinear: equal to the multilinear blend of the node operators), its ridge
+chosen by the leave-one-out one-step error over the interior nodes; the recommended preset's filters
+(training-mean state prior, the mKF's recurrent sensitivity).  The recommended preset's filter-chosen
+ridge and coordinate and its lifted reconstruction are those of a scalar parameter and are not used
+here (POD reconstruction).
+
+Targets (the issue's): at every test point, over the initial conditions, each component's final error
+at most 0.01 of its range, the relative MSE (second half) at least 5x below rROM-KF's and within 1.5x of
+the known-p KF's.  Identifiability per component: the Cramér-Rao bound of each component from the
+Fisher information of the known-p KF's likelihood at the true p (:func:`fisher_information`), and the
+correlation of the two components' errors it implies (near +-1: the sensors see one combination).
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from ..choice import LeaveOneOut
+from ..errors import ConfigError
+from ..tuning import Recipe, recommended
+from .burgers import BurgersStudy, load_or_generate, split
+
+GRID = (0.0, 1 / 3, 2 / 3, 1.0)
+TEST_POINTS = ((1 / 6, 1 / 6), (1 / 2, 1 / 2), (5 / 6, 5 / 6), (1 / 6, 5 / 6), (5 / 6, 1 / 6), (0.4, 0.6))
+
+
+def vector_recommended() -> Recipe:
+    """The recommended preset for a vector parameter: multilinear weights, the bilinear joint fit with its ridge
+    by the leave-one-out one-step error (the filter-chosen ridge, coordinate and lift are the scalar preset's)."""
+    return for_vector(recommended())
+
+
+def for_vector(recipe: Recipe) -> Recipe:
+    """``recipe`` as it runs on a vector parameter: a ridge chosen by the filters' leave-one-out error becomes the
+    one-step leave-one-out choice and a chosen coordinate the parameter itself (both selections are a scalar
+    parameter's, :mod:`dualest.selection`); recorded in the results' config."""
+    rom = recipe.rom
+    ridge = LeaveOneOut() if isinstance(rom.ridge, LeaveOneOut) and rom.ridge.criterion == "filter" else rom.ridge
+    return replace(recipe, rom=replace(rom, ridge=ridge, coordinate=None))
+
+
+@dataclass(frozen=True)
+class Burgers2pStudy(BurgersStudy):
+    """Config of the two-parameter Burgers study: ``train_params`` and ``test_params`` are ``(p_nu, p_omega)`` pairs."""
+
+    name: str = "burgers-2p"
+    train_params: tuple = tuple((a, b) for a in GRID for b in GRID)
+    test_params: tuple = TEST_POINTS
+    recipe: Recipe = field(default_factory=vector_recommended)
+    expected_max_known_p_ratio: float | None = 1.5
+    param_names: ClassVar[tuple[str, ...]] = ("p_nu", "p_omega")
+
+    def __post_init__(self):
+        for what in ("train_params", "test_params"):
+            pts = np.asarray(getattr(self, what), dtype=float)
+            if pts.ndim != 2 or pts.shape[1] != 2 or not np.all((pts >= 0) & (pts <= 1)):
+                raise ConfigError(f"{what} must be (p_nu, p_omega) pairs in [0, 1]^2, got {getattr(self, what)}")
+        train = np.asarray(self.train_params, dtype=float)
+        axes = [np.unique(train[:, j]) for j in range(2)]
+        if len(train) != len(axes[0]) * len(axes[1]) or len({tuple(v) for v in train}) != len(train):
+            raise ConfigError("train_params must be a full tensor grid of (p_nu, p_omega), each pair once")
+        if min(len(a) for a in axes) < 3:
+            raise ConfigError("the training grid needs at least 3 values per component (an interior node for the "
+                              "leave-one-out ridge)")
+        if {tuple(v) for v in np.asarray(self.test_params, dtype=float)} & {tuple(v) for v in train}:
+            raise ConfigError("test_params must not repeat training parameters")
+        for name in ("n_train_snapshots", "n_steps", "n_initial_conditions", "rank", "n_sensors"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not isinstance(self.recipe, Recipe):
+            raise ConfigError(f"recipe must be a dualest.tuning.Recipe, got {self.recipe!r}")
+        object.__setattr__(self, "recipe", for_vector(self.recipe))
+        if self.noise_draws != 1 or self.compare_presets:
+            raise ConfigError("burgers-2p runs its own recipe on one noise draw")
+
+    @classmethod
+    def quick(cls) -> "Burgers2pStudy":
+        """Tiny size for smoke tests: a 3 x 3 grid, two test points, short runs."""
+        g = (0.0, 0.5, 1.0)
+        return cls(name="burgers-2p-quick", train_params=tuple((a, b) for a in g for b in g),
+                   test_params=((0.25, 0.75), (0.6, 0.3)), n_train_snapshots=401, n_steps=400,
+                   n_initial_conditions=2, expected_max_param_error=0.05, p_tol=0.05)
+
+
+def _loglik_fn(ad, weights):
+    """``-log L(p)`` of the known-p KF on the polytopic model ``ad`` over one run's readings ``ys``."""
+    import jax
+    import jax.numpy as jnp
+
+    from ..estimators.jax_engine import _mask
+    from ..estimators.params import polytopic_operator
+    from ..filters.kalman import Gaussian, kf_predict, kf_update
+
+    def nll(p, ys):
+        A = polytopic_operator(ad, weights, p)
+
+        def body(carry, y):
+            y, mask = _mask(y)
+            post, info = kf_update(kf_predict(carry, A, ad.Q), y, ad.H, ad.R, mask)
+            logdet = 2.0 * jnp.sum(jnp.log(jnp.diag(jnp.linalg.cholesky(info.innovation_cov))))
+            return post, 0.5 * (info.nis + logdet)
+
+        return jnp.sum(jax.lax.scan(body, Gaussian(ad.m0, ad.P0), ys)[1])
+
+    return nll
+
+
+def fisher_information(ad, weights, p_true, ys) -> np.ndarray:
+    """``(runs, d, d)`` observed Fisher information of p in each run: the Hessian of the known-p KF's negative
+    log-likelihood at the true p (``p_true (runs, d)``, ``ys (runs, time, m)``).  Its inverse bounds the
+    covariance of any unbiased estimate of p from those readings (Cramér-Rao) on the model."""
+    import jax
+
+    nll = _loglik_fn(ad, weights)
+    hess = jax.jit(jax.vmap(jax.hessian(nll), in_axes=(0, 0)))
+    return np.asarray(hess(jax.numpy.asarray(p_true, dtype=float), jax.numpy.asarray(ys)))
+
+
+def identifiability(info: np.ndarray, p_range: np.ndarray) -> dict:
+    """Per component, from Fisher informations ``(runs, d, d)``: the Cramér-Rao standard deviation in units of
+    the component's range (median over runs) and the correlation of the two components' errors it implies."""
+    cov = np.linalg.inv(info)
+    std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)) / np.asarray(p_range)
+    corr = cov[:, 0, 1] / np.sqrt(cov[:, 0, 0] * cov[:, 1, 1])
+    return {"crb_std_over_range": np.median(std, axis=0).tolist(), "correlation": float(np.median(corr))}
+
+
+def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study: Burgers2pStudy) -> tuple[list, list]:
+    """Rows (estimator, test point) and the claims of the issue's targets."""
+    from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS
+    from ..evaluate import metrics
+
+    rows = []
+    for pt in tests:
+        runs = np.flatnonzero(np.all(np.isclose(p_true, pt), axis=1))
+        for name, e in estimates.items():
+            row = {"estimator": name, "p": [float(v) for v in pt],
+                   "rel_mse_mean_second_half": float(metrics.time_average(errs[name][runs], "second_half").mean())}
+            if name in ADAPTIVE_IDS + BASELINE_IDS:
+                final = np.abs(e.p[runs, -1] - np.asarray(pt)) / p_range  # (runs, d)
+                std = np.sqrt(e.p_var[runs, -1]) / p_range
+                row |= {"p_final_error_over_range_max": final.max(axis=0).tolist(),
+                        "p_final_std_over_range_mean": std.mean(axis=0).tolist()}
+            rows.append(row)
+    table = {(r["estimator"], tuple(r["p"])): r for r in rows}
+    claims = []
+    for pt in tests:
+        key = tuple(float(v) for v in pt)
+        rob = table[("rrom-kf", key)]["rel_mse_mean_second_half"]
+        known = table[("known-p-kf", key)]["rel_mse_mean_second_half"]
+        for name in ADAPTIVE_IDS:
+            r = table[(name, key)]
+            err = max(r["p_final_error_over_range_max"])
+            c = {"estimator": name, "p": list(key), "rel_mse_ratio_vs_rrom": rob / r["rel_mse_mean_second_half"],
+                 "rel_mse_ratio_vs_known_p": r["rel_mse_mean_second_half"] / known,
+                 "p_final_error_over_range_max": err}
+            c |= {"ratio_ok": bool(c["rel_mse_ratio_vs_rrom"] >= study.expected_min_error_ratio),
+                  "param_ok": bool(err <= study.expected_max_param_error),
+                  "known_p_ok": bool(c["rel_mse_ratio_vs_known_p"] <= study.expected_max_known_p_ratio)}
+            claims.append(c)
+    return rows, claims
+
+
+def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="jax",
+        n_jobs=None) -> dict:
+    """Regenerate the two-parameter study into ``out``; returns the results dict."""
+    import xarray as xr
+
+    from .. import pipeline, plots
+    from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
+    from ..evaluate.scoring import estimate_errors, reference_stats
+    from ..sensors import equally_spaced
+    from ..study import prepare_out_dir
+    from ..study.io import environment, write_results
+    from ..study.robustness import measurements
+
+    t_start = _time.perf_counter()
+    out = prepare_out_dir(Path(out), overwrite)
+    t0 = _time.perf_counter()
+    data, cached = load_or_generate(study, cache_dir, log)
+    t_data = _time.perf_counter() - t0
+    train, refs = split(study, data)
+    sensors = equally_spaced(study.solver.n, study.n_sensors)
+    t0 = _time.perf_counter()
+    models = pipeline.fit_roms(train, study.rank, study.recipe.rom)
+    fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.recipe.tuning)
+    t_fit = _time.perf_counter() - t0
+    weights = models.polytopic.weights
+    specs = study.recipe.estimators(weights)
+    ys = measurements(refs, sensors, study.noise_std, study.seed)
+    t0 = _time.perf_counter()
+    if engine != "jax":
+        log("a vector parameter runs on the JAX engine")
+    estimates = pipeline.run(fp, ys, specs, p_true=refs.p, engine="jax")
+    t_est = _time.perf_counter() - t0
+    log(f"estimators run in {t_est:.1f} s ({refs.n_runs} runs x {refs.n_steps} steps)")
+    U = models.robust.U
+    errs = estimate_errors(reference_stats(refs, U), estimates)
+    lo, hi = models.polytopic.p_range
+    p_range = hi - lo
+    tests = [tuple(float(v) for v in pt) for pt in study.test_params]
+    rows, claims = score(estimates, errs, refs.p, tests, p_range, study)
+    t0 = _time.perf_counter()
+    test_runs = np.flatnonzero([tuple(float(v) for v in p) in set(tests) for p in refs.p])
+    info = fisher_information(fp.adaptive, weights, refs.p[test_runs], ys[test_runs])
+    ident = {"per_point": [], "seconds": 0.0}
+    for pt in tests:
+        sel = np.all(np.isclose(refs.p[test_runs], pt), axis=1)
+        ident["per_point"].append({"p": list(pt), **identifiability(info[sel], p_range)})
+    ident["seconds"] = _time.perf_counter() - t0
+    log(f"identifiability (Fisher information of the known-p KF) in {ident['seconds']:.1f} s")
+    # The series the figures are drawn from: means over the initial conditions per test point.
+    est_ids = [s.id for s in specs]
+    p_ids = [i for i in est_ids if i in ADAPTIVE_IDS + BASELINE_IDS]
+    by_pt = [np.flatnonzero(np.all(np.isclose(refs.p, pt), axis=1)) for pt in tests]
+    names = est_ids + ["lower bound"]
+    series = xr.Dataset(
+        {
+            "rel_mse_mean": (("estimator", "point", "time"),
+                             np.stack([np.stack([errs[n][r].mean(axis=0) for r in by_pt]) for n in names])),
+            "p_hat": (("adaptive", "point", "ic", "time", "component"),
+                      np.stack([np.stack([estimates[n].p[r] for r in by_pt]) for n in p_ids])),
+            "p_std": (("adaptive", "point", "ic", "time", "component"),
+                      np.stack([np.stack([np.sqrt(estimates[n].p_var[r]) for r in by_pt]) for n in p_ids])),
+            "p_true": (("point", "component"), np.asarray(tests)),
+            "train_params": (("node", "component"), np.asarray(models.polytopic.params)),
+        },
+        coords={"estimator": [LABELS.get(n, n) for n in names], "adaptive": [LABELS[n] for n in p_ids],
+                "component": list(study.param_names), "time": np.arange(refs.n_steps) * train.dt,
+                "point": [f"({a:.3g}, {b:.3g})" for a, b in tests]},
+    )
+    results = {
+        "study": study.name,
+        "config": study.to_dict(),
+        "environment": environment("jax"),
+        "rows": rows,
+        "claims": claims,
+        "identifiability": ident,
+        "rom": {"rank": study.rank, "polytopic_fit": models.polytopic.fit_info,
+                "train_params": np.asarray(models.polytopic.params).tolist()},
+        "sensors": list(sensors.indices),
+        "timings": {"data_s": t_data, "data_cached": cached, "fit_s": t_fit, "estimators_s": t_est},
+    }
+    write_results(out, results, series, "")
+    if figures:
+        t0 = _time.perf_counter()
+        plots.burgers_2p_figures(out / "series.nc", out / "figures")
+        results["timings"]["figures_s"] = _time.perf_counter() - t0
+    results["timings"]["total_s"] = _time.perf_counter() - t_start
+    write_results(out, results, series, summary_markdown(study, results))
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
+
+
+def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
+    """The study's summary: what was run, the targets per test point, identifiability per component."""
+    from ..estimators.spec import LABELS
+
+    def pt(p):
+        return f"({p[0]:.3g}, {p[1]:.3g})"
+
+    lines = [f"# Two-parameter Burgers study: `{study.name}`", "",
+             f"Forced Burgers, n = {study.solver.n}, dt = {study.solver.dt}; p = (p_nu, p_omega) in [0, 1]^2, "
+             f"nu = {study.solver.nu1:g} + {study.solver.nu2 - study.solver.nu1:g} p_nu, omega = "
+             f"({study.solver.omega1 / np.pi:g} + {(study.solver.omega2 - study.solver.omega1) / np.pi:g} p_omega) pi. "
+             f"Training on the {len(np.unique(np.asarray(study.train_params)[:, 0]))} x "
+             f"{len(np.unique(np.asarray(study.train_params)[:, 1]))} grid of both ({study.n_train_snapshots} "
+             f"snapshots each), r = {study.rank}, {study.n_sensors} point sensors, noise std {study.noise_std}; "
+             f"{study.n_initial_conditions} initial conditions x {study.n_steps} steps per test point. Model: "
+             "multilinear weights, bilinear joint fit (ridge "
+             f"{results['rom']['polytopic_fit'].get('ridge', float('nan')):.3g} by leave-one-out), the recommended "
+             "filters, POD reconstruction; JAX engine. Estimates start at the grid's centre.", "",
+             f"Targets: each component's final error <= {study.expected_max_param_error:g} of its range (worst "
+             f"initial condition), relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF "
+             f"and <= {study.expected_max_known_p_ratio:g}x the known-p KF's.", "",
+             "| estimator | test p | final error / range (worst) | rROM-KF / estimator | estimator / known-p KF | met |",
+             "|---|---|---|---|---|---|"]
+    for c in results["claims"]:
+        ok = c["ratio_ok"] and c["param_ok"] and c["known_p_ok"]
+        lines.append(f"| {LABELS[c['estimator']]} | {pt(c['p'])} | {c['p_final_error_over_range_max']:.4f} | "
+                     f"{c['rel_mse_ratio_vs_rrom']:.2f} | {c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if ok else 'NO'} |")
+    met = sum(c["ratio_ok"] and c["param_ok"] and c["known_p_ok"] for c in results["claims"])
+    lines += ["", f"{met} of {len(results['claims'])} targets met.", "",
+              "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, and the filter's own "
+              "final std / range (mean).", "", "| test p | estimator | p_nu error | p_omega error | p_nu std | "
+              "p_omega std |", "|---|---|---|---|---|---|"]
+    for r in results["rows"]:
+        if "p_final_error_over_range_max" in r:
+            e, s = r["p_final_error_over_range_max"], r["p_final_std_over_range_mean"]
+            lines.append(f"| {pt(r['p'])} | {LABELS[r['estimator']]} | {e[0]:.4f} | {e[1]:.4f} | {s[0]:.4f} | "
+                         f"{s[1]:.4f} |")
+    lines += ["", "Identifiability per component: the Cramér-Rao standard deviation of each component from the "
+              "known-p KF's Fisher information at the true p (median over the initial conditions, in units of the "
+              "range), and the correlation of the two components' errors it implies.", "",
+              "| test p | p_nu CRB std / range | p_omega CRB std / range | correlation |", "|---|---|---|---|"]
+    for r in results["identifiability"]["per_point"]:
+        s = r["crb_std_over_range"]
+        lines.append(f"| {pt(r['p'])} | {s[0]:.2e} | {s[1]:.2e} | {r['correlation']:+.2f} |")
+    t = results["timings"]
+    lines += ["", f"Timings: data {t['data_s']:.1f} s ({'cache' if t['data_cached'] else 'simulated'}), fit "
+              f"{t['fit_s']:.1f} s, estimators {t['estimators_s']:.1f} s, total {t['total_s']:.1f} s.", ""]
+    return "\n".join(lines)
