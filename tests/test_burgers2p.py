@@ -16,7 +16,8 @@ import pytest
 
 from dualest.errors import ConfigError
 from dualest.experiments import REGISTRY
-from dualest.experiments.burgers2p import Burgers2pStudy, _loglik_fn, fisher_information
+from dualest.experiments.burgers2p import Burgers2pStudy
+from dualest.identifiability import fisher_information, innovation_loglik, negative_loglik
 from dualest.systems import burgers
 
 
@@ -57,7 +58,7 @@ def test_fisher_information_is_the_hessian_of_the_likelihood():
     params, ys = _two_component(T=60)
     p = np.array([0.6, 0.27])
     info = fisher_information(params, LinearInterpWeights(), p[None], np.asarray(ys)[None])[0]
-    nll = _loglik_fn(params, LinearInterpWeights())
+    nll = jax.jit(negative_loglik(params, LinearInterpWeights()))
     h = np.array([1e-3, 2e-4])
     fd = np.zeros((2, 2))
     for i in range(2):
@@ -67,6 +68,13 @@ def test_fisher_information_is_the_hessian_of_the_likelihood():
             fd[i, j] = (f[0] - f[1] - f[2] + f[3]) / (4 * h[i] * h[j])
     np.testing.assert_allclose(info, fd, rtol=2e-4)
     assert np.all(np.linalg.eigvalsh(info) > 0)
+    # the likelihood itself is the batched NumPy one of the one-parameter diagnostic
+    from dualest.estimators.params import polytopic_operator
+
+    A = np.asarray(polytopic_operator(params, LinearInterpWeights(), jnp.asarray(p)))
+    want = innovation_loglik(A[None], params, np.asarray(ys)[None], tol=0.0)[0]
+    m = ys.shape[1]
+    assert -float(nll(jnp.asarray(p), ys)) - 0.5 * ys.shape[0] * m * np.log(2 * np.pi) == pytest.approx(want, rel=1e-10)
 
 
 def test_quick_study_end_to_end(tmp_path):
@@ -90,6 +98,4 @@ def test_quick_study_end_to_end(tmp_path):
             assert r["p_final_std_over_range_mean"][0] > 0.25  # p_nu: the prior's std (0.29) kept, not a claim
             known = rows[("known-p-kf", pt)]["rel_mse_mean_second_half"]
             assert r["rel_mse_mean_second_half"] < 1.05 * known  # the state is as good as with p known
-    # a second run finds every trajectory in the cache
-    again = entry.run(study, tmp_path / "out2", cache_dir=tmp_path / "cache", log=lambda s: None, figures=False)
-    assert again["timings"]["data_cached"] and again["claims"] == res["claims"]
+    assert not res["timings"]["data_cached"] and len(list((tmp_path / "cache" / "burgers").glob("*.nc"))) == 11

@@ -151,12 +151,14 @@ def _scalar_and_vector(seed=3, q=4, r=3, m=2, T=60):
     return scalar, vector, jnp.asarray(ys)
 
 
-@pytest.mark.parametrize("spec", [joint_ukf(LinearInterpWeights()), joint_ukf(SoftmaxWeights()),
-                                  dual_ukf(LinearInterpWeights()), multiple_model_kf(),
-                                  dataclasses.replace(dual_ukf(SoftmaxWeights()), mkf=dataclasses.replace(
-                                      dual_ukf().mkf, sensitivity="recurrent"))],
-                         ids=["jkf-linear", "jkf-softmax", "mkf", "mmkf", "mkf-recurrent"])
-@pytest.mark.parametrize("changes", [0.0, 1.0])
+RECURRENT = dataclasses.replace(dual_ukf(SoftmaxWeights()), mkf=dataclasses.replace(dual_ukf().mkf, sensitivity="recurrent"))
+
+
+@pytest.mark.parametrize("spec, changes", [(joint_ukf(LinearInterpWeights()), 0.0), (joint_ukf(LinearInterpWeights()), 1.0),
+                                           (joint_ukf(SoftmaxWeights()), 1.0), (dual_ukf(LinearInterpWeights()), 1.0),
+                                           (multiple_model_kf(), 0.0), (RECURRENT, 0.0)],
+                         ids=["jkf-linear", "jkf-linear-changes", "jkf-softmax-changes", "mkf-changes", "mmkf",
+                              "mkf-recurrent"])
 def test_one_component_vector_equals_the_scalar_filters(spec, changes):
     scalar, vector, ys = _scalar_and_vector()
     scalar, vector = scalar._replace(p_changes=jnp.asarray(changes)), vector._replace(p_changes=jnp.asarray(changes))

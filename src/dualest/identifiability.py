@@ -456,3 +456,53 @@ def profile(models: Models, train: TrajectorySet, sensors: PointSensors, fp: Fil
     return Identifiability(nodes=inner, all_nodes=values, spacing=spacing, p_hat=p_hat, lower=lower, upper=upper,
                            identifiable=identifiable, information_per_step=info_step, steps=steps, grid=grid,
                            loglik=loglik, dt=float(train.dt))
+
+
+# ------------------------------------------------------------------ per component (a vector parameter)
+
+
+def negative_loglik(ad, weights):
+    """``nll(p, ys)``: minus the innovation log-likelihood of the known-p KF on the polytopic model ``ad`` (an
+    :class:`~dualest.estimators.params.AdaptiveParams`, scalar or vector p) over one run's readings ``ys (T, m)``,
+    without the constant ``m log 2 pi`` terms (JAX, differentiable in p; :func:`innovation_loglik` is the
+    batched NumPy one, tested equal)."""
+    import jax
+    import jax.numpy as jnp
+
+    from .estimators.jax_engine import _mask
+    from .estimators.params import polytopic_operator
+    from .filters.kalman import Gaussian, kf_predict, kf_update
+
+    def nll(p, ys):
+        A = polytopic_operator(ad, weights, p)
+
+        def body(carry, y):
+            y, mask = _mask(y)
+            post, info = kf_update(kf_predict(carry, A, ad.Q), y, ad.H, ad.R, mask)
+            logdet = 2.0 * jnp.sum(jnp.log(jnp.diag(jnp.linalg.cholesky(info.innovation_cov))))
+            return post, 0.5 * (info.nis + logdet)
+
+        return jnp.sum(jax.lax.scan(body, Gaussian(ad.m0, ad.P0), ys)[1])
+
+    return nll
+
+
+def fisher_information(ad, weights, p_true, ys) -> np.ndarray:
+    """``(runs, d, d)`` observed Fisher information of p in each run: the Hessian of the known-p KF's negative
+    log-likelihood at the true p (``p_true (runs, d)``, ``ys (runs, time, m)``).  Its inverse bounds the
+    covariance of any unbiased estimate of p from those readings (Cramér-Rao) on the model: which components the
+    sensors can tell apart (:func:`component_identifiability`), for a vector parameter."""
+    import jax
+
+    nll = negative_loglik(ad, weights)
+    hess = jax.jit(jax.vmap(jax.hessian(nll), in_axes=(0, 0)))
+    return np.asarray(hess(jax.numpy.asarray(p_true, dtype=float), jax.numpy.asarray(ys)))
+
+
+def component_identifiability(info: np.ndarray, p_range) -> dict:
+    """Per component, from Fisher informations ``(runs, d, d)``: the Cramér-Rao standard deviation in units of
+    the component's range (median over runs) and the correlation of the two components' errors it implies."""
+    cov = np.linalg.inv(info)
+    std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)) / np.asarray(p_range)
+    corr = cov[:, 0, 1] / np.sqrt(cov[:, 0, 0] * cov[:, 1, 1])
+    return {"crb_std_over_range": np.median(std, axis=0).tolist(), "correlation": float(np.median(corr))}

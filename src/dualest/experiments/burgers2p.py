@@ -97,47 +97,24 @@ class Burgers2pStudy(BurgersStudy):
                    n_initial_conditions=2, expected_max_param_error=0.05, p_tol=0.05)
 
 
-def _loglik_fn(ad, weights):
-    """``-log L(p)`` of the known-p KF on the polytopic model ``ad`` over one run's readings ``ys``."""
-    import jax
-    import jax.numpy as jnp
-
-    from ..estimators.jax_engine import _mask
-    from ..estimators.params import polytopic_operator
-    from ..filters.kalman import Gaussian, kf_predict, kf_update
-
-    def nll(p, ys):
-        A = polytopic_operator(ad, weights, p)
-
-        def body(carry, y):
-            y, mask = _mask(y)
-            post, info = kf_update(kf_predict(carry, A, ad.Q), y, ad.H, ad.R, mask)
-            logdet = 2.0 * jnp.sum(jnp.log(jnp.diag(jnp.linalg.cholesky(info.innovation_cov))))
-            return post, 0.5 * (info.nis + logdet)
-
-        return jnp.sum(jax.lax.scan(body, Gaussian(ad.m0, ad.P0), ys)[1])
-
-    return nll
-
-
-def fisher_information(ad, weights, p_true, ys) -> np.ndarray:
-    """``(runs, d, d)`` observed Fisher information of p in each run: the Hessian of the known-p KF's negative
-    log-likelihood at the true p (``p_true (runs, d)``, ``ys (runs, time, m)``).  Its inverse bounds the
-    covariance of any unbiased estimate of p from those readings (Cramér-Rao) on the model."""
-    import jax
-
-    nll = _loglik_fn(ad, weights)
-    hess = jax.jit(jax.vmap(jax.hessian(nll), in_axes=(0, 0)))
-    return np.asarray(hess(jax.numpy.asarray(p_true, dtype=float), jax.numpy.asarray(ys)))
-
-
-def identifiability(info: np.ndarray, p_range: np.ndarray) -> dict:
-    """Per component, from Fisher informations ``(runs, d, d)``: the Cramér-Rao standard deviation in units of
-    the component's range (median over runs) and the correlation of the two components' errors it implies."""
-    cov = np.linalg.inv(info)
-    std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)) / np.asarray(p_range)
-    corr = cov[:, 0, 1] / np.sqrt(cov[:, 0, 0] * cov[:, 1, 1])
-    return {"crb_std_over_range": np.median(std, axis=0).tolist(), "correlation": float(np.median(corr))}
+def sensor_contrast(train, sensors, noise_std: float) -> list[float]:
+    """Per component: how much the noise-free sensor readings differ between neighbouring training nodes along it
+    (the rms difference over the readings, mean over the neighbour pairs), in units of the noise std.  Well above
+    one, the system itself lets the sensors tell that component apart, whatever a model makes of it."""
+    P = np.asarray(train.params)
+    Y = train.snapshots[:, :, list(sensors.indices)]
+    out = []
+    for j in range(P.shape[1]):
+        vals = np.unique(P[:, j])
+        diffs = []
+        for a, b in zip(vals[:-1], vals[1:]):
+            for i in np.flatnonzero(P[:, j] == a):
+                other = np.all(np.isclose(np.delete(P, j, axis=1), np.delete(P[i:i + 1], j, axis=1)), axis=1)
+                k = np.flatnonzero(other & (P[:, j] == b))
+                if k.size:
+                    diffs.append(np.sqrt(np.mean((Y[i] - Y[k[0]]) ** 2)))
+        out.append(float(np.mean(diffs) / noise_std))
+    return out
 
 
 def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study: Burgers2pStudy) -> tuple[list, list]:
@@ -167,6 +144,7 @@ def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study
             r = table[(name, key)]
             err = max(r["p_final_error_over_range_max"])
             c = {"estimator": name, "p": list(key), "rel_mse_ratio_vs_rrom": rob / r["rel_mse_mean_second_half"],
+                 "known_p_ratio_vs_rrom": rob / known,
                  "rel_mse_ratio_vs_known_p": r["rel_mse_mean_second_half"] / known,
                  "p_final_error_over_range_max": err}
             c |= {"ratio_ok": bool(c["rel_mse_ratio_vs_rrom"] >= study.expected_min_error_ratio),
@@ -184,6 +162,7 @@ def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, 
     from .. import pipeline, plots
     from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
     from ..evaluate.scoring import estimate_errors, reference_stats
+    from ..identifiability import component_identifiability, fisher_information
     from ..sensors import equally_spaced
     from ..study import prepare_out_dir
     from ..study.io import environment, write_results
@@ -218,10 +197,10 @@ def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, 
     t0 = _time.perf_counter()
     test_runs = np.flatnonzero([tuple(float(v) for v in p) in set(tests) for p in refs.p])
     info = fisher_information(fp.adaptive, weights, refs.p[test_runs], ys[test_runs])
-    ident = {"per_point": [], "seconds": 0.0}
+    ident = {"per_point": [], "sensor_contrast": sensor_contrast(train, sensors, study.noise_std), "seconds": 0.0}
     for pt in tests:
         sel = np.all(np.isclose(refs.p[test_runs], pt), axis=1)
-        ident["per_point"].append({"p": list(pt), **identifiability(info[sel], p_range)})
+        ident["per_point"].append({"p": list(pt), **component_identifiability(info[sel], p_range)})
     ident["seconds"] = _time.perf_counter() - t0
     log(f"identifiability (Fisher information of the known-p KF) in {ident['seconds']:.1f} s")
     # The series the figures are drawn from: means over the initial conditions per test point.
@@ -288,12 +267,13 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
              f"Targets: each component's final error <= {study.expected_max_param_error:g} of its range (worst "
              f"initial condition), relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF "
              f"and <= {study.expected_max_known_p_ratio:g}x the known-p KF's.", "",
-             "| estimator | test p | final error / range (worst) | rROM-KF / estimator | estimator / known-p KF | met |",
-             "|---|---|---|---|---|---|"]
+             "| estimator | test p | final error / range (worst) | rROM-KF / estimator | rROM-KF / known-p KF "
+             "(ceiling) | estimator / known-p KF | met |", "|---|---|---|---|---|---|---|"]
     for c in results["claims"]:
         ok = c["ratio_ok"] and c["param_ok"] and c["known_p_ok"]
         lines.append(f"| {LABELS[c['estimator']]} | {pt(c['p'])} | {c['p_final_error_over_range_max']:.4f} | "
-                     f"{c['rel_mse_ratio_vs_rrom']:.2f} | {c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if ok else 'NO'} |")
+                     f"{c['rel_mse_ratio_vs_rrom']:.2f} | {c['known_p_ratio_vs_rrom']:.2f} | "
+                     f"{c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if ok else 'NO'} |")
     met = sum(c["ratio_ok"] and c["param_ok"] and c["known_p_ok"] for c in results["claims"])
     lines += ["", f"{met} of {len(results['claims'])} targets met.", "",
               "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, and the filter's own "
@@ -311,6 +291,21 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
     for r in results["identifiability"]["per_point"]:
         s = r["crb_std_over_range"]
         lines.append(f"| {pt(r['p'])} | {s[0]:.2e} | {s[1]:.2e} | {r['correlation']:+.2f} |")
+    contrast = results["identifiability"]["sensor_contrast"]
+    worst = [max(r["crb_std_over_range"][j] for r in results["identifiability"]["per_point"]) for j in range(2)]
+    best = [min(r["crb_std_over_range"][j] for r in results["identifiability"]["per_point"]) for j in range(2)]
+    lines += ["", "What the sensors can tell: between neighbouring training nodes the noise-free readings differ by "
+              f"{contrast[0]:.1f} noise stds along p_nu and {contrast[1]:.1f} along p_omega (rms). On the model, "
+              f"the Cramér-Rao std of p_omega is {best[1]:.1e} to {worst[1]:.1e} of its range and that of p_nu "
+              f"{best[0]:.1e} to {worst[0]:.1e}."]
+    for j, name in enumerate(("p_nu", "p_omega")):
+        if worst[j] > 0.1:
+            lines.append(f"{name} cannot be told from these readings through this model: the filters keep its "
+                         "prior's std (see the table above) instead of claiming a value."
+                         + (" The system's own readings do differ along it, so the limit is the model's: a linear "
+                            "ROM's one-step prediction carries nu's effect (mostly the amplitude of the limit "
+                            "cycle, which a linear oscillator takes from its state, not from A) too weakly for the "
+                            "filters to see it through the process noise." if contrast[j] > 1 else ""))
     t = results["timings"]
     lines += ["", f"Timings: data {t['data_s']:.1f} s ({'cache' if t['data_cached'] else 'simulated'}), fit "
               f"{t['fit_s']:.1f} s, estimators {t['estimators_s']:.1f} s, total {t['total_s']:.1f} s.", ""]
