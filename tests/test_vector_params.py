@@ -322,3 +322,53 @@ def test_pipeline_fits_and_runs_a_two_component_system():
         pipeline.run(fp, np.array(ys), specs[:1], engine="numba")
     with pytest.raises(DataError, match=r"\(2, 2\)"):
         pipeline.run(fp, np.array(ys), specs, p_true=np.array([0.5, 0.2]), engine="jax")
+
+
+def test_model_file_and_cli_take_a_vector_parameter(tmp_path):
+    """``dualest fit --param a,b`` -> a model file -> ``estimate``: p of two components through the whole tool."""
+    import xarray as xr
+
+    from dualest import cli
+    from dualest.estimates_io import estimates_dataset
+    from dualest.model import fit, load
+    from dualest.sensors import PointSensors
+
+    A = _bilinear_system(3, 7, scale=0.15)
+    rng = np.random.default_rng(7)
+    basis = np.linalg.qr(rng.standard_normal((12, 3)))[0]
+
+    def run(p, n):
+        x, z = 3.0 * rng.standard_normal(3), []
+        for _ in range(n):
+            x = A(p) @ x + 0.3 * rng.standard_normal(3)
+            z.append(basis @ x)
+        return np.array(z)
+
+    train = TrajectorySet(np.stack([run(p, 150) for p in GRID]), GRID, 0.1, param_names=("a", "b"))
+    sensors = PointSensors((0, 5, 9), 12)
+    model = fit(train, 3, sensors, 0.05, "recommended")
+    assert model.recipe.rom.ridge.criterion == "one-step" and model.lifts == {}
+    path = model.save(tmp_path / "m.h5")
+    back = load(path)
+    np.testing.assert_array_equal(back.models.polytopic.params, GRID)
+    assert back.info()["parameter_names"] == ["a", "b"] and back.info()["training_range"] == [[0.0, 0.2], [1.0, 0.4]]
+    ys = np.stack([run(np.array([0.5, 0.33]), 300)[:, [0, 5, 9]] + 0.05 * rng.standard_normal((300, 3))])
+    est = back.run(ys, ["jkf", "mkf"], engine="jax")
+    ds = estimates_dataset(back, est)
+    assert ds["p"].dims == ("estimator", "stream", "time", "component")
+    assert list(ds["component"].values) == ["a", "b"]
+    # the CLI: the training set as a netCDF with one coordinate per component
+    ds_train = train.unflatten(train.snapshots).to_dataset(name="u")
+    ds_train.to_netcdf(tmp_path / "train.nc", engine="h5netcdf")
+    rc = cli.main(["fit", str(tmp_path / "train.nc"), "-o", str(tmp_path / "cli.h5"), "--param", "a,b", "--rank", "3",
+                   "--sensors", "0,5,9", "--noise-std", "0.05"])
+    assert rc == 0
+    np.testing.assert_allclose(load(tmp_path / "cli.h5").models.polytopic.operators, back.models.polytopic.operators,
+                               rtol=1e-10, atol=1e-12)
+    assert cli.main(["info", str(tmp_path / "cli.h5")]) == 0
+    xr.Dataset({"y": (("stream", "time", "sensor"), ys)}).to_netcdf(tmp_path / "y.nc", engine="h5netcdf")
+    rc = cli.main(["estimate", str(tmp_path / "cli.h5"), str(tmp_path / "y.nc"), "-o", str(tmp_path / "est.nc"),
+                   "--estimator", "jkf", "--engine", "jax"])
+    assert rc == 0
+    with xr.open_dataset(tmp_path / "est.nc", engine="h5netcdf") as out:
+        np.testing.assert_allclose(out["p"].sel(estimator="jkf").values[0], est["jkf"].p[0], rtol=1e-6, atol=1e-8)

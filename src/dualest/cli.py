@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import inspect
 import os
 import sys
 from pathlib import Path
@@ -79,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--engine", choices=ENGINES, default="numba",
                     help="estimator engine for the whole study (default: numba, the compiled kernels; jax: the reference)")
     rp.add_argument("--jobs", type=int, default=None, help="parallel full-order simulations (default: one per core)")
+    rp.add_argument("--workers", type=int, default=None,
+                    help="Burgers studies: simulate on a local dask cluster of N worker processes")
+    rp.add_argument("--scheduler", default=None, help="Burgers studies: simulate on the dask scheduler at ADDRESS")
     ab = sub.add_parser("ablate", help="run a study's own config and its named variants on the same data, one table")
     ab.add_argument("study", help="study name (see `dualest list`)")
     ab.add_argument("--quick", action="store_true", help="the study's quick size")
@@ -104,7 +108,8 @@ def _add_model_verbs(sub) -> None:
                     help="OpenFOAM cases: read each case's first N snapshots after t = 0 (cases settled at different times)")
     fp.add_argument("-o", "--output", type=Path, required=True, help="model file to write (HDF5)")
     fp.add_argument("--var", default=None, help="the data variable (default: the only one with trajectory and time dims)")
-    fp.add_argument("--param", default="param", help="the parameter coordinate along trajectory (default: param)")
+    fp.add_argument("--param", default="param", help="the parameter coordinate along trajectory (default: param); "
+                    "several, comma-separated (e.g. nu,omega), for a parameter of several components")
     fp.add_argument("--rank", type=int, default=10, help="POD rank (default 10)")
     fp.add_argument("--preset", choices=sorted(PRESETS), default="recommended",
                     help="'recommended' (the package's best, default), 'paper' (the paper's recipe exactly) or "
@@ -123,6 +128,7 @@ def _add_model_verbs(sub) -> None:
     ep.add_argument("--estimator", action="append", default=None,
                     help="estimator id (rrom-kf, jkf, mkf; repeat the option for several; default: all three)")
     ep.add_argument("--field-steps", default="", help="steps at which to write the full field, e.g. -1 or 0,100,-1")
+    ep.add_argument("--engine", choices=["numba", "jax"], default="numba", help="the estimators' engine (default numba)")
     ep.add_argument("--overwrite", action="store_true")
     vp = sub.add_parser("evaluate", help="twin experiment: a saved model on held-out trajectories")
     vp.add_argument("model", type=Path)
@@ -135,6 +141,17 @@ def _add_model_verbs(sub) -> None:
     vp.add_argument("--overwrite", action="store_true")
     ip = sub.add_parser("info", help="what a saved model holds")
     ip.add_argument("model", type=Path)
+
+
+def _p_text(v) -> str:
+    """A parameter estimate for the terminal: a number, or ``(a, b, ..)`` for a vector."""
+    return f"{v:.4g}" if np.ndim(v) == 0 else "(" + ", ".join(f"{c:.4g}" for c in v) + ")"
+
+
+def _param_arg(text: str):
+    """``--param``: one coordinate name, or a tuple of names for a parameter of several components."""
+    names = tuple(n.strip() for n in text.split(","))
+    return names[0] if len(names) == 1 else names
 
 
 def _fit(args) -> int:
@@ -166,9 +183,10 @@ def _fit(args) -> int:
             warnings.showwarning(w.message, w.category, w.filename, w.lineno)
     model.save(args.output, provenance={"data": str(args.data), "data_sha256": _sha256(data.snapshots),
                                         "n_trajectories": data.n_traj, "params": data.params.tolist()})
-    print(f"{args.output}: rank {args.rank}, {len(model.models.polytopic.params)} nodes in "
-          f"[{model.models.polytopic.params[0]:g}, {model.models.polytopic.params[-1]:g}], sensors "
-          f"{list(model.sensors.indices)}, preset {args.preset}")
+    lo, hi = (np.round(np.asarray(v, dtype=float), 6).tolist() for v in model.models.polytopic.p_range)
+    names = f" ({', '.join(data.param_names)})" if data.n_params else ""
+    print(f"{args.output}: rank {args.rank}, {len(model.models.polytopic.params)} nodes in [{lo}, {hi}]{names}, "
+          f"sensors {list(model.sensors.indices)}, preset {args.preset}")
     return 0
 
 
@@ -177,7 +195,7 @@ def _read_training(args):
     from .data import read_dataset, read_openfoam_cases
 
     if args.data.suffix.lower() != ".csv":
-        return read_dataset(args.data, var=args.var, param=args.param)
+        return read_dataset(args.data, var=args.var, param=_param_arg(args.param))
     import csv
 
     if not args.data.exists():
@@ -257,7 +275,7 @@ def _estimate(args) -> int:
     model = load(args.model)
     ys, times = read_measurements(args.measurements, model.sensors.n_meas)
     ids = args.estimator or ["rrom-kf", "jkf", "mkf"]
-    est = model.run(ys, ids)
+    est = model.run(ys, ids, engine=args.engine)
     try:
         steps = [int(v) for v in args.field_steps.split(",") if v.strip()]
     except ValueError:
@@ -265,7 +283,7 @@ def _estimate(args) -> int:
     write_dataset(estimates_dataset(model, est, times, steps), args.output)
     last = {k: e.p[:, -1] for k, e in est.items() if model.spec(k).estimates_p}
     print(f"{args.output}: {ys.shape[0]} stream(s) x {ys.shape[1]} steps; final p per stream: "
-          + "; ".join(f"{k} " + ", ".join(f"{v:.4g}" for v in p) for k, p in last.items()))
+          + "; ".join(f"{k} " + ", ".join(_p_text(v) for v in p) for k, p in last.items()))
     return 0
 
 
@@ -275,7 +293,7 @@ def _evaluate(args) -> int:
     from .study.twin import evaluate_model
 
     model = load(args.model)
-    test = read_dataset(args.testdata, var=args.var, param=args.param)
+    test = read_dataset(args.testdata, var=args.var, param=_param_arg(args.param))
     with _Progress(f"evaluating {args.model} on {args.testdata}") as progress:
         res = evaluate_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite,
                              figures=not args.no_figures, log=progress.log)
@@ -342,8 +360,23 @@ def _reproduce(args, ap) -> int:
             console.log(msg)
             status.update(f"reproducing {config.name}: {msg}")
 
-        results = entry.run(config, out, cache_dir=cache, overwrite=args.overwrite, log=log,
-                            figures=not args.no_figures, engine=args.engine, n_jobs=args.jobs)
+        kw = {}
+        if args.workers is not None or args.scheduler is not None:
+            if "client" not in inspect.signature(entry.run).parameters:
+                raise ConfigError(f"{args.study} runs its cases on this machine (--jobs); --workers and --scheduler "
+                                  "are for the Burgers studies")
+            from .sweep import make_client
+
+            client, _ = make_client(args.workers, args.scheduler)
+            kw["client"] = client
+        try:
+            results = entry.run(config, out, cache_dir=cache, overwrite=args.overwrite, log=log,
+                                figures=not args.no_figures, engine=args.engine, n_jobs=args.jobs, **kw)
+        finally:
+            if "client" in kw:
+                from .sweep import close_client
+
+                close_client(kw["client"])
     from .study.report import claim_ok
 
     ok = all(claim_ok(c) for c in results.get("claims", []))

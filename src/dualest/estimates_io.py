@@ -73,24 +73,31 @@ def estimates_dataset(model, estimates: dict, times=None, field_steps=()):
     first = estimates[ids[0]]
     S, T, r = first.x.shape
     lo, hi = model.models.polytopic.p_range
-    p = np.stack([np.asarray(estimates[k].p, dtype=float) if model.spec(k).estimates_p else np.full((S, T), np.nan)
+    d = model.models.polytopic.n_params
+    shape = (S, T) if d is None else (S, T, d)  # a vector parameter: a component dim
+    p = np.stack([np.asarray(estimates[k].p, dtype=float) if model.spec(k).estimates_p else np.full(shape, np.nan)
                   for k in ids])
-    pv = np.stack([np.asarray(estimates[k].p_var, dtype=float) if model.spec(k).estimates_p else np.full((S, T), np.nan)
+    pv = np.stack([np.asarray(estimates[k].p_var, dtype=float) if model.spec(k).estimates_p else np.full(shape, np.nan)
                    for k in ids])
+    pdims = ("estimator", "stream", "time") + (() if d is None else ("component",))
     at_end = at_range_end(p, (lo, hi))
     t = np.arange(T, dtype=float) if times is None else np.asarray(times, dtype=float)
     ds = xr.Dataset(
         {
-            "p": (("estimator", "stream", "time"), p),
-            "p_std": (("estimator", "stream", "time"), np.sqrt(np.maximum(pv, 0.0))),
+            "p": (pdims, p),
+            "p_std": (pdims, np.sqrt(np.maximum(pv, 0.0))),
             "reduced_state": (("estimator", "stream", "time", "mode"), np.stack([estimates[k].x for k in ids])),
             "nis": (("estimator", "stream", "time"), np.stack([estimates[k].nis for k in ids])),
             "n_reported": (("estimator", "stream", "time"), np.stack([estimates[k].n_reported for k in ids])),
-            "p_at_range_end": (("estimator", "stream", "time"), at_end),
+            "p_at_range_end": (pdims, at_end),
         },
         coords={"estimator": ids, "label": ("estimator", [LABELS.get(k, k) for k in ids]), "time": t,
-                "mode": np.arange(r)},
-        attrs={"training_range": [lo, hi], "sensors": list(model.sensors.indices),
+                "mode": np.arange(r),
+                **({} if d is None else {"component": list(model.layout.get("param_names", ()))
+                                          or [f"p{j + 1}" for j in range(d)]})},
+        attrs={**({"training_range": [lo, hi]} if d is None else
+                  {"training_range_low": np.asarray(lo).tolist(), "training_range_high": np.asarray(hi).tolist()}),
+               "sensors": list(model.sensors.indices),
                "p_at_range_end": "the parameter estimate is at an end of the training range (the truth may be outside)"},
     )
     steps = [int(k) if k >= 0 else T + int(k) for k in field_steps]

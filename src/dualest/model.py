@@ -23,7 +23,7 @@ from .evaluate.scoring import reconstruct
 from .identifiability import Identifiability, profile as profile_identifiability
 from .rom import Models
 from .sensors import PointSensors
-from .tuning import Recipe, preset
+from .tuning import Recipe, for_vector, preset
 
 
 @dataclass(frozen=True)
@@ -67,7 +67,8 @@ class Model:
         lay = dict(self.layout)
         n = int(self.models.robust.U.shape[0])
         lo, _ = self.models.polytopic.p_range
-        return TrajectorySet(np.zeros((1, 3, n)), [lo], 1.0, dict(lay.get("coords", {})),
+        return TrajectorySet(np.zeros((1, 3, n)), np.asarray(lo, dtype=float)[None], 1.0, dict(lay.get("coords", {})),
+                             param_names=tuple(lay.get("param_names", ())),
                              space_dims=tuple(lay.get("space_dims", ())), space_shape=tuple(lay.get("space_shape", ())),
                              coord_dims=dict(lay.get("coord_dims", {})))
 
@@ -78,8 +79,9 @@ class Model:
         return {
             "state_size": int(rob.U.shape[0]),
             "rank": int(rob.rank),
-            "training_range": [lo, hi],
-            "nodes": [float(p) for p in poly.params],
+            "training_range": [np.asarray(lo).tolist(), np.asarray(hi).tolist()],
+            "nodes": np.asarray(poly.params, dtype=float).tolist(),
+            "parameter_names": list(self.layout.get("param_names", ())),
             "weights": type(poly.weights).__name__,
             "parameter_coordinate_power": poly.power,
             "polytopic_fit": {k: v for k, v in (poly.fit_info or {}).items() if not isinstance(v, dict)},
@@ -175,10 +177,12 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
     from threadpoolctl import threadpool_limits
 
     recipe = preset(recipe) if isinstance(recipe, str) else recipe
-    if getattr(train, "n_params", None) is not None:
-        raise ConfigError(f"a model (and its file) holds a scalar parameter; this training set's has {train.n_params} "
-                          "components: fit and run it with dualest.pipeline (fit_roms, filter_params, run) on the JAX "
-                          "engine, as the burgers-2p study does")
+    vector = train.n_params is not None
+    if vector:  # the filter-chosen selections, the profile and the lift are a scalar parameter's
+        recipe = for_vector(recipe)
+        log(f"a parameter of {train.n_params} components ({', '.join(train.param_names)}): the ridge by one-step "
+            "leave-one-out, POD reconstruction; which components the sensors tell apart: "
+            "dualest.identifiability.fisher_information")
     timings = {}
     t0 = time.perf_counter()
     # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
@@ -204,7 +208,9 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
             f"(one-step criterion: {models.polytopic.fit_info['loo_one_step_ridge']:.2g}), parameter coordinate "
             f"power {models.polytopic.power:g} in {timings['ridge_by_filter_s']:.1f} s")
     identifiability = None
-    if len(models.polytopic.params) >= 3:
+    if vector:
+        pass
+    elif len(models.polytopic.params) >= 3:
         t0 = time.perf_counter()
         identifiability = profile_identifiability(models, train, sensors, fp, noise_std, seed)
         timings["identifiability_s"] = time.perf_counter() - t0
@@ -215,12 +221,13 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
     else:
         log("identifiability: not profiled (it needs three or more distinct training parameters)")
     t0 = time.perf_counter()
-    lifts = selection.fit_lifts(models, train, fp, tuning.reconstruction)
+    lifts = {} if vector else selection.fit_lifts(models, train, fp, tuning.reconstruction)
     if lifts:
         timings["fit_lifts_s"] = time.perf_counter() - t0
         log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")
     layout = {"coords": {k: np.asarray(v) for k, v in train.coords.items()}, "space_dims": tuple(train.space_dims),
-              "space_shape": tuple(train.space_shape), "coord_dims": dict(train.coord_dims)}
+              "space_shape": tuple(train.space_shape), "coord_dims": dict(train.coord_dims),
+              "param_names": tuple(train.param_names)}
     return Model(models, fp, recipe, sensors, float(noise_std), lifts, timings, layout, identifiability)
 
 

@@ -120,7 +120,8 @@ def save(model, path, provenance: dict | None = None) -> Path:
             g = f.create_group("layout")
             g.attrs["space"] = _json({"space_dims": list(lay.get("space_dims", ())),
                                       "space_shape": list(lay.get("space_shape", ())),
-                                      "coord_dims": {k: list(v) for k, v in dict(lay.get("coord_dims", {})).items()}})
+                                      "coord_dims": {k: list(v) for k, v in dict(lay.get("coord_dims", {})).items()},
+                                      "param_names": list(lay.get("param_names", ()))})
             for k, v in dict(lay.get("coords", {})).items():
                 v = np.asarray(v)
                 if v.dtype.kind in "fiub":
@@ -190,7 +191,8 @@ def load(path) -> tuple[dict, dict]:
                 coords = {k: v[()] for k, v in f["layout/coords"].items()} if "coords" in f["layout"] else {}
                 layout = {"coords": coords, "space_dims": tuple(sp["space_dims"]),
                           "space_shape": tuple(sp["space_shape"]),
-                          "coord_dims": {k: tuple(v) for k, v in sp["coord_dims"].items() if k in coords}}
+                          "coord_dims": {k: tuple(v) for k, v in sp["coord_dims"].items() if k in coords},
+                          "param_names": tuple(sp.get("param_names", ()))}
             ident = None
             if "identifiability" in f:
                 g = f["identifiability"]

@@ -300,6 +300,15 @@ def changing() -> Recipe:
     return replace(rec, tuning=replace(rec.tuning, parameter=ParameterModel(changes=True)))
 
 
+def for_vector(recipe: Recipe) -> Recipe:
+    """``recipe`` as it runs on a vector parameter: a ridge chosen by the filters' leave-one-out error becomes the
+    one-step leave-one-out choice and a chosen coordinate the parameter itself (both selections, like the
+    reconstruction lift, are a scalar parameter's: :mod:`dualest.selection`)."""
+    rom = recipe.rom
+    ridge = LeaveOneOut() if isinstance(rom.ridge, LeaveOneOut) and rom.ridge.criterion == "filter" else rom.ridge
+    return replace(recipe, rom=replace(rom, ridge=ridge, coordinate=None))
+
+
 PRESETS = {"paper": paper, "recommended": recommended, "changing": changing}
 
 

@@ -43,6 +43,11 @@ from .trajectories import TrajectorySet
 __all__ = ["Settling", "check", "first_pod_coefficient", "transient_report"]
 
 
+def _text(p) -> str:
+    """A parameter (a number, or a list of components) for a message."""
+    return f"({', '.join(f'{v:g}' for v in p)})" if isinstance(p, list) else f"{p:g}"
+
+
 @dataclass(frozen=True)
 class Settling:
     """How one trajectory's transient stands.
@@ -55,7 +60,7 @@ class Settling:
     """
 
     trajectory: int
-    param: float
+    param: float | list  # a vector parameter: its components
     status: str
     settled_time: float | None
     settled_index: int | None
@@ -178,7 +183,7 @@ def transient_report(
         index = None
         if when is not None:
             index = min(ts.n_time - 1, max(0, math.ceil((when - t[0]) / ts.dt - 1e-9)))
-        out.append(Settling(i, float(ts.params[i]), status, when, index, detail))
+        out.append(Settling(i, ts.params[i].tolist(), status, when, index, detail))
     return out
 
 
@@ -196,7 +201,7 @@ def check(ts: TrajectorySet, signal: str | Callable[[np.ndarray], np.ndarray] | 
         t = ts.times[r.trajectory]
         if r.status == "transient":
             warnings.warn(
-                f"trajectory {r.trajectory} (param {r.param:g}) is in a start-up transient until t = "
+                f"trajectory {r.trajectory} (param {_text(r.param)}) is in a start-up transient until t = "
                 f"{r.settled_time:g} (snapshot {r.settled_index} of {ts.n_time}): train on the snapshots "
                 f"from there on ({r.detail})",
                 UserWarning,
@@ -204,7 +209,7 @@ def check(ts: TrajectorySet, signal: str | Callable[[np.ndarray], np.ndarray] | 
             )
         elif r.status == "not settled":
             warnings.warn(
-                f"trajectory {r.trajectory} (param {r.param:g}) has not settled within its record "
+                f"trajectory {r.trajectory} (param {_text(r.param)}) has not settled within its record "
                 f"(t = {t[0]:g}..{t[-1]:g}): {r.detail}",
                 UserWarning,
                 stacklevel=2,

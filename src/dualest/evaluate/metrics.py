@@ -123,8 +123,9 @@ def interval_coverage(p_hat: np.ndarray, p_var: np.ndarray, p_true, z: float = 1
 def at_range_end(p_hat, p_range) -> np.ndarray:
     """Where an estimate of p sits on an end of the training range ``(lo, hi)``.  The adaptive filters clip
     their posterior mean to the range, so this is exactly where their update wanted a value outside it
-    (the truth may be outside the range, or the model cannot explain the data inside it)."""
-    lo, hi = (float(v) for v in p_range)
+    (the truth may be outside the range, or the model cannot explain the data inside it).  A vector parameter:
+    ``lo``, ``hi`` per component, along the last axis of ``p_hat``."""
+    lo, hi = (np.asarray(v, dtype=float) for v in p_range)
     p_hat = np.asarray(p_hat, dtype=float)
     tol = 1e-9 * (hi - lo)
     return (p_hat <= lo + tol) | (p_hat >= hi - tol)

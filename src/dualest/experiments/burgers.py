@@ -186,8 +186,21 @@ def generate(study: BurgersStudy, params=None) -> TrajectorySet:
     )
 
 
+def _simulate_and_save(task) -> list[str]:
+    """One sweep case: simulate the parameters ``chunk`` (padded to the batch shape) and write each trajectory's
+    cache file atomically; returns their paths."""
+    study, chunk, padded, folder = task
+    ts = generate(study, padded)
+    paths = []
+    for j, p in enumerate(chunk):
+        path = Path(folder) / f"{trajectory_key(study, p)}.nc"
+        save_trajectories(ts.select([j]), path)
+        paths.append(str(path))
+    return paths
+
+
 def load_or_generate(
-    study: BurgersStudy, cache_dir: Path | None, log=print, batch: int = 2
+    study: BurgersStudy, cache_dir: Path | None, log=print, batch: int = 2, client=None
 ) -> tuple[TrajectorySet, bool]:
     """Data for every parameter of ``study``, one cache file per trajectory.
 
@@ -196,7 +209,9 @@ def load_or_generate(
     its batch of ``batch`` parameters is simulated.  An interrupted generation
     therefore resumes: finished trajectories are reused and only the missing
     ones are simulated.  A cache file that fails to read or fails its checksum
-    is simulated again.  Returns the data and whether all of it came from the cache.
+    is simulated again.  With a ``dask.distributed`` ``client`` each batch is a task of
+    :func:`dualest.sweep.run_cases` (a killed worker's batch is rerun elsewhere).  Returns the data and whether
+    all of it came from the cache.
     """
     ps = list(study.all_params)
     if cache_dir is None:
@@ -221,15 +236,21 @@ def load_or_generate(
     missing = [p for p in map(_p_key, ps) if p not in found]
     if found:
         log(f"data cache: {len(found)} of {len(ps)} trajectories found in {folder}")
+    tasks = []
     for i in range(0, len(missing), batch):
         chunk = missing[i : i + batch]
         padded = chunk + [chunk[-1]] * (batch - len(chunk))  # same batch shape: one compilation
-        log(f"simulating p = {', '.join(_p_text(p) for p in chunk)} ({i + len(chunk)}/{len(missing)})")
-        ts = generate(study, padded)
-        for j, p in enumerate(chunk):
-            one = ts.select([j])
-            save_trajectories(one, folder / f"{trajectory_key(study, p)}.nc")
-            found[p] = one.snapshots[0]
+        tasks.append((study, chunk, padded, str(folder)))
+    if client is not None:
+        from ..sweep import run_cases
+
+        run_cases(_simulate_and_save, tasks, client=client, log=log)
+    else:
+        for k, task in enumerate(tasks):
+            log(f"simulating p = {', '.join(_p_text(p) for p in task[1])} ({k + 1}/{len(tasks)} batches)")
+            _simulate_and_save(task)
+    for p in missing:
+        found[p] = load_trajectories(folder / f"{trajectory_key(study, p)}.nc").snapshots[0]
     data = TrajectorySet(
         snapshots=np.stack([found[_p_key(p)] for p in ps]),
         params=np.array(ps, dtype=float),
@@ -285,7 +306,7 @@ def weight_demo():
 
 
 def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="numba",
-        n_jobs=None) -> dict:
+        n_jobs=None, client=None) -> dict:
     """Regenerate the whole Burgers study into ``out``; returns the results dict."""
     import time as _time
 
@@ -295,7 +316,7 @@ def run(study: BurgersStudy, out, cache_dir=None, overwrite=False, log=print, fi
     t_start = _time.perf_counter()
     out = st.prepare_out_dir(Path(out), overwrite)
     t0 = _time.perf_counter()
-    data, cached = load_or_generate(study, cache_dir, log)
+    data, cached = load_or_generate(study, cache_dir, log, client=client)
     t_data = _time.perf_counter() - t0
     log(
         f"data: {data.n_traj} trajectories x {data.n_time} snapshots "

@@ -30,9 +30,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from ..choice import LeaveOneOut
 from ..errors import ConfigError
-from ..tuning import Recipe, recommended
+from ..tuning import Recipe, for_vector, recommended
 from .burgers import BurgersStudy, load_or_generate, split
 
 GRID = (0.0, 1 / 3, 2 / 3, 1.0)
@@ -43,15 +42,6 @@ def vector_recommended() -> Recipe:
     """The recommended preset for a vector parameter: multilinear weights, the bilinear joint fit with its ridge
     by the leave-one-out one-step error (the filter-chosen ridge, coordinate and lift are the scalar preset's)."""
     return for_vector(recommended())
-
-
-def for_vector(recipe: Recipe) -> Recipe:
-    """``recipe`` as it runs on a vector parameter: a ridge chosen by the filters' leave-one-out error becomes the
-    one-step leave-one-out choice and a chosen coordinate the parameter itself (both selections are a scalar
-    parameter's, :mod:`dualest.selection`); recorded in the results' config."""
-    rom = recipe.rom
-    ridge = LeaveOneOut() if isinstance(rom.ridge, LeaveOneOut) and rom.ridge.criterion == "filter" else rom.ridge
-    return replace(recipe, rom=replace(rom, ridge=ridge, coordinate=None))
 
 
 @dataclass(frozen=True)
@@ -155,7 +145,7 @@ def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study
 
 
 def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="jax",
-        n_jobs=None) -> dict:
+        n_jobs=None, client=None) -> dict:
     """Regenerate the two-parameter study into ``out``; returns the results dict."""
     import xarray as xr
 
@@ -171,7 +161,7 @@ def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, 
     t_start = _time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     t0 = _time.perf_counter()
-    data, cached = load_or_generate(study, cache_dir, log)
+    data, cached = load_or_generate(study, cache_dir, log, client=client)
     t_data = _time.perf_counter() - t0
     train, refs = split(study, data)
     sensors = equally_spaced(study.solver.n, study.n_sensors)

@@ -37,6 +37,9 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
 
     if test.n_space != model.sensors.n_state:
         raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
+    if model.models.polytopic.n_params is not None or test.n_params is not None:
+        raise DataError("evaluate scores a scalar parameter; for a parameter of several components see the "
+                        "burgers-2p study (dualest.experiments.burgers2p: per-component errors and identifiability)")
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     lo, hi = model.models.polytopic.p_range
