@@ -11,6 +11,7 @@
 """
 
 import dataclasses
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -18,7 +19,7 @@ import numpy as np
 import pytest
 
 from dualest.data import TrajectorySet, load_trajectories, save_trajectories
-from dualest.errors import ConfigError, DataError
+from dualest.errors import ConfigError, DataError, IdentifiabilityWarning
 from dualest.estimators import engine as eng
 from dualest.estimators import jax_engine as jx
 from dualest.estimators.params import AdaptiveParams, known_p_params
@@ -324,6 +325,27 @@ def test_pipeline_fits_and_runs_a_two_component_system():
         pipeline.run(fp, np.array(ys), specs, p_true=np.array([0.5, 0.2]), engine="jax")
 
 
+def test_fit_warns_about_a_component_the_sensors_cannot_see():
+    """A system whose second component does nothing: the fit's Fisher information names it."""
+    from dualest.model import fit
+    from dualest.sensors import PointSensors
+
+    rng = np.random.default_rng(8)
+    B0, B1 = 0.5 * np.eye(3), 0.15 * rng.standard_normal((3, 3))
+    basis = np.linalg.qr(rng.standard_normal((12, 3)))[0]
+    snaps = []
+    for p in GRID:
+        A = B0 + (2 * p[0] - 1) * B1  # no dependence on p[1]
+        x, z = 3.0 * rng.standard_normal(3), []
+        for _ in range(600):
+            x = A @ x + 0.3 * rng.standard_normal(3)
+            z.append(basis @ x)
+        snaps.append(z)
+    train = TrajectorySet(np.array(snaps), GRID, 0.1, param_names=("seen", "unseen"))
+    with pytest.warns(IdentifiabilityWarning, match="cannot tell unseen apart"):  # and only it
+        fit(train, 3, PointSensors((0, 5, 9), 12), 0.05, "recommended")
+
+
 def test_model_file_and_cli_take_a_vector_parameter(tmp_path):
     """``dualest fit --param a,b`` -> a model file -> ``estimate``: p of two components through the whole tool."""
     import xarray as xr
@@ -344,9 +366,11 @@ def test_model_file_and_cli_take_a_vector_parameter(tmp_path):
             z.append(basis @ x)
         return np.array(z)
 
-    train = TrajectorySet(np.stack([run(p, 150) for p in GRID]), GRID, 0.1, param_names=("a", "b"))
+    train = TrajectorySet(np.stack([run(p, 600) for p in GRID]), GRID, 0.1, param_names=("a", "b"))
     sensors = PointSensors((0, 5, 9), 12)
-    model = fit(train, 3, sensors, 0.05, "recommended")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IdentifiabilityWarning)  # its verdict is tested above
+        model = fit(train, 3, sensors, 0.05, "recommended")
     assert model.recipe.rom.ridge.criterion == "one-step" and model.lifts == {}
     path = model.save(tmp_path / "m.h5")
     back = load(path)

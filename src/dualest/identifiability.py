@@ -60,7 +60,7 @@ from .errors import DataError
 from .estimators.params import FilterParams
 from .rom import LinearInterpWeights, Models, SoftmaxWeights, fit_joint_operators
 from .rom.joint import training_nodes
-from .sensors import PointSensors
+from .sensors import PointSensors, noisy_measurements
 
 FRACTION = 0.25
 """p is identifiable at ``p_i`` when its 95 % interval lies within ``p_i +-`` this fraction of the local node
@@ -506,3 +506,24 @@ def component_identifiability(info: np.ndarray, p_range) -> dict:
     std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)) / np.asarray(p_range)
     corr = cov[:, 0, 1] / np.sqrt(cov[:, 0, 0] * cov[:, 1, 1])
     return {"crb_std_over_range": np.median(std, axis=0).tolist(), "correlation": float(np.median(corr))}
+
+
+def component_verdict(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams,
+                      noise_std: float, seed: int = 0) -> dict:
+    """Which components of a vector parameter the sensors can tell apart, on the training data: the Fisher
+    information of :func:`fisher_information` on each training trajectory's simulated readings (seeded,
+    ``noise_std``) at its own node, and per component the median Cramér-Rao std over the trajectories.  A
+    component is identifiable when that std is at most :data:`FRACTION` of its node spacing (the readings tell
+    a node from its neighbours along it, as the one-parameter profile asks).  Returns
+    ``{"crb_std": [...], "spacing": [...], "identifiable": [...], "correlation": median}``."""
+    ys = noisy_measurements(train.snapshots, sensors, noise_std, np.random.SeedSequence([seed, 17]))
+    info = fisher_information(fp.adaptive, models.polytopic.weights, train.params, ys)
+    cov = np.linalg.inv(info)
+    std = np.median(np.sqrt(np.abs(np.diagonal(cov, axis1=1, axis2=2))), axis=0)
+    nodes = np.asarray(models.polytopic.params, dtype=float)
+    spacing = np.array([np.median(np.diff(np.unique(nodes[:, j]))) for j in range(nodes.shape[1])])
+    d = nodes.shape[1]
+    corr = [cov[:, i, j] / np.sqrt(cov[:, i, i] * cov[:, j, j]) for i in range(d) for j in range(i + 1, d)]
+    return {"crb_std": std.tolist(), "spacing": spacing.tolist(),
+            "identifiable": [bool(s <= FRACTION * h) for s, h in zip(std, spacing)],
+            "correlation": float(np.median(np.concatenate(corr))) if corr else None}

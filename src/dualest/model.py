@@ -20,7 +20,7 @@ from .estimators.engine import params_for
 from .estimators.params import Estimate, FilterParams
 from .estimators.spec import EstimatorSpec
 from .evaluate.scoring import reconstruct
-from .identifiability import Identifiability, profile as profile_identifiability
+from .identifiability import Identifiability, component_verdict, profile as profile_identifiability
 from .rom import Models
 from .sensors import PointSensors
 from .tuning import Recipe, for_vector, preset
@@ -209,7 +209,19 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
             f"power {models.polytopic.power:g} in {timings['ridge_by_filter_s']:.1f} s")
     identifiability = None
     if vector:
-        pass
+        t0 = time.perf_counter()
+        verdict = component_verdict(models, train, sensors, fp, noise_std, seed)
+        timings["identifiability_s"] = time.perf_counter() - t0
+        names = train.param_names
+        log("identifiability per component (Cramér-Rao std on the training data): " + ", ".join(
+            f"{n} {s:.3g} ({'identifiable' if ok else 'not identifiable'} at node spacing {h:.3g})"
+            for n, s, h, ok in zip(names, verdict["crb_std"], verdict["spacing"], verdict["identifiable"])))
+        blind = [n for n, ok in zip(names, verdict["identifiable"]) if not ok]
+        if blind:
+            warnings.warn(IdentifiabilityWarning(
+                f"the sensors cannot tell {', '.join(blind)} apart through this model (Cramér-Rao std above a quarter "
+                "of the node spacing on the training data): the filters will report them near their prior"),
+                stacklevel=2)
     elif len(models.polytopic.params) >= 3:
         t0 = time.perf_counter()
         identifiability = profile_identifiability(models, train, sensors, fp, noise_std, seed)
