@@ -79,8 +79,9 @@ def _batch_axes(params):
     if isinstance(params, KFParams):
         axes[-1] = axes[0]
     elif np.ndim(params.centers) - (np.ndim(params.operators) - 3) == 2:  # a vector parameter
-        axes = [0 if np.ndim(leaf) == nd + 1 + (i in (1, 7, 8, 9)) else None
-                for i, (leaf, nd) in enumerate(zip(params, nds))]
+        per_component = ("centers", "p0", "p_var0", "q_p")  # one axis more: the components
+        axes = [0 if np.ndim(leaf) == nd + 1 + (name in per_component) else None
+                for name, leaf, nd in zip(params._fields, params, nds)]
     return type(params)(*axes)
 
 
