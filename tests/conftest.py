@@ -7,9 +7,15 @@
 * ``require``: a fixture for optional peers (filterpy, dynamax, pydmd): a skip locally when the
   package is missing, a failure in CI (``CI=true``).
 * Fixtures wrapping the small problem builders of ``tests/_shared.py``.
+* Session fixtures for the expensive runs that several test modules read: the quick cylinder
+  study's OpenFOAM cases and one uninterrupted ``dualest reproduce burgers --quick``.
 """
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import pytest
 from hypothesis import settings
@@ -45,3 +51,17 @@ def cylinder_quick_cache(tmp_path_factory):
     """One data cache for every test that runs the quick cylinder study's OpenFOAM cases (CI mesh): the
     first such test simulates them, the others read them (the cache is keyed by each case's config)."""
     return tmp_path_factory.mktemp("cylinder-quick-cache")
+
+
+@pytest.fixture(scope="session")
+def burgers_quick_reproduction(tmp_path_factory):
+    """One uninterrupted ``dualest reproduce burgers --quick`` (a real subprocess, figures on, its own empty
+    cache), shared by the tests that read its outputs (test_cli.py) or compare another run with it
+    (test_reliability.py's resumed generation).  Returns ``(base, out, cache)``."""
+    base = tmp_path_factory.mktemp("burgers-quick")
+    out, cache = base / "out", base / "cache"
+    res = subprocess.run([sys.executable, "-m", "dualest", "reproduce", "burgers", "--quick", "--out", str(out),
+                          "--cache-dir", str(cache)], capture_output=True, text=True, timeout=600,
+                         env={**os.environ})
+    assert res.returncode == 0, res.stderr
+    return base, out, cache

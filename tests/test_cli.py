@@ -18,13 +18,11 @@ def dualest(*args, env=None, timeout=600):
     )
 
 
-@pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
-    base = tmp_path_factory.mktemp("quick")
-    out, cache = base / "out", base / "cache"
-    res = dualest("reproduce", "burgers", "--quick", "--out", str(out), "--cache-dir", str(cache))
-    assert res.returncode == 0, res.stderr
-    return base, out, cache
+@pytest.fixture
+def quick_run(burgers_quick_reproduction):
+    """``dualest reproduce burgers --quick`` into an empty cache (conftest.py's session run, which
+    test_reliability.py also compares a resumed generation with): ``(base, out, cache)``."""
+    return burgers_quick_reproduction
 
 
 def test_quick_reproduction_writes_everything_and_adaptive_beats_robust(quick_run):

@@ -177,7 +177,7 @@ def _cli(*args, **kw):
     )
 
 
-def test_killed_generation_leaves_no_corrupt_file_and_resumes(tmp_path):
+def test_killed_generation_leaves_no_corrupt_file_and_resumes(tmp_path, burgers_quick_reproduction):
     cache = tmp_path / "cache"
     folder = cache / "burgers"
     proc = _cli("reproduce", "burgers", "--quick", "--out", str(tmp_path / "a"), "--cache-dir", str(cache), "--no-figures")
@@ -199,12 +199,11 @@ def test_killed_generation_leaves_no_corrupt_file_and_resumes(tmp_path):
     assert res.returncode == 0, err
     assert f"{len(finished)} of 8 trajectories found" in err
     assert not list(folder.glob(".*.tmp")), "stale temporary files must be cleaned"
-    # the resumed result equals an uninterrupted run's
-    fresh = _cli("reproduce", "burgers", "--quick", "--out", str(tmp_path / "c"), "--cache-dir", str(tmp_path / "c2"), "--no-figures")
-    _, err = fresh.communicate(timeout=600)
-    assert fresh.returncode == 0, err
+    # the resumed result equals an uninterrupted run's (the session's `reproduce burgers --quick` into an
+    # empty cache of its own, conftest.py; figures change no row)
+    _, fresh_out, _ = burgers_quick_reproduction
     rb = json.loads((tmp_path / "b" / "results.json").read_text())["rows"]
-    rc = json.loads((tmp_path / "c" / "results.json").read_text())["rows"]
+    rc = json.loads((fresh_out / "results.json").read_text())["rows"]
     assert rb == rc
 
 
