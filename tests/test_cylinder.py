@@ -273,9 +273,12 @@ def test_missing_openfoam_message(monkeypatch):
 
 
 @pytest.fixture(scope="module")
-def ci_run(tmp_path_factory):
+def ci_run(cylinder_quick_cache):
+    """The CI-size case at Re = 100, in the session's quick-study cache (conftest.py): the quick cylinder
+    study runs the same case (same config, same folder), so the suite simulates it once, in whichever
+    test comes first (this fixture, run alone)."""
     require_openfoam()
-    workdir = Path(tmp_path_factory.mktemp("cylinder"))
+    workdir = Path(cylinder_quick_cache) / "cylinder"
     cfg = CylinderConfig.ci()
     (run,) = cyl.simulate_cylinder(cfg, [100.0], workdir, progress=False)
     return cfg, run
