@@ -29,8 +29,11 @@ def _truth(params, p_series, seed):
     Q, H, R = (np.asarray(a) for a in (params.Q, params.H, params.R))
     x = rng.multivariate_normal(np.asarray(params.m0), np.asarray(params.P0))
     ys, prev = [], p_series[0]
+    ops = {}  # A(p) of each value p takes (a piecewise-constant series takes few): one JAX call per value
     for p in p_series:
-        A = np.asarray(polytopic_operator(params, W, prev))
+        A = ops.get(float(prev))
+        if A is None:
+            A = ops[float(prev)] = np.asarray(polytopic_operator(params, W, prev))
         x = A @ x + rng.multivariate_normal(np.zeros(len(x)), Q)
         ys.append(H @ x + rng.multivariate_normal(np.zeros(H.shape[0]), R))
         prev = p
@@ -43,13 +46,18 @@ def _params(changes: bool):
     return p._replace(p_changes=jnp.asarray(float(changes)))
 
 
+_FILTERS = {}  # kind -> the jitted batch filter, compiled once per kind and shape (params are an argument)
+
+
 def _run(kind, params, ys):
-    spec = joint_ukf(W) if kind == "jkf" else dual_ukf(W)
-    est = {"jkf": jx.Estimator("jkf", jx.jkf_init, lambda pr, c, y: jx.jkf_step(pr, c, y, weights=W,
-                                                                                 scheme=spec.sigma_points)),
-           "mkf": jx.Estimator("mkf", jx.mkf_init, lambda pr, c, y: jx.mkf_step(pr, c, y, weights=W,
-                                                                                scheme=spec.sigma_points))}[kind]
-    return jax.tree_util.tree_map(np.asarray, jax.vmap(lambda y: est.filter(params, y))(jnp.asarray(ys)))
+    if kind not in _FILTERS:
+        spec = joint_ukf(W) if kind == "jkf" else dual_ukf(W)
+        est = {"jkf": jx.Estimator("jkf", jx.jkf_init, lambda pr, c, y: jx.jkf_step(pr, c, y, weights=W,
+                                                                                     scheme=spec.sigma_points)),
+               "mkf": jx.Estimator("mkf", jx.mkf_init, lambda pr, c, y: jx.mkf_step(pr, c, y, weights=W,
+                                                                                    scheme=spec.sigma_points))}[kind]
+        _FILTERS[kind] = jax.jit(jax.vmap(est.filter, in_axes=(None, 0)))
+    return jax.tree_util.tree_map(np.asarray, _FILTERS[kind](params, jnp.asarray(ys)))
 
 
 def test_inflation_closed_form():
@@ -112,8 +120,9 @@ def test_known_p_series_filter_is_the_known_p_kf_when_p_is_constant_and_follows_
     got = pipeline.run(fp, ys, [spec], p_true=series, engine="numba")["known-p-kf"]
     np.testing.assert_array_equal(got.p, series)
     carry = jx.kf_init(KFParams(None, params.Q, params.H, params.R, params.m0, params.P0, None))
+    ops = {v: polytopic_operator(params, W, v) for v in np.unique(series[0])}  # A(p) of each value the series takes
     for k in range(200):
-        A = polytopic_operator(params, W, series[0, max(k - 1, 0)])
+        A = ops[series[0, max(k - 1, 0)]]
         carry, out = jx.kf_step(KFParams(A, params.Q, params.H, params.R, params.m0, params.P0, series[0, k]), carry,
                                 jnp.asarray(ys[0, k]))
     np.testing.assert_allclose(got.x[0, -1], np.asarray(out.x), rtol=1e-9, atol=1e-12)
