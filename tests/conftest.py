@@ -8,7 +8,8 @@
   package is missing, a failure in CI (``CI=true``).
 * Fixtures wrapping the small problem builders of ``tests/_shared.py``.
 * Session fixtures for the expensive runs that several test modules read: the quick cylinder
-  study's OpenFOAM cases and one uninterrupted ``dualest reproduce burgers --quick``.
+  study's OpenFOAM cases, the dense quick Burgers data and one uninterrupted
+  ``dualest reproduce burgers --quick``.
 """
 
 from __future__ import annotations
@@ -51,6 +52,14 @@ def cylinder_quick_cache(tmp_path_factory):
     """One data cache for every test that runs the quick cylinder study's OpenFOAM cases (CI mesh): the
     first such test simulates them, the others read them (the cache is keyed by each case's config)."""
     return tmp_path_factory.mktemp("cylinder-quick-cache")
+
+
+@pytest.fixture(scope="session")
+def burgers_dense_quick_cache(tmp_path_factory):
+    """One data cache for the tests that run on the dense quick Burgers data (``burgers-dense --quick`` and the
+    quick drift study, whose model is fitted on it): the first simulates the training runs, the others read
+    them (keyed by each run's config)."""
+    return tmp_path_factory.mktemp("burgers-dense-quick-cache")
 
 
 @pytest.fixture(scope="session")

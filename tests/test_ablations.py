@@ -209,8 +209,10 @@ def test_cylinder_quick_ablation_runs_on_openfoam(tmp_path, cylinder_quick_cache
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("ablation-cache")
+def cache(burgers_quick_reproduction):
+    """The quick Burgers study's data cache: the session's ``reproduce burgers --quick`` (conftest.py) fills it,
+    the ablations read the same data (they run the quick study's data config) instead of simulating it again."""
+    return burgers_quick_reproduction[2]
 
 
 @pytest.fixture(scope="module")

@@ -154,10 +154,13 @@ def test_the_parameter_model_option_and_the_presets():
         ParameterModel(changes="yes")
 
 
-def test_burgers_drift_quick_end_to_end(tmp_path):
+def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
+    """The quick drift study, on the session's dense quick Burgers data cache (conftest.py: its model's training
+    runs are those of ``burgers-dense --quick``, test_cli.py)."""
     from dualest.experiments.drift import BurgersDriftStudy, run
 
-    res = run(BurgersDriftStudy.quick(), tmp_path / "out", cache_dir=tmp_path / "cache", log=lambda s: None)
+    cache = burgers_dense_quick_cache
+    res = run(BurgersDriftStudy.quick(), tmp_path / "out", cache_dir=cache, log=lambda s: None)
     for f in ("results.json", "series.nc", "summary.md", "figures/drift_jump-up.png"):
         assert (tmp_path / "out" / f).exists(), f
     rows = {(r["scenario"], r["estimator"]): r for r in res["rows"]}
@@ -176,12 +179,12 @@ def test_burgers_drift_quick_end_to_end(tmp_path):
 
     study = BurgersDriftStudy.quick()
     sched = study.scenarios()[0][1]
-    first = drift.scenario_runs(study, sched, tmp_path / "cache")
+    first = drift.scenario_runs(study, sched, cache)
     np.testing.assert_array_equal(first.param_series[:, -1], [0.7, 0.7])
     monkey = pytest.MonkeyPatch()
     monkey.setattr(burgers, "simulate_batch", lambda *a, **k: pytest.fail("simulated again"))
     try:
-        again = drift.scenario_runs(study, sched, tmp_path / "cache")
+        again = drift.scenario_runs(study, sched, cache)
     finally:
         monkey.undo()
     np.testing.assert_array_equal(again.snapshots, first.snapshots)

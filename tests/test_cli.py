@@ -98,15 +98,18 @@ def test_bad_arguments_give_one_line():
         assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in res.stderr, res.stderr
 
 
-def test_preset_and_engine_are_chosen_and_recorded(tmp_path):
+def test_preset_and_engine_are_chosen_and_recorded(tmp_path, quick_run):
     """``--preset recommended --engine jax`` runs the package's recipe on the JAX engine, under its own name;
-    the JAX engine's numbers equal the compiled engine's to the digits the summary shows."""
+    the JAX engine's numbers equal the compiled engine's to the digits the summary shows.  A preset changes the
+    recipe, not the data: the run reads the quick study's cached data (conftest.py's session run)."""
+    _, _, cache = quick_run
     out = tmp_path / "rec"
     res = dualest("reproduce", "burgers", "--quick", "--preset", "recommended", "--engine", "jax", "--out", str(out),
-                  "--cache-dir", str(tmp_path / "cache"), "--no-figures")
+                  "--cache-dir", str(cache), "--no-figures")
     assert res.returncode == 0, res.stderr
     r = json.loads((out / "results.json").read_text())
     assert r["study"] == "burgers-quick-recommended" and r["environment"]["engine"] == "jax"
+    assert r["timings"]["data_cached"] is True
     assert r["config"]["recipe"]["rom"]["local_fit"] == "joint"
     assert r["config"]["recipe"]["tuning"]["mkf"]["sensitivity"] == "recurrent"
     assert r["rom"]["polytopic_fit"]["ridge_criterion"] == "loo-filter"
@@ -119,14 +122,15 @@ def test_list():
     assert res.returncode == 0 and "burgers" in res.stdout
 
 
-def test_dense_study_meets_its_targets_off_the_midpoints_and_shows_the_paper_bias_beside(tmp_path):
+def test_dense_study_meets_its_targets_off_the_midpoints_and_shows_the_paper_bias_beside(tmp_path,
+                                                                                         burgers_dense_quick_cache):
     """``burgers-dense --quick``: test values off the midpoints (0.15, 0.45, 0.85). The recommended preset meets
     its targets (final |p-hat - p| within the quick tolerance, error within 1.5x the known-p KF's); the paper's
     preset beside it ends 0.04 off for the jKF (its softmax weights pin p-hat just inside the switching zone),
     and the summary carries the coverage table and the comparison."""
     out = tmp_path / "dense"
-    res = dualest("reproduce", "burgers-dense", "--quick", "--out", str(out), "--cache-dir", str(tmp_path / "cache"),
-                  "--no-figures")
+    res = dualest("reproduce", "burgers-dense", "--quick", "--out", str(out), "--cache-dir",
+                  str(burgers_dense_quick_cache), "--no-figures")
     assert res.returncode == 0, res.stderr
     assert "targets met" in res.stderr
     r = json.loads((out / "results.json").read_text())
