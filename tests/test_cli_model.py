@@ -85,13 +85,18 @@ def test_fit_info_estimate_evaluate_on_a_flattened_2d_field(files):
 ])
 def test_fit_mistakes_are_one_line(files, tmp_path, args, message):
     d, _ = files
-    (tmp_path / "far.csv").write_text("x,y\n99.0,0.0\n")
     args = [str(d / "points.csv") if a == "POINTS" else a for a in args]
     if "--param" not in args:
         args += ["--param", "speed"]
     res = dualest("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", *args)
     assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr
     assert not (tmp_path / "m.h5").exists()
+
+
+def test_fit_refuses_a_sensor_point_outside_the_grid(files, tmp_path):
+    """Once, not in every case above (it is the same command in each)."""
+    d, _ = files
+    (tmp_path / "far.csv").write_text("x,y\n99.0,0.0\n")
     res = dualest("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", "--param", "speed",
                   "--sensors", str(tmp_path / "far.csv"))
     assert res.returncode == 2 and "outside the grid" in res.stderr
