@@ -7,9 +7,16 @@
 * ``require``: a fixture for optional peers (filterpy, dynamax, pydmd): a skip locally when the
   package is missing, a failure in CI (``CI=true``).
 * Fixtures wrapping the small problem builders of ``tests/_shared.py``.
+* Session fixtures for the expensive runs that several test modules read: the quick cylinder
+  study's OpenFOAM cases, the dense quick Burgers data and one uninterrupted
+  ``dualest reproduce burgers --quick``.
 """
 
 from __future__ import annotations
+
+import os
+import subprocess
+import sys
 
 import pytest
 from hypothesis import settings
@@ -48,16 +55,39 @@ def cylinder_quick_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def cylinder_ci_run(tmp_path_factory):
+def cylinder_ci_run(cylinder_quick_cache):
     """``(cfg, run)``: the CI-mesh cylinder at Re = 100 without rotation, simulated once per session
-    (about 90 s of OpenFOAM) for tests/test_cylinder.py and tests/test_cylinder_rotation.py; skipped
-    without OpenFOAM locally, failed in CI."""
+    (about 90 s of OpenFOAM) for tests/test_cylinder.py and tests/test_cylinder_rotation.py, in the session's
+    quick-study cache: the quick cylinder study runs the same case (same config, same folder), so the suite
+    simulates it once, in whichever test comes first; skipped without OpenFOAM locally, failed in CI."""
     from pathlib import Path
 
     from dualest.systems import cylinder as cyl
 
     _shared.require_openfoam()
-    workdir = Path(tmp_path_factory.mktemp("cylinder"))
+    workdir = Path(cylinder_quick_cache) / "cylinder"
     cfg = cyl.CylinderConfig.ci()
     (run,) = cyl.simulate_cylinder(cfg, [100.0], workdir, progress=False)
     return cfg, run
+
+
+@pytest.fixture(scope="session")
+def burgers_dense_quick_cache(tmp_path_factory):
+    """One data cache for the tests that run on the dense quick Burgers data (``burgers-dense --quick`` and the
+    quick drift study, whose model is fitted on it): the first simulates the training runs, the others read
+    them (keyed by each run's config)."""
+    return tmp_path_factory.mktemp("burgers-dense-quick-cache")
+
+
+@pytest.fixture(scope="session")
+def burgers_quick_reproduction(tmp_path_factory):
+    """One uninterrupted ``dualest reproduce burgers --quick`` (a real subprocess, figures on, its own empty
+    cache), shared by the tests that read its outputs (test_cli.py) or compare another run with it
+    (test_reliability.py's resumed generation).  Returns ``(base, out, cache)``."""
+    base = tmp_path_factory.mktemp("burgers-quick")
+    out, cache = base / "out", base / "cache"
+    res = subprocess.run([sys.executable, "-m", "dualest", "reproduce", "burgers", "--quick", "--out", str(out),
+                          "--cache-dir", str(cache)], capture_output=True, text=True, timeout=600,
+                         env={**os.environ})
+    assert res.returncode == 0, res.stderr
+    return base, out, cache

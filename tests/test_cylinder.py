@@ -272,7 +272,8 @@ def test_missing_openfoam_message(monkeypatch):
 
 @pytest.fixture(scope="module")
 def ci_run(cylinder_ci_run):
-    # simulated once per session (tests/conftest.py), shared with tests/test_cylinder_rotation.py
+    # simulated once per session in the quick-study cache (tests/conftest.py), shared with
+    # tests/test_cylinder_rotation.py and the quick cylinder study
     return cylinder_ci_run
 
 
