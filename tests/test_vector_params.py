@@ -316,7 +316,10 @@ def test_pipeline_fits_and_runs_a_two_component_system():
     for key in ("jkf", "mkf"):
         err = np.abs(out[key].p[:, -1] - p_true)
         assert np.all(err / RANGE < 0.15) and np.all(err < 3 * np.sqrt(out[key].p_var[:, -1])), (key, err)
-    with pytest.raises(ConfigError, match="JAX engine"):
-        pipeline.run(fp, np.array(ys), specs[:1], engine="numba")
+    fast = pipeline.run(fp, np.array(ys), specs, p_true=p_true, engine="numba")  # the compiled engine: the same
+    for key in out:
+        for field in ("x", "p", "p_var", "nis"):
+            np.testing.assert_allclose(getattr(fast[key], field), getattr(out[key], field), rtol=1e-8, atol=1e-9,
+                                       err_msg=f"{key}.{field}")
     with pytest.raises(DataError, match=r"\(2, 2\)"):
         pipeline.run(fp, np.array(ys), specs, p_true=np.array([0.5, 0.2]), engine="jax")

@@ -131,11 +131,7 @@ def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", t
 
 def prepare(spec: EstimatorSpec, params, batch: int | None = None):
     """``params`` validated and laid out for the compiled kernels of ``spec`` (the same checks serve the JAX
-    engine's online use)."""
-    if (isinstance(params, AdaptiveParams) and np.ndim(params.centers) == 2
-            or isinstance(params, KFParams) and np.ndim(params.A) - np.ndim(params.p) == 1):
-        raise ConfigError(f"estimator {spec.id!r}: a vector parameter runs on the JAX engine (engine='jax'); the "
-                          "compiled kernels take a scalar parameter")
+    engine's online use); a scalar or a vector parameter (weights: softmax or multilinear)."""
     kw = {} if spec.kind in ("kf", "mmkf") else {"weights": spec.weights, "scheme": spec.sigma_points}
     if spec.mkf is not None:
         kw |= {"param_noise": spec.mkf.param_noise, "sensitivity": spec.mkf.sensitivity}

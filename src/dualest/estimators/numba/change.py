@@ -7,6 +7,8 @@ As :func:`dualest.estimators.jax_engine.change_inflation` and ``change_drift``
 the next prediction multiplies p's variance by
 :math:`\mathrm{clip}((\bar z / L)^2, 1, \max(c\, p_{var,0} / P_{pp}, 1))`, :math:`c = \text{CHANGE\_MAX\_STD}^2`;
 with ``p_changes`` 0 the factor is 1 (the filters skip the inflation) and :math:`\bar z` is kept but unused.
+A vector parameter has one running mean and one factor per component (its own ``p_var0``), each from that
+component's mean and variance.
 """
 
 from __future__ import annotations
@@ -16,20 +18,20 @@ from numba import njit
 
 
 @njit(cache=True, _nrt=False)
-def change_inflation(mdl, drift, p_var):
-    """The factor on p's variance ``p_var`` before a prediction, for the running mean ``drift`` (1 unless
-    ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit``; never beyond ``mdl.change.max_var``
-    times ``mdl.p_var0``)."""
+def change_inflation(mdl, j, drift, p_var):
+    """The factor on the variance ``p_var`` of p's component ``j`` before a prediction, for its running mean
+    ``drift`` (1 unless ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit``; never beyond
+    ``mdl.change.max_var`` times ``mdl.p_var0[j]``)."""
     if not mdl.p_changes > 0.0:
         return 1.0
     a = (drift / mdl.change.limit) ** 2
-    cap = max(mdl.change.max_var * mdl.p_var0 / max(p_var, 1e-300), 1.0)
+    cap = max(mdl.change.max_var * mdl.p_var0[j] / max(p_var, 1e-300), 1.0)
     return min(max(a, 1.0), cap)
 
 
 @njit(cache=True, _nrt=False)
 def change_drift(mdl, drift, p_pred, var_pred, p_post, var_post):
-    """The running mean of p's normalised corrections after an update with at least one sensor."""
+    """The running mean of the normalised corrections of one component of p after an update with at least one sensor."""
     lam = mdl.change.lam
     drop = var_pred - var_post
     z = (p_post - p_pred) / np.sqrt(drop) if drop > 1e-12 * var_pred else 0.0

@@ -1,25 +1,28 @@
-r"""One step of the modular (dual) filter apROM-mKF: a scalar parameter UKF, then a KF at ``p_hat``.
+r"""One step of the modular (dual) filter apROM-mKF: a parameter UKF, then a KF at ``p_hat``.
 
-The step multiplies p's variance by the factor of :mod:`.change` (1 unless p may change and its
-corrections run one way) and adds its random walk, updates p with the scalar UKF on the reported
-sensors, moves the running mean of p's normalised corrections (when a sensor reported), clips p,
-then runs the state KF with :math:`A(\hat p_k)`.
+The parameter has d components (a scalar one is d = 1).  The step scales each component's standard
+deviation in p's covariance by :math:`\sqrt{\alpha_j}` (the factor of :mod:`.change`, 1 unless p may
+change and that component's corrections run one way: the correlations are kept) and adds the random
+walk :math:`\mathrm{diag}(q_p)`, updates p with the d-dimensional UKF on the reported sensors, moves the
+running means of p's normalised corrections (when a sensor reported), clips p to the box of the
+training ranges, then runs the state KF with :math:`A(\hat p_k)`.
 
 Modular filter (apROM-mKF)
 --------------------------
-As :func:`dualest.estimators.mkf_step`: scalar parameter UKF (3 sigma points,
-random walk, observation :math:`H A(p) \hat x_{k-1}` evaluated as
+As :func:`dualest.estimators.mkf_step`: parameter UKF (2d + 1 sigma points
+:math:`\mathcal P_i`, random walk, observation :math:`H A(p) \hat x_{k-1}` evaluated as
 :math:`\sum_j w_j(p) (H A_j \hat x_{k-1})`, noise R or the state filter's
 predicted innovation covariance), clip, then the KF with :math:`A(\hat p_k)`.
 
 ``sensitivity="recurrent"`` (the runtime flag ``MKFFlags.recurrent`` of :func:`mkf_step`;
 without it the paper's arithmetic is unchanged): the carry holds also
-:math:`s_{k-1} = \partial \hat x_{k-1} / \partial p`, the parameter filter observes
-:math:`\sum_j w_j(p) (H A_j \hat x_{k-1} + (p - \hat p_{k-1}) H A_j s_{k-1})`,
-then with :math:`g = A'(\hat p_k) \hat x_{k-1}` (:math:`A' = \sum_j w_j' A_j`, the
-derivative ``jax.jacfwd`` takes of the clipped weights, see :func:`dualest.estimators.numba.weights._dweights_into`)
-the KF uses :math:`Q + \mathrm{var}(p)\, g g^T`, and
-:math:`s_k = (I - K H)(A(\hat p_k) s_{k-1} + g)` with the update's gain on the
+:math:`S_{k-1} = \partial \hat x_{k-1} / \partial p` (``(r, d)``), the parameter filter observes
+:math:`\sum_j w_j(p) (H A_j \hat x_{k-1} + H A_j S_{k-1} (p - \hat p_{k-1}))`,
+then with :math:`G = \partial_p (A(p) \hat x_{k-1})` at :math:`\hat p_k` (``(r, d)``, column
+l :math:`\sum_j \partial_l w_j A_j \hat x_{k-1}`, the derivative ``jax.jacfwd`` takes of the clipped
+weights, see :func:`dualest.estimators.numba.weights.dweights_at`) the KF uses
+:math:`Q + G P_p G^T` (:math:`P_p` p's posterior covariance), and
+:math:`S_k = (I - K H)(A(\hat p_k) S_{k-1} + G)` with the update's gain on the
 reported rows, as :func:`dualest.estimators.mkf_step`.
 """
 
@@ -34,78 +37,101 @@ from .change import change_drift, change_inflation
 from .kf import KFWork, kf_step
 from .linalg import chol_into, mix_into, reported_into, symmetrize_into, update_work
 from .structs import Carry, KFModel
-from .weights import _dweights_into, _weights_into
+from .weights import dweights_at, weights_at
 
 
 class RecurrentWork(NamedTuple):
     """Scratch of the recurrent sensitivity in :func:`mkf_step`."""
 
     Bx: np.ndarray  # (q, r): A_j x_prev
-    Gs: np.ndarray  # (q, m): H A_j s_prev
-    dw: np.ndarray  # (q,): d w_j / d p at p_hat
-    g: np.ndarray  # (r,): A'(p_hat) x_prev
-    d: np.ndarray  # (r,): A(p_hat) s_prev + g
-    Qe: np.ndarray  # (r, r): Q + var(p) g g^T
+    Gs: np.ndarray  # (d, q, m): H A_j S_prev[:, l]
+    dw: np.ndarray  # (q, d): d w_j / d p_l at p_hat
+    g: np.ndarray  # (d, r): G^T, G = d (A(p) x_prev) / d p at p_hat
+    d: np.ndarray  # (d, r): (A(p_hat) S_prev + G)^T
+    M: np.ndarray  # (r, d): G P_p
+    Qe: np.ndarray  # (r, r): Q + G P_p G^T
 
 
 class MKFWork(NamedTuple):
-    """Scratch of :func:`mkf_step`; ``kf`` (with ``AP`` of ``max(r, m)`` rows and ``HP`` of ``max(r, 3)``
-    columns) serves the parameter filter too."""
+    """Scratch of :func:`mkf_step`; ``kf`` (with ``AP`` of ``max(r, m)`` rows and ``HP`` of
+    ``max(r, 2d + 1)`` columns) serves the parameter filter too."""
 
     A: np.ndarray  # (r, r): A(p), then A(p_hat)
     AT: np.ndarray  # (r, r): A(p_hat)^T
     wv: np.ndarray  # (q,): weights
     Gz: np.ndarray  # (q, m): H A_j x_prev
-    Z: np.ndarray  # (3, m): the observations of the three sigma points of p
+    Z: np.ndarray  # (2d + 1, m): the observations of the sigma points of p
     Rp: np.ndarray  # (m, m): the parameter filter's observation noise
     HA: np.ndarray  # (m, r): H A(p_pred)
     HAP: np.ndarray  # (m, r): H A(p_pred) P
+    Pp: np.ndarray  # (d, d): p's predicted covariance, then (n + lambda)(Pp + jitter I)
+    Lp: np.ndarray  # (d, d): its lower Cholesky factor
+    Pn: np.ndarray  # (d, d): p's posterior covariance
+    PT: np.ndarray  # (2d + 1, d): the sigma points of p
+    DX: np.ndarray  # (2d + 1, d): their deviations from the mean
+    pm: np.ndarray  # (d,): p's mean, then its posterior
+    res: np.ndarray  # (d,): a residual dX_i - K dZ_i
     kf: KFWork
     rec: RecurrentWork
 
 
 @njit(cache=True)
-def mkf_work(r, m, q):
-    """An :class:`MKFWork` for state dimension ``r``, ``m`` sensors and ``q`` local operators."""
-    kfw = KFWork(mean=np.empty(r), AP=np.empty((max(r, m), r)), upd=update_work(m, r, max(r, 3)))
-    rec = RecurrentWork(Bx=np.empty((q, r)), Gs=np.empty((q, m)), dw=np.empty(q), g=np.empty(r), d=np.empty(r),
-                        Qe=np.empty((r, r)))
-    return MKFWork(A=np.empty((r, r)), AT=np.empty((r, r)), wv=np.empty(q), Gz=np.empty((q, m)), Z=np.empty((3, m)),
-                   Rp=np.empty((m, m)), HA=np.empty((m, r)), HAP=np.empty((m, r)), kf=kfw, rec=rec)
+def mkf_work(r, m, q, d):
+    """An :class:`MKFWork` for state dimension ``r``, ``m`` sensors, ``q`` local operators, ``d`` components."""
+    npt = 2 * d + 1
+    kfw = KFWork(mean=np.empty(r), AP=np.empty((max(r, m), r)), upd=update_work(m, r, max(r, npt)))
+    rec = RecurrentWork(Bx=np.empty((q, r)), Gs=np.empty((d, q, m)), dw=np.empty((q, d)), g=np.empty((d, r)),
+                        d=np.empty((d, r)), M=np.empty((r, d)), Qe=np.empty((r, r)))
+    return MKFWork(A=np.empty((r, r)), AT=np.empty((r, r)), wv=np.empty(q), Gz=np.empty((q, m)),
+                   Z=np.empty((npt, m)), Rp=np.empty((m, m)), HA=np.empty((m, r)), HAP=np.empty((m, r)),
+                   Pp=np.empty((d, d)), Lp=np.empty((d, d)), Pn=np.empty((d, d)), PT=np.empty((npt, d)),
+                   DX=np.empty((npt, d)), pm=np.empty(d), res=np.empty(d), kf=kfw, rec=rec)
 
 
 @njit(cache=True, _nrt=False)
 def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
-    """Modular (dual) step in place on ``st = MKFCarry(mean, cov, param = [p, var p, drift], sensitivity)``
-    of one trajectory; returns ``(nis, n_reported)`` of the state update, whose innovation goes to ``inn (m,)``.
+    """Modular (dual) step in place on ``st = MKFCarry(mean, cov, param = [p (d), cov p (d x d), drift (d)],
+    sensitivity (r d))`` of one trajectory; returns ``(nis, n_reported)`` of the state update, whose
+    innovation goes to ``inn (m,)``.
 
-    ``mdl``: one trajectory's :class:`~dualest.estimators.numba.structs.AdaptiveModel`; ``wa``: its
-    :class:`~dualest.estimators.numba.weights.WeightArgs`; ``sig``: the
-    :class:`~dualest.estimators.numba.structs.SigmaArgs` of dimension 1; ``fl``: the
+    ``mdl``: one trajectory's :class:`~dualest.estimators.numba.structs.AdaptiveModel` (d is ``len(mdl.lo)``);
+    ``wa``: its :class:`~dualest.estimators.numba.weights.WeightArgs`; ``sig``: the
+    :class:`~dualest.estimators.numba.structs.SigmaArgs` of dimension d; ``fl``: the
     :class:`~dualest.estimators.numba.structs.MKFFlags`; ``wk``: an :class:`MKFWork`.
     ``fl.recurrent`` False: the paper's mKF (``st.sensitivity`` and ``wk.rec`` untouched and unused).
     ``fl.recurrent`` True: the recurrent sensitivity of :func:`dualest.estimators.mkf_step`.
     """
-    ops, centers, Q, qp, H, R = mdl.ops, mdl.centers, mdl.Q, mdl.q_p, mdl.H, mdl.R
+    ops, centers, lo, hi, Q, qp, H, R = mdl.ops, mdl.centers, mdl.lo, mdl.hi, mdl.Q, mdl.q_p, mdl.H, mdl.R
     wkind, eps, power = wa.kind, wa.eps, wa.power
-    c1, Wm1, Wc1, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
+    cs, Wm, Wc, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
     innov, recur = fl.innovation_noise, fl.recurrent
     x, P, pstate, sens = st.mean, st.cov, st.param, st.sensitivity
     A, AT, wv, Gz, Z, Rp, HA, HAP = wk.A, wk.AT, wk.wv, wk.Gz, wk.Z, wk.Rp, wk.HA, wk.HAP
+    Pp, Lp, Pn, PT, DX, pm, res = wk.Pp, wk.Lp, wk.Pn, wk.PT, wk.DX, wk.pm, wk.res
     tmp_m, AP = wk.kf.mean, wk.kf.AP
     idx, HP, S, Ls, Kt, v = wk.kf.upd.idx, wk.kf.upd.HP, wk.kf.upd.S, wk.kf.upd.Ls, wk.kf.upd.Kt, wk.kf.upd.v
-    Bx, Gs, dw, gv, dv, Qe = wk.rec.Bx, wk.rec.Gs, wk.rec.dw, wk.rec.g, wk.rec.d, wk.rec.Qe
+    Bx, Gs, dw, GT, DT, M, Qe = wk.rec.Bx, wk.rec.Gs, wk.rec.dw, wk.rec.g, wk.rec.d, wk.rec.M, wk.rec.Qe
     r = x.shape[0]
     m = H.shape[0]
     q = ops.shape[0]
-    lo = centers[0]
-    hi = centers[q - 1]
-    pm = pstate[0]
-    # random walk (p's variance inflated first when its corrections run one way)
-    pv = change_inflation(mdl, pstate[2], pstate[1]) * pstate[1] + qp
+    d = lo.shape[0]
+    npt = 2 * d + 1
+    dd = d + d * d  # offset of the drifts in pstate
+    for i in range(d):
+        pm[i] = pstate[i]
+    # random walk (each component's standard deviation scaled first when its corrections run one way)
+    for i in range(d):
+        Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i])  # the factors, for now
+    for i in range(d):
+        for j in range(d):
+            cij = pstate[d + i * d + j]
+            if i == j:
+                Pp[i, i] = Pn[0, i] * cij + qp[i]
+            else:
+                Pp[i, j] = cij * np.sqrt(Pn[0, i]) * np.sqrt(Pn[0, j]) if mdl.p_changes > 0.0 else cij
     # Observation noise of the parameter filter
     if innov:
-        _weights_into(pm, centers, wkind, eps, power, wv)
+        weights_at(pm, centers, lo, hi, wkind, eps, power, wv)
         mix_into(wv, ops, A)
         # HA = H A_pred ; R_p = R + HA P HA^T + H Q H^T
         for s in range(m):
@@ -146,36 +172,54 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
                 acc += H[s, a] * tmp_m[a]
             Gz[j, s] = acc
     if recur:
-        # Bx_j = A_j x_prev (r,), Gs_j = H A_j s_prev (m,): h(p) = sum_j w_j(p) (G_j + (p - p_prev) Gs_j)
+        # Bx_j = A_j x_prev (r,), Gs_lj = H A_j S_prev[:, l] (m,):
+        # h(p) = sum_j w_j(p) (G_j + sum_l (p_l - p_prev_l) Gs_lj)
         for j in range(q):
             for a in range(r):
                 acc = 0.0
-                acc2 = 0.0
                 for c in range(r):
                     acc += ops[j, a, c] * x[c]
-                    acc2 += ops[j, a, c] * sens[c]
                 Bx[j, a] = acc
-                tmp_m[a] = acc2
-            for s in range(m):
-                acc = 0.0
+            for l in range(d):
                 for a in range(r):
-                    acc += H[s, a] * tmp_m[a]
-                Gs[j, s] = acc
-    # 3 sigma points of the scalar p and their observations Z_i = sum_j w_j(p_i) G_j
-    sq = np.sqrt(c1 * (pv + jitter)) if c1 * (pv + jitter) > 0.0 else np.nan
+                    acc2 = 0.0
+                    for c in range(r):
+                        acc2 += ops[j, a, c] * sens[c * d + l]
+                    tmp_m[a] = acc2
+                for s in range(m):
+                    acc = 0.0
+                    for a in range(r):
+                        acc += H[s, a] * tmp_m[a]
+                    Gs[l, j, s] = acc
+    # 2d + 1 sigma points of p (L L^T = (d + lambda)(Pp + jitter I)) and their observations
+    # Z_i = sum_j w_j(P_i) (G_j + sum_l dX_il Gs_lj)
+    for i in range(d):
+        for j in range(d):
+            Lp[i, j] = cs * (Pp[i, j] + (jitter if i == j else 0.0))
+    for i in range(d):
+        for j in range(d):
+            Pn[i, j] = Lp[i, j]
+    chol_into(Pn, Lp, d)
     k = reported_into(y, idx)
-    pts0 = pm
-    pts1 = pm + sq
-    pts2 = pm - sq
-    for i in range(3):
-        pi = pts0 if i == 0 else (pts1 if i == 1 else pts2)
-        _weights_into(pi, centers, wkind, eps, power, wv)
+    for a in range(d):
+        PT[0, a] = pm[a]
+    for i in range(d):
+        for a in range(d):
+            PT[1 + i, a] = pm[a] + Lp[a, i]
+            PT[1 + d + i, a] = pm[a] - Lp[a, i]
+    for i in range(npt):
+        for a in range(d):
+            DX[i, a] = PT[i, a] - pm[a]
+    for i in range(npt):
+        weights_at(PT[i], centers, lo, hi, wkind, eps, power, wv)
         if recur:
-            dpi = pi - pm
             for s in range(m):
                 acc = 0.0
                 for j in range(q):
-                    acc += wv[j] * (Gz[j, s] + dpi * Gs[j, s])
+                    inner = Gz[j, s]
+                    for l in range(d):
+                        inner += DX[i, l] * Gs[l, j, s]
+                    acc += wv[j] * inner
                 Z[i, s] = acc
         else:
             for s in range(m):
@@ -183,98 +227,126 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
                 for j in range(q):
                     acc += wv[j] * Gz[j, s]
                 Z[i, s] = acc
-    p_post = pm
-    pv_post = pv
+    for i in range(d):  # the posterior: the prediction unless a sensor reported
+        for j in range(d):
+            Pn[i, j] = Pp[i, j]
     if k > 0:
         # y_hat, dZ (reported rows), S = sum Wc dZ dZ^T + R_p, Pxz = sum Wc dX dZ
-        dX1 = pts1 - pm
-        dX2 = pts2 - pm
         for a in range(k):
             s = idx[a]
-            yh = Wm1[0] * Z[0, s] + Wm1[1] * Z[1, s] + Wm1[2] * Z[2, s]
+            yh = Wm[0] * Z[0, s]
+            for i in range(1, npt):
+                yh += Wm[i] * Z[i, s]
             v[a] = y[s] - yh
-            for i in range(3):
-                HP[a, i] = Z[i, s] - yh  # dZ^T (k, 3)
+            for i in range(npt):
+                HP[a, i] = Z[i, s] - yh  # dZ^T (k, 2d + 1)
         for a in range(k):
             for b in range(k):
                 acc = 0.0
-                for i in range(3):
-                    acc += Wc1[i] * HP[a, i] * HP[b, i]
+                for i in range(npt):
+                    acc += Wc[i] * HP[a, i] * HP[b, i]
                 S[a, b] = acc + Rp[idx[a], idx[b]]
         symmetrize_into(S, k)
         chol_into(S, Ls, k)
-        # Pxz (k,) = sum_i Wc_i dX_i dZ_i ; Kt = S^{-1} Pxz
+        # Pxz^T (k, d) = sum_i Wc_i dZ_i dX_i^T (dX_0 = 0) ; Kt = S^{-1} Pxz^T, column by column
         for a in range(k):
-            Kt[a, 0] = Wc1[1] * dX1 * HP[a, 1] + Wc1[2] * dX2 * HP[a, 2]  # dX_0 = 0
-        for a in range(k):
-            acc = Kt[a, 0]
-            for c in range(a):
-                acc -= Ls[a, c] * Kt[c, 0]
-            Kt[a, 0] = acc / Ls[a, a]
-        for a in range(k - 1, -1, -1):
-            acc = Kt[a, 0]
-            for c in range(a + 1, k):
-                acc -= Ls[c, a] * Kt[c, 0]
-            Kt[a, 0] = acc / Ls[a, a]
-        acc = 0.0
-        for a in range(k):
-            acc += Kt[a, 0] * v[a]
-        p_post = pm + acc
-        # P+ = sum_i Wc_i (dX_i - K dZ_i)^2 + K R_p K^T
-        cov = 0.0
-        for i in range(3):
-            dxi = 0.0 if i == 0 else (dX1 if i == 1 else dX2)
-            kd = 0.0
+            for l in range(d):
+                acc = 0.0
+                for i in range(1, npt):
+                    acc += Wc[i] * DX[i, l] * HP[a, i]
+                Kt[a, l] = acc
+        for l in range(d):
             for a in range(k):
-                kd += Kt[a, 0] * HP[a, i]
-            cov += Wc1[i] * (dxi - kd) * (dxi - kd)
-        krk = 0.0
-        for a in range(k):
-            for b in range(k):
-                krk += Kt[a, 0] * Rp[idx[a], idx[b]] * Kt[b, 0]
-        pv_post = cov + krk
-        # the running mean of p's normalised corrections (of the unclipped posterior)
-        pstate[2] = change_drift(mdl, pstate[2], pm, pv, p_post, pv_post)
-    if p_post < lo:
-        p_post = lo
-    if p_post > hi:
-        p_post = hi
-    pstate[0] = p_post
-    pstate[1] = pv_post
+                acc = Kt[a, l]
+                for c in range(a):
+                    acc -= Ls[a, c] * Kt[c, l]
+                Kt[a, l] = acc / Ls[a, a]
+            for a in range(k - 1, -1, -1):
+                acc = Kt[a, l]
+                for c in range(a + 1, k):
+                    acc -= Ls[c, a] * Kt[c, l]
+                Kt[a, l] = acc / Ls[a, a]
+        # P+ = sum_i Wc_i (dX_i - K dZ_i)(dX_i - K dZ_i)^T + K R_p K^T, symmetrised
+        for i in range(d):
+            for j in range(d):
+                Pn[i, j] = 0.0
+        for i in range(npt):
+            for l in range(d):
+                kd = 0.0
+                for a in range(k):
+                    kd += Kt[a, l] * HP[a, i]
+                res[l] = DX[i, l] - kd
+            for l in range(d):
+                for l2 in range(d):
+                    Pn[l, l2] += Wc[i] * res[l] * res[l2]
+        for l in range(d):
+            for l2 in range(d):
+                krk = 0.0
+                for a in range(k):
+                    for b in range(k):
+                        krk += Kt[a, l] * Rp[idx[a], idx[b]] * Kt[b, l2]
+                Pn[l, l2] += krk
+        symmetrize_into(Pn, d)
+        for l in range(d):
+            acc = 0.0
+            for a in range(k):
+                acc += Kt[a, l] * v[a]
+            p_post = pm[l] + acc
+            # the running mean of p's normalised corrections (of the unclipped posterior)
+            pstate[dd + l] = change_drift(mdl, pstate[dd + l], pm[l], Pp[l, l], p_post, Pn[l, l])
+            pm[l] = p_post
+    for l in range(d):
+        if pm[l] < lo[l]:
+            pm[l] = lo[l]
+        if pm[l] > hi[l]:
+            pm[l] = hi[l]
+        pstate[l] = pm[l]
+        for l2 in range(d):
+            pstate[d + l * d + l2] = Pn[l, l2]
     # State filter with A(p_post)
-    _weights_into(p_post, centers, wkind, eps, power, wv)
+    weights_at(pm, centers, lo, hi, wkind, eps, power, wv)
     mix_into(wv, ops, A)
     for a in range(r):
         for b in range(r):
             AT[a, b] = A[b, a]
     if not recur:
         return kf_step(KFModel(A, AT, Q, H, R), Carry(x, P), y, wk.kf, inn)
-    # g = A'(p_hat) x_prev, Q_eff = Q + var(p) g g^T, d = A(p_hat) s_prev + g (before x is overwritten)
-    _dweights_into(p_post, centers, wkind, eps, power, wv, dw)
-    for a in range(r):
-        gv[a] = 0.0
-    for j in range(q):
-        dj = dw[j]
+    # G = d (A(p) x_prev) / dp at p_hat, Q_eff = Q + G P_p G^T, D = A(p_hat) S_prev + G (before x is overwritten)
+    dweights_at(pm, centers, lo, hi, wkind, eps, power, fl.vector, wv, dw)
+    for l in range(d):
         for a in range(r):
-            gv[a] += dj * Bx[j, a]
+            GT[l, a] = 0.0
+        for j in range(q):
+            dj = dw[j, l]
+            for a in range(r):
+                GT[l, a] += dj * Bx[j, a]
+        for a in range(r):
+            acc = 0.0
+            for c in range(r):
+                acc += A[a, c] * sens[c * d + l]
+            DT[l, a] = acc + GT[l, a]
     for a in range(r):
-        acc = 0.0
-        for c in range(r):
-            acc += A[a, c] * sens[c]
-        dv[a] = acc + gv[a]
+        for l in range(d):
+            acc = 0.0
+            for l2 in range(d):
+                acc += GT[l2, a] * Pn[l2, l]
+            M[a, l] = acc
     for a in range(r):
-        ga = pv_post * gv[a]
         for b in range(r):
-            Qe[a, b] = Q[a, b] + ga * gv[b]
+            acc = 0.0
+            for l in range(d):
+                acc += M[a, l] * GT[l, b]
+            Qe[a, b] = Q[a, b] + acc
     nis, k = kf_step(KFModel(A, AT, Qe, H, R), Carry(x, P), y, wk.kf, inn)
-    # s = (I - K H) d on the reported rows (K^T in Kt[:k], their indices in idx[:k])
-    for a in range(r):
-        sens[a] = dv[a]
-    for a in range(k):
-        ha = idx[a]
-        acc = 0.0
-        for c in range(r):
-            acc += H[ha, c] * dv[c]
+    # S = (I - K H) D on the reported rows (K^T in Kt[:k], their indices in idx[:k])
+    for l in range(d):
         for b in range(r):
-            sens[b] -= acc * Kt[a, b]
+            sens[b * d + l] = DT[l, b]
+        for a in range(k):
+            ha = idx[a]
+            acc = 0.0
+            for c in range(r):
+                acc += H[ha, c] * DT[l, c]
+            for b in range(r):
+                sens[b * d + l] -= acc * Kt[a, b]
     return nis, k

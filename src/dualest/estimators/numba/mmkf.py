@@ -13,7 +13,8 @@ innovation, written to the row i of a ``(q, m)`` scratch.  Then, with the step's
 :math:`d_i = \nu - \nu_i`, NIS :math:`|L_S^{-1} \nu|^2`; the log-probabilities get
 :math:`L_i = -\tfrac12(\nu_i^T S_i^{-1} \nu_i + \log\det S_i + k \log 2\pi)`, are normalised
 (log-sum-exp), floored at ``log_floor`` (:class:`~dualest.estimators.numba.structs.MMKFArgs`) and
-normalised again; a step with no sensor leaves them as they are.  Only the order of floating-point
+normalised again; a step with no sensor leaves them as they are.  p's mean and variances are those of
+the nodes under the posterior probabilities, component by component (d of them, a scalar parameter d = 1).  Only the order of floating-point
 operations differs from the JAX reference.
 """
 
@@ -67,13 +68,14 @@ def _log_normalise(logp):
 
 
 @njit(cache=True, _nrt=False)
-def mmkf_step(mdl, args, c, y, wk, x, x_var, inn):
+def mmkf_step(mdl, args, c, y, wk, x, x_var, inn, p, p_var):
     """MMKF step in place on ``c = MMKFCarry(means (q, r), covs (q, r, r), logp (q,))`` of one trajectory.
 
     ``mdl``: one trajectory's :class:`~dualest.estimators.numba.structs.AdaptiveModel` (its ``ops``, ``opsT``,
-    ``centers``, ``Q``, ``H``, ``R``; the weights and ``q_p`` are not used); ``args``: the
+    ``centers (q, d)``, ``Q``, ``H``, ``R``; the weights and ``q_p`` are not used); ``args``: the
     :class:`~dualest.estimators.numba.structs.MMKFArgs`; ``wk``: an :class:`MMKFWork`.  Writes the mixture's
-    ``x (r,)``, ``x_var (r,)`` and innovation ``inn (m,)``; returns ``(p, var p, nis, n_reported)``.
+    ``x (r,)``, ``x_var (r,)``, innovation ``inn (m,)``, and p's mixture mean ``p (d,)`` and the variance of
+    each component ``p_var (d,)``; returns ``(nis, n_reported)``.
     """
     ops, opsT, centers, Q, H, R = mdl.ops, mdl.opsT, mdl.centers, mdl.Q, mdl.H, mdl.R
     means, covs, logp = c.means, c.covs, c.logp
@@ -155,11 +157,14 @@ def mmkf_step(mdl, args, c, y, wk, x, x_var, inn):
             dj = means[i, j] - xj
             acc += mu[i] * (covs[i, j, j] + dj * dj)
         x_var[j] = acc
-    p = 0.0
-    for i in range(q):
-        p += mu[i] * centers[i]
-    p_var = 0.0
-    for i in range(q):
-        d = centers[i] - p
-        p_var += mu[i] * d * d
-    return p, p_var, nis, k
+    for j in range(centers.shape[1]):
+        acc = 0.0
+        for i in range(q):
+            acc += mu[i] * centers[i, j]
+        p[j] = acc
+        acc = 0.0
+        for i in range(q):
+            dj = centers[i, j] - p[j]
+            acc += mu[i] * dj * dj
+        p_var[j] = acc
+    return nis, k

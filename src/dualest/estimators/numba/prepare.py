@@ -10,6 +10,7 @@ import numpy as np
 from ...errors import ConfigError, DataError
 from ...filters.unscented import MerweScaledSigmaPoints
 from ...rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
+from ...rom.weights import check_tensor_grid
 from ..spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
 from .structs import (AdaptiveModel, Carry, ChangeArgs, JKFCarry, KFModel, MKFCarry, MKFFlags, MMKFArgs, MMKFCarry,
                       SigmaArgs)
@@ -20,6 +21,10 @@ KINDS = ("kf", "jkf", "mkf", "mmkf")
 # Expected number of dimensions of each parameter leaf without a batch axis.
 _KF_NDIM = {"A": 2, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p": 0}
 _AD_NDIM = {"operators": 3, "centers": 1, "Q": 2, "H": 2, "R": 2, "m0": 1, "P0": 2, "p0": 0, "p_var0": 0, "q_p": 0, "p_changes": 0}
+# The parameter's leaves of a vector parameter have one axis more (its components).
+_KF_NDIM_VEC = _KF_NDIM | {"p": 1}
+_AD_NDIM_VEC = _AD_NDIM | {"centers": 2, "p0": 1, "p_var0": 1, "q_p": 1}
+_PARAM_LEAVES = ("centers", "p0", "p_var0", "q_p")
 
 _CHANGE = ChangeArgs(CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD**2)
 
@@ -31,9 +36,11 @@ class Prepared(NamedTuple):
     trajectories) or ``batch``; ``one`` is the model of a single trajectory (``batch`` 1 only,
     else None), which :func:`dualest.estimators.numba.step` uses as it is; ``flags``: the mKF's
     :class:`MKFFlags` or the MMKF's :class:`MMKFArgs`; ``prior`` is the initial
-    carry with a leading axis of ``batch``; ``p`` (KFs only, ``(batch,)``) the parameter the
-    model stands for, reported as the estimate's p.  Plain arrays and NamedTuples: a
-    Prepared pickles, and is never modified by the functions that take it.
+    carry with a leading axis of ``batch``; ``p`` (KFs only, ``(batch,)``, ``(batch, d)`` for a vector
+    parameter) the parameter the model stands for, reported as the estimate's p; ``d`` the number of
+    components of the parameter (1 for a scalar one, which the kernels take as a vector of one) and
+    ``vector`` whether it is a vector (then the estimates' ``p`` and ``p_var`` have an axis of d).  Plain
+    arrays and NamedTuples: a Prepared pickles, and is never modified by the functions that take it.
     """
 
     kind: str
@@ -47,6 +54,8 @@ class Prepared(NamedTuple):
     flags: MKFFlags | MMKFArgs | None
     prior: Carry | JKFCarry | MKFCarry | MMKFCarry
     p: np.ndarray | None
+    d: int = 1
+    vector: bool = False
 
 
 def weight_spec(weights) -> WeightArgs:
@@ -57,8 +66,17 @@ def weight_spec(weights) -> WeightArgs:
         return WeightArgs(W_LINEAR, 0.0, float(weights.power))
     raise ConfigError(
         f"the compiled estimators support SoftmaxWeights and LinearInterpWeights, not {type(weights).__name__}; "
-        "use dualest.estimators for other weight functions"
+        "use the JAX engine (engine='jax', dualest.estimators) for other weight functions"
     )
+
+
+def is_vector(params) -> bool:
+    """Whether ``params`` (:class:`~dualest.estimators.KFParams` or ``AdaptiveParams``, batched or not) hold a
+    vector parameter: ``centers`` with an axis of components beyond the operators' batch (``(q, d)``), or a
+    KF's ``p`` with one axis less than ``A`` (``(d,)`` for ``A (r, r)``)."""
+    if hasattr(params, "centers"):
+        return np.ndim(params.centers) - (np.ndim(params.operators) - 3) == 2
+    return np.ndim(params.A) - np.ndim(params.p) == 1
 
 
 def sigma_spec(scheme, n: int) -> SigmaArgs:
@@ -129,9 +147,21 @@ def _batched_leaves(params, ndims: dict, B: int | None, min_centers: int = 2) ->
                 f"params.operators must be (q, {r}, {r}) with q = len(centers) = {out['centers'].shape[1]}, "
                 f"got {out['operators'].shape[1:]}"
             )
-        if out["centers"].shape[1] < min_centers or np.any(np.diff(out["centers"], axis=1) <= 0):
-            raise DataError(f"params.centers must hold at least {'two' if min_centers == 2 else 'one'} "
-                            "strictly increasing training parameters")
+        c = out["centers"]
+        if c.ndim == 3 and c.shape[2] > 1:  # a vector parameter: distinct nodes
+            d = c.shape[2]
+            if c.shape[1] < min_centers or any(len(np.unique(row, axis=0)) < len(row) for row in c):
+                raise DataError(f"params.centers must hold at least {'two' if min_centers == 2 else 'one'} "
+                                f"distinct nodes (rows of {d} components)")
+            for name in ("p0", "p_var0", "q_p"):
+                if out[name].shape[1:] != (d,):
+                    raise DataError(f"params.{name} must have one entry per component, ({d},); got "
+                                    f"{out[name].shape[1:]}")
+        else:
+            c = c.reshape(c.shape[:2])
+            if c.shape[1] < min_centers or np.any(np.diff(c, axis=1) <= 0):
+                raise DataError(f"params.centers must hold at least {'two' if min_centers == 2 else 'one'} "
+                                "strictly increasing training parameters")
     return out
 
 
@@ -159,53 +189,64 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     malformed parameters and :class:`~dualest.errors.ConfigError` for unsupported options.
     """
     check_options(kind, param_noise, sensitivity)
+    vector = is_vector(params)
     if kind == "kf":
-        lv = _batched_leaves(params, _KF_NDIM, batch)
+        lv = _batched_leaves(params, _KF_NDIM_VEC if vector else _KF_NDIM, batch)
         Bp = max(a.shape[0] for a in lv.values())
         model = KFModel(lv["A"], _transposed(lv["A"]), lv["Q"], lv["H"], lv["R"])
         one = KFModel(*(a[0] for a in model)) if Bp == 1 else None
         prior = Carry(batch_rows(lv["m0"], Bp), batch_rows(lv["P0"], Bp))
+        d = lv["p"].shape[1] if vector else 1
         return Prepared("kf", lv["m0"].shape[1], lv["H"].shape[1], Bp, model, one, None, None, None, prior,
-                        batch_rows(lv["p"], Bp))
+                        batch_rows(lv["p"], Bp), d, vector)
     if kind == "mmkf" and (weights is not None or scheme is not None):
         raise ConfigError("the mmkf estimator runs on the node operators only: it takes no weights or sigma points")
     if kind != "mmkf" and weights is None:
         raise ConfigError(f"the {kind} estimator needs a weight function (weights=...)")
     wa = weight_spec(weights) if kind != "mmkf" else None
     scheme = MerweScaledSigmaPoints() if scheme is None else scheme
-    lv = _batched_leaves(params, _AD_NDIM, batch, min_centers=1 if kind == "mmkf" else 2)  # a bank of one is a KF
+    lv = _batched_leaves(params, _AD_NDIM_VEC if vector else _AD_NDIM, batch,
+                         min_centers=1 if kind == "mmkf" else 2)  # a bank of one is a KF
+    if not vector:  # the kernels' layout: a parameter of one component
+        for name in _PARAM_LEAVES:
+            lv[name] = lv[name].reshape(lv[name].shape + (1,))
+    d = lv["centers"].shape[2]
     if wa is not None:
         check_coordinate(wa.power, lv["centers"])
+        if wa.kind == W_LINEAR and d > 1:
+            for row in lv["centers"]:
+                check_tensor_grid(row)
     r, m = lv["m0"].shape[1], lv["H"].shape[1]
     Bp = max(a.shape[0] for a in lv.values())
-    model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lv["Q"], lv["q_p"], lv["H"],
-                          lv["R"], lv["p_var0"], lv["p_changes"], _CHANGE)
+    lo, hi = lv["centers"].min(axis=1), lv["centers"].max(axis=1)
+    model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lo, hi, lv["Q"], lv["q_p"],
+                          lv["H"], lv["R"], lv["p_var0"], lv["p_changes"], _CHANGE)
     one = None
-    if Bp == 1:  # as adaptive_model_at selects it: the arrays' rows, the scalars as floats
-        one = AdaptiveModel(*(a[0] for a in model[:-1]), _CHANGE)._replace(
-            q_p=float(model.q_p[0]), p_var0=float(model.p_var0[0]), p_changes=float(model.p_changes[0]))
+    if Bp == 1:  # as adaptive_model_at selects it: the arrays' rows, p_changes a float
+        one = AdaptiveModel(*(a[0] for a in model[:-1]), _CHANGE)._replace(p_changes=float(model.p_changes[0]))
     if kind == "mmkf":
         q = lv["centers"].shape[1]
         prior = MMKFCarry(np.array(np.broadcast_to(batch_rows(lv["m0"], Bp)[:, None], (Bp, q, r)), order="C"),
                           np.array(np.broadcast_to(batch_rows(lv["P0"], Bp)[:, None], (Bp, q, r, r)), order="C"),
                           np.full((Bp, q), -np.log(q)))
         return Prepared("mmkf", r, m, Bp, model, one, None, None, MMKFArgs(float(np.log(MMKF_PROB_FLOOR / q))), prior,
-                        None)
+                        None, d, vector)
+    diag = np.arange(d)
     if kind == "jkf":
-        M0 = np.zeros((Bp, r + 1))
-        C0 = np.zeros((Bp, r + 1, r + 1))
-        M0[:, 0] = lv["p0"]
-        M0[:, 1:] = lv["m0"]
-        C0[:, 0, 0] = lv["p_var0"]
-        C0[:, 1:, 1:] = lv["P0"]
-        return Prepared("jkf", r, m, Bp, model, one, wa, sigma_spec(scheme, r + 1), None,
-                        JKFCarry(M0, C0, np.zeros((Bp, 1))), None)
-    param = np.zeros((Bp, 3))  # [p, var p, drift]
-    param[:, 0] = lv["p0"]
-    param[:, 1] = lv["p_var0"]
-    prior = MKFCarry(batch_rows(lv["m0"], Bp), batch_rows(lv["P0"], Bp), param, np.zeros((Bp, r)))
-    flags = MKFFlags(param_noise == "innovation", sensitivity == "recurrent")
-    return Prepared("mkf", r, m, Bp, model, one, wa, sigma_spec(scheme, 1), flags, prior, None)
+        M0 = np.zeros((Bp, d + r))
+        C0 = np.zeros((Bp, d + r, d + r))
+        M0[:, :d] = lv["p0"]
+        M0[:, d:] = lv["m0"]
+        C0[:, diag, diag] = lv["p_var0"]
+        C0[:, d:, d:] = lv["P0"]
+        return Prepared("jkf", r, m, Bp, model, one, wa, sigma_spec(scheme, r + d), None,
+                        JKFCarry(M0, C0, np.zeros((Bp, d))), None, d, vector)
+    param = np.zeros((Bp, 2 * d + d * d))  # [p (d), cov p (d x d), drift (d)]
+    param[:, :d] = lv["p0"]
+    param[:, d + diag * (d + 1)] = lv["p_var0"]
+    prior = MKFCarry(batch_rows(lv["m0"], Bp), batch_rows(lv["P0"], Bp), param, np.zeros((Bp, r * d)))
+    flags = MKFFlags(param_noise == "innovation", sensitivity == "recurrent", vector)
+    return Prepared("mkf", r, m, Bp, model, one, wa, sigma_spec(scheme, d), flags, prior, None, d, vector)
 
 
 def init_carry(prep: Prepared) -> Carry | JKFCarry | MKFCarry | MMKFCarry:
@@ -215,8 +256,8 @@ def init_carry(prep: Prepared) -> Carry | JKFCarry | MKFCarry | MMKFCarry:
 
 
 def state_dim(prep: Prepared) -> int:
-    """Dimension of the carry's mean: ``r + 1`` for the jKF (``[p; x]``), ``r`` otherwise."""
-    return prep.r + 1 if prep.kind == "jkf" else prep.r
+    """Dimension of the carry's mean: ``d + r`` for the jKF (``[p; x]``), ``r`` otherwise."""
+    return prep.r + prep.d if prep.kind == "jkf" else prep.r
 
 
 def _as_mmkf_carry(prep: Prepared, carry, B: int) -> MMKFCarry:
@@ -242,8 +283,10 @@ def as_carry(prep: Prepared, carry, B: int) -> Carry | JKFCarry | MKFCarry | MMK
     it continues a run exactly only when p is constant, ``p_changes`` 0).
 
     ``(mean, cov)`` must be ``(1 or B, n)``, ``(1 or B, n, n)`` with ``n = r + 1`` for the
-    jKF (state ``[p; x]``) and ``n = r`` otherwise; the jKF's drift ``(1 or B, 1)`` (or ``(1 or B,)``), the
-    mKF's param ``[p, var p, drift]`` (or ``[p, var p]``) ``(1 or B, 3)``.  The arrays are returned as they are
+    jKF (state ``[p; x]``, ``n = d + r``) and ``n = r`` otherwise; the jKF's drift ``(1 or B, d)`` (or, for a
+    scalar parameter, ``(1 or B,)``), the mKF's param ``[p (d), cov p (d x d), drift (d)]`` (or without the
+    drift) ``(1 or B, 2d + d^2)`` (d = 1: ``[p, var p, drift]``), its sensitivity ``(1 or B, r d)`` (or
+    ``(1 or B, r, d)``).  The arrays are returned as they are
     when they already are C-contiguous float64 (the kernels only read them).
     """
     if prep.kind == "mmkf":
@@ -270,30 +313,37 @@ def as_carry(prep: Prepared, carry, B: int) -> Carry | JKFCarry | MKFCarry | MMK
     if prep.kind == "kf":
         return Carry(mean, cov)
     if prep.kind == "jkf":
+        d = prep.d
         if len(carry) == 2:
-            return JKFCarry(mean, cov, np.zeros((1, 1)))
+            return JKFCarry(mean, cov, np.zeros((1, d)))
         drift = np.ascontiguousarray(carry[2], dtype=float)
-        if drift.ndim < 2:
-            drift = drift.reshape(-1, 1)
-        if drift.ndim != 2 or drift.shape[1] != 1 or drift.shape[0] not in (1, B):
-            raise DataError(f"the jKF carry's drift must be (1 or {B}, 1), got shape {np.shape(carry[2])}")
+        if drift.ndim < 2 and drift.size % d == 0:
+            drift = drift.reshape(-1, d)
+        if drift.ndim != 2 or drift.shape[1] != d or drift.shape[0] not in (1, B):
+            raise DataError(f"the jKF carry's drift must be (1 or {B}, {d}), got shape {np.shape(carry[2])}")
         return JKFCarry(mean, cov, drift)
+    d, r = prep.d, prep.r
+    width = 2 * d + d * d
     param = np.ascontiguousarray(carry[2], dtype=float)
     if param.ndim == 1:
         param = param[None]
-    if param.ndim != 2 or param.shape[1] not in (2, 3) or param.shape[0] not in (1, B):
-        raise DataError(f"the mKF carry's [p, var p, drift] must be (1 or {B}, 3), got shape {np.shape(carry[2])}")
-    if param.shape[1] == 2:
-        param = np.concatenate([param, np.zeros((param.shape[0], 1))], axis=1)
+    if param.ndim != 2 or param.shape[1] not in (width - d, width) or param.shape[0] not in (1, B):
+        what = "[p, var p, drift]" if d == 1 else f"[p ({d}), cov p ({d} x {d}), drift ({d})]"
+        raise DataError(f"the mKF carry's {what} must be (1 or {B}, {width}), got shape {np.shape(carry[2])}")
+    if param.shape[1] == width - d:
+        param = np.concatenate([param, np.zeros((param.shape[0], d))], axis=1)
     if len(carry) == 4 and not prep.flags.recurrent and np.asarray(carry[3]).any():
         raise DataError("a nonzero sensitivity in the carry needs the mKF's sensitivity 'recurrent'")
     if len(carry) == 3:
-        return MKFCarry(mean, cov, param, np.zeros((1, prep.r)))
+        return MKFCarry(mean, cov, param, np.zeros((1, r * d)))
     sens = np.ascontiguousarray(carry[3], dtype=float)
     if sens.ndim == 1:
         sens = sens[None]
-    if sens.ndim != 2 or sens.shape[1] != prep.r:
-        raise DataError(f"the mKF sensitivity must be (batch, {prep.r}), got shape {np.shape(carry[3])}")
+    if sens.ndim == 3 and sens.shape[1:] == (r, d):
+        sens = np.ascontiguousarray(sens.reshape(sens.shape[0], r * d))
+    if sens.ndim != 2 or sens.shape[1] != r * d:
+        raise DataError(f"the mKF sensitivity must be (batch, {r * d}) (or (batch, {r}, {d})), got shape "
+                        f"{np.shape(carry[3])}")
     if sens.shape[0] not in (1, B):
         raise DataError(f"the mKF sensitivity has a batch axis of {sens.shape[0]}, but there are {B} sequences")
     return MKFCarry(mean, cov, param, sens)

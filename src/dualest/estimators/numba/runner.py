@@ -75,33 +75,43 @@ def kf_run(rows, mdl, carry, ys, out):
 def jkf_run(rows, mdl, wa, sig, carry, ys, out):
     """The joint UKF over trajectories ``rows``; ``mdl`` a batched :class:`AdaptiveModel`, ``carry`` a
     :class:`JKFCarry` over ``[p; x]``."""
-    wk = jkf_work(carry.mean.shape[1] - 1, ys.shape[2], mdl.ops.shape[1])
+    d = mdl.lo.shape[1]
+    wk = jkf_work(carry.mean.shape[1] - d, ys.shape[2], mdl.ops.shape[1], d)
     for b in range(rows[0], rows[1]):
         mb = adaptive_model_at(mdl, b)
         c = JKFCarry(carry.mean[b].copy(), carry.cov[b].copy(), carry.drift[b].copy())
         for t in range(ys.shape[1]):
             nis, k = jkf_step(mb, wa, sig, c, ys[b, t], wk, out.innovation[b, t])
-            _record(out, b, t, c.mean, c.cov, 1, nis, k)
-            out.p[b, t] = c.mean[0]
-            out.p_var[b, t] = c.cov[0, 0]
+            _record(out, b, t, c.mean, c.cov, d, nis, k)
+            for i in range(d):
+                out.p[b, t, i] = c.mean[i]
+                out.p_var[b, t, i] = c.cov[i, i]
         carry.mean[b] = c.mean
         carry.cov[b] = c.cov
         carry.drift[b] = c.drift
+
+
+@njit(cache=True, _nrt=False)
+def _param_out(param, d, p, p_var):
+    """The mKF's ``[p (d), cov p (d x d), drift (d)]`` into ``p (d,)`` and its variances ``p_var (d,)``."""
+    for i in range(d):
+        p[i] = param[i]
+        p_var[i] = param[d + i * d + i]
 
 
 @njit(cache=True, nogil=True)
 def mkf_run(rows, mdl, wa, sig, fl, carry, ys, out):
     """The mKF over trajectories ``rows``; ``carry`` an :class:`MKFCarry` (its sensitivity stays as given
     unless ``fl.recurrent``)."""
-    wk = mkf_work(carry.mean.shape[1], ys.shape[2], mdl.ops.shape[1])
+    d = mdl.lo.shape[1]
+    wk = mkf_work(carry.mean.shape[1], ys.shape[2], mdl.ops.shape[1], d)
     for b in range(rows[0], rows[1]):
         mb = adaptive_model_at(mdl, b)
         c = MKFCarry(carry.mean[b].copy(), carry.cov[b].copy(), carry.param[b].copy(), carry.sensitivity[b].copy())
         for t in range(ys.shape[1]):
             nis, k = mkf_step(mb, wa, sig, fl, c, ys[b, t], wk, out.innovation[b, t])
             _record(out, b, t, c.mean, c.cov, 0, nis, k)
-            out.p[b, t] = c.param[0]
-            out.p_var[b, t] = c.param[1]
+            _param_out(c.param, d, out.p[b, t], out.p_var[b, t])
         carry.mean[b] = c.mean
         carry.cov[b] = c.cov
         carry.param[b] = c.param
@@ -116,9 +126,8 @@ def mmkf_run(rows, mdl, args, carry, ys, out):
         mb = adaptive_model_at(mdl, b)
         c = MMKFCarry(carry.means[b].copy(), carry.covs[b].copy(), carry.logp[b].copy())
         for t in range(ys.shape[1]):
-            p, p_var, nis, k = mmkf_step(mb, args, c, ys[b, t], wk, out.x[b, t], out.x_var[b, t], out.innovation[b, t])
-            out.p[b, t] = p
-            out.p_var[b, t] = p_var
+            nis, k = mmkf_step(mb, args, c, ys[b, t], wk, out.x[b, t], out.x_var[b, t], out.innovation[b, t],
+                               out.p[b, t], out.p_var[b, t])
             out.nis[b, t] = nis
             out.n_reported[b, t] = k
         carry.means[b] = c.means
@@ -144,8 +153,8 @@ def _step_out(mean, P, off, out):
 @njit(cache=True, _nrt=False)
 def kf_once(mdl, carry, y, out, wk):
     """One KF step of one trajectory in place on ``carry`` (a :class:`Carry` of one row) with the measurement
-    ``y`` and the workspace ``wk``; writes ``out`` (a :class:`StepOut`) and returns ``(nis, k)``,
-    ``k = -1 - s`` if sensor ``s`` is infinite (then nothing is computed)."""
+    ``y`` and the workspace ``wk``; writes ``out`` (a :class:`StepOut`, its ``p`` and ``p_var`` untouched) and
+    returns ``(nis, k)``, ``k = -1 - s`` if sensor ``s`` is infinite (then nothing is computed)."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, -1 - bad
@@ -157,39 +166,44 @@ def kf_once(mdl, carry, y, out, wk):
 
 @njit(cache=True, _nrt=False)
 def jkf_once(mdl, wa, sig, carry, y, out, wk):
-    """One joint-UKF step of one trajectory (as :func:`kf_once`, ``carry`` a :class:`JKFCarry`); returns
-    ``(p, var p, nis, k)``."""
+    """One joint-UKF step of one trajectory (as :func:`kf_once`, ``carry`` a :class:`JKFCarry`; writes p and its
+    variances into ``out``)."""
     bad = _first_inf(y)
     if bad >= 0:
-        return 0.0, 0.0, 0.0, -1 - bad
+        return 0.0, -1 - bad
     c = JKFCarry(carry.mean[0], carry.cov[0], carry.drift[0])
     nis, k = jkf_step(mdl, wa, sig, c, y, wk, out.innovation)
-    _step_out(c.mean, c.cov, 1, out)
-    return c.mean[0], c.cov[0, 0], nis, k
+    d = mdl.lo.shape[0]
+    _step_out(c.mean, c.cov, d, out)
+    for i in range(d):
+        out.p[i] = c.mean[i]
+        out.p_var[i] = c.cov[i, i]
+    return nis, k
 
 
 @njit(cache=True, _nrt=False)
 def mkf_once(mdl, wa, sig, fl, carry, y, out, wk):
-    """One mKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MKFCarry`); returns
-    ``(p, var p, nis, k)``."""
+    """One mKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MKFCarry`; writes p and its
+    variances into ``out``)."""
     bad = _first_inf(y)
     if bad >= 0:
-        return 0.0, 0.0, 0.0, -1 - bad
+        return 0.0, -1 - bad
     c = MKFCarry(carry.mean[0], carry.cov[0], carry.param[0], carry.sensitivity[0])
     nis, k = mkf_step(mdl, wa, sig, fl, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 0, out)
-    return c.param[0], c.param[1], nis, k
+    _param_out(c.param, mdl.lo.shape[0], out.p, out.p_var)
+    return nis, k
 
 
 @njit(cache=True, _nrt=False)
 def mmkf_once(mdl, args, carry, y, out, wk):
-    """One MMKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MMKFCarry`); returns
-    ``(p, var p, nis, k)``."""
+    """One MMKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MMKFCarry`; writes p and its
+    variances into ``out``)."""
     bad = _first_inf(y)
     if bad >= 0:
-        return 0.0, 0.0, 0.0, -1 - bad
+        return 0.0, -1 - bad
     c = MMKFCarry(carry.means[0], carry.covs[0], carry.logp[0])
-    return mmkf_step(mdl, args, c, y, wk, out.x, out.x_var, out.innovation)
+    return mmkf_step(mdl, args, c, y, wk, out.x, out.x_var, out.innovation, out.p, out.p_var)
 
 
 # =========================================================================== threads
@@ -251,19 +265,21 @@ def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
         raise DataError(f"the parameters have a batch axis of {prep.batch}, but there are {B} sequences")
     start = prep.prior if carry is None else as_carry(prep, carry, B)
     final = start.__class__(*(batch_rows(a, B) for a in start))
-    r = prep.r
-    out = Outputs(np.empty((B, T, r)), np.empty((B, T, r)), np.empty((B, T)), np.zeros((B, T)), np.empty((B, T)),
-                  np.empty((B, T), np.int64), np.empty((B, T, prep.m)))
+    r, d = prep.r, prep.d
+    out = Outputs(np.empty((B, T, r)), np.empty((B, T, r)), np.empty((B, T, d)), np.zeros((B, T, d)),
+                  np.empty((B, T)), np.empty((B, T), np.int64), np.empty((B, T, prep.m)))
     threads = (os.cpu_count() or 1) if threads is None else int(threads)
     if prep.kind == "kf":
         _launch(kf_run, B, (prep.model, final, ys, out), threads)
-        out.p[:] = batch_rows(prep.p, B)[:, None]
+        out.p[:] = batch_rows(prep.p, B).reshape(B, 1, d)
     elif prep.kind == "jkf":
         _launch(jkf_run, B, (prep.model, prep.weights, prep.sigma, final, ys, out), threads)
     elif prep.kind == "mkf":
         _launch(mkf_run, B, (prep.model, prep.weights, prep.sigma, prep.flags, final, ys, out), threads)
     else:
         _launch(mmkf_run, B, (prep.model, prep.flags, final, ys, out), threads)
+    if not prep.vector:  # a scalar parameter: p and p_var (B, T)
+        out = out._replace(p=out.p.reshape(B, T), p_var=out.p_var.reshape(B, T))
     return Result(est.Estimate(*out), final)
 
 
@@ -292,7 +308,7 @@ def _entry(prep: Prepared):
     """
     ent = _ENTRY.get(prep.kind)
     if ent is None:
-        out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m))
+        out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m), np.empty(prep.d), np.empty(prep.d))
         args = (*_settings(prep), init_carry(prep), np.zeros(prep.m), out, _workspace(prep))
         ent = _ONCE[prep.kind].compile(tuple(typeof(a) for a in args))
         _ENTRY[prep.kind] = ent
@@ -308,13 +324,15 @@ def _workspace(prep: Prepared):
     at the same time)."""
     cache = _LOCAL.__dict__.setdefault("work", {})
     q = 0 if prep.kind == "kf" else prep.one.ops.shape[0]
-    key = (prep.kind, prep.r, prep.m, q)
+    key = (prep.kind, prep.r, prep.m, q, prep.d)
     wk = cache.get(key)
     if wk is None:
         if prep.kind == "kf":
             wk = kf_work(prep.r, prep.m)
+        elif prep.kind == "mmkf":
+            wk = mmkf_work(prep.r, prep.m, q)
         else:
-            wk = {"jkf": jkf_work, "mkf": mkf_work, "mmkf": mmkf_work}[prep.kind](prep.r, prep.m, q)
+            wk = {"jkf": jkf_work, "mkf": mkf_work}[prep.kind](prep.r, prep.m, q, prep.d)
         cache[key] = wk
     return wk
 
@@ -346,8 +364,8 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | JKFCarry | MKFCarry | MMKFCa
     ``prep`` must hold the parameters of one sequence (``prep.batch == 1``) and ``carry`` have
     rows of one (as :func:`dualest.estimators.numba.init_carry` gives them).  Returns a new carry (the
     given one is not modified) and the step's :class:`dualest.estimators.Estimate`:
-    ``x (r,)``, ``x_var (r,)``, ``innovation (m,)`` and Python scalars ``p``, ``p_var``, ``nis``,
-    ``n_reported``.  Raises :class:`MeasurementError` (a :class:`~dualest.errors.DataError`) for a
+    ``x (r,)``, ``x_var (r,)``, ``innovation (m,)``, Python scalars ``nis``, ``n_reported`` and ``p``,
+    ``p_var`` (Python scalars for a scalar parameter, new ``(d,)`` arrays for a vector one).  Raises :class:`MeasurementError` (a :class:`~dualest.errors.DataError`) for a
     misshaped, non-numeric or infinite ``y``, before any computation.
 
     Built for a per-measurement loop: the parameters are not validated again, arrays are
@@ -381,28 +399,37 @@ def step(prep: Prepared, carry, y) -> tuple[Carry | JKFCarry | MKFCarry | MMKFCa
         ok = False
     if not ok:
         carry = as_carry(prep, carry, 1)
-    last = _LOCAL.__dict__.get("last")  # (prep, entry, workspace) of this thread's previous call
+    last = _LOCAL.__dict__.get("last")  # (prep, entry, workspace, p and p_var scratch) of this thread's previous call
     if last is not None and last[0] is prep:
-        ent, wk = last[1], last[2]
+        ent, wk, pb, pvb = last[1], last[2], last[3], last[4]
     else:
         ent, wk = _entry(prep), _workspace(prep)
-        _LOCAL.last = (prep, ent, wk)
+        pb, pvb = np.zeros(prep.d), np.zeros(prep.d)
+        _LOCAL.last = (prep, ent, wk, pb, pvb)
     r = prep.r
+    vector = prep.vector
+    if vector:  # p and p_var are returned: new arrays
+        pb, pvb = np.empty(prep.d), np.zeros(prep.d)
     x, x_var, inn = np.empty(r), np.empty(r), np.empty(prep.m)
-    out = _tuple_new(StepOut, (x, x_var, inn))
+    out = _tuple_new(StepOut, (x, x_var, inn, pb, pvb))
     if kind == "jkf":
         new = _tuple_new(JKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy()))
-        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, new, y, out, wk)
+        nis, k = ent(one, prep.weights, prep.sigma, new, y, out, wk)
     elif kind == "mkf":
         new = _tuple_new(MKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy(), carry[3].copy()))
-        p, p_var, nis, k = ent(one, prep.weights, prep.sigma, prep.flags, new, y, out, wk)
+        nis, k = ent(one, prep.weights, prep.sigma, prep.flags, new, y, out, wk)
     elif kind == "mmkf":
         new = _tuple_new(MMKFCarry, (carry[0].copy(), carry[1].copy(), carry[2].copy()))
-        p, p_var, nis, k = ent(one, prep.flags, new, y, out, wk)
+        nis, k = ent(one, prep.flags, new, y, out, wk)
     else:
         new = _tuple_new(Carry, (carry[0].copy(), carry[1].copy()))
         nis, k = ent(one, new, y, out, wk)
-        p, p_var = prep.p.item(0), 0.0
+        if vector:
+            pb[:] = prep.p[0]
+        else:
+            pb[0] = prep.p.item(0)
     if k < 0:
         raise MeasurementError(f"infinite value at sensor {-1 - k} (use NaN to mark a missing sensor value)")
-    return new, _tuple_new(Estimate, (x, x_var, p, p_var, nis, k, inn))
+    if vector:
+        return new, _tuple_new(Estimate, (x, x_var, pb, pvb, nis, k, inn))
+    return new, _tuple_new(Estimate, (x, x_var, pb.item(0), pvb.item(0), nis, k, inn))

@@ -6,7 +6,9 @@ The model tuples are used in two forms: with a leading batch axis of 1 (shared) 
 B (one entry per trajectory) on every leaf, as built by :func:`dualest.estimators.numba.prepare`
 and taken by the run kernels, and without it (one trajectory, its scalars floats), as
 selected by :func:`kf_model_at` / :func:`adaptive_model_at` and taken by the steps.
-Every array is float64 and C-contiguous (one compiled signature per kernel).
+Every array is float64 and C-contiguous (one compiled signature per kernel).  The parameter has d
+components throughout (a scalar parameter is laid out as d = 1: ``centers (q, 1)``, ``q_p (1,)``, ...), so
+that one signature serves both.
 """
 
 from __future__ import annotations
@@ -40,18 +42,21 @@ class ChangeArgs(NamedTuple):
 
 
 class AdaptiveModel(NamedTuple):
-    """Polytopic model of the jKF and mKF: ``A(p) = sum_j w_j(clip p) ops[j]``, random walk ``q_p`` of p,
-    and whether p may change (``p_changes`` 1.0: p's variance is inflated, up to ``p_var0``, when its
+    """Polytopic model of the jKF and mKF: ``A(p) = sum_j w_j(clip p) ops[j]`` (p of d components clipped to
+    the box ``[lo, hi]`` of the nodes' ranges), random walk ``q_p`` of p's components, and whether p may
+    change (``p_changes`` 1.0: each component's variance is inflated, up to its ``p_var0``, when its
     corrections run one way; see :mod:`dualest.estimators.numba.change`)."""
 
     ops: np.ndarray  # (q, r, r) local operators
     opsT: np.ndarray  # (q, r, r): each one transposed, contiguous
-    centers: np.ndarray  # (q,) strictly increasing training parameters
+    centers: np.ndarray  # (q, d) the nodes (d = 1: strictly increasing training parameters)
+    lo: np.ndarray  # (d,) the smallest node value of each component
+    hi: np.ndarray  # (d,) the largest
     Q: np.ndarray  # (r, r)
-    q_p: np.ndarray | float  # (batch,) or, for one trajectory, a float
+    q_p: np.ndarray  # (batch, d) or, for one trajectory, (d,)
     H: np.ndarray  # (m, r)
     R: np.ndarray  # (m, m)
-    p_var0: np.ndarray | float  # (batch,) or a float: p's prior variance, the cap of the inflation
+    p_var0: np.ndarray  # (batch, d) or (d,): p's prior variances, the caps of the inflation
     p_changes: np.ndarray | float  # (batch,) or a float: 1.0 p may change, 0.0 constant
     change: ChangeArgs  # shared by all trajectories
 
@@ -68,10 +73,13 @@ class SigmaArgs(NamedTuple):
 
 class MKFFlags(NamedTuple):
     """Runtime options of the mKF: the parameter filter's observation noise is the state filter's predicted
-    innovation covariance (``innovation_noise``, else R), and the recurrent sensitivity (``recurrent``)."""
+    innovation covariance (``innovation_noise``, else R), the recurrent sensitivity (``recurrent``), and
+    whether the parameter is a vector (``vector``: the weights' derivatives are those of the vector
+    formulas, see :func:`dualest.estimators.numba.weights.dweights_at`)."""
 
     innovation_noise: bool
     recurrent: bool
+    vector: bool = False
 
 
 class MMKFArgs(NamedTuple):
@@ -90,10 +98,10 @@ class Carry(NamedTuple):
 
 
 class JKFCarry(NamedTuple):
-    """State of the jKF: ``mean (batch, n)``, ``cov (batch, n, n)`` over ``[p; x]`` (``n = r + 1``, the
-    parameter first) and ``drift (batch, 1)``, the running mean of p's normalised corrections (as
-    :class:`dualest.estimators.JointCarry`).  In a step kernel, one trajectory's rows (``drift (1,)``,
-    written in place)."""
+    """State of the jKF: ``mean (batch, n)``, ``cov (batch, n, n)`` over ``[p; x]`` (``n = d + r``, the
+    parameter's d components first) and ``drift (batch, d)``, the running means of p's normalised
+    corrections (as :class:`dualest.estimators.JointCarry`).  In a step kernel, one trajectory's rows
+    (``drift (d,)``, written in place)."""
 
     mean: np.ndarray
     cov: np.ndarray
@@ -102,9 +110,10 @@ class JKFCarry(NamedTuple):
 
 class MKFCarry(NamedTuple):
     """State of the mKF: the state filter ``mean (batch, r)``, ``cov (batch, r, r)``, the parameter
-    filter ``param (batch, 3) = [p, var p, drift]`` (drift: the running mean of p's normalised corrections,
-    as :class:`dualest.estimators.DualCarry`) and ``sensitivity (batch, r) = d x_hat / d p`` (zero unless
-    the sensitivity is "recurrent").  In a step kernel, one trajectory's rows."""
+    filter ``param (batch, 2d + d^2) = [p (d), cov p (d x d, row-major), drift (d)]`` (d = 1:
+    ``[p, var p, drift]``; drift: the running means of p's normalised corrections, as
+    :class:`dualest.estimators.DualCarry`) and ``sensitivity (batch, r d) = d x_hat / d p`` (the ``(r, d)``
+    matrix row-major; zero unless the sensitivity is "recurrent").  In a step kernel, one trajectory's rows."""
 
     mean: np.ndarray
     cov: np.ndarray
@@ -127,19 +136,21 @@ class Outputs(NamedTuple):
 
     x: np.ndarray  # (B, T, r)
     x_var: np.ndarray  # (B, T, r)
-    p: np.ndarray  # (B, T)
-    p_var: np.ndarray  # (B, T)
+    p: np.ndarray  # (B, T, d)
+    p_var: np.ndarray  # (B, T, d)
     nis: np.ndarray  # (B, T)
     n_reported: np.ndarray  # (B, T) int64
     innovation: np.ndarray  # (B, T, m)
 
 
 class StepOut(NamedTuple):
-    """The array outputs of one step called from Python (the scalars are returned)."""
+    """The array outputs of one step called from Python (nis and the number of sensors are returned)."""
 
     x: np.ndarray  # (r,)
     x_var: np.ndarray  # (r,)
     innovation: np.ndarray  # (m,)
+    p: np.ndarray  # (d,) (untouched by the KF's step)
+    p_var: np.ndarray  # (d,)
 
 
 @njit(cache=True)
@@ -157,7 +168,8 @@ def kf_model_at(mdl, b):
 
 @njit(cache=True)
 def adaptive_model_at(mdl, b):
-    """Trajectory ``b``'s :class:`AdaptiveModel` of a batched one (``q_p``, ``p_var0``, ``p_changes`` floats)."""
+    """Trajectory ``b``'s :class:`AdaptiveModel` of a batched one (``p_changes`` a float)."""
     return AdaptiveModel(mdl.ops[bi(mdl.ops, b)], mdl.opsT[bi(mdl.opsT, b)], mdl.centers[bi(mdl.centers, b)],
-                         mdl.Q[bi(mdl.Q, b)], mdl.q_p[bi(mdl.q_p, b)], mdl.H[bi(mdl.H, b)], mdl.R[bi(mdl.R, b)],
-                         mdl.p_var0[bi(mdl.p_var0, b)], mdl.p_changes[bi(mdl.p_changes, b)], mdl.change)
+                         mdl.lo[bi(mdl.lo, b)], mdl.hi[bi(mdl.hi, b)], mdl.Q[bi(mdl.Q, b)], mdl.q_p[bi(mdl.q_p, b)],
+                         mdl.H[bi(mdl.H, b)], mdl.R[bi(mdl.R, b)], mdl.p_var0[bi(mdl.p_var0, b)],
+                         mdl.p_changes[bi(mdl.p_changes, b)], mdl.change)
