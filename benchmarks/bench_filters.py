@@ -6,6 +6,9 @@ the online step API, for the JAX path (:mod:`dualest.estimators`, ``lax.scan``
 / ``vmap`` / a jitted step per call) and the compiled path
 (:mod:`dualest.fast`, :mod:`dualest.online`).
 
+Case 5 (:func:`case_vector`, also ``python -m benchmarks.bench_filters`` alone): the compiled jKF and mKF
+with a scalar p on 4 nodes against a two-component p on a 4 x 4 grid, same r and m, and the online step.
+
 Case 2: the same joint UKF problem (apROM-jKF, r = 10) in filterpy's
 ``UnscentedKalmanFilter`` and in dynamax's ``unscented_kalman_filter``, side by
 side in the same process, after checking that all of them compute the same
@@ -23,6 +26,7 @@ data, except through the weights.
 
 from __future__ import annotations
 
+import os
 import time
 
 import numpy as np
@@ -340,6 +344,145 @@ def run(tiny: bool, repeats: int, log=print) -> dict:
     c2 = case2(T, B, repeats, log=log)
     r, m = R_SIZES[0]
     rate = small_matmul_rate(10)
-    rec = {"case1": c1, "case2": c2, "flops_jkf_r10": flops_jkf(r, m, Q_LOCAL),
+    log("case 5: a vector parameter (compiled, d = 1 vs d = 2)")
+    c5 = case_vector(T, repeats, n_calls, log=log)
+    rec = {"case1": c1, "case2": c2, "vector": c5, "flops_jkf_r10": flops_jkf(r, m, Q_LOCAL),
            "flops_jkf_r20": flops_jkf(R_SIZES[1][0], R_SIZES[1][1], Q_LOCAL), "small_matmul_gflops_r10": rate}
     return rec
+
+
+# --------------------------------------------------------------------------- case 5: a vector parameter
+
+def vector_problem(d: int, nodes: int = 4, r: int = 10, m: int = 4, T: int = 2000, seed: int = 0):
+    """Case 1's kind of problem with a parameter of ``d`` components: a damped rotation per pair of modes
+    whose frequency grows with one component (component ``j`` drives the pairs ``j, j + d, ...``), nodes on
+    the tensor grid of ``nodes`` values in [0, 1] per component (lexicographic order), measurements
+    simulated at p = 0.3 in every component (between nodes).  Returns ``params, ys (1, T, m)``."""
+    from dualest import estimators as est
+    from dualest.rom import LinearInterpWeights
+
+    rng = np.random.default_rng(seed)
+    axis = np.linspace(0.0, 1.0, nodes)
+    grid = np.array(np.meshgrid(*([axis] * d), indexing="ij")).reshape(d, -1).T
+    basis = np.linalg.qr(rng.standard_normal((r, r)))[0]
+    base_freq = 0.02 * (1 + np.arange(r // 2))
+    ops = []
+    for c in grid:
+        M = np.zeros((r, r))
+        for j, f in enumerate(base_freq):
+            a = f * (1 + 0.5 * c[j % d])
+            M[2 * j:2 * j + 2, 2 * j:2 * j + 2] = 0.999 * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        ops.append(basis @ M @ basis.T)
+    ops = np.array(ops)
+    H = rng.standard_normal((m, r)) / np.sqrt(r)
+    one = (lambda v: np.full(d, v)) if d > 1 else (lambda v: np.asarray(v))
+    params = est.AdaptiveParams(ops, grid if d > 1 else axis, 1e-4 * np.eye(r), H, 0.05**2 * np.eye(m), np.zeros(r),
+                                np.eye(r), one(0.5), one(1 / 12), one(1e-8))
+    A = np.asarray(est.polytopic_operator(params, LinearInterpWeights(), one(0.3)))
+    ys = np.empty((1, T, m))
+    x = rng.standard_normal(r)
+    for k in range(T):
+        x = A @ x + 1e-2 * rng.standard_normal(r)
+        ys[0, k] = H @ x + 0.05 * rng.standard_normal(m)
+    return params, ys
+
+
+# (d, nodes per component): a scalar p on 4 and on 16 nodes, a two-component p on a 4 x 4 grid
+VECTOR_CASES = {"d=1, 4 nodes": (1, 4), "d=1, 16 nodes": (1, 16), "d=2, 4 x 4 grid": (2, 4)}
+
+
+def case_vector(T: int, repeats: int, n_calls: int, log=print) -> dict:
+    """Compiled per-step cost (one trajectory, one thread) of the apROM-jKF and apROM-mKF at r = 10, m = 4 for the
+    problems of :data:`VECTOR_CASES` (softmax and multilinear weights), all interleaved in one run; and the online
+    step at d = 2 and d = 1 (4 nodes), interleaved by blocks."""
+    from dualest import estimators as est
+    from dualest import online
+    from dualest.estimators import numba as nb
+    from dualest.rom import LinearInterpWeights, SoftmaxWeights
+
+    probs = {k: vector_problem(d, nodes, T=T) for k, (d, nodes) in VECTOR_CASES.items()}
+    nb.warmup(("jkf", "mkf"))
+    fns, preps = {}, {}
+    for wname, wf in (("softmax", SoftmaxWeights(1e-2)), ("linear", LinearInterpWeights())):
+        for name, spec in (("apROM-jKF", est.joint_ukf(wf)), ("apROM-mKF", est.dual_ukf(wf))):
+            for case, (params, ys) in probs.items():
+                key = f"{name} | {wname} | {case}"
+                prep = est.engine.prepare(spec, params, batch=1)
+                fns[key] = (lambda prep=prep, ys=ys: nb.run(prep, ys, threads=1))
+                preps[key] = (spec, params, ys)
+    ts = interleave(fns, repeats)
+    per = {k: stats(v, 1e6 / T) for k, v in ts.items()}
+    ratios = {}
+    d2, d1, d1q = VECTOR_CASES
+    for wname in ("softmax", "linear"):
+        for name in ("apROM-jKF", "apROM-mKF"):
+            a, aq, b = (per[f"{name} | {wname} | {c}"] for c in (d2, d1, d1q))
+            ratios[f"{name} | {wname}"] = {"vs 4 nodes": b["median"] / a["median"],
+                                           "vs 16 nodes": b["median"] / aq["median"]}
+            log(f"  {name} {wname}: {fmt(a)} / {fmt(aq)} / {fmt(b)} us/step, ratios {ratios[f'{name} | {wname}']}")
+    lat = {}
+    for _ in range(2):  # alternate blocks of calls
+        for key in (f"apROM-jKF | softmax | {d1q}", f"apROM-mKF | softmax | {d1q}", f"apROM-jKF | softmax | {d2}",
+                    f"apROM-mKF | softmax | {d2}"):
+            spec, params, ys = preps[key]
+            blk = _online_latency(online.init(spec, params, engine="numba"), ys[0], n_calls, False)
+            lat.setdefault(key, []).extend(blk[min(5, len(blk) // 4):])
+    online_us = {k: stats(v, 1e6) for k, v in lat.items()}
+    for k, v in online_us.items():
+        log(f"  online {k}: {fmt(v)} us/call")
+    return {"r": 10, "m": 4, "T": T, "cases": list(VECTOR_CASES), "us_per_step": per, "ratio_d2": ratios,
+            "us_per_online_call": online_us}
+
+
+def render_vector(v: dict, date: str = "") -> str:
+    """The RESULTS.md section of :func:`case_vector`."""
+    c41, c161, c2 = v["cases"]
+    lines = [
+        "## Vector parameter: compiled per-step cost at d = 1 and d = 2 (case 5)",
+        "",
+        f"`bench_filters.case_vector`{' (' + date + ')' if date else ''}: apROM-jKF and apROM-mKF (paper options), "
+        f"r = {v['r']}, m = {v['m']}, one trajectory of T = {v['T']} steps on one thread, `bench_filters.vector_problem` "
+        "(damped rotations whose frequencies grow with the components, nodes evenly spaced in [0, 1] per component). "
+        "All cases interleaved in one run; `median (min-max)` microseconds per step. The issue's target: d = 2 at "
+        "most 1.5x d = 1.",
+        "",
+        f"| estimator | weights | {c41} | {c161} | {c2} | d = 2 / d = 1, 4 nodes | d = 2 / d = 1, 16 nodes |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for key, rat in v["ratio_d2"].items():
+        name, wname = key.split(" | ")
+        cells = [fmt(v["us_per_step"][f"{key} | {c}"]) for c in (c41, c161, c2)]
+        lines.append(f"| {name} | {wname} | {' | '.join(cells)} | {rat['vs 4 nodes']:.2f} | {rat['vs 16 nodes']:.2f} |")
+    lines += ["", "Online step (`dualest.online.step`, compiled, softmax weights, per call; target < 20 us at d = 2): "
+              + "; ".join(f"{k.replace(' | softmax | ', ', ')} {fmt(s)} us" for k, s in v["us_per_online_call"].items())
+              + "."]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    import argparse
+    import sys
+
+    from ._common import HERE, machine, pin_blas, write_json, write_section
+
+    ap = argparse.ArgumentParser(description="case 5 alone: the compiled filters with a vector parameter")
+    ap.add_argument("--tiny", action="store_true", help="smoke size, writes nothing")
+    ap.add_argument("--repeats", type=int, default=7)
+    args = ap.parse_args()
+    pin_blas(1)
+    import dualest  # noqa: F401
+
+    date = time.strftime("%Y-%m-%d %H:%M")
+    rec = {"date": date, "machine": machine()}
+    rec["vector"] = case_vector(200 if args.tiny else 2000, 2 if args.tiny else args.repeats, 50 if args.tiny else 1000)
+    rec["load_average_at_end"] = os.getloadavg()
+    body = render_vector(rec["vector"], date) + (
+        f"\n\nMeasured by `python -m benchmarks.bench_filters` on {rec['machine']['cpus']} CPUs "
+        f"({rec['machine']['cpu']}); 1-minute load average at start / end: "
+        f"{rec['machine']['load_average_at_start'][0]:.1f} / {rec['load_average_at_end'][0]:.1f} "
+        "(other jobs shared the cores when it is above ~1: compare the ratios).")
+    print(body)
+    if not args.tiny:
+        write_json(HERE / "results", "vector_p.json", rec)
+        write_section(HERE / "RESULTS.md", "perf_vector", body)
+    sys.exit(0)

@@ -184,6 +184,10 @@ def render(rec: dict) -> dict[str, str]:
             "previous value right after the import so that the other JAX timings are unaffected.",
         ]
         sections["perf_filters"] = "\n".join(lines)
+        if f.get("vector"):
+            from .bench_filters import render_vector
+
+            sections["perf_vector"] = render_vector(f["vector"], rec.get("date", ""))
     if r:
         d = r["data"]
         lines = [

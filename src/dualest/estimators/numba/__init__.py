@@ -33,8 +33,13 @@ each filter and its workspace), :mod:`.structs` (the kernels' argument tuples),
 :mod:`.change` (p's variance when p changes), :mod:`.prepare` (validation), :mod:`.runner` (whole
 trajectories, threads, single steps).
 
+The parameter may be a vector of d components (``AdaptiveParams.centers (q, d)``, ``KFParams.p (d,)``), as
+in the JAX reference: the same kernels, which lay a scalar parameter out as d = 1 (the estimates'
+``p``, ``p_var`` then without the axis of components).
+
 Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
-:class:`dualest.rom.LinearInterpWeights`; sigma points:
+:class:`dualest.rom.LinearInterpWeights` (multilinear on a tensor grid for a vector parameter;
+:class:`dualest.rom.BarycentricWeights` runs on the JAX engine only); sigma points:
 :class:`dualest.filters.unscented.MerweScaledSigmaPoints` (any alpha, beta,
 kappa, jitter).  Anything else raises :class:`~dualest.errors.ConfigError`
 (use the JAX estimators).

@@ -28,7 +28,8 @@ for the softmax instead of :math:`(2n+1) q`), forms :math:`b_j = A_j m_x`,
     f(\mathcal X_{\pm i})_x = \sum_j w_j(m_p \pm L_{:d,i})\,(b_j \pm c_{ij}) \ (i < d), \quad
     f(\mathcal X_{\pm i}) = f(\mathcal X_0) \pm [0; G_{:,i-d}] \ (i \ge d),
 
-the same sigma points transformed by the same map, distributed.  The unscented
+the same sigma points transformed by the same map, distributed (a node whose weight is zero at all
+2d + 1 parameters, as most are with multilinear weights, is skipped).  The unscented
 transform sums each pair :math:`f(\mathcal X_0) \pm D_i, i \ge d` in closed form (the
 weights :math:`W_i, i \ge 1` are equal): with :math:`W' = W_0 + 2 r W_1` and
 :math:`d_\bullet = f(\cdot) - \bar m`,
@@ -85,6 +86,16 @@ def jkf_work(r, m, q, d):
 
 
 @njit(cache=True, _nrt=False)
+def _inactive(wts, j, npt):
+    """Whether node ``j`` has weight zero at every sigma point's parameter (multilinear weights: all but
+    the corners of the cells around them; its terms are then exactly zero and skipped)."""
+    for s in range(npt):
+        if wts[s, j] != 0.0:
+            return False
+    return True
+
+
+@njit(cache=True, _nrt=False)
 def jkf_step(mdl, wa, sig, c, y, wk, inn):
     """Joint UKF step in place on ``c = JKFCarry(mean (d + r,), cov, drift (d,))`` (see the module docstring).
 
@@ -94,13 +105,24 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
     :class:`~dualest.estimators.numba.structs.SigmaArgs` of dimension ``d + r`` (``W_i = W_1`` for every
     ``i >= 1``, used as such); ``wk``: a :class:`JKFWork`; ``inn (m,)`` receives the innovation
     ``y - H x_pred``.  Returns ``(nis, n_reported)``.
+
+    One code for every d, compiled twice: for d = 1 with d a constant (the loops over the components
+    unrolled, as fast as a scalar-only kernel; a run-time d costs a quarter more per step at r = 10), and
+    for any d.
     """
+    if mdl.lo.shape[0] == 1:
+        return _jkf_step(mdl, wa, sig, c, y, wk, inn, 1)
+    return _jkf_step(mdl, wa, sig, c, y, wk, inn, mdl.lo.shape[0])
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
+    """:func:`jkf_step` for a parameter of ``d`` components."""
     ops, opsT, centers, lo, hi, Q, qp = mdl.ops, mdl.opsT, mdl.centers, mdl.lo, mdl.hi, mdl.Q, mdl.q_p
     wkind, eps, power = wa.kind, wa.eps, wa.power
     c_sig, Wm, Wc, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
     mean, P = c.mean, c.cov
     Pj, L, wts, A0T, Bm, Cm, GT, FX, mp_ = wk.Pj, wk.L, wk.wts, wk.A0T, wk.Bm, wk.Cm, wk.GT, wk.FX, wk.mean
-    d = lo.shape[0]
     n = mean.shape[0]
     r = n - d
     q = ops.shape[0]
@@ -128,12 +150,14 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
             FX[1 + 2 * i, a] = mean[a] + L[a, i]
             FX[2 + 2 * i, a] = mean[a] - L[a, i]
     for s in range(npt):
-        weights_at(FX[s], centers, lo, hi, wkind, eps, power, wts[s])
+        weights_at(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d)
     # b_j = A_j m_x, c_ij = A_j l_i (l_i = L[d:, i]); A0T = A(m_p)^T = sum_j w_j(m_p) A_j^T
     for a in range(r):
         for b in range(r):
             A0T[a, b] = 0.0
     for j in range(q):
+        if _inactive(wts, j, npt):
+            continue
         for a in range(r):
             Bm[j, a] = 0.0
         for i in range(d):
@@ -163,6 +187,8 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
         for a in range(r):
             FX[s, d + a] = 0.0
     for j in range(q):
+        if _inactive(wts, j, npt):
+            continue
         w0 = wts[0, j]
         for a in range(r):
             FX[0, d + a] += w0 * Bm[j, a]

@@ -104,6 +104,8 @@ def mix_into(w, ops, A):
             A[a, b] = 0.0
     for j in range(q):
         wj = w[j]
+        if wj == 0.0:  # (multilinear weights: all but a cell's corners)
+            continue
         for a in range(r):
             for b in range(r):
                 A[a, b] += wj * ops[j, a, b]

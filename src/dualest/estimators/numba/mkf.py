@@ -100,7 +100,18 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
     :class:`~dualest.estimators.numba.structs.MKFFlags`; ``wk``: an :class:`MKFWork`.
     ``fl.recurrent`` False: the paper's mKF (``st.sensitivity`` and ``wk.rec`` untouched and unused).
     ``fl.recurrent`` True: the recurrent sensitivity of :func:`dualest.estimators.mkf_step`.
+
+    One code for every d, compiled twice: for d = 1 with d a constant (the loops over the components
+    unrolled), and for any d.
     """
+    if mdl.lo.shape[0] == 1:
+        return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, 1)
+    return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, mdl.lo.shape[0])
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
+    """:func:`mkf_step` for a parameter of ``d`` components."""
     ops, centers, lo, hi, Q, qp, H, R = mdl.ops, mdl.centers, mdl.lo, mdl.hi, mdl.Q, mdl.q_p, mdl.H, mdl.R
     wkind, eps, power = wa.kind, wa.eps, wa.power
     cs, Wm, Wc, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
@@ -114,7 +125,6 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
     r = x.shape[0]
     m = H.shape[0]
     q = ops.shape[0]
-    d = lo.shape[0]
     npt = 2 * d + 1
     dd = d + d * d  # offset of the drifts in pstate
     for i in range(d):
@@ -131,7 +141,7 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
                 Pp[i, j] = cij * np.sqrt(Pn[0, i]) * np.sqrt(Pn[0, j]) if mdl.p_changes > 0.0 else cij
     # Observation noise of the parameter filter
     if innov:
-        weights_at(pm, centers, lo, hi, wkind, eps, power, wv)
+        weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
         mix_into(wv, ops, A)
         # HA = H A_pred ; R_p = R + HA P HA^T + H Q H^T
         for s in range(m):
@@ -211,7 +221,7 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
         for a in range(d):
             DX[i, a] = PT[i, a] - pm[a]
     for i in range(npt):
-        weights_at(PT[i], centers, lo, hi, wkind, eps, power, wv)
+        weights_at(PT[i], centers, lo, hi, wkind, eps, power, wv, d)
         if recur:
             for s in range(m):
                 acc = 0.0
@@ -304,7 +314,7 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
         for l2 in range(d):
             pstate[d + l * d + l2] = Pn[l, l2]
     # State filter with A(p_post)
-    weights_at(pm, centers, lo, hi, wkind, eps, power, wv)
+    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
     mix_into(wv, ops, A)
     for a in range(r):
         for b in range(r):

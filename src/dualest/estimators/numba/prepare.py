@@ -181,7 +181,9 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
 
     ``params``: a :class:`dualest.estimators.KFParams` ("kf") or
     :class:`~dualest.estimators.AdaptiveParams`, each leaf shared or with a leading batch
-    axis (of ``batch`` when given).  ``weights`` (jKF, mKF; the MMKF takes none): a
+    axis (of ``batch`` when given); a scalar parameter (``centers (q,)``) or a vector one of d components
+    (``centers (q, d)`` distinct nodes, a full tensor grid for multilinear weights; ``p0``, ``p_var0``, ``q_p``
+    ``(d,)``; a KF's ``p (d,)``).  ``weights`` (jKF, mKF; the MMKF takes none): a
     :class:`dualest.rom.SoftmaxWeights` or :class:`~dualest.rom.LinearInterpWeights`;
     ``scheme``: a :class:`~dualest.filters.unscented.MerweScaledSigmaPoints` (default one if
     None); ``param_noise`` / ``sensitivity``: the mKF's options, as in

@@ -59,12 +59,14 @@ def _drising(v, power):
     return abs(power) * v ** (power - 1.0)
 
 
-@njit(cache=True, _nrt=False)
-def weights_at(p, centers, lo, hi, kind, eps, power, w):
+@njit(cache=True, _nrt=False, inline="always")
+def weights_at(p, centers, lo, hi, kind, eps, power, w, d):
     """``w = weights(clip(p, lo, hi), centers, hi - lo)`` for ``p (d,)``, ``centers (q, d)``: the softmax of
     the normalised distances or the product of the hat functions, in the coordinate of ``power``
-    (:func:`_rising`: increasing, so the clip and the intervals are the same in p)."""
-    q, d = centers.shape[0], centers.shape[1]
+    (:func:`_rising`: increasing, so the clip and the intervals are the same in p).  ``d`` is
+    ``centers.shape[1]``, an argument so that a caller compiled for a constant d (the filter steps for
+    d = 1) gets this code specialised: inlined."""
+    q = centers.shape[0]
     if kind == W_SOFTMAX:
         mx = -np.inf
         for i in range(q):
@@ -277,7 +279,7 @@ def _weights_into(p, centers, kind, eps, power, w):
     """:func:`weights_at` for a scalar ``p`` and increasing ``centers (q,)``."""
     q = centers.shape[0]
     c2 = centers.reshape((q, 1))
-    weights_at(np.full(1, p), c2, centers[:1], centers[q - 1:], kind, eps, power, w)
+    weights_at(np.full(1, p), c2, centers[:1], centers[q - 1:], kind, eps, power, w, 1)
 
 
 @njit(cache=True)
