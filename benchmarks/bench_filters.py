@@ -455,32 +455,48 @@ def render_vector(v: dict, date: str = "") -> str:
         lines.append(f"| {name} | {wname} | {' | '.join(cells)} | {rat['vs 4 nodes']:.2f} | {rat['vs 16 nodes']:.2f} |")
     lines += ["", "Online step (`dualest.online.step`, compiled, softmax weights, per call; target < 20 us at d = 2): "
               + "; ".join(f"{k.replace(' | softmax | ', ', ')} {fmt(s)} us" for k, s in v["us_per_online_call"].items())
-              + "."]
+              + ".",
+              "",
+              "Where the cost goes: at as many nodes, d = 2 over d = 1 is the second component itself (joint state "
+              "n = r + 2, weights at 5 parameter values instead of 3, the terms c_ij = A_j l_i for two columns; the "
+              "mKF a 2-dimensional parameter UKF with 5 sigma points); from 4 to 16 nodes the q r^2 terms (b_j = A_j m_x, "
+              "A(m_p), c_ij; the mKF's H A_j x) grow 4x with softmax weights, where every node has a weight, and hardly "
+              "with multilinear ones, whose nodes with zero weight at every sigma point are skipped."]
     return "\n".join(lines)
+
+
+def _section(rec: dict) -> str:
+    m = rec["machine"]
+    return render_vector(rec["vector"], rec["date"]) + (
+        f"\n\nMeasured by `python -m benchmarks.bench_filters` on {m['cpus']} CPUs ({m['cpu']}); 1-minute load "
+        f"average at start / end: {m['load_average_at_start'][0]:.1f} / {rec['load_average_at_end'][0]:.1f} (other "
+        "jobs shared the cores when it is above ~1: compare the ratios, measured side by side).")
 
 
 if __name__ == "__main__":
     import argparse
+    import json
     import sys
+    from pathlib import Path
 
     from ._common import HERE, machine, pin_blas, write_json, write_section
 
     ap = argparse.ArgumentParser(description="case 5 alone: the compiled filters with a vector parameter")
     ap.add_argument("--tiny", action="store_true", help="smoke size, writes nothing")
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--render-only", type=Path, default=None, metavar="JSON",
+                    help="rewrite the RESULTS.md section from a saved results/vector_p.json, measuring nothing")
     args = ap.parse_args()
+    if args.render_only is not None:
+        write_section(HERE / "RESULTS.md", "perf_vector", _section(json.loads(args.render_only.read_text())))
+        sys.exit(0)
     pin_blas(1)
     import dualest  # noqa: F401
 
-    date = time.strftime("%Y-%m-%d %H:%M")
-    rec = {"date": date, "machine": machine()}
+    rec = {"date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine()}
     rec["vector"] = case_vector(200 if args.tiny else 2000, 2 if args.tiny else args.repeats, 50 if args.tiny else 1000)
     rec["load_average_at_end"] = os.getloadavg()
-    body = render_vector(rec["vector"], date) + (
-        f"\n\nMeasured by `python -m benchmarks.bench_filters` on {rec['machine']['cpus']} CPUs "
-        f"({rec['machine']['cpu']}); 1-minute load average at start / end: "
-        f"{rec['machine']['load_average_at_start'][0]:.1f} / {rec['load_average_at_end'][0]:.1f} "
-        "(other jobs shared the cores when it is above ~1: compare the ratios).")
+    body = _section(rec)
     print(body)
     if not args.tiny:
         write_json(HERE / "results", "vector_p.json", rec)

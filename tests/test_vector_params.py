@@ -7,7 +7,7 @@
 * the jKF at d = 2 equals filterpy's UKF on ``[p; x]`` (same sigma points, the clip applied alike); with a
   prior on p of zero width both adaptive filters are the KF at that p;
 * containers: ``TrajectorySet`` with ``params (n, 2)`` and names, round trip through netCDF and xarray;
-* the pipeline end to end on a bilinear system: p found, the compiled engine refused with a clear error.
+* the pipeline end to end on a bilinear system: p found, the compiled engine equal to the JAX one.
 """
 
 import dataclasses
