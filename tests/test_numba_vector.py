@@ -225,3 +225,19 @@ def test_unsupported_vector_cases_are_clear_errors(d2):
         est.engine.prepare(est.joint_ukf(SoftmaxWeights()), params._replace(centers=np.repeat(params.centers[:1], 9, 0)))
     with pytest.raises(DataError, match=r"p_var0 must have one entry per component"):
         est.engine.prepare(est.dual_ukf(SoftmaxWeights()), params._replace(p_var0=np.ones(3)))
+
+
+def test_one_component_vector_equals_the_scalar_parameter(d2):
+    """``centers (q, 1)`` and ``p0, p_var0, q_p (1,)``: the scalar parameter's numbers, with an axis of one."""
+    params, ys, _ = d2
+    c = np.unique(params.centers[:, 0])
+    ops = params.operators[::3]  # the nodes (c, 0.2)
+    vec = params._replace(operators=ops, centers=c[:, None], p0=params.p0[:1], p_var0=params.p_var0[:1],
+                          q_p=params.q_p[:1])
+    sca = vec._replace(centers=c, p0=params.p0[0], p_var0=params.p_var0[0], q_p=params.q_p[0])
+    for spec in (est.joint_ukf(SoftmaxWeights()), est.dual_ukf(LinearInterpWeights()), est.multiple_model_kf()):
+        a = est.engine.run(spec, vec, ys, engine="numba", threads=1)
+        b = est.engine.run(spec, sca, ys, engine="numba", threads=1)
+        assert a.p.shape == b.p.shape + (1,)
+        np.testing.assert_allclose(a.p[..., 0], b.p, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)

@@ -148,16 +148,17 @@ def _batched_leaves(params, ndims: dict, B: int | None, min_centers: int = 2) ->
                 f"got {out['operators'].shape[1:]}"
             )
         c = out["centers"]
-        if c.ndim == 3 and c.shape[2] > 1:  # a vector parameter: distinct nodes
+        if c.ndim == 3:  # a vector parameter: one entry per component in p0, p_var0, q_p
             d = c.shape[2]
-            if c.shape[1] < min_centers or any(len(np.unique(row, axis=0)) < len(row) for row in c):
-                raise DataError(f"params.centers must hold at least {'two' if min_centers == 2 else 'one'} "
-                                f"distinct nodes (rows of {d} components)")
             for name in ("p0", "p_var0", "q_p"):
                 if out[name].shape[1:] != (d,):
                     raise DataError(f"params.{name} must have one entry per component, ({d},); got "
                                     f"{out[name].shape[1:]}")
-        else:
+        if c.ndim == 3 and c.shape[2] > 1:  # distinct nodes
+            if c.shape[1] < min_centers or any(len(np.unique(row, axis=0)) < len(row) for row in c):
+                raise DataError(f"params.centers must hold at least {'two' if min_centers == 2 else 'one'} "
+                                f"distinct nodes (rows of {d} components)")
+        else:  # one component: increasing
             c = c.reshape(c.shape[:2])
             if c.shape[1] < min_centers or np.any(np.diff(c, axis=1) <= 0):
                 raise DataError(f"params.centers must hold at least {'two' if min_centers == 2 else 'one'} "
