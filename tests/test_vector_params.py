@@ -7,7 +7,7 @@
 * the jKF at d = 2 equals filterpy's UKF on ``[p; x]`` (same sigma points, the clip applied alike); with a
   prior on p of zero width both adaptive filters are the KF at that p;
 * containers: ``TrajectorySet`` with ``params (n, 2)`` and names, round trip through netCDF and xarray;
-* the pipeline end to end on a bilinear system: p found, the compiled engine refused with a clear error.
+* the pipeline end to end on a bilinear system: p found, the compiled engine equal to the JAX one.
 """
 
 import dataclasses
@@ -319,8 +319,11 @@ def test_pipeline_fits_and_runs_a_two_component_system():
     for key in ("jkf", "mkf"):
         err = np.abs(out[key].p[:, -1] - p_true)
         assert np.all(err / RANGE < 0.15) and np.all(err < 3 * np.sqrt(out[key].p_var[:, -1])), (key, err)
-    with pytest.raises(ConfigError, match="JAX engine"):
-        pipeline.run(fp, np.array(ys), specs[:1], engine="numba")
+    fast = pipeline.run(fp, np.array(ys), specs, p_true=p_true, engine="numba")  # the compiled engine: the same
+    for key in out:
+        for field in ("x", "p", "p_var", "nis"):
+            np.testing.assert_allclose(getattr(fast[key], field), getattr(out[key], field), rtol=1e-8, atol=1e-9,
+                                       err_msg=f"{key}.{field}")
     with pytest.raises(DataError, match=r"\(2, 2\)"):
         pipeline.run(fp, np.array(ys), specs, p_true=np.array([0.5, 0.2]), engine="jax")
 
