@@ -135,8 +135,7 @@ def _long_run_case(setup, scenario):
     fp = pipeline.filter_params(models, train, sensors, noise, tuning)
     B, K = 100, 10_000
     A = jnp.asarray(models.polytopic.operators[2])  # true model: local ROM at p = 0.4
-    x0 = jnp.asarray(z[:B, 0] @ models.robust.U) if z.shape[0] >= B else None
-    x0 = jnp.asarray(train.snapshots[2, :B] @ models.robust.U)
+    x0 = jnp.asarray(train.snapshots[2, :B] @ models.robust.U)  # B states of the p = 0.4 training run
 
     def sim(x):
         def body(x, _):
