@@ -69,7 +69,7 @@ def _new_values(before, after) -> dict:
 
 
 def test_every_study_registers_its_variants_and_data_loader():
-    none = {"burgers-drift", "cylinder-drift", "burgers-2p"}  # no ablations: a p that changes; a vector p
+    none = {"burgers-drift", "cylinder-drift", "burgers-2p", "cylinder-2p"}  # no ablations: a p that changes; a vector p
     for name, entry in REGISTRY.items():
         if name in none:
             assert not entry.variants and entry.ablation_data is None, name

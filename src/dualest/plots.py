@@ -263,7 +263,7 @@ def twin_figures(series_path: Path, folder: Path) -> list[Path]:
     return _draw(series_path, folder, (field_final, error_vs_time, param_vs_time, error_vs_param))
 
 
-# ------------------------------------------------------------------ two parameters (burgers-2p)
+# ------------------------------------------------------------------ two parameters (burgers-2p, cylinder-2p)
 
 
 def error_vs_time_2p(ds, folder: Path) -> list[Path]:
@@ -301,7 +301,7 @@ def param_plane(ds, folder: Path) -> list[Path]:
         ax.set_title(est, fontsize=9)
         ax.set_xlabel(names[0])
         ax.set_ylabel(names[1])
-        ax.set_aspect("equal")
+        ax.set_box_aspect(1)  # square whatever the components' units
     axes[0, 0].legend(fontsize=6, loc="upper left")
     return _save(fig, folder, "param_plane")
 
@@ -313,7 +313,9 @@ def param_components_vs_time(ds, folder: Path) -> list[Path]:
     fig, axes = plt.subplots(len(comps), len(pts), figsize=(2.8 * len(pts), 2.2 * len(comps)), sharex=True,
                              squeeze=False)
     ic = ds["ic"].values[0]
+    nodes = ds["train_params"].values
     for j, comp in enumerate(comps):
+        lo, hi = nodes[:, j].min(), nodes[:, j].max()
         for ax, pt in zip(axes[j], pts):
             for est in ds["adaptive"].values:
                 m = ds["p_hat"].sel(adaptive=est, point=pt, ic=ic, component=comp).values
@@ -322,11 +324,12 @@ def param_components_vs_time(ds, folder: Path) -> list[Path]:
                 ax.fill_between(ds["time"], m - 1.96 * s, m + 1.96 * s, color=COLORS.get(est), alpha=0.15, lw=0)
             ax.axhline(float(ds["p_true"].sel(point=pt, component=comp)), color="k", ls="--", lw=0.8)
             ax.set_title(f"{comp}, p = {pt}", fontsize=7)
-            ax.set_ylim(-0.05, 1.05)
+            ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))  # the training range
     axes[-1, 0].set_xlabel("t")
     axes[0, 0].legend(fontsize=6)
     return _save(fig, folder, "param_vs_time")
 
 
-def burgers_2p_figures(series_path: Path, folder: Path) -> list[Path]:
+def two_param_figures(series_path: Path, folder: Path) -> list[Path]:
+    """The figures of a two-parameter study (series of :func:`dualest.experiments.burgers2p.run_vector_study`)."""
     return _draw(series_path, folder, (error_vs_time_2p, param_plane, param_components_vs_time))

@@ -48,6 +48,7 @@ REGISTRY: dict[str, Entry] = {
     "burgers-2p": _entry("burgers2p", "Burgers2pStudy", "forced Burgers with the viscosity and the forcing "
                          "frequency as two independent unknown parameters (a vector p), trained on a 4 x 4 grid",
                          "recommended"),
+    "cylinder-2p": _entry("cylinder2p", "Cylinder2pStudy", "the cylinder with Re and the rotation rate as two unknown parameters, trained on a 3 x 3 grid", "recommended", param_label="Re"),
     "burgers-drift": _entry("drift", "BurgersDriftStudy", "forced Burgers whose p jumps, ramps or oscillates while "
                             "it runs (the model of burgers-dense)", "changing"),
     "cylinder-drift": _entry("drift", "CylinderDriftStudy", "the cylinder whose Re jumps 60 -> 80 -> 60 while it "

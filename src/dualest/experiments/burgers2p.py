@@ -54,6 +54,23 @@ def for_vector(recipe: Recipe) -> Recipe:
     return replace(recipe, rom=replace(rom, ridge=ridge, coordinate=None))
 
 
+def check_grid(train_params, test_params, names) -> None:
+    """``train_params`` a full tensor grid of pairs (each once) with at least 3 values per component (an interior
+    node for the leave-one-out ridge), ``test_params`` off it and inside its bounds; :class:`ConfigError` if not."""
+    train = np.asarray(train_params, dtype=float)
+    axes = [np.unique(train[:, j]) for j in range(2)]
+    if len(train) != len(axes[0]) * len(axes[1]) or len({tuple(v) for v in train}) != len(train):
+        raise ConfigError(f"train_params must be a full tensor grid of ({', '.join(names)}), each pair once")
+    if min(len(a) for a in axes) < 3:
+        raise ConfigError("the training grid needs at least 3 values per component (an interior node for the "
+                          "leave-one-out ridge)")
+    test = np.asarray(test_params, dtype=float)
+    if {tuple(v) for v in test} & {tuple(v) for v in train}:
+        raise ConfigError("test_params must not repeat training parameters")
+    if np.any((test < train.min(axis=0)) | (test > train.max(axis=0))):
+        raise ConfigError(f"test_params {test.tolist()} must lie inside the training grid's bounds")
+
+
 @dataclass(frozen=True)
 class Burgers2pStudy(BurgersStudy):
     """Config of the two-parameter Burgers study: ``train_params`` and ``test_params`` are ``(p_nu, p_omega)`` pairs."""
@@ -70,15 +87,7 @@ class Burgers2pStudy(BurgersStudy):
             pts = np.asarray(getattr(self, what), dtype=float)
             if pts.ndim != 2 or pts.shape[1] != 2 or not np.all((pts >= 0) & (pts <= 1)):
                 raise ConfigError(f"{what} must be (p_nu, p_omega) pairs in [0, 1]^2, got {getattr(self, what)}")
-        train = np.asarray(self.train_params, dtype=float)
-        axes = [np.unique(train[:, j]) for j in range(2)]
-        if len(train) != len(axes[0]) * len(axes[1]) or len({tuple(v) for v in train}) != len(train):
-            raise ConfigError("train_params must be a full tensor grid of (p_nu, p_omega), each pair once")
-        if min(len(a) for a in axes) < 3:
-            raise ConfigError("the training grid needs at least 3 values per component (an interior node for the "
-                              "leave-one-out ridge)")
-        if {tuple(v) for v in np.asarray(self.test_params, dtype=float)} & {tuple(v) for v in train}:
-            raise ConfigError("test_params must not repeat training parameters")
+        check_grid(self.train_params, self.test_params, self.param_names)
         for name in ("n_train_snapshots", "n_steps", "n_initial_conditions", "rank", "n_sensors"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -140,11 +149,18 @@ def identifiability(info: np.ndarray, p_range: np.ndarray) -> dict:
     return {"crb_std_over_range": np.median(std, axis=0).tolist(), "correlation": float(np.median(corr))}
 
 
-def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study: Burgers2pStudy) -> tuple[list, list]:
-    """Rows (estimator, test point) and the claims of the issue's targets."""
+def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study, tol=None,
+          pooled: dict | None = None) -> tuple[list, list]:
+    """Rows (estimator, test point) and the claims of the targets: each component's final error (worst run) within
+    ``tol`` (per component, in units of its range; default ``study.expected_max_param_error`` for each), the
+    relative MSE ratio to rROM-KF at least ``study.expected_min_error_ratio`` (the ``pooled`` ratio over noise
+    draws, ``{(estimator, point): ratio}``, where given; else the study's own draw) and, where the study sets
+    ``expected_max_known_p_ratio``, within that factor of the known-p KF's."""
     from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS
     from ..evaluate import metrics
 
+    p_range = np.asarray(p_range, dtype=float)
+    tol = np.full(p_range.shape, study.expected_max_param_error) if tol is None else np.asarray(tol, dtype=float)
     rows = []
     for pt in tests:
         runs = np.flatnonzero(np.all(np.isclose(p_true, pt), axis=1))
@@ -159,35 +175,38 @@ def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study
             rows.append(row)
     table = {(r["estimator"], tuple(r["p"])): r for r in rows}
     claims = []
+    max_known = study.expected_max_known_p_ratio
     for pt in tests:
         key = tuple(float(v) for v in pt)
         rob = table[("rrom-kf", key)]["rel_mse_mean_second_half"]
         known = table[("known-p-kf", key)]["rel_mse_mean_second_half"]
         for name in ADAPTIVE_IDS:
             r = table[(name, key)]
-            err = max(r["p_final_error_over_range_max"])
+            per = np.asarray(r["p_final_error_over_range_max"])
             c = {"estimator": name, "p": list(key), "rel_mse_ratio_vs_rrom": rob / r["rel_mse_mean_second_half"],
                  "rel_mse_ratio_vs_known_p": r["rel_mse_mean_second_half"] / known,
-                 "p_final_error_over_range_max": err}
-            c |= {"ratio_ok": bool(c["rel_mse_ratio_vs_rrom"] >= study.expected_min_error_ratio),
-                  "param_ok": bool(err <= study.expected_max_param_error),
-                  "known_p_ok": bool(c["rel_mse_ratio_vs_known_p"] <= study.expected_max_known_p_ratio)}
+                 "p_final_error_over_range_max": float(per.max()), "p_final_error_over_range": per.tolist(),
+                 "p_final_abs_error": (per * p_range).tolist(), "p_tol_over_range": tol.tolist()}
+            ratio = c["rel_mse_ratio_vs_rrom"]
+            if pooled is not None:
+                ratio = c["rel_mse_ratio_vs_rrom_pooled"] = float(pooled[(name, key)])
+            c |= {"ratio_ok": bool(ratio >= study.expected_min_error_ratio),
+                  "param_ok": bool(np.all(per <= tol)),
+                  "known_p_ok": None if max_known is None else bool(c["rel_mse_ratio_vs_known_p"] <= max_known)}
             claims.append(c)
     return rows, claims
+
+
+def claim_met(c: dict) -> bool:
+    """Whether a claim of :func:`score` met all its targets (a target the study does not set counts as met)."""
+    return bool(c["ratio_ok"] and c["param_ok"] and c["known_p_ok"] is not False)
 
 
 def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="jax",
         n_jobs=None) -> dict:
     """Regenerate the two-parameter study into ``out``; returns the results dict."""
-    import xarray as xr
-
-    from .. import pipeline, plots
-    from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
-    from ..evaluate.scoring import estimate_errors, reference_stats
     from ..sensors import equally_spaced
     from ..study import prepare_out_dir
-    from ..study.io import environment, write_results
-    from ..study.robustness import measurements
 
     t_start = _time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
@@ -195,26 +214,58 @@ def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, 
     data, cached = load_or_generate(study, cache_dir, log)
     t_data = _time.perf_counter() - t0
     train, refs = split(study, data)
-    sensors = equally_spaced(study.solver.n, study.n_sensors)
+    if engine != "jax":
+        log("a vector parameter runs on the JAX engine")
+    return run_vector_study(study, out, train, refs, equally_spaced(study.solver.n, study.n_sensors),
+                            t_start=t_start, data_s=t_data, data_cached=cached, log=log, figures=figures,
+                            summary_fn=lambda results: summary_markdown(study, results))
+
+
+def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, data_s: float, data_cached: bool,
+                     log=print, figures: bool = True, summary_fn, tol=None, extra: dict | None = None) -> dict:
+    """The body of a two-parameter study on its training set and reference runs: fit the ROMs, run the recipe's
+    estimators on the JAX engine, score them (:func:`score`, with ``tol``; the ratio target pooled over
+    ``study.noise_draws`` draws of the sensor noise when there are more than one), the identifiability at every
+    test point, ``series.nc``, the figures (:func:`dualest.plots.two_param_figures`) and ``summary_fn(results)``.
+    ``sensors``: a :class:`~dualest.sensors.PointSensors` or a function of the fitted models returning one
+    (a design on their POD basis); ``extra``: more entries of the results (a function of the sensors, or a dict)."""
+    import xarray as xr
+
+    from .. import pipeline, plots
+    from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
+    from ..evaluate.scoring import estimate_errors, reference_stats
+    from ..study.io import environment, write_results
+    from ..study.robustness import measurements, noise_draw_robustness
+
     t0 = _time.perf_counter()
     models = pipeline.fit_roms(train, study.rank, study.recipe.rom)
+    if callable(sensors):
+        sensors = sensors(models)
     fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.recipe.tuning)
     t_fit = _time.perf_counter() - t0
     weights = models.polytopic.weights
     specs = study.recipe.estimators(weights)
     ys = measurements(refs, sensors, study.noise_std, study.seed)
     t0 = _time.perf_counter()
-    if engine != "jax":
-        log("a vector parameter runs on the JAX engine")
     estimates = pipeline.run(fp, ys, specs, p_true=refs.p, engine="jax")
     t_est = _time.perf_counter() - t0
     log(f"estimators run in {t_est:.1f} s ({refs.n_runs} runs x {refs.n_steps} steps)")
     U = models.robust.U
-    errs = estimate_errors(reference_stats(refs, U), estimates)
+    stats = reference_stats(refs, U)
+    errs = estimate_errors(stats, estimates)
     lo, hi = models.polytopic.p_range
     p_range = hi - lo
     tests = [tuple(float(v) for v in pt) for pt in study.test_params]
-    rows, claims = score(estimates, errs, refs.p, tests, p_range, study)
+    robustness, pooled, t_draws = None, None, 0.0
+    if study.noise_draws > 1:
+        t0 = _time.perf_counter()
+        robustness = noise_draw_robustness(fp, specs, refs, sensors, stats, noise_std=study.noise_std,
+                                           seed=study.seed, n_draws=study.noise_draws, test_params=tests,
+                                           min_ratio=study.expected_min_error_ratio, engine="jax")
+        pooled = {(r["estimator"], tuple(r["p"])): r["ratio_pooled"] for r in robustness["rows"]}
+        t_draws = _time.perf_counter() - t0
+        log(f"{study.noise_draws} noise draws in {t_draws:.1f} s")
+    rows, claims = score(estimates, errs, refs.p, tests, p_range, study, tol, pooled)
     t0 = _time.perf_counter()
     test_runs = np.flatnonzero([tuple(float(v) for v in p) in set(tests) for p in refs.p])
     info = fisher_information(fp.adaptive, weights, refs.p[test_runs], ys[test_runs])
@@ -254,15 +305,18 @@ def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, 
         "rom": {"rank": study.rank, "polytopic_fit": models.polytopic.fit_info,
                 "train_params": np.asarray(models.polytopic.params).tolist()},
         "sensors": list(sensors.indices),
-        "timings": {"data_s": t_data, "data_cached": cached, "fit_s": t_fit, "estimators_s": t_est},
+        **({"noise_draw_robustness": robustness} if robustness is not None else {}),
+        **((extra(sensors) if callable(extra) else extra) or {}),
+        "timings": {"data_s": data_s, "data_cached": data_cached, "fit_s": t_fit, "estimators_s": t_est,
+                    **({"noise_draws_s": t_draws} if robustness is not None else {})},
     }
     write_results(out, results, series, "")
     if figures:
         t0 = _time.perf_counter()
-        plots.burgers_2p_figures(out / "series.nc", out / "figures")
+        plots.two_param_figures(out / "series.nc", out / "figures")
         results["timings"]["figures_s"] = _time.perf_counter() - t0
     results["timings"]["total_s"] = _time.perf_counter() - t_start
-    write_results(out, results, series, summary_markdown(study, results))
+    write_results(out, results, series, summary_fn(results))
     log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
     return results
 
@@ -291,10 +345,10 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
              "| estimator | test p | final error / range (worst) | rROM-KF / estimator | estimator / known-p KF | met |",
              "|---|---|---|---|---|---|"]
     for c in results["claims"]:
-        ok = c["ratio_ok"] and c["param_ok"] and c["known_p_ok"]
+        ok = claim_met(c)
         lines.append(f"| {LABELS[c['estimator']]} | {pt(c['p'])} | {c['p_final_error_over_range_max']:.4f} | "
                      f"{c['rel_mse_ratio_vs_rrom']:.2f} | {c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if ok else 'NO'} |")
-    met = sum(c["ratio_ok"] and c["param_ok"] and c["known_p_ok"] for c in results["claims"])
+    met = sum(map(claim_met, results["claims"]))
     lines += ["", f"{met} of {len(results['claims'])} targets met.", "",
               "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, and the filter's own "
               "final std / range (mean).", "", "| test p | estimator | p_nu error | p_omega error | p_nu std | "

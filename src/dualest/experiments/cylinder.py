@@ -120,12 +120,18 @@ def _snapshot_cache(run: fom.CylinderRun) -> Path:
 
 def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print, n_jobs: int | None = None
                      ) -> tuple[TrajectorySet, list, bool]:
-    """Run (or reuse) the OpenFOAM cases and read their snapshots (cached per case)."""
+    """Run (or reuse) the OpenFOAM cases and read their snapshots (cached per case).
+
+    A study whose ``param_names`` are ``("Re", "alpha")`` (:mod:`dualest.experiments.cylinder2p`) has
+    ``(Re, alpha)`` pairs as parameters: one case per pair, and the data's params ``(n, 2)``."""
     if not fom.openfoam_available():
         raise MissingDependencyError(fom.install_hint())
     workdir = Path(cache_dir) / "cylinder"
     t0 = _time.perf_counter()
-    runs = fom.simulate_cylinder(study.fom, study.all_params, workdir, n_jobs=n_jobs)
+    names = getattr(study, "param_names", ("Re",))
+    pts = np.asarray(study.all_params, dtype=float).reshape(len(study.all_params), len(names))
+    runs = fom.simulate_cylinder(study.fom, pts[:, 0], workdir, n_jobs=n_jobs,
+                                 alpha=pts[:, 1] if len(names) == 2 else 0.0)
     all_cached = all(r.cached for r in runs)
     log(f"OpenFOAM cases ready in {_time.perf_counter() - t0:.1f} s ({'all cached' if all_cached else 'ran'})")
     Z, xy = [], None
@@ -150,10 +156,11 @@ def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print, n_jobs: i
     n = min(z.shape[0] for z in Z)
     data = TrajectorySet(
         np.stack([z[:n] for z in Z]).astype(np.float64),
-        np.array(study.all_params),
+        pts[:, 0] if len(names) == 1 else pts,
         study.fom.sample_interval,
         {"cell_centres": np.asarray(xy)},
-        {"fom": asdict(study.fom), "params": list(study.all_params)},
+        {"fom": asdict(study.fom), "params": pts.tolist() if len(names) > 1 else list(study.all_params)},
+        **({"param_names": tuple(names)} if len(names) > 1 else {}),
     )
     return data, runs, all_cached
 
@@ -203,22 +210,26 @@ def sensor_xy(sensors_indices, xy: np.ndarray) -> list[tuple[float, float]]:
 
 
 def split(study: CylinderStudy, data: TrajectorySet, runs):
+    """Training windows and reference runs: ``runs`` are the cases of ``data``'s trajectories, in order; the
+    parameters a float (Re) or a tuple (Re, alpha) each."""
     from ..data import References
+    from .burgers import _p_key
 
-    p_index = {float(p): i for i, p in enumerate(data.params)}
-    train = data.select([p_index[float(p)] for p in study.train_params])
+    p_index = {_p_key(p): i for i, p in enumerate(data.params)}
+    train = data.select([p_index[_p_key(p)] for p in study.train_params])
     train = train.window(study.train_start, train.n_time - study.train_start)
-    periods = {float(r.Re): 1.0 / (r.strouhal * study.fom.sample_interval) for r in runs}
+    periods = {_p_key(p): 1.0 / (r.strouhal * study.fom.sample_interval) for p, r in zip(data.params, runs)}
     offsets = {
-        p: [int(round(j * periods[float(p)] / study.n_initial_conditions)) for j in range(study.n_initial_conditions)]
+        _p_key(p): [int(round(j * periods[_p_key(p)] / study.n_initial_conditions))
+                    for j in range(study.n_initial_conditions)]
         for p in study.all_params
     }
     max_off = max(max(o) for o in offsets.values())
     n_steps = data.n_time - max_off
     run_traj, starts, ics = [], [], []
     for p in study.all_params:
-        for j, off in enumerate(offsets[p]):
-            run_traj.append(p_index[float(p)])
+        for j, off in enumerate(offsets[_p_key(p)]):
+            run_traj.append(p_index[_p_key(p)])
             starts.append(off)
             ics.append(j)
     return train, References(data.snapshots, data.params, np.array(run_traj), np.array(starts), np.array(ics), n_steps)
@@ -246,16 +257,35 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
     series = res.series
     series["cell_x"] = (("cell",), xy[:, 0])
     series["cell_y"] = (("cell",), xy[:, 1])
-    fom_rows = [
-        {k: v for k, v in r.to_json().items() if k != "snapshot_times"} | {"strouhal_error": r.strouhal_error}
-        for r in runs
-    ]
     return st.finish_study(
         study, out, res, series, t_start=t_start, data_s=t_data, data_cached=cached,
         figures_fn=plots.cylinder_figures if figures else None,
         summary_fn=lambda results: summary_markdown(study, results, data),
-        extra={"full_order_model": fom_rows, "sensor_points": points}, engine=engine, log=log,
+        extra={"full_order_model": fom_rows(runs), "sensor_points": points}, engine=engine, log=log,
     )
+
+
+def fom_rows(runs) -> list[dict]:
+    """The results' ``full_order_model`` entries: each case's run record (no snapshot times) and St error."""
+    return [{k: v for k, v in r.to_json().items() if k != "snapshot_times"} | {"strouhal_error": r.strouhal_error}
+            for r in runs]
+
+
+def fom_markdown(rows: list[dict]) -> str:
+    """summary.md's validation table of the OpenFOAM cases (St against Williamson's fit for the fixed cylinder;
+    with an alpha column where a case rotates, when the difference is the rotation's effect)."""
+    rotating = any(r.get("alpha", 0.0) for r in rows)
+    a_head, a_rule = ("alpha | ", "---|") if rotating else ("", "")
+    lines = ["", "## Full-order model validation (Strouhal number vs Williamson 1989)", "",
+             f"| Re | {a_head}St (lift) | Williamson | error | settled at t | OpenFOAM wall time |",
+             f"|---|{a_rule}---|---|---|---|---|"]
+    for r in rows:
+        a = f"{r.get('alpha', 0.0):g} | " if rotating else ""
+        lines.append(
+            f"| {r['Re']:g} | {a}{r['strouhal']:.4f} | {r['williamson']:.4f} | {100 * r['strouhal_error']:+.2f}% | "
+            f"{r['settled_time']:.1f} | {r['wall_time_s']:.0f} s |"
+        )
+    return "\n".join(lines) + "\n"
 
 
 def harmonic_errors(angles, strouhal: float, sample_interval: float, n: int = 3) -> list[float]:
@@ -353,14 +383,7 @@ def summary_markdown(study: CylinderStudy, results: dict, data: TrajectorySet) -
         )
     text = generic(study, results, title=f"Cylinder study: `{study.name}`", description=description, label="Re")
     text += frequency_markdown(results, f.sample_interval)
-    lines = ["", "## Full-order model validation (Strouhal number vs Williamson 1989)", "",
-             "| Re | St (lift) | Williamson | error | settled at t | OpenFOAM wall time |", "|---|---|---|---|---|---|"]
-    for r in results["full_order_model"]:
-        lines.append(
-            f"| {r['Re']:g} | {r['strouhal']:.4f} | {r['williamson']:.4f} | {100 * r['strouhal_error']:+.2f}% | "
-            f"{r['settled_time']:.1f} | {r['wall_time_s']:.0f} s |"
-        )
-    return text + "\n".join(lines) + "\n"
+    return text + fom_markdown(results["full_order_model"])
 
 
 # ------------------------------------------------------------------ ablation variants

@@ -31,6 +31,17 @@ def measurements(refs: References, sensors: PointSensors, std: float, seed: int,
     return np.stack(ys)
 
 
+def _p_value(p):
+    """A parameter value as JSON: a float, or a list of floats (a vector parameter)."""
+    a = np.asarray(p, dtype=float)
+    return float(a) if a.ndim == 0 else a.tolist()
+
+
+def _p_text(p, fmt: str = "g") -> str:
+    """A parameter value (a float or a list) as text: ``60`` or ``(60, 0.25)``."""
+    return format(p, fmt) if np.ndim(p) == 0 else "(" + ", ".join(format(v, fmt) for v in p) + ")"
+
+
 def noise_draw_robustness(
     fp, specs, refs: References, sensors: PointSensors, stats: ReferenceStats, *, noise_std: float, seed: int,
     n_draws: int, test_params: Sequence[float], min_ratio: float, engine: str,
@@ -45,10 +56,12 @@ def noise_draw_robustness(
     The errors come from ``stats`` (:func:`dualest.pipeline.reference_stats` of ``refs``: formed once
     for all draws, with the reconstruction lifts if any); the draws run on the study's engine.
     """
-    p_vals = [float(p) for p in test_params]
+    p_vals = [_p_value(p) for p in test_params]
+    P = np.asarray(refs.p, dtype=float).reshape(refs.n_runs, -1)
+    at = [np.all(np.isclose(P, np.ravel(p)), axis=1) for p in p_vals]  # the runs at each test value
     names = ["rrom-kf", *ADAPTIVE_IDS, "known-p-kf"]
     err = {n: [] for n in names}  # per draw: (n_p,) second-half mean over ICs
-    perr = {n: [] for n in ADAPTIVE_IDS}  # per draw: (n_p,) max |p_final - p|
+    perr = {n: [] for n in ADAPTIVE_IDS}  # per draw: (n_p,) or (n_p, d) max |p_final - p| (per component)
     pcov = {n: [] for n in ADAPTIVE_IDS}  # per draw: (n_p,) second-half coverage of the 95% interval
     for d in range(n_draws):
         ys = measurements(refs, sensors, noise_std, seed, draw=d)
@@ -56,12 +69,14 @@ def noise_draw_robustness(
         errs = estimate_errors(stats, estimates)
         for n in names:
             h = metrics.time_average(errs[n], "second_half")
-            err[n].append([h[refs.p == p].mean() for p in p_vals])
+            err[n].append([h[m].mean() for m in at])
         for n in ADAPTIVE_IDS:
             pf = estimates[n].p[:, -1]
-            perr[n].append([np.abs(pf[refs.p == p] - p).max() for p in p_vals])
-            cov = metrics.interval_coverage(estimates[n].p, estimates[n].p_var, refs.p)
-            pcov[n].append([cov[refs.p == p].mean() for p in p_vals])
+            perr[n].append([np.abs(pf[m] - p).max(axis=0) for p, m in zip(p_vals, at)])
+            cov = metrics.interval_coverage(estimates[n].p, estimates[n].p_var, refs.p) if P.shape[1] == 1 else \
+                metrics.interval_coverage(np.moveaxis(estimates[n].p, -1, 1), np.moveaxis(estimates[n].p_var, -1, 1),
+                                          P).mean(axis=1)  # a vector: the mean coverage of its components
+            pcov[n].append([cov[m].mean() for m in at])
     err = {n: np.asarray(v) for n, v in err.items()}
     rob = err["rrom-kf"]
     rows = []
@@ -80,11 +95,11 @@ def noise_draw_robustness(
                 "fraction_ratio_ok": float(np.mean(ratio[:, j] >= min_ratio)),
             }
             if n in perr:
-                row["p_final_abs_error_max"] = float(np.max(np.asarray(perr[n])[:, j]))
+                row["p_final_abs_error_max"] = _p_value(np.max(np.asarray(perr[n])[:, j], axis=0))
                 row["p_coverage_95"] = float(np.mean(np.asarray(pcov[n])[:, j]))
             rows.append(row)
     return {"n_draws": n_draws, "rows": rows,
-            "rrom_error_pooled": {f"{p:g}": float(v) for p, v in zip(p_vals, rob.mean(0))},
+            "rrom_error_pooled": {_p_text(p): float(v) for p, v in zip(p_vals, rob.mean(0))},
             "p_coverage_95_pooled": {n: float(np.mean(pcov[n])) for n in ADAPTIVE_IDS}}
 
 
@@ -100,9 +115,9 @@ def robustness_markdown(rob: dict, min_ratio: float, label: str = "p") -> list[s
          f"| estimator | {label} | pooled ratio | min / median / max over draws | draws >= {min_ratio:g}x | "
          f"max abs {label} error | coverage |", "|---|---|---|---|---|---|---|"]
     for r in rob["rows"]:
-        pe = f"{r['p_final_abs_error_max']:.2f}" if "p_final_abs_error_max" in r else "(known)"
+        pe = _p_text(r["p_final_abs_error_max"], ".3g") if "p_final_abs_error_max" in r else "(known)"
         cv = f"{100 * r['p_coverage_95']:.0f}%" if "p_coverage_95" in r else ""
-        L.append(f"| {LABELS[r['estimator']]} | {r['p']:g} | {r['ratio_pooled']:.1f} | {r['ratio_min']:.1f} / "
+        L.append(f"| {LABELS[r['estimator']]} | {_p_text(r['p'])} | {r['ratio_pooled']:.1f} | {r['ratio_min']:.1f} / "
                  f"{r['ratio_median']:.1f} / {r['ratio_max']:.1f} | {r['fraction_ratio_ok']:.0%} | {pe} | {cv} |")
     if "p_coverage_95_pooled" in rob:
         L += ["", "Coverage of the 95% interval pooled over the test values, initial conditions and draws: " + "; ".join(

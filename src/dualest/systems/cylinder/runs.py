@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ...errors import NotSettledError, RunTooShortError
+from ...errors import ConfigError, NotSettledError, RunTooShortError
 from .case import case_name, make_case
 from .config import MARKER_NAME, CylinderConfig, check_rotation_rate, config_hash, mesh_cell_count
 from .foam import _time_dirs, extend_case, run_case
@@ -183,7 +183,7 @@ def simulate_cylinder(
     Re_values: Sequence[float],
     workdir: str | os.PathLike[str],
     *,
-    alpha: float = 0.0,
+    alpha: float | Sequence[float] = 0.0,
     n_jobs: int | None = None,
     nice: int | None = 19,
     force: bool = False,
@@ -206,12 +206,19 @@ def simulate_cylinder(
     that ends before its transient settles or before ``cfg.n_snapshots``
     snapshots follow it is continued (:func:`extend_case`) up to
     ``max_end_time`` (default ``3 * cfg.end_time``).  ``alpha`` is the
-    cylinder's rotation rate, the same for every run
-    (:func:`~dualest.systems.cylinder.case.make_case`; a bad one raises
-    :class:`~dualest.errors.ConfigError` before anything runs).
+    cylinder's rotation rate, the same for every run or one per Re value
+    (:func:`~dualest.systems.cylinder.case.make_case`; a bad one, or a
+    sequence of another length, raises :class:`~dualest.errors.ConfigError`
+    before anything runs).
     """
-    alpha = check_rotation_rate(alpha)
-    return _simulate_points(cfg, [(float(r), alpha) for r in Re_values], workdir, n_jobs=n_jobs,
+    Re_values = [float(r) for r in Re_values]
+    if isinstance(alpha, Sequence) or isinstance(alpha, np.ndarray):
+        alphas = [check_rotation_rate(a) for a in alpha]
+        if len(alphas) != len(Re_values):
+            raise ConfigError(f"alpha: {len(alphas)} rotation rates for {len(Re_values)} Re values")
+    else:
+        alphas = [check_rotation_rate(alpha)] * len(Re_values)
+    return _simulate_points(cfg, list(zip(Re_values, alphas)), workdir, n_jobs=n_jobs,
                             nice=nice, force=force, prune=prune, progress=progress,
                             max_end_time=max_end_time)
 

@@ -1,0 +1,246 @@
+"""Two unknown parameters of the cylinder flow at once: the Reynolds number and the rotation rate
+(issue 17, ``dualest reproduce cylinder-2p``).
+
+``p = (Re, alpha)``, ``alpha = Omega D / (2 U)`` the cylinder's rotation rate (OpenFOAM's
+``rotatingWallVelocity`` on the wall, :mod:`dualest.systems.cylinder`).  On the CI mesh (measured in
+``docs/cylinder_rotation.md``) alpha shows mostly in the mean lift (about -2.4 alpha, the wake's mean
+deflection) and little in the Strouhal number, and shedding persists over ``0 <= alpha <= 0.5``, the range
+used here.  Training on a tensor grid of both (Re in {60, 80, 100}, alpha in {0, 0.25, 0.5}, one
+OpenFOAM case each, cached), tests at points inside the grid's cells, off every grid line; each test
+point from ``n_initial_conditions`` phases of its shedding cycle, as in the one-parameter study
+(:mod:`dualest.experiments.cylinder`, whose data loading, D-optimal sensors and split this study shares).
+
+The model and filters are those of :mod:`dualest.experiments.burgers2p` (the recommended preset for a
+vector parameter: multilinear weights, the bilinear joint fit with its ridge by the leave-one-out
+one-step error, POD reconstruction), and so is the scoring (:func:`~dualest.experiments.burgers2p.run_vector_study`).
+
+Targets (the issue's): at every test point, for each adaptive filter, ``|Re_hat - Re| <= re_tol`` (1) and
+``|alpha_hat - alpha| <= alpha_tol`` (0.05) of alpha's range at the final step (worst initial condition,
+the study's own noise draw), and the relative MSE (second half) at least
+``expected_min_error_ratio`` (3x) below rROM-KF's, pooled over ``noise_draws`` (10) draws of the sensor
+noise.  Identifiability per component: the Cramér-Rao bound of each component from the Fisher information
+of the known-p KF's likelihood at the true p, and the correlation of the two components' errors it implies.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import ClassVar
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..systems import cylinder as fom
+from ..tuning import Recipe
+from .burgers2p import check_grid, claim_met, for_vector, run_vector_study, vector_recommended
+from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, sensor_xy, sensors_for, split
+
+RE_GRID = (60.0, 80.0, 100.0)
+ALPHA_GRID = (0.0, 0.25, 0.5)
+TEST_POINTS = ((70.0, 0.125), (90.0, 0.375))
+
+
+@dataclass(frozen=True)
+class Cylinder2pStudy(CylinderStudy):
+    """Config of the two-parameter cylinder study: ``train_params`` and ``test_params`` are ``(Re, alpha)`` pairs;
+    ``re_tol`` is the target on the final |Re_hat - Re|, ``alpha_tol`` that on |alpha_hat - alpha| as a fraction of
+    alpha's training range."""
+
+    name: str = "cylinder-2p"
+    train_params: tuple = tuple((r, a) for r in RE_GRID for a in ALPHA_GRID)
+    test_params: tuple = TEST_POINTS
+    recipe: Recipe = field(default_factory=vector_recommended)
+    re_tol: float = 1.0
+    alpha_tol: float = 0.05
+    expected_max_known_p_ratio: float | None = None
+    param_names: ClassVar[tuple[str, ...]] = ("Re", "alpha")
+
+    def __post_init__(self):
+        for what in ("train_params", "test_params"):
+            pts = np.asarray(getattr(self, what), dtype=float)
+            if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(pts[:, 0] > 0):
+                raise ConfigError(f"{what} must be (Re, alpha) pairs with Re > 0, got {getattr(self, what)}")
+            for a in pts[:, 1]:
+                fom.check_rotation_rate(float(a))
+        check_grid(self.train_params, self.test_params, self.param_names)
+        for name in ("n_initial_conditions", "rank", "n_sensors", "noise_draws"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.rank > self.fom.n_snapshots - 1 - self.train_start:
+            raise ConfigError(f"rank must be in [1, {self.fom.n_snapshots - 1 - self.train_start}], got {self.rank}")
+        if not self.noise_std > 0:
+            raise ConfigError(f"noise_std must be positive, got {self.noise_std}")
+        if not (self.re_tol > 0 and self.alpha_tol > 0):
+            raise ConfigError(f"re_tol and alpha_tol must be positive, got {self.re_tol}, {self.alpha_tol}")
+        if isinstance(self.sensor_points, str) and self.sensor_points != "d-optimal":
+            raise ConfigError(f"sensor_points must be 'd-optimal' or a tuple of (x, y) points, got {self.sensor_points!r}")
+        if not isinstance(self.recipe, Recipe):
+            raise ConfigError(f"recipe must be a dualest.tuning.Recipe, got {self.recipe!r}")
+        object.__setattr__(self, "recipe", for_vector(self.recipe))
+
+    @property
+    def p_range(self) -> np.ndarray:
+        """``(2,)``: each component's training range (hi - lo)."""
+        train = np.asarray(self.train_params, dtype=float)
+        return train.max(axis=0) - train.min(axis=0)
+
+    @property
+    def tol_over_range(self) -> np.ndarray:
+        """The parameter targets per component in units of its range: ``(re_tol / Re range, alpha_tol)``."""
+        return np.array([self.re_tol / self.p_range[0], self.alpha_tol])
+
+    @classmethod
+    def quick(cls) -> "Cylinder2pStudy":
+        """CI size: the ~5,000-cell mesh (81 snapshots a case), the 3 x 3 grid, one test point, short windows."""
+        return cls(name="cylinder-2p-quick", fom=fom.CylinderConfig.ci(), test_params=((70.0, 0.125),),
+                   n_initial_conditions=2, noise_draws=2, rank=10)
+
+
+def run(study: Cylinder2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="jax",
+        n_jobs=None) -> dict:
+    """Regenerate the two-parameter cylinder study into ``out`` (OpenFOAM cases under ``cache_dir/cylinder``)."""
+    from ..study import prepare_out_dir
+
+    if cache_dir is None:
+        raise ConfigError("the cylinder study needs a cache folder for its OpenFOAM cases (omit --no-cache)")
+    if engine != "jax":
+        log("a vector parameter runs on the JAX engine")
+    t_start = _time.perf_counter()
+    out = prepare_out_dir(Path(out), overwrite)
+    t0 = _time.perf_counter()
+    data, runs, cached = load_or_generate(study, Path(cache_dir), log, n_jobs)
+    return run_on_data(study, out, data, runs, t_start=t_start, data_s=_time.perf_counter() - t0,
+                       data_cached=cached, log=log, figures=figures)
+
+
+def run_on_data(study: Cylinder2pStudy, out: Path, data, runs, *, t_start: float, data_s: float, data_cached: bool,
+                log=print, figures: bool = True) -> dict:
+    """The study on its data (:func:`~dualest.experiments.cylinder.load_or_generate`'s ``data`` with params
+    ``(n, 2)`` and the cases ``runs`` of its trajectories, in order; anything with their fields will do)."""
+    log(f"data: {data.n_traj} (Re, alpha) x {data.n_time} snapshots x {data.n_space} values")
+    train, refs = split(study, data, runs)
+    xy = data.coords["cell_centres"]
+    rows = fom_rows(runs)
+    return run_vector_study(
+        study, out, train, refs, sensors_for(study, xy, train), t_start=t_start, data_s=data_s,
+        data_cached=data_cached, log=log, figures=figures, tol=study.tol_over_range,
+        summary_fn=lambda results: summary_markdown(study, results, data),
+        extra=lambda sensors: {"full_order_model": rows, "sensor_points": sensor_xy(sensors.indices, xy)},
+    )
+
+
+def _pt(p) -> str:
+    return f"({p[0]:g}, {p[1]:g})"
+
+
+def shortfalls(study: Cylinder2pStudy, results: dict) -> list[str]:
+    """For each claim that misses a target, what was measured that says why: the Cramér-Rao std of a missed
+    component against its tolerance (the sensors' information), the filter's own final std (does it know it
+    missed?), and the known-p KF's ratio to rROM-KF (the model's ceiling for the state error)."""
+    from ..estimators.spec import LABELS
+
+    ident = {tuple(r["p"]): r for r in results["identifiability"]["per_point"]}
+    rows = {(r["estimator"], tuple(r["p"])): r for r in results["rows"]}
+    rob = {(r["estimator"], tuple(r["p"])): r for r in (results.get("noise_draw_robustness") or {}).get("rows", [])}
+    rng = study.p_range
+    out = []
+    for c in results["claims"]:
+        if claim_met(c):
+            continue
+        key = tuple(c["p"])
+        why = []
+        if not c["param_ok"]:
+            crb = np.asarray(ident[key]["crb_std_over_range"])
+            std = np.asarray(rows[(c["estimator"], key)]["p_final_std_over_range_mean"])
+            for j, name in enumerate(study.param_names):
+                e, tol = c["p_final_error_over_range"][j], c["p_tol_over_range"][j]
+                if e <= tol:
+                    continue
+                note = (f"{name}: final error {e * rng[j]:.3g} (> {tol * rng[j]:.3g}); Cramér-Rao std "
+                        f"{crb[j] * rng[j]:.3g}")
+                note += (" — the readings hold too little information on it for the target" if crb[j] > tol / 2
+                         else " — the readings hold the information, the filter does not reach it")
+                note += f"; the filter's own final std {std[j] * rng[j]:.3g}"
+                note += " (it reports its miss)" if e < 2.5 * std[j] else " (it is overconfident)"
+                why.append(note)
+        if not c["ratio_ok"]:
+            ratio = c.get("rel_mse_ratio_vs_rrom_pooled", c["rel_mse_ratio_vs_rrom"])
+            known = rob.get(("known-p-kf", key), {}).get("ratio_pooled")
+            why.append(f"state error only {ratio:.2f}x below rROM-KF" + (
+                f"; the known-p KF (true p in the same model) reaches {known:.2f}x" if known is not None else "")
+                + (" — the model's ceiling is below the target" if known is not None and known < study.expected_min_error_ratio
+                   else " — the parameter estimate costs the difference" if known is not None else ""))
+        out.append(f"- {LABELS[c['estimator']]} at {_pt(key)}: " + "; ".join(why) + ".")
+    return out
+
+
+def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
+    """The study's summary: what was run, the targets per test point, where they are missed and why, identifiability
+    per component, the noise-draw robustness and the OpenFOAM cases."""
+    from ..estimators.spec import LABELS
+    from ..study.robustness import robustness_markdown
+
+    f = study.fom
+    Re_ax = sorted({p[0] for p in study.train_params})
+    a_ax = sorted({p[1] for p in study.train_params})
+    fit = results["rom"]["polytopic_fit"]
+    rng = study.p_range
+    lines = [f"# Two-parameter cylinder study: `{study.name}`", "",
+             f"2D flow past a rotating cylinder (OpenFOAM {f.solver}, dt = {f.dt}), {data.n_space // 2} cells, state = "
+             f"both velocity components ({data.n_space} values); p = (Re, alpha), alpha = Omega D / (2 U). Training on "
+             f"the {len(Re_ax)} x {len(a_ax)} grid Re = {Re_ax} x alpha = {a_ax} ({data.n_time} post-transient "
+             f"snapshots every {f.sample_interval} each), test points {[_pt(p) for p in study.test_params]}; "
+             f"r = {study.rank}; {len(results['sensor_points'])} wake sensors at {results['sensor_points']}"
+             + (" (greedy Bayesian D-optimal design on the training POD coefficients)" if isinstance(study.sensor_points, str) else "")
+             + f" measuring both components, noise std {study.noise_std}; {study.n_initial_conditions} initial "
+             "conditions (phases of the shedding cycle) per test point. Model: multilinear weights, bilinear joint fit "
+             f"(ridge {fit.get('ridge', float('nan')):.3g} by leave-one-out), the recommended filters, POD "
+             "reconstruction; JAX engine. Estimates start at the grid's centre.", "",
+             f"Targets: final |Re_hat - Re| <= {study.re_tol:g} and |alpha_hat - alpha| <= {study.alpha_tol:g} of "
+             f"alpha's range (= {study.alpha_tol * rng[1]:.3g}), worst initial condition, the study's noise draw; "
+             f"relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF, pooled over "
+             f"{study.noise_draws} noise draws.", "",
+             "| estimator | test (Re, alpha) | abs Re error (worst) | abs alpha error (worst) | rROM-KF / estimator "
+             "(pooled) | (draw 0) | estimator / known-p KF | met |", "|---|---|---|---|---|---|---|---|"]
+    for c in results["claims"]:
+        e = c["p_final_abs_error"]
+        lines.append(f"| {LABELS[c['estimator']]} | {_pt(c['p'])} | {e[0]:.3g} | {e[1]:.3g} | "
+                     f"{c.get('rel_mse_ratio_vs_rrom_pooled', float('nan')):.2f} | {c['rel_mse_ratio_vs_rrom']:.2f} | "
+                     f"{c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if claim_met(c) else 'NO'} |")
+    met = sum(map(claim_met, results["claims"]))
+    lines += ["", f"{met} of {len(results['claims'])} targets met "
+              f"(parameter: {sum(c['param_ok'] for c in results['claims'])}, state error: "
+              f"{sum(c['ratio_ok'] for c in results['claims'])})."]
+    short = shortfalls(study, results)
+    if short:
+        lines += ["", "## Where it falls short, and what was measured that says why", "", *short]
+    lines += ["", "## Per component", "", "Final estimate's absolute error (worst initial condition) and the filter's own "
+              "final std (mean over the initial conditions).", "",
+              "| test (Re, alpha) | estimator | Re error | alpha error | Re std | alpha std |", "|---|---|---|---|---|---|"]
+    for r in results["rows"]:
+        if "p_final_error_over_range_max" in r:
+            e = np.asarray(r["p_final_error_over_range_max"]) * rng
+            s = np.asarray(r["p_final_std_over_range_mean"]) * rng
+            lines.append(f"| {_pt(r['p'])} | {LABELS[r['estimator']]} | {e[0]:.3g} | {e[1]:.3g} | {s[0]:.3g} | "
+                         f"{s[1]:.3g} |")
+    lines += ["", "## Identifiability per component", "",
+              "The Cramér-Rao standard deviation of each component from the known-p KF's Fisher information at the true "
+              "p over the reference window (median over the initial conditions; absolute, and in units of the range), "
+              "and the correlation of the two components' errors it implies (near +-1: the sensors see one "
+              "combination of Re and alpha).", "",
+              "| test (Re, alpha) | Re CRB std | alpha CRB std | Re / range | alpha / range | correlation |",
+              "|---|---|---|---|---|---|"]
+    for r in results["identifiability"]["per_point"]:
+        s = np.asarray(r["crb_std_over_range"])
+        lines.append(f"| {_pt(r['p'])} | {s[0] * rng[0]:.3g} | {s[1] * rng[1]:.3g} | {s[0]:.2e} | {s[1]:.2e} | "
+                     f"{r['correlation']:+.2f} |")
+    if "noise_draw_robustness" in results:
+        lines += robustness_markdown(results["noise_draw_robustness"], study.expected_min_error_ratio,
+                                     label="p")
+    t = results["timings"]
+    text = "\n".join(lines) + "\n" + fom_markdown(results["full_order_model"])
+    return text + (f"\nTimings: data {t['data_s']:.1f} s ({'cache' if t['data_cached'] else 'simulated'}), fit "
+                   f"{t['fit_s']:.1f} s, estimators {t['estimators_s']:.1f} s, noise draws "
+                   f"{t.get('noise_draws_s', 0.0):.1f} s, total {t['total_s']:.1f} s.\n")
