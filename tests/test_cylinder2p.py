@@ -20,8 +20,8 @@ from dualest.experiments import REGISTRY
 from dualest.experiments.cylinder2p import Cylinder2pStudy, run_on_data
 from dualest.systems import cylinder as fom
 
-GRID = tuple((r, a) for r in (60.0, 80.0, 100.0) for a in (0.0, 0.25, 0.5))
-TESTS = ((70.0, 0.125), (90.0, 0.375))
+GRID = tuple((r, a) for r in (60.0, 80.0, 100.0) for a in (0.0, 0.5))  # the study's default grid
+TESTS = ((70.0, 0.25), (90.0, 0.125))
 
 
 def _wake(p, xy, n_time, dt, alpha_effect=1.0):
@@ -66,10 +66,10 @@ def _study(**kw):
 def test_config_refuses_what_it_cannot_run():
     with pytest.raises(ConfigError, match="tensor grid"):
         Cylinder2pStudy(train_params=GRID[:-1])
-    with pytest.raises(ConfigError, match="3 values"):
-        Cylinder2pStudy(train_params=tuple((r, a) for r in (60.0, 80.0, 100.0) for a in (0.0, 0.5)))
+    with pytest.raises(ConfigError, match="3 values in a component"):
+        Cylinder2pStudy(train_params=tuple((r, a) for r in (60.0, 100.0) for a in (0.0, 0.5)), test_params=((70, 0.2),))
     with pytest.raises(ConfigError, match="repeat"):
-        Cylinder2pStudy(test_params=((80.0, 0.25),))
+        Cylinder2pStudy(test_params=((80.0, 0.5),))
     with pytest.raises(ConfigError, match="inside"):
         Cylinder2pStudy(test_params=((110.0, 0.25),))
     with pytest.raises(ConfigError, match="alpha"):
@@ -79,11 +79,19 @@ def test_config_refuses_what_it_cannot_run():
     with pytest.raises(ConfigError, match="re_tol"):
         Cylinder2pStudy(re_tol=0.0)
     s = Cylinder2pStudy()
-    assert s.fom == fom.CylinderConfig.production() and len(s.all_params) == 11
+    assert s.fom == fom.CylinderConfig.production() and len(s.all_params) == 7
     np.testing.assert_allclose(s.tol_over_range, [1 / 40, 0.05])  # |dRe| <= 1 of 40; 5% of alpha's range
     q = REGISTRY["cylinder-2p"].quick()
     assert q.fom == fom.CylinderConfig.ci() and q.name == "cylinder-2p-quick"
     assert REGISTRY["cylinder-2p"].param_label == "Re"
+
+
+def test_leave_one_out_holds_out_the_nodes_inside_the_range_of_a_component_with_three_values():
+    from dualest.rom.joint import training_nodes
+
+    assert training_nodes(np.array(GRID)).interior.tolist() == [2, 3]  # (80, 0) and (80, 0.5)
+    assert training_nodes(np.array([[a, b] for a in (0, 1) for b in (0, 1)])).interior.size == 0
+    assert training_nodes(np.array([0.0, 1.0])).interior.size == 0
 
 
 def test_simulate_cylinder_checks_one_alpha_per_re_before_running(tmp_path):
@@ -102,20 +110,21 @@ def test_study_end_to_end_on_a_synthetic_wake(tmp_path):
     for name in ("error_vs_time", "param_plane", "param_vs_time"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 1000
     text = (out / "summary.md").read_text()
-    assert "| apROM-jKF | (70, 0.125) |" in text and "Identifiability per component" in text
+    assert "| apROM-jKF | (70, 0.25) |" in text and "Identifiability per component" in text
     rob = {(r["estimator"], tuple(r["p"])): r for r in res["noise_draw_robustness"]["rows"]}
+    ident = {tuple(r["p"]): r for r in res["identifiability"]["per_point"]}
     assert len(res["claims"]) == len(ADAPTIVE_IDS) * len(TESTS)
     for c in res["claims"]:
         key = tuple(c["p"])
-        # the truth of the synthetic flow is found in both components (the prior's std: 11.5 and 0.14)
-        assert c["p_final_abs_error"][0] < 1.0 and c["p_final_abs_error"][1] < 0.05, c
+        crb = np.asarray(ident[key]["crb_std_over_range"]) * [40, 0.5]
+        assert np.all((crb > 0) & (crb < [2.0, 0.01])), crb  # both components informed by the readings
+        # the truth of the synthetic flow is found in both components, to within a few Cramér-Rao stds (the
+        # estimates start 10 from Re and 0.125 or 0.25 from alpha)
+        assert np.all(np.asarray(c["p_final_abs_error"]) < 5 * crb), (c, crb)
         np.testing.assert_allclose(c["p_final_abs_error"], np.asarray(c["p_final_error_over_range"]) * [40, 0.5])
         assert c["rel_mse_ratio_vs_rrom_pooled"] == rob[(c["estimator"], key)]["ratio_pooled"]
         assert c["ratio_ok"] == (c["rel_mse_ratio_vs_rrom_pooled"] >= 3.0)
         assert c["known_p_ok"] is None  # no known-p target in this study
-    ident = {tuple(r["p"]): r for r in res["identifiability"]["per_point"]}
-    for pt in TESTS:
-        assert all(0 < s < 0.05 for s in ident[pt]["crb_std_over_range"])
 
 
 def test_alpha_that_changes_nothing_is_reported_unidentifiable():

@@ -54,16 +54,17 @@ def for_vector(recipe: Recipe) -> Recipe:
     return replace(recipe, rom=replace(rom, ridge=ridge, coordinate=None))
 
 
-def check_grid(train_params, test_params, names) -> None:
-    """``train_params`` a full tensor grid of pairs (each once) with at least 3 values per component (an interior
-    node for the leave-one-out ridge), ``test_params`` off it and inside its bounds; :class:`ConfigError` if not."""
+def check_grid(train_params, test_params, names, min3: int = 2) -> None:
+    """``train_params`` a full tensor grid of pairs (each once) with at least 3 values in ``min3`` of its components
+    (an interior node for the leave-one-out ridge; :attr:`dualest.rom.joint.TrainingNodes.interior`), ``test_params``
+    off it and inside its bounds; :class:`ConfigError` if not."""
     train = np.asarray(train_params, dtype=float)
     axes = [np.unique(train[:, j]) for j in range(2)]
     if len(train) != len(axes[0]) * len(axes[1]) or len({tuple(v) for v in train}) != len(train):
         raise ConfigError(f"train_params must be a full tensor grid of ({', '.join(names)}), each pair once")
-    if min(len(a) for a in axes) < 3:
-        raise ConfigError("the training grid needs at least 3 values per component (an interior node for the "
-                          "leave-one-out ridge)")
+    if sum(len(a) >= 3 for a in axes) < min3:
+        raise ConfigError(f"the training grid needs at least 3 values in {'each component' if min3 == 2 else 'a component'} "
+                          "(an interior node for the leave-one-out ridge)")
     test = np.asarray(test_params, dtype=float)
     if {tuple(v) for v in test} & {tuple(v) for v in train}:
         raise ConfigError("test_params must not repeat training parameters")
@@ -142,8 +143,12 @@ def fisher_information(ad, weights, p_true, ys) -> np.ndarray:
 
 def identifiability(info: np.ndarray, p_range: np.ndarray) -> dict:
     """Per component, from Fisher informations ``(runs, d, d)``: the Cramér-Rao standard deviation in units of
-    the component's range (median over runs) and the correlation of the two components' errors it implies."""
-    cov = np.linalg.inv(info)
+    the component's range (median over runs) and the correlation of the two components' errors it implies.
+    A direction the readings do not inform at all (an eigenvalue of the information below 1e-12 of the largest, or
+    negative) gets that floor, so its component's bound comes out huge rather than a failed inverse."""
+    w, V = np.linalg.eigh(np.asarray(info, dtype=float))
+    w = np.maximum(w, 1e-12 * np.max(np.abs(w), axis=-1, keepdims=True))
+    cov = (V / w[..., None, :]) @ np.swapaxes(V, -1, -2)
     std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)) / np.asarray(p_range)
     corr = cov[:, 0, 1] / np.sqrt(cov[:, 0, 0] * cov[:, 1, 1])
     return {"crb_std_over_range": np.median(std, axis=0).tolist(), "correlation": float(np.median(corr))}

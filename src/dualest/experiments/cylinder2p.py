@@ -5,10 +5,15 @@
 ``rotatingWallVelocity`` on the wall, :mod:`dualest.systems.cylinder`).  On the CI mesh (measured in
 ``docs/cylinder_rotation.md``) alpha shows mostly in the mean lift (about -2.4 alpha, the wake's mean
 deflection) and little in the Strouhal number, and shedding persists over ``0 <= alpha <= 0.5``, the range
-used here.  Training on a tensor grid of both (Re in {60, 80, 100}, alpha in {0, 0.25, 0.5}, one
-OpenFOAM case each, cached), tests at points inside the grid's cells, off every grid line; each test
-point from ``n_initial_conditions`` phases of its shedding cycle, as in the one-parameter study
-(:mod:`dualest.experiments.cylinder`, whose data loading, D-optimal sensors and split this study shares).
+used here.  Training on a tensor grid of both (by default Re in {60, 80, 100} x alpha in {0, 0.5}, one
+OpenFOAM case each, cached), tests at points inside the grid's cells, off every grid line (by default the
+centre of one cell, (70, 0.25)); each test point from ``n_initial_conditions`` phases of its shedding
+cycle, as in the one-parameter study (:mod:`dualest.experiments.cylinder`, whose data loading, D-optimal
+sensors and split this study shares).  The default is smaller than the 3 x 3 grid with two test points
+first planned: a rotating production case took about 900 s of OpenFOAM on a shared two-core machine, and
+the nine cases did not fit the time there was; ``ALPHA_GRID_3`` and ``TEST_POINTS_3`` are that plan
+(``Cylinder2pStudy(train_params=..., test_params=...)``).  With two values of alpha, the ridge's
+leave-one-out holds out the nodes inside the Re range (:attr:`dualest.rom.joint.TrainingNodes.interior`).
 
 The model and filters are those of :mod:`dualest.experiments.burgers2p` (the recommended preset for a
 vector parameter: multilinear weights, the bilinear joint fit with its ridge by the leave-one-out
@@ -38,8 +43,10 @@ from .burgers2p import check_grid, claim_met, for_vector, run_vector_study, vect
 from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, sensor_xy, sensors_for, split
 
 RE_GRID = (60.0, 80.0, 100.0)
-ALPHA_GRID = (0.0, 0.25, 0.5)
-TEST_POINTS = ((70.0, 0.125), (90.0, 0.375))
+ALPHA_GRID = (0.0, 0.5)
+TEST_POINTS = ((70.0, 0.25),)
+ALPHA_GRID_3 = (0.0, 0.25, 0.5)
+TEST_POINTS_3 = ((70.0, 0.125), (90.0, 0.375))
 
 
 @dataclass(frozen=True)
@@ -64,7 +71,7 @@ class Cylinder2pStudy(CylinderStudy):
                 raise ConfigError(f"{what} must be (Re, alpha) pairs with Re > 0, got {getattr(self, what)}")
             for a in pts[:, 1]:
                 fom.check_rotation_rate(float(a))
-        check_grid(self.train_params, self.test_params, self.param_names)
+        check_grid(self.train_params, self.test_params, self.param_names, min3=1)
         for name in ("n_initial_conditions", "rank", "n_sensors", "noise_draws"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -93,9 +100,9 @@ class Cylinder2pStudy(CylinderStudy):
 
     @classmethod
     def quick(cls) -> "Cylinder2pStudy":
-        """CI size: the ~5,000-cell mesh (81 snapshots a case), the 3 x 3 grid, one test point, short windows."""
-        return cls(name="cylinder-2p-quick", fom=fom.CylinderConfig.ci(), test_params=((70.0, 0.125),),
-                   n_initial_conditions=2, noise_draws=2, rank=10)
+        """CI size: the ~5,000-cell mesh (81 snapshots a case), the default 3 x 2 grid and test point, short windows."""
+        return cls(name="cylinder-2p-quick", fom=fom.CylinderConfig.ci(), n_initial_conditions=2, noise_draws=2,
+                   rank=10)
 
 
 def run(study: Cylinder2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="jax",

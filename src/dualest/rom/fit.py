@@ -138,7 +138,7 @@ def leave_one_out_residual_cov(rom: PolytopicROM, trajectories, params=None) -> 
                         f"{np.asarray(rom.params).tolist()}")
     q = len(rom.params)
     if not len(nodes.interior):
-        raise DataError("leave-one-out residuals need at least three training parameters (in each component)")
+        raise DataError("leave-one-out residuals need at least three training parameters (in at least one component)")
     joint = (rom.fit_info or {}).get("local_fit") == "joint"
     Z = Z[nodes.order]
     params = np.asarray(params, dtype=float)[nodes.order]

@@ -44,8 +44,14 @@ class TrainingNodes(NamedTuple):
 
     @property
     def interior(self) -> np.ndarray:
-        """The nodes strictly inside the training range in every component (those leave-one-out holds out)."""
+        """The nodes strictly inside the training range in every component with at least three values (those
+        leave-one-out holds out; none if no component has three).  A component of a tensor grid with only two
+        values is spanned by its two ends whichever node is held out, so it leaves every node in."""
         v = self.values if self.values.ndim == 2 else self.values[:, None]
+        many = np.array([len(np.unique(v[:, j])) >= 3 for j in range(v.shape[1])])
+        if not many.any():
+            return np.zeros(0, dtype=int)
+        v = v[:, many]
         inside = (v > v.min(axis=0)) & (v < v.max(axis=0))
         return np.flatnonzero(inside.all(axis=1))
 
@@ -185,7 +191,7 @@ def fit_joint_operators(
             raise ConfigError(f"the joint fit chooses its ridge by one-step error; {ridge.criterion!r} is chosen by dualest.selection")
         if not len(nodes.interior):
             raise DataError(f"choosing the ridge by leave-one-out needs at least three training parameters (distinct "
-                            f"values; of each component of a vector parameter), got {q} nodes")
+                            f"values; of at least one component of a vector parameter), got {q} nodes")
         if degree == 0:
             lam = 0.0
         else:
