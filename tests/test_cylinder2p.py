@@ -107,7 +107,7 @@ def test_study_end_to_end_on_a_synthetic_wake(tmp_path):
     out.mkdir()
     res = run_on_data(study, out, data, runs, t_start=0.0, data_s=0.0, data_cached=True, log=lambda s: None)
     assert json.loads((out / "results.json").read_text())["study"] == "cylinder-2p-synthetic"
-    for name in ("error_vs_time", "param_plane", "param_vs_time"):
+    for name in ("flow_final", "error_vs_time", "param_plane", "param_vs_time"):
         assert (out / "figures" / f"{name}.png").stat().st_size > 1000
     text = (out / "summary.md").read_text()
     assert "| apROM-jKF | (70, 0.25) |" in text and "Identifiability per component" in text

@@ -161,7 +161,8 @@ def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
     import matplotlib.tri as mtri
 
     plt = _plt()
-    ps = _test_params(ds)
+    dim = "point" if "point" in ds["final_truth"].dims else "p"  # a two-parameter study's test points, or p's
+    ps = ds["point"].values if dim == "point" else _test_params(ds)
     ps = ps[np.linspace(0, len(ps) - 1, min(n_rows, len(ps))).round().astype(int)]
     x, y = ds["cell_x"].values, ds["cell_y"].values
     n = x.size
@@ -180,7 +181,8 @@ def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
         return np.hypot(v[:n], v[n:])[keep]
 
     for row, p in zip(axes, ps):
-        fields = [ds["final_truth"].sel(p=p).values] + [ds["final_estimate"].sel(filter=f, p=p).values for f in names]
+        fields = [ds["final_truth"].sel({dim: p}).values] + [ds["final_estimate"].sel({"filter": f, dim: p}).values
+                                                            for f in names]
         vmax = speed(fields[0]).max()
         for ax, title, f in zip(row, cols, fields):
             ax.tripcolor(tri, speed(f), shading="gouraud", vmin=0, vmax=vmax, cmap="viridis", rasterized=True)
@@ -191,7 +193,7 @@ def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
             ax.set_ylim(-4, 4)
             ax.set_xticks([])
             ax.set_yticks([])
-            ax.set_title(f"{title}, Re = {p:g}", fontsize=8)
+            ax.set_title(f"{title}, (Re, alpha) = {p}" if dim == "point" else f"{title}, Re = {p:g}", fontsize=8)
     return _save(fig, folder, "flow_final")
 
 
@@ -328,6 +330,11 @@ def param_components_vs_time(ds, folder: Path) -> list[Path]:
     axes[-1, 0].set_xlabel("t")
     axes[0, 0].legend(fontsize=6)
     return _save(fig, folder, "param_vs_time")
+
+
+def cylinder_2p_figures(series_path: Path, folder: Path) -> list[Path]:
+    """The two-parameter figures and the flow at the final time (:func:`cylinder_field`)."""
+    return _draw(series_path, folder, (cylinder_field, error_vs_time_2p, param_plane, param_components_vs_time))
 
 
 def two_param_figures(series_path: Path, folder: Path) -> list[Path]:

@@ -227,18 +227,20 @@ def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, 
 
 
 def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, data_s: float, data_cached: bool,
-                     log=print, figures: bool = True, summary_fn, tol=None, extra: dict | None = None) -> dict:
+                     log=print, figures: bool = True, summary_fn, tol=None, extra: dict | None = None,
+                     series_extra: dict | None = None, figures_fn=None) -> dict:
     """The body of a two-parameter study on its training set and reference runs: fit the ROMs, run the recipe's
     estimators on the JAX engine, score them (:func:`score`, with ``tol``; the ratio target pooled over
     ``study.noise_draws`` draws of the sensor noise when there are more than one), the identifiability at every
     test point, ``series.nc``, the figures (:func:`dualest.plots.two_param_figures`) and ``summary_fn(results)``.
     ``sensors``: a :class:`~dualest.sensors.PointSensors` or a function of the fitted models returning one
-    (a design on their POD basis); ``extra``: more entries of the results (a function of the sensors, or a dict)."""
+    (a design on their POD basis); ``extra``: more entries of the results (a function of the sensors, or a dict);
+    ``series_extra``: more variables of ``series.nc``; ``figures_fn(series_path, folder)`` replaces the figures."""
     import xarray as xr
 
     from .. import pipeline, plots
     from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
-    from ..evaluate.scoring import estimate_errors, reference_stats
+    from ..evaluate.scoring import estimate_errors, reconstruct, reference_stats
     from ..study.io import environment, write_results
     from ..study.robustness import measurements, noise_draw_robustness
 
@@ -285,8 +287,13 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     p_ids = [i for i in est_ids if i in ADAPTIVE_IDS + BASELINE_IDS]
     by_pt = [np.flatnonzero(np.all(np.isclose(refs.p, pt), axis=1)) for pt in tests]
     names = est_ids + ["lower bound"]
+    first = [int(r[0]) for r in by_pt]  # the first initial condition at each test point: its final state
     series = xr.Dataset(
         {
+            "final_truth": (("point", "space"), np.stack([refs.z(i)[-1] for i in first])),
+            "final_estimate": (("filter", "point", "space"),
+                               np.stack([reconstruct(U, e.x[first, -1]) for e in estimates.values()])),
+            "sensor_index": (("sensor",), np.asarray(sensors.indices)),
             "rel_mse_mean": (("estimator", "point", "time"),
                              np.stack([np.stack([errs[n][r].mean(axis=0) for r in by_pt]) for n in names])),
             "p_hat": (("adaptive", "point", "ic", "time", "component"),
@@ -297,6 +304,7 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
             "train_params": (("node", "component"), np.asarray(models.polytopic.params)),
         },
         coords={"estimator": [LABELS.get(n, n) for n in names], "adaptive": [LABELS[n] for n in p_ids],
+                "filter": [LABELS.get(n, n) for n in estimates],
                 "component": list(study.param_names), "time": np.arange(refs.n_steps) * train.dt,
                 "point": [f"({a:.3g}, {b:.3g})" for a, b in tests]},
     )
@@ -315,10 +323,12 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         "timings": {"data_s": data_s, "data_cached": data_cached, "fit_s": t_fit, "estimators_s": t_est,
                     **({"noise_draws_s": t_draws} if robustness is not None else {})},
     }
+    for k, v in (series_extra or {}).items():
+        series[k] = v
     write_results(out, results, series, "")
     if figures:
         t0 = _time.perf_counter()
-        plots.two_param_figures(out / "series.nc", out / "figures")
+        (figures_fn or plots.two_param_figures)(out / "series.nc", out / "figures")
         results["timings"]["figures_s"] = _time.perf_counter() - t0
     results["timings"]["total_s"] = _time.perf_counter() - t_start
     write_results(out, results, series, summary_fn(results))

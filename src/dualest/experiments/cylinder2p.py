@@ -126,6 +126,8 @@ def run_on_data(study: Cylinder2pStudy, out: Path, data, runs, *, t_start: float
                 log=print, figures: bool = True) -> dict:
     """The study on its data (:func:`~dualest.experiments.cylinder.load_or_generate`'s ``data`` with params
     ``(n, 2)`` and the cases ``runs`` of its trajectories, in order; anything with their fields will do)."""
+    from .. import plots
+
     log(f"data: {data.n_traj} (Re, alpha) x {data.n_time} snapshots x {data.n_space} values")
     train, refs = split(study, data, runs)
     xy = data.coords["cell_centres"]
@@ -135,6 +137,8 @@ def run_on_data(study: Cylinder2pStudy, out: Path, data, runs, *, t_start: float
         data_cached=data_cached, log=log, figures=figures, tol=study.tol_over_range,
         summary_fn=lambda results: summary_markdown(study, results, data),
         extra=lambda sensors: {"full_order_model": rows, "sensor_points": sensor_xy(sensors.indices, xy)},
+        series_extra={"cell_x": (("cell",), xy[:, 0]), "cell_y": (("cell",), xy[:, 1])},
+        figures_fn=plots.cylinder_2p_figures,
     )
 
 

@@ -115,7 +115,8 @@ def robustness_markdown(rob: dict, min_ratio: float, label: str = "p") -> list[s
          f"| estimator | {label} | pooled ratio | min / median / max over draws | draws >= {min_ratio:g}x | "
          f"max abs {label} error | coverage |", "|---|---|---|---|---|---|---|"]
     for r in rob["rows"]:
-        pe = _p_text(r["p_final_abs_error_max"], ".3g") if "p_final_abs_error_max" in r else "(known)"
+        pe = r.get("p_final_abs_error_max")
+        pe = "(known)" if pe is None else _p_text(pe, ".2f" if np.ndim(pe) == 0 else ".3g")
         cv = f"{100 * r['p_coverage_95']:.0f}%" if "p_coverage_95" in r else ""
         L.append(f"| {LABELS[r['estimator']]} | {_p_text(r['p'])} | {r['ratio_pooled']:.1f} | {r['ratio_min']:.1f} / "
                  f"{r['ratio_median']:.1f} / {r['ratio_max']:.1f} | {r['fraction_ratio_ok']:.0%} | {pe} | {cv} |")
