@@ -124,7 +124,7 @@ def test_study_end_to_end_on_a_synthetic_wake(tmp_path):
         np.testing.assert_allclose(c["p_final_abs_error"], np.asarray(c["p_final_error_over_range"]) * [40, 0.5])
         assert c["rel_mse_ratio_vs_rrom_pooled"] == rob[(c["estimator"], key)]["ratio_pooled"]
         assert c["ratio_ok"] == (c["rel_mse_ratio_vs_rrom_pooled"] >= 3.0)
-        assert c["known_p_ok"] is None  # no known-p target in this study
+        assert "known_p_ok" not in c  # no known-p target in this study
 
 
 def test_alpha_that_changes_nothing_is_reported_unidentifiable():

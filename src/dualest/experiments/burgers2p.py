@@ -195,16 +195,11 @@ def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study
             ratio = c["rel_mse_ratio_vs_rrom"]
             if pooled is not None:
                 ratio = c["rel_mse_ratio_vs_rrom_pooled"] = float(pooled[(name, key)])
-            c |= {"ratio_ok": bool(ratio >= study.expected_min_error_ratio),
-                  "param_ok": bool(np.all(per <= tol)),
-                  "known_p_ok": None if max_known is None else bool(c["rel_mse_ratio_vs_known_p"] <= max_known)}
+            c |= {"ratio_ok": bool(ratio >= study.expected_min_error_ratio), "param_ok": bool(np.all(per <= tol))}
+            if max_known is not None:
+                c["known_p_ok"] = bool(c["rel_mse_ratio_vs_known_p"] <= max_known)
             claims.append(c)
     return rows, claims
-
-
-def claim_met(c: dict) -> bool:
-    """Whether a claim of :func:`score` met all its targets (a target the study does not set counts as met)."""
-    return bool(c["ratio_ok"] and c["param_ok"] and c["known_p_ok"] is not False)
 
 
 def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="jax",
@@ -339,6 +334,7 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
 def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
     """The study's summary: what was run, the targets per test point, identifiability per component."""
     from ..estimators.spec import LABELS
+    from ..study.report import claim_ok
 
     def pt(p):
         return f"({p[0]:.3g}, {p[1]:.3g})"
@@ -360,10 +356,10 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
              "| estimator | test p | final error / range (worst) | rROM-KF / estimator | estimator / known-p KF | met |",
              "|---|---|---|---|---|---|"]
     for c in results["claims"]:
-        ok = claim_met(c)
+        ok = claim_ok(c)
         lines.append(f"| {LABELS[c['estimator']]} | {pt(c['p'])} | {c['p_final_error_over_range_max']:.4f} | "
                      f"{c['rel_mse_ratio_vs_rrom']:.2f} | {c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if ok else 'NO'} |")
-    met = sum(map(claim_met, results["claims"]))
+    met = sum(map(claim_ok, results["claims"]))
     lines += ["", f"{met} of {len(results['claims'])} targets met.", "",
               "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, and the filter's own "
               "final std / range (mean).", "", "| test p | estimator | p_nu error | p_omega error | p_nu std | "

@@ -39,7 +39,8 @@ import numpy as np
 from ..errors import ConfigError
 from ..systems import cylinder as fom
 from ..tuning import Recipe
-from .burgers2p import check_grid, claim_met, for_vector, run_vector_study, vector_recommended
+from ..study.report import claim_ok
+from .burgers2p import check_grid, for_vector, run_vector_study, vector_recommended
 from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, sensor_xy, sensors_for, split
 
 RE_GRID = (60.0, 80.0, 100.0)
@@ -158,7 +159,7 @@ def shortfalls(study: Cylinder2pStudy, results: dict) -> list[str]:
     rng = study.p_range
     out = []
     for c in results["claims"]:
-        if claim_met(c):
+        if claim_ok(c):
             continue
         key = tuple(c["p"])
         why = []
@@ -219,8 +220,8 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
         e = c["p_final_abs_error"]
         lines.append(f"| {LABELS[c['estimator']]} | {_pt(c['p'])} | {e[0]:.3g} | {e[1]:.3g} | "
                      f"{c.get('rel_mse_ratio_vs_rrom_pooled', float('nan')):.2f} | {c['rel_mse_ratio_vs_rrom']:.2f} | "
-                     f"{c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if claim_met(c) else 'NO'} |")
-    met = sum(map(claim_met, results["claims"]))
+                     f"{c['rel_mse_ratio_vs_known_p']:.3f} | {'yes' if claim_ok(c) else 'NO'} |")
+    met = sum(map(claim_ok, results["claims"]))
     lines += ["", f"{met} of {len(results['claims'])} targets met "
               f"(parameter: {sum(c['param_ok'] for c in results['claims'])}, state error: "
               f"{sum(c['ratio_ok'] for c in results['claims'])})."]
