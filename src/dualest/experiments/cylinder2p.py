@@ -7,11 +7,11 @@
 deflection) and little in the Strouhal number, and shedding persists over ``0 <= alpha <= 0.5``, the range
 used here.  Training on a tensor grid of both (by default Re in {60, 80, 100} x alpha in {0, 0.5}, one
 OpenFOAM case each, cached), tests at points inside the grid's cells, off every grid line (by default the
-centre of one cell, (70, 0.25)); each test point from ``n_initial_conditions`` phases of its shedding
+centres of two cells, (70, 0.25) and (90, 0.25)); each test point from ``n_initial_conditions`` phases of its shedding
 cycle, as in the one-parameter study (:mod:`dualest.experiments.cylinder`, whose data loading, D-optimal
 sensors and split this study shares).  The default is smaller than the 3 x 3 grid with two test points
-first planned: a rotating production case took about 900 s of OpenFOAM on a shared two-core machine, and
-the nine cases did not fit the time there was; ``ALPHA_GRID_3`` and ``TEST_POINTS_3`` are that plan
+first planned: a rotating production case took 800 to 1100 s of OpenFOAM on a shared two-core machine,
+and its eight new runs did not fit the time there was; ``ALPHA_GRID_3`` and ``TEST_POINTS_3`` are that plan
 (``Cylinder2pStudy(train_params=..., test_params=...)``).  With two values of alpha, the ridge's
 leave-one-out holds out the nodes inside the Re range (:attr:`dualest.rom.joint.TrainingNodes.interior`).
 
@@ -45,7 +45,7 @@ from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, s
 
 RE_GRID = (60.0, 80.0, 100.0)
 ALPHA_GRID = (0.0, 0.5)
-TEST_POINTS = ((70.0, 0.25),)
+TEST_POINTS = ((70.0, 0.25), (90.0, 0.25))
 ALPHA_GRID_3 = (0.0, 0.25, 0.5)
 TEST_POINTS_3 = ((70.0, 0.125), (90.0, 0.375))
 
@@ -101,9 +101,9 @@ class Cylinder2pStudy(CylinderStudy):
 
     @classmethod
     def quick(cls) -> "Cylinder2pStudy":
-        """CI size: the ~5,000-cell mesh (81 snapshots a case), the default 3 x 2 grid and test point, short windows."""
-        return cls(name="cylinder-2p-quick", fom=fom.CylinderConfig.ci(), n_initial_conditions=2, noise_draws=2,
-                   rank=10)
+        """CI size: the ~5,000-cell mesh (81 snapshots a case), the default 3 x 2 grid, one test point, short windows."""
+        return cls(name="cylinder-2p-quick", fom=fom.CylinderConfig.ci(), test_params=((70.0, 0.25),),
+                   n_initial_conditions=2, noise_draws=2, rank=10)
 
 
 def run(study: Cylinder2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="jax",
