@@ -221,6 +221,26 @@ def run(study: Burgers2pStudy, out, cache_dir=None, overwrite=False, log=print, 
                             summary_fn=lambda results: summary_markdown(study, results))
 
 
+def node_diagnostics(estimates: dict, errs: dict, p_true: np.ndarray, nodes) -> list[dict]:
+    """At each training node (where the model needs no interpolation between nodes), from the reference runs there:
+    rROM-KF's relative MSE (second half) over the known-p KF's, and each adaptive filter's final absolute error
+    per component (worst run).  Set beside the test points', it tells the model's error between the nodes from
+    the filters' and the readings' own limits."""
+    from ..estimators.spec import ADAPTIVE_IDS
+    from ..evaluate import metrics
+
+    out = []
+    for node in np.asarray(nodes, dtype=float):
+        runs = np.flatnonzero(np.all(np.isclose(p_true, node), axis=1))
+        if not runs.size:
+            continue
+        h = {n: float(metrics.time_average(errs[n][runs], "second_half").mean()) for n in ("rrom-kf", "known-p-kf")}
+        out.append({"p": node.tolist(), "rrom_over_known_p": h["rrom-kf"] / h["known-p-kf"],
+                    "p_final_abs_error": {n: np.abs(estimates[n].p[runs, -1] - node).max(axis=0).tolist()
+                                          for n in ADAPTIVE_IDS}})
+    return out
+
+
 def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, data_s: float, data_cached: bool,
                      log=print, figures: bool = True, summary_fn, tol=None, extra: dict | None = None,
                      series_extra: dict | None = None, figures_fn=None) -> dict:
@@ -268,6 +288,7 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         t_draws = _time.perf_counter() - t0
         log(f"{study.noise_draws} noise draws in {t_draws:.1f} s")
     rows, claims = score(estimates, errs, refs.p, tests, p_range, study, tol, pooled)
+    nodes = node_diagnostics(estimates, errs, refs.p, models.polytopic.params)
     t0 = _time.perf_counter()
     test_runs = np.flatnonzero([tuple(float(v) for v in p) in set(tests) for p in refs.p])
     info = fisher_information(fp.adaptive, weights, refs.p[test_runs], ys[test_runs])
@@ -310,6 +331,7 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         "rows": rows,
         "claims": claims,
         "identifiability": ident,
+        "training_nodes": nodes,
         "rom": {"rank": study.rank, "polytopic_fit": models.polytopic.fit_info,
                 "train_params": np.asarray(models.polytopic.params).tolist()},
         "sensors": list(sensors.indices),

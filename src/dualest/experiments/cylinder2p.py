@@ -16,8 +16,8 @@ and its eight new runs did not fit the time there was; ``ALPHA_GRID_3`` and ``TE
 leave-one-out holds out the nodes inside the Re range (:attr:`dualest.rom.joint.TrainingNodes.interior`).
 
 The model and filters are those of :mod:`dualest.experiments.burgers2p` (the recommended preset for a
-vector parameter: multilinear weights, the bilinear joint fit with its ridge by the leave-one-out
-one-step error, POD reconstruction), and so is the scoring (:func:`~dualest.experiments.burgers2p.run_vector_study`).
+vector parameter: multilinear weights, the bilinear joint fit, POD reconstruction), except the joint fit's
+ridge, fixed to :data:`RIDGE` (why: there), and so is the scoring (:func:`~dualest.experiments.burgers2p.run_vector_study`).
 
 Targets (the issue's): at every test point, for each adaptive filter, ``|Re_hat - Re| <= re_tol`` (1) and
 ``|alpha_hat - alpha| <= alpha_tol`` (0.05) of alpha's range at the final step (worst initial condition,
@@ -30,7 +30,7 @@ of the known-p KF's likelihood at the true p, and the correlation of the two com
 from __future__ import annotations
 
 import time as _time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import ClassVar
 
@@ -43,11 +43,23 @@ from ..study.report import claim_ok
 from .burgers2p import check_grid, for_vector, run_vector_study, vector_recommended
 from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, sensor_xy, sensors_for, split
 
+#: The joint fit's ridge: the value both the known-Re filter error and the one-step error choose by leave-one-Re-out
+#: on the one-parameter study's six Re nodes (alpha = 0, the same mesh; studies/cylinder/results.json).  On this
+#: study's 3 x 2 grid the one-step leave-one-out can hold out only the Re = 80 nodes, refitting from Re 60 and 100
+#: alone; it then chose 3.2e-3, and at (70, 0.25) the known-p KF came out only 1.3x below rROM-KF (6.9x with this
+#: ridge), the adaptive filters 1.4x (6.0x, 4.3x) with final Re errors up to 10 (1.8, 2.2): measured on the
+#: production cases, ``Cylinder2pStudy(recipe=vector_recommended())`` reruns it.
+RIDGE = 3.162277660168379e-06
 RE_GRID = (60.0, 80.0, 100.0)
 ALPHA_GRID = (0.0, 0.5)
 TEST_POINTS = ((70.0, 0.25), (90.0, 0.25))
 ALPHA_GRID_3 = (0.0, 0.25, 0.5)
 TEST_POINTS_3 = ((70.0, 0.125), (90.0, 0.375))
+
+
+def with_ridge(recipe: Recipe, ridge: float) -> Recipe:
+    """``recipe`` with the joint fit's ridge fixed to ``ridge``."""
+    return replace(recipe, rom=replace(recipe.rom, ridge=float(ridge)))
 
 
 @dataclass(frozen=True)
@@ -59,7 +71,7 @@ class Cylinder2pStudy(CylinderStudy):
     name: str = "cylinder-2p"
     train_params: tuple = tuple((r, a) for r in RE_GRID for a in ALPHA_GRID)
     test_params: tuple = TEST_POINTS
-    recipe: Recipe = field(default_factory=vector_recommended)
+    recipe: Recipe = field(default_factory=lambda: with_ridge(vector_recommended(), RIDGE))
     re_tol: float = 1.0
     alpha_tol: float = 0.05
     expected_max_known_p_ratio: float | None = None
@@ -208,7 +220,7 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
              + (" (greedy Bayesian D-optimal design on the training POD coefficients)" if isinstance(study.sensor_points, str) else "")
              + f" measuring both components, noise std {study.noise_std}; {study.n_initial_conditions} initial "
              "conditions (phases of the shedding cycle) per test point. Model: multilinear weights, bilinear joint fit "
-             f"(ridge {fit.get('ridge', float('nan')):.3g} by leave-one-out), the recommended filters, POD "
+             f"(ridge {fit.get('ridge', float('nan')):.3g}, {'by leave-one-out' if 'loo_one_step_error' in fit else 'fixed: the one-parameter study choice on its six Re nodes'}), the recommended filters, POD "
              "reconstruction; JAX engine. Estimates start at the grid's centre.", "",
              f"Targets: final |Re_hat - Re| <= {study.re_tol:g} and |alpha_hat - alpha| <= {study.alpha_tol:g} of "
              f"alpha's range (= {study.alpha_tol * rng[1]:.3g}), worst initial condition, the study's noise draw; "
@@ -248,6 +260,18 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
         s = np.asarray(r["crb_std_over_range"])
         lines.append(f"| {_pt(r['p'])} | {s[0] * rng[0]:.3g} | {s[1] * rng[1]:.3g} | {s[0]:.2e} | {s[1]:.2e} | "
                      f"{r['correlation']:+.2f} |")
+    if results.get("training_nodes"):
+        lines += ["", "## At the training nodes", "",
+                  "The same filters on the reference runs at the training nodes (5 phases each, the study's noise draw), "
+                  "where the model needs no blending between nodes: rROM-KF's relative MSE over the known-p KF's (the "
+                  "test points' is in the robustness table below), and the final absolute error of each component "
+                  "(worst run).", "",
+                  "| node (Re, alpha) | rROM-KF / known-p KF | " + " | ".join(
+                      f"{LABELS[n]} Re error | {LABELS[n]} alpha error" for n in results["training_nodes"][0]["p_final_abs_error"])
+                  + " |", "|---|---|" + "---|---|" * len(results["training_nodes"][0]["p_final_abs_error"])]
+        for r in results["training_nodes"]:
+            lines.append(f"| {_pt(r['p'])} | {r['rrom_over_known_p']:.2f} | " + " | ".join(
+                f"{e[0]:.3g} | {e[1]:.3g}" for e in r["p_final_abs_error"].values()) + " |")
     if "noise_draw_robustness" in results:
         lines += robustness_markdown(results["noise_draw_robustness"], study.expected_min_error_ratio,
                                      label="p")
