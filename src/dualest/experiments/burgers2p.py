@@ -306,9 +306,10 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     first = [int(r[0]) for r in by_pt]  # the first initial condition at each test point: its final state
     series = xr.Dataset(
         {
-            "final_truth": (("point", "space"), np.stack([refs.z(i)[-1] for i in first])),
-            "final_estimate": (("filter", "point", "space"),
-                               np.stack([reconstruct(U, e.x[first, -1]) for e in estimates.values()])),
+            # the final fields in single precision: drawn, not scored (a production cylinder field is 36,368 values)
+            "final_truth": (("point", "space"), np.stack([refs.z(i)[-1] for i in first]).astype(np.float32)),
+            "final_estimate": (("filter", "point", "space"), np.stack(
+                [reconstruct(U, e.x[first, -1]) for e in estimates.values()]).astype(np.float32)),
             "sensor_index": (("sensor",), np.asarray(sensors.indices)),
             "rel_mse_mean": (("estimator", "point", "time"),
                              np.stack([np.stack([errs[n][r].mean(axis=0) for r in by_pt]) for n in names])),
