@@ -184,10 +184,14 @@ def shortfalls(study: Cylinder2pStudy, results: dict) -> list[str]:
                     continue
                 note = (f"{name}: final error {e * rng[j]:.3g} (> {tol * rng[j]:.3g}); Cramér-Rao std "
                         f"{crb[j] * rng[j]:.3g}")
-                note += (" — the readings hold too little information on it for the target" if crb[j] > tol / 2
-                         else " — the readings hold the information, the filter does not reach it")
                 note += f"; the filter's own final std {std[j] * rng[j]:.3g}"
-                note += " (it reports its miss)" if e < 2.5 * std[j] else " (it is overconfident)"
+                if crb[j] > tol / 2:
+                    note += " — the readings hold too little information on it for the target"
+                else:
+                    note += (f" — on the model the readings determine it, yet the estimate settles {e / std[j]:.0f} of "
+                             "its own stds away: a bias of the model, not noise (the table at the training nodes shows how "
+                             "much of it is there without blending between nodes)"
+                             if e >= 2.5 * std[j] else " — the filter has not yet used the information (it reports its miss)")
                 why.append(note)
         if not c["ratio_ok"]:
             ratio = c.get("rel_mse_ratio_vs_rrom_pooled", c["rel_mse_ratio_vs_rrom"])
