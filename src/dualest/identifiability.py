@@ -502,10 +502,19 @@ def fisher_information(ad, weights, p_true, ys) -> np.ndarray:
 def component_identifiability(info: np.ndarray, p_range) -> dict:
     """Per component, from Fisher informations ``(runs, d, d)``: the Cramér-Rao standard deviation in units of
     the component's range (median over runs) and the correlation of the two components' errors it implies."""
-    cov = np.linalg.inv(info)
+    cov = _floored_inverse(info)
     std = np.sqrt(np.diagonal(cov, axis1=1, axis2=2)) / np.asarray(p_range)
     corr = cov[:, 0, 1] / np.sqrt(cov[:, 0, 0] * cov[:, 1, 1])
     return {"crb_std_over_range": np.median(std, axis=0).tolist(), "correlation": float(np.median(corr))}
+
+
+def _floored_inverse(info: np.ndarray) -> np.ndarray:
+    """The inverses of Fisher informations ``(runs, d, d)``; a direction the readings do not inform at all (an
+    eigenvalue below 1e-12 of the largest, or negative) gets that floor, so that its component's bound comes out
+    huge rather than a failed inverse."""
+    w, V = np.linalg.eigh(np.asarray(info, dtype=float))
+    w = np.maximum(w, 1e-12 * np.max(np.abs(w), axis=-1, keepdims=True))
+    return (V / w[..., None, :]) @ np.swapaxes(V, -1, -2)
 
 
 def component_verdict(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams,
@@ -518,7 +527,7 @@ def component_verdict(models: Models, train: TrajectorySet, sensors: PointSensor
     ``{"crb_std": [...], "spacing": [...], "identifiable": [...], "correlation": median}``."""
     ys = noisy_measurements(train.snapshots, sensors, noise_std, np.random.SeedSequence([seed, 17]))
     info = fisher_information(fp.adaptive, models.polytopic.weights, train.params, ys)
-    cov = np.linalg.inv(info)
+    cov = _floored_inverse(info)
     std = np.median(np.sqrt(np.abs(np.diagonal(cov, axis1=1, axis2=2))), axis=0)
     nodes = np.asarray(models.polytopic.params, dtype=float)
     spacing = np.array([np.median(np.diff(np.unique(nodes[:, j]))) for j in range(nodes.shape[1])])

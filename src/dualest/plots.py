@@ -161,7 +161,8 @@ def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
     import matplotlib.tri as mtri
 
     plt = _plt()
-    ps = _test_params(ds)
+    dim = "point" if "point" in ds["final_truth"].dims else "p"  # a two-parameter study's test points, or p's
+    ps = ds["point"].values if dim == "point" else _test_params(ds)
     ps = ps[np.linspace(0, len(ps) - 1, min(n_rows, len(ps))).round().astype(int)]
     x, y = ds["cell_x"].values, ds["cell_y"].values
     n = x.size
@@ -180,7 +181,8 @@ def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
         return np.hypot(v[:n], v[n:])[keep]
 
     for row, p in zip(axes, ps):
-        fields = [ds["final_truth"].sel(p=p).values] + [ds["final_estimate"].sel(filter=f, p=p).values for f in names]
+        fields = [ds["final_truth"].sel({dim: p}).values] + [ds["final_estimate"].sel({"filter": f, dim: p}).values
+                                                            for f in names]
         vmax = speed(fields[0]).max()
         for ax, title, f in zip(row, cols, fields):
             ax.tripcolor(tri, speed(f), shading="gouraud", vmin=0, vmax=vmax, cmap="viridis", rasterized=True)
@@ -191,7 +193,7 @@ def cylinder_field(ds, folder: Path, n_rows: int = 3) -> list[Path]:
             ax.set_ylim(-4, 4)
             ax.set_xticks([])
             ax.set_yticks([])
-            ax.set_title(f"{title}, Re = {p:g}", fontsize=8)
+            ax.set_title(f"{title}, (Re, alpha) = {p}" if dim == "point" else f"{title}, Re = {p:g}", fontsize=8)
     return _save(fig, folder, "flow_final")
 
 
@@ -263,7 +265,7 @@ def twin_figures(series_path: Path, folder: Path) -> list[Path]:
     return _draw(series_path, folder, (field_final, error_vs_time, param_vs_time, error_vs_param))
 
 
-# ------------------------------------------------------------------ two parameters (burgers-2p)
+# ------------------------------------------------------------------ two parameters (burgers-2p, cylinder-2p)
 
 
 def error_vs_time_2p(ds, folder: Path) -> list[Path]:
@@ -301,7 +303,7 @@ def param_plane(ds, folder: Path) -> list[Path]:
         ax.set_title(est, fontsize=9)
         ax.set_xlabel(names[0])
         ax.set_ylabel(names[1])
-        ax.set_aspect("equal")
+        ax.set_box_aspect(1)  # square whatever the components' units
     axes[0, 0].legend(fontsize=6, loc="upper left")
     return _save(fig, folder, "param_plane")
 
@@ -313,7 +315,9 @@ def param_components_vs_time(ds, folder: Path) -> list[Path]:
     fig, axes = plt.subplots(len(comps), len(pts), figsize=(2.8 * len(pts), 2.2 * len(comps)), sharex=True,
                              squeeze=False)
     ic = ds["ic"].values[0]
+    nodes = ds["train_params"].values
     for j, comp in enumerate(comps):
+        lo, hi = nodes[:, j].min(), nodes[:, j].max()
         for ax, pt in zip(axes[j], pts):
             for est in ds["adaptive"].values:
                 m = ds["p_hat"].sel(adaptive=est, point=pt, ic=ic, component=comp).values
@@ -322,11 +326,17 @@ def param_components_vs_time(ds, folder: Path) -> list[Path]:
                 ax.fill_between(ds["time"], m - 1.96 * s, m + 1.96 * s, color=COLORS.get(est), alpha=0.15, lw=0)
             ax.axhline(float(ds["p_true"].sel(point=pt, component=comp)), color="k", ls="--", lw=0.8)
             ax.set_title(f"{comp}, p = {pt}", fontsize=7)
-            ax.set_ylim(-0.05, 1.05)
+            ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))  # the training range
     axes[-1, 0].set_xlabel("t")
     axes[0, 0].legend(fontsize=6)
     return _save(fig, folder, "param_vs_time")
 
 
-def burgers_2p_figures(series_path: Path, folder: Path) -> list[Path]:
+def cylinder_2p_figures(series_path: Path, folder: Path) -> list[Path]:
+    """The two-parameter figures and the flow at the final time (:func:`cylinder_field`)."""
+    return _draw(series_path, folder, (cylinder_field, error_vs_time_2p, param_plane, param_components_vs_time))
+
+
+def two_param_figures(series_path: Path, folder: Path) -> list[Path]:
+    """The figures of a two-parameter study (series of :func:`dualest.experiments.burgers2p.run_vector_study`)."""
     return _draw(series_path, folder, (error_vs_time_2p, param_plane, param_components_vs_time))
