@@ -100,7 +100,9 @@ def test_bad_alpha_refused(tmp_path, alpha):
         lambda: cyl.config_hash(cfg, 100.0, alpha),
         lambda: cyl.case_name(cfg, 100.0, alpha),
         lambda: cyl.make_case(cfg, 100.0, tmp_path / "case", alpha=alpha),
-        lambda: cyl.simulate_cylinder(cfg, [100.0], tmp_path / "work", alpha=alpha, progress=False),
+        # one alpha per Re is a valid list there: the bad list is a wrong number of them
+        lambda: cyl.simulate_cylinder(cfg, [100.0], tmp_path / "work",
+                                      alpha=[0.5, 0.5] if isinstance(alpha, list) else alpha, progress=False),
         lambda: cyl.simulate_cylinder_grid(cfg, [100.0], [0.0, alpha], tmp_path / "work", progress=False),
     ]
     for call in calls:
