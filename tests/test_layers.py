@@ -17,7 +17,7 @@ PKG = SRC / "dualest"
 # Lowest first; a module may import its own layer's modules and any below.
 LAYERS = [
     {"_version", "errors", "choice", "schedule"},
-    {"data", "sensors", "systems"},
+    {"data", "sensors", "systems", "sweep"},
     {"rom", "filters"},
     {"estimators"},
     {"tuning", "evaluate", "online", "plots"},
