@@ -141,6 +141,17 @@ def _dclip(p, lo, hi):
 
 
 @njit(cache=True, _nrt=False)
+def _clipped(p, lo, hi, power):
+    """``(clip(p, lo, hi), d g(clip(p)) / dp)``: the clipped component and the derivative of its coordinate."""
+    dc = _dclip(p, lo, hi)
+    if p < lo:
+        p = lo
+    if p > hi:
+        p = hi
+    return p, dc * _drising(p, power)
+
+
+@njit(cache=True, _nrt=False)
 def dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw):
     """``dw[i, j] = d w_i / d p_j`` of :func:`weights_at` as ``jax.jacfwd`` gives it (``w`` must hold the
     weights at ``p``; ``dw (q, d)``).
@@ -161,12 +172,7 @@ def dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw):
         # l_i = 1 / (eps + D_i); softmax jvp: dw = w * (dl - sum_k w_k dl_k)
         for j in range(d):
             pj = p[j]
-            dc = _dclip(pj, lo[j], hi[j])
-            if pj < lo[j]:
-                pj = lo[j]
-            if pj > hi[j]:
-                pj = hi[j]
-            dc = dc * _drising(pj, power)
+            pj, dc = _clipped(pj, lo[j], hi[j], power)
             gp = _rising(pj, power)
             rng = hi[j] - lo[j] if power == 1.0 else _rising(hi[j], power) - _rising(lo[j], power)
             for i in range(q):
@@ -197,12 +203,7 @@ def dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw):
         return
     if not vector:  # jnp.interp of a scalar parameter: the interval's two nodes
         pj = p[0]
-        dc = _dclip(pj, lo[0], hi[0])
-        if pj < lo[0]:
-            pj = lo[0]
-        if pj > hi[0]:
-            pj = hi[0]
-        dc = dc * _drising(pj, power)
+        pj, dc = _clipped(pj, lo[0], hi[0], power)
         jj = _hat_interval(pj, centers)
         for i in range(q):
             dw[i, 0] = 0.0
@@ -216,12 +217,7 @@ def dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw):
             dw[i, j] = 1.0
     for j in range(d):
         pj = p[j]
-        dc = _dclip(pj, lo[j], hi[j])
-        if pj < lo[j]:
-            pj = lo[j]
-        if pj > hi[j]:
-            pj = hi[j]
-        dc = dc * _drising(pj, power)
+        pj, dc = _clipped(pj, lo[j], hi[j], power)
         x = _rising(pj, power)
         for i in range(q):
             c = centers[i, j]
