@@ -30,10 +30,10 @@ import os
 import shutil
 from pathlib import Path
 
-from .config import CASE_FORMAT_VERSION, CylinderConfig, check_rotation_rate, config_hash
+from .config import CASE_FORMAT_VERSION, CylinderConfig, check_rotation_rate, config_hash, continued_hash
 from .mesh import block_mesh_dict
 
-__all__ = ["case_name", "cylinder_velocity_bc", "make_case"]
+__all__ = ["case_name", "cylinder_velocity_bc", "make_case", "set_viscosity"]
 
 
 def _control_dict(cfg: CylinderConfig, end_time: float | None = None) -> dict[str, object]:
@@ -167,6 +167,24 @@ def cylinder_velocity_bc(alpha: float = 0.0) -> dict[str, object]:
     }
 
 
+def _viscosity(Re: float):
+    """``nu = U D / Re`` (``U = D = 1``) as the dimensioned entry of ``transportProperties``."""
+    from foamlib import Dimensioned
+
+    return Dimensioned(1.0 / Re, [0, 2, -1, 0, 0, 0, 0])
+
+
+def set_viscosity(path: str | os.PathLike[str], Re: float) -> None:
+    """Set ``nu = 1 / Re`` in the case's ``constant/transportProperties`` (a continued or scheduled run)."""
+    from foamlib import FoamFile
+
+    if not Re > 0:
+        raise ValueError(f"Re must be positive, got {Re}")
+    tp = FoamFile(Path(path) / "constant" / "transportProperties")
+    with tp:
+        tp["nu"] = _viscosity(Re)
+
+
 def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str],
               alpha: float = 0.0) -> Path:
     """Write a complete OpenFOAM case for ``cfg`` at Reynolds number ``Re`` into ``path``.
@@ -183,7 +201,7 @@ def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str],
     non-finite ``alpha`` or ``|alpha| > MAX_ROTATION_RATE`` raises
     :class:`~dualest.errors.ConfigError`.
     """
-    from foamlib import Dimensioned, FoamFile
+    from foamlib import FoamFile
 
     if Re <= 0:
         raise ValueError(f"Re must be positive, got {Re}")
@@ -213,10 +231,7 @@ def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str],
     write("system/controlDict", _control_dict(cfg))
     write("system/fvSchemes", _fv_schemes(cfg))
     write("system/fvSolution", _fv_solution(cfg))
-    write(
-        "constant/transportProperties",
-        {"transportModel": "Newtonian", "nu": Dimensioned(1.0 / Re, [0, 2, -1, 0, 0, 0, 0])},
-    )
+    write("constant/transportProperties", {"transportModel": "Newtonian", "nu": _viscosity(Re)})
     write("constant/turbulenceProperties", {"simulationType": "laminar"})
 
     lateral = {"type": "symmetryPlane"}
@@ -261,13 +276,16 @@ def make_case(cfg: CylinderConfig, Re: float, path: str | os.PathLike[str],
     return path
 
 
-def case_name(cfg: CylinderConfig, Re: float, alpha: float = 0.0) -> str:
+def case_name(cfg: CylinderConfig, Re: float, alpha: float = 0.0, source: tuple[float, str] | None = None) -> str:
     """Directory name of the cached case for ``(cfg, Re, alpha)``.
 
-    ``Re<Re>-<hash>`` without rotation (``alpha = 0``), ``Re<Re>-a<alpha>-<hash>`` with it.
+    ``Re<Re>-<hash>`` without rotation (``alpha = 0``), ``Re<Re>-a<alpha>-<hash>`` with it; a run
+    continued from the case ``source = (Re', hash')`` is ``Re<Re>[-a<alpha>]-from<Re'>-<hash>``, its hash
+    the :func:`~dualest.systems.cylinder.config.continued_hash`.
     """
     alpha = check_rotation_rate(alpha)
-    key = config_hash(cfg, Re, alpha)[:8]
-    if alpha == 0.0:
-        return f"Re{float(Re):g}-{key}"
-    return f"Re{float(Re):g}-a{alpha:g}-{key}"
+    rot = "" if alpha == 0.0 else f"-a{alpha:g}"
+    if source is None:
+        return f"Re{float(Re):g}{rot}-{config_hash(cfg, Re, alpha)[:8]}"
+    Re_src, h_src = source
+    return f"Re{float(Re):g}{rot}-from{float(Re_src):g}-{continued_hash(cfg, Re, alpha, h_src)[:8]}"

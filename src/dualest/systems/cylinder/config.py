@@ -25,6 +25,7 @@ __all__ = [
     "CylinderConfig",
     "check_rotation_rate",
     "config_hash",
+    "continued_hash",
     "mesh_cell_count",
 ]
 
@@ -234,4 +235,16 @@ def config_hash(cfg: CylinderConfig, Re: float | None = None, alpha: float = 0.0
     if alpha != 0.0:
         payload["alpha"] = alpha
     blob = json.dumps(payload, sort_keys=True, default=list).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def continued_hash(cfg: CylinderConfig, Re: float, alpha: float, source_hash: str) -> str:
+    """Cache key of a run at ``(Re, alpha)`` continued from the case whose key is ``source_hash``.
+
+    Its data differ from those of the run from rest (:func:`config_hash`), so the key covers where it
+    started; a source that was itself continued carries its own start in its key, so the key covers the
+    whole chain back to the run from rest.
+    """
+    blob = json.dumps({"case": config_hash(cfg, Re, alpha), "source": str(source_hash),
+                       "kind": "continued"}, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()[:16]

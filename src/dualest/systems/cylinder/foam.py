@@ -1,9 +1,14 @@
 """Finding and running OpenFOAM on a case written by :func:`~dualest.systems.cylinder.case.make_case`.
 
 :func:`run_case` meshes, initialises and solves a case; :func:`extend_case`
-continues a finished one to a later end time.  Every OpenFOAM process is one
-serial process started through foamlib under ``nice -n 19`` by default, with
-its log in ``log.<application>`` in the case; a failure raises
+continues a finished one to a later end time; :func:`copy_restart` starts a
+new case from the last full time directory of a finished one.  Every OpenFOAM
+process is started through foamlib under ``nice -n 19`` by default, with its
+log in ``log.<application>`` in the case; the solver is one serial process, or
+with ``ranks = N > 1`` an MPI run of ``N`` processes (``decomposePar`` with the
+``simple`` method, ``mpirun -np N <solver> -parallel``, ``reconstructPar``, the
+``processor*`` folders removed: the case is left in the serial layout the
+readers read, so a case's cache does not depend on its ranks).  A failure raises
 :class:`~dualest.errors.OpenFOAMError` with the log tail, a missing
 installation :class:`~dualest.errors.OpenFOAMNotFoundError` with a one-line
 install hint.
@@ -11,6 +16,7 @@ install hint.
 
 from __future__ import annotations
 
+import numbers
 import os
 import shutil
 import sys
@@ -21,12 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ...errors import OpenFOAMError, OpenFOAMNotFoundError
+from ...errors import ConfigError, OpenFOAMError, OpenFOAMNotFoundError
 from .config import CylinderConfig
 from .mesh import initial_velocity
 
 __all__ = [
     "DEBIAN_WM_PROJECT_DIR",
+    "check_ranks",
+    "copy_restart",
     "extend_case",
     "install_hint",
     "openfoam_available",
@@ -80,19 +88,24 @@ def _log_tail(path: Path, n: int = 30) -> str:
 
 
 def _foam_run(case: Path, app: str, args: Sequence[str] = (), *, nice: int | None = 19,
-              log_name: str | None = None) -> Path:
-    """Run one OpenFOAM application in ``case`` through foamlib; return its log path."""
+              log_name: str | None = None, ranks: int = 1) -> Path:
+    """Run one OpenFOAM application in ``case`` through foamlib; return its log path.
+
+    ``ranks > 1``: ``mpirun --allow-run-as-root -np ranks app -parallel`` (the case decomposed first)."""
     from foamlib import CalledProcessError, FoamCase
 
     cmd = [*_foam_env_prefix()]
     if nice is not None:
-        cmd += ["nice", "-n", str(nice)]
-    cmd += [app, *args]
+        cmd += ["nice", "-n", str(nice)]  # inherited by the MPI ranks
+    if ranks > 1:
+        cmd += ["mpirun", "--allow-run-as-root", "-np", str(ranks), app, "-parallel", *args]
+    else:
+        cmd += [app, *args]
     log = case / (log_name or f"log.{app}")
     if log.exists():
         log.unlink()
     try:
-        FoamCase(case).run(cmd, cpus=1, log=log.name, check=True)
+        FoamCase(case).run(cmd, cpus=ranks, log=log.name, check=True)
     except CalledProcessError as exc:
         status = f"exit status {exc.returncode}"
         if exc.returncode is not None and exc.returncode < 0:
@@ -153,6 +166,7 @@ def run_case(
     nice: int | None = 19,
     progress: bool | Callable[[float | None, float], None] = True,
     progress_interval: float = 30.0,
+    ranks: int = 1,
 ) -> float:
     """Mesh, initialise and solve a case written by :func:`make_case`; return wall seconds.
 
@@ -163,6 +177,7 @@ def run_case(
     ``log.<application>`` in the case.  While the solver runs, the simulated
     time reached is reported every ``progress_interval`` seconds (to stderr, or
     to ``progress(t, elapsed_s)`` if a callable is given; ``False`` disables it).
+    ``ranks > 1`` runs the solver on that many MPI processes (module docstring).
 
     Raises :class:`OpenFOAMNotFoundError` if OpenFOAM is missing and
     :class:`OpenFOAMError` (with the log tail) if any step fails.
@@ -170,6 +185,7 @@ def run_case(
     from foamlib import FoamCase
 
     require_openfoam()
+    ranks = check_ranks(ranks)
     case = Path(case)
     t0 = _time.perf_counter()
     _foam_run(case, "blockMesh", nice=nice)
@@ -181,14 +197,43 @@ def run_case(
     u_file.internal_field = u0
 
     _run_solver(case, cfg, cfg.end_time, nice=nice, progress=progress,
-                progress_interval=progress_interval, t0=t0)
+                progress_interval=progress_interval, t0=t0, ranks=ranks)
     return _time.perf_counter() - t0
+
+
+def check_ranks(ranks: object) -> int:
+    """``ranks`` (MPI processes of a case's solver) as an int; :class:`ConfigError` unless an integer >= 1."""
+    if isinstance(ranks, bool) or not isinstance(ranks, numbers.Integral) or ranks < 1:
+        raise ConfigError(f"ranks (MPI processes per case) must be an integer >= 1, got {ranks!r}")
+    return int(ranks)
+
+
+def _decompose(case: Path, ranks: int, latest: bool, nice: int | None) -> None:
+    """Split the case's latest time (or time 0) into ``ranks`` pieces (``simple``: equal cell counts along x)."""
+    from foamlib import FoamFile
+
+    d = FoamFile(case / "system" / "decomposeParDict")
+    with d:
+        d["FoamFile"] = {"version": 2.0, "format": "ascii", "class": "dictionary",
+                         "location": '"system"', "object": "decomposeParDict"}
+        d["numberOfSubdomains"] = ranks
+        d["method"] = "simple"
+        d["coeffs"] = {"n": [ranks, 1, 1]}
+    _foam_run(case, "decomposePar", ["-force", *(["-latestTime"] if latest else [])], nice=nice)
+
+
+def _reconstruct(case: Path, nice: int | None) -> None:
+    """Gather the times the parallel run wrote into the serial layout; remove the ``processor*`` folders."""
+    _foam_run(case, "reconstructPar", ["-newTimes"], nice=nice)
+    for p in case.glob("processor*"):
+        shutil.rmtree(p)
 
 
 def _run_solver(case: Path, cfg: CylinderConfig, end_time: float, *, nice: int | None,
                 progress: bool | Callable[[float | None, float], None],
-                progress_interval: float, t0: float, start_time: float = 0.0) -> None:
-    """Run the solver with a progress monitor thread (reads the log's last ``Time =``)."""
+                progress_interval: float, t0: float, start_time: float = 0.0, ranks: int = 1) -> None:
+    """Run the solver with a progress monitor thread (reads the log's last ``Time =``); ``ranks > 1``:
+    decomposed, on MPI, and reconstructed."""
     reporter: Callable[[float | None, float], None] | None
     if progress is True:
         reporter = _progress_printer(case.name, end_time, start_time)
@@ -210,17 +255,21 @@ def _run_solver(case: Path, cfg: CylinderConfig, end_time: float, *, nice: int |
             assert reporter is not None
             reporter(_latest_log_time(log), _time.perf_counter() - t0)
 
+    if ranks > 1:
+        _decompose(case, ranks, latest=start_time > 0, nice=nice)
     thread = threading.Thread(target=monitor, daemon=True) if reporter else None
     if thread:
         thread.start()
     try:
-        _foam_run(case, cfg.solver, nice=nice)
+        _foam_run(case, cfg.solver, nice=nice, ranks=ranks)
     finally:
         stop.set()
         if thread:
             thread.join()
     if reporter:
         reporter(_latest_log_time(log), _time.perf_counter() - t0)
+    if ranks > 1:
+        _reconstruct(case, nice)
 
 
 def extend_case(
@@ -231,10 +280,11 @@ def extend_case(
     nice: int | None = 19,
     progress: bool | Callable[[float | None, float], None] = True,
     progress_interval: float = 30.0,
+    ranks: int = 1,
 ) -> float:
     """Continue a finished case from its last full write to ``end_time``; return wall seconds.
 
-    The full fields (``U``, ``p``, ``phi`` and the old-time levels the
+    ``ranks`` as for :func:`run_case`.  The full fields (``U``, ``p``, ``phi`` and the old-time levels the
     ``backward`` scheme needs) are written only at the end time of a run, so
     the continuation is exact.  The function-object tables of the continuation
     go to ``postProcessing/<name>/<restart time>/`` and are concatenated by the
@@ -243,9 +293,10 @@ def extend_case(
     from foamlib import FoamFile
 
     require_openfoam()
+    ranks = check_ranks(ranks)
     case = Path(case)
     t0 = _time.perf_counter()
-    dirs = [t for t, p in _time_dirs(case) if (p / "p").is_file() and (p / "phi").is_file()]
+    dirs = _restart_times(case)
     if not dirs or dirs[-1] <= 0:
         raise OpenFOAMError(f"{case} has no full restart fields (U, p, phi); run it first")
     if end_time <= dirs[-1] + 0.5 * cfg.dt:
@@ -256,8 +307,43 @@ def extend_case(
         cd["endTime"] = float(end_time)
         cd["writeInterval"] = round(end_time / cfg.dt)
     _run_solver(case, cfg, end_time, nice=nice, progress=progress,
-                progress_interval=progress_interval, t0=t0, start_time=dirs[-1])
+                progress_interval=progress_interval, t0=t0, start_time=dirs[-1], ranks=ranks)
     return _time.perf_counter() - t0
+
+
+def _restart_times(case: Path) -> list[float]:
+    """Times of ``case`` with the full restart fields (``U``, ``p``, ``phi``), sorted."""
+    return [t for t, p in _time_dirs(case) if (p / "U").is_file() and (p / "p").is_file()
+            and (p / "phi").is_file()]
+
+
+def copy_restart(source: str | os.PathLike[str], path: str | os.PathLike[str],
+                 sample_interval: float | None = None) -> float:
+    """A new case at ``path`` that starts where the finished case ``source`` ended; returns that time.
+
+    ``path`` (replaced if it exists) gets ``source``'s mesh and settings (``constant``, ``system``), its
+    ``0`` (cell centres) and its last full time directory (``U``, ``p``, ``phi`` and the old-time levels
+    the ``backward`` scheme needs), nothing else: no snapshots, no ``postProcessing``, so the new case's
+    tables start at the restart.  Continue it with :func:`extend_case` (after changing what should
+    differ, e.g. :func:`~dualest.systems.cylinder.case.set_viscosity`).  With ``sample_interval`` the
+    restart time must lie on the snapshot grid.  ``source`` is only read.
+    """
+    source, path = Path(source), Path(path)
+    times = _restart_times(source) if source.is_dir() else []
+    if not times or times[-1] <= 0:
+        raise OpenFOAMError(f"{source} has no full restart fields (U, p, phi): not a finished case")
+    last_t = times[-1]
+    if sample_interval is not None and abs(last_t / sample_interval - round(last_t / sample_interval)) > 1e-6:
+        raise ConfigError(f"{source} ends at t = {last_t:g}, off the snapshot grid "
+                          f"(sample_interval {sample_interval:g})")
+    last_dir = next(p for t, p in _time_dirs(source) if t == last_t)
+    if path.exists():
+        shutil.rmtree(path)
+    path.mkdir(parents=True)
+    for name in ("constant", "system", "0", last_dir.name):
+        shutil.copytree(source / name, path / name)
+    (path / "case.foam").touch()
+    return last_t
 
 
 def _time_dirs(case: Path) -> list[tuple[float, Path]]:

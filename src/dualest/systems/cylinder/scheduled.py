@@ -3,7 +3,9 @@
 A scheduled run starts from the settled case of the schedule's first Reynolds
 number (:func:`~dualest.systems.cylinder.runs.simulate_cylinder`, cached): its
 mesh, ``constant``, ``system``, ``0`` and last full time directory (``U``,
-``p``, ``phi`` and the old-time levels) are copied into a new case, and the
+``p``, ``phi`` and the old-time levels) are copied into a new case
+(:func:`~dualest.systems.cylinder.foam.copy_restart`, as for a continued
+constant-``Re`` run), and the
 solver is continued (:func:`~dualest.systems.cylinder.foam.extend_case`) one
 constant segment at a time with ``nu = 1 / Re`` of that segment.  The field
 is continuous across a change of ``Re``; only ``nu`` changes, so the
@@ -33,7 +35,6 @@ import dataclasses
 import hashlib
 import json
 import os
-import shutil
 import sys
 import time as _time
 from dataclasses import dataclass, field
@@ -45,7 +46,8 @@ from numpy.typing import NDArray
 from ...errors import ConfigError, OpenFOAMError
 from ...schedule import Schedule
 from .config import CASE_FORMAT_VERSION, MARKER_NAME, CylinderConfig, mesh_cell_count
-from .foam import _time_dirs, extend_case, require_openfoam
+from .case import set_viscosity
+from .foam import _time_dirs, copy_restart, extend_case, require_openfoam
 from .reader import cell_centres, read_snapshots
 from .runs import _prune, simulate_cylinder
 
@@ -207,14 +209,6 @@ def load_scheduled_run(case: str | os.PathLike[str], key: str | None = None) -> 
         return None
 
 
-def _set_nu(case: Path, Re: float) -> None:
-    from foamlib import Dimensioned, FoamFile
-
-    tp = FoamFile(case / "constant" / "transportProperties")
-    with tp:
-        tp["nu"] = Dimensioned(1.0 / Re, [0, 2, -1, 0, 0, 0, 0])
-
-
 def simulate_cylinder_schedule(
     cfg: CylinderConfig,
     schedule: Schedule,
@@ -249,19 +243,9 @@ def simulate_cylinder_schedule(
     t0 = _time.perf_counter()
 
     # a fresh copy of the base case's mesh, settings, 0 (cell centres) and restart fields
-    if path.exists():
-        shutil.rmtree(path)
-    path.mkdir(parents=True)
-    last_t, last_dir = _time_dirs(base.case)[-1]
-    if not _on_grid(last_t, cfg.sample_interval):
-        raise ConfigError(f"{base.case} ends at t = {last_t:g}, off the snapshot grid "
-                          f"(sample_interval {cfg.sample_interval:g})")
-    for name in ("constant", "system", "0", last_dir.name):
-        shutil.copytree(base.case / name, path / name)
-    (path / "case.foam").touch()
-
+    last_t = copy_restart(base.case, path, cfg.sample_interval)
     for _, b, Re in segments:
-        _set_nu(path, Re)
+        set_viscosity(path, Re)
         extend_case(path, cfg, last_t + b, nice=nice, progress=progress)
 
     n = round(segments[-1][1] / cfg.sample_interval)
