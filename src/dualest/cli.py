@@ -81,8 +81,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="estimator engine for the whole study (default: numba, the compiled kernels; jax: the reference)")
     rp.add_argument("--jobs", type=int, default=None, help="parallel full-order simulations (default: one per core)")
     rp.add_argument("--workers", type=int, default=None,
-                    help="Burgers studies: simulate on a local dask cluster of N worker processes")
-    rp.add_argument("--scheduler", default=None, help="Burgers studies: simulate on the dask scheduler at ADDRESS")
+                    help="Burgers and cylinder studies: simulate on a local dask cluster of N worker processes "
+                         "(one full-order case a task)")
+    rp.add_argument("--scheduler", default=None,
+                    help="Burgers and cylinder studies: simulate on the dask scheduler at ADDRESS")
     ab = sub.add_parser("ablate", help="run a study's own config and its named variants on the same data, one table")
     ab.add_argument("study", help="study name (see `dualest list`)")
     ab.add_argument("--quick", action="store_true", help="the study's quick size")
@@ -364,7 +366,7 @@ def _reproduce(args, ap) -> int:
         if args.workers is not None or args.scheduler is not None:
             if "client" not in inspect.signature(entry.run).parameters:
                 raise ConfigError(f"{args.study} runs its cases on this machine (--jobs); --workers and --scheduler "
-                                  "are for the Burgers studies")
+                                  "are for the studies whose cases are dask tasks (burgers*, cylinder, cylinder-2p)")
             from .sweep import make_client
 
             client, _ = make_client(args.workers, args.scheduler)

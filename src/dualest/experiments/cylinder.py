@@ -65,6 +65,10 @@ class CylinderStudy(StudyConfig):
     sensor_min_dist: float = 2.0
     noise_std: float = 0.05
     seed: int = 0
+    # None: every OpenFOAM case from rest (how the committed results were made). k: the k highest Re run
+    # from rest and every other case continues from the settled case k places above it
+    # (dualest.systems.cylinder.simulate_cylinder's seeds): less OpenFOAM time, other cases (other keys).
+    continuation_seeds: int | None = None
     # The targets are judged on draw 0 of the sensor noise; the summary re-runs the estimators on more draws.
     noise_draws: int = 10
     p_tol: float = 2.0
@@ -94,6 +98,10 @@ class CylinderStudy(StudyConfig):
             raise ConfigError("at least one sensor point is needed")
         if self.noise_draws < 1:
             raise ConfigError(f"noise_draws must be >= 1, got {self.noise_draws}")
+        if self.continuation_seeds is not None and (
+                isinstance(self.continuation_seeds, bool) or not isinstance(self.continuation_seeds, int)
+                or self.continuation_seeds < 1):
+            raise ConfigError(f"continuation_seeds must be None or a positive integer, got {self.continuation_seeds!r}")
         check_recipe(self.recipe, self.train_params)
 
     @classmethod
@@ -118,10 +126,12 @@ def _snapshot_cache(run: fom.CylinderRun) -> Path:
     return Path(run.case) / f"dualest-snapshots-{key}.nc"
 
 
-def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print, n_jobs: int | None = None
+def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print, n_jobs: int | None = None, client=None
                      ) -> tuple[TrajectorySet, list, bool]:
     """Run (or reuse) the OpenFOAM cases and read their snapshots (cached per case).
 
+    The cases run on ``n_jobs`` threads here, or each as a task of the ``dask.distributed`` ``client``;
+    from rest, or continued as ``study.continuation_seeds`` says (:func:`dualest.systems.cylinder.simulate_cylinder`).
     A study whose ``param_names`` are ``("Re", "alpha")`` (:mod:`dualest.experiments.cylinder2p`) has
     ``(Re, alpha)`` pairs as parameters: one case per pair, and the data's params ``(n, 2)``."""
     if not fom.openfoam_available():
@@ -130,8 +140,8 @@ def load_or_generate(study: CylinderStudy, cache_dir: Path, log=print, n_jobs: i
     t0 = _time.perf_counter()
     names = getattr(study, "param_names", ("Re",))
     pts = np.asarray(study.all_params, dtype=float).reshape(len(study.all_params), len(names))
-    runs = fom.simulate_cylinder(study.fom, pts[:, 0], workdir, n_jobs=n_jobs,
-                                 alpha=pts[:, 1] if len(names) == 2 else 0.0)
+    runs = fom.simulate_cylinder(study.fom, pts[:, 0], workdir, n_jobs=n_jobs, client=client,
+                                 seeds=study.continuation_seeds, alpha=pts[:, 1] if len(names) == 2 else 0.0)
     all_cached = all(r.cached for r in runs)
     log(f"OpenFOAM cases ready in {_time.perf_counter() - t0:.1f} s ({'all cached' if all_cached else 'ran'})")
     Z, xy = [], None
@@ -236,8 +246,9 @@ def split(study: CylinderStudy, data: TrajectorySet, runs):
 
 
 def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="numba",
-        n_jobs=None) -> dict:
-    """Regenerate the whole cylinder study into ``out``; returns the results dict."""
+        n_jobs=None, client=None) -> dict:
+    """Regenerate the whole cylinder study into ``out``; returns the results dict (the OpenFOAM cases on
+    ``n_jobs`` threads, or as tasks of a dask ``client``: :func:`load_or_generate`)."""
     from .. import plots, study as st
 
     if cache_dir is None:
@@ -245,7 +256,7 @@ def run(study: CylinderStudy, out, cache_dir=None, overwrite=False, log=print, f
     t_start = _time.perf_counter()
     out = st.prepare_out_dir(Path(out), overwrite)
     t0 = _time.perf_counter()
-    data, runs, cached = load_or_generate(study, Path(cache_dir), log, n_jobs)
+    data, runs, cached = load_or_generate(study, Path(cache_dir), log, n_jobs, client)
     t_data = _time.perf_counter() - t0
     log(f"data: {data.n_traj} Re x {data.n_time} snapshots x {data.n_space} values")
     train, refs = split(study, data, runs)

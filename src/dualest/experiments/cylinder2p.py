@@ -119,8 +119,9 @@ class Cylinder2pStudy(CylinderStudy):
 
 
 def run(study: Cylinder2pStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="numba",
-        n_jobs=None) -> dict:
-    """Regenerate the two-parameter cylinder study into ``out`` (OpenFOAM cases under ``cache_dir/cylinder``)."""
+        n_jobs=None, client=None) -> dict:
+    """Regenerate the two-parameter cylinder study into ``out`` (OpenFOAM cases under ``cache_dir/cylinder``, on
+    ``n_jobs`` threads or as tasks of a dask ``client``)."""
     from ..study import prepare_out_dir
 
     if cache_dir is None:
@@ -128,7 +129,7 @@ def run(study: Cylinder2pStudy, out, cache_dir=None, overwrite=False, log=print,
     t_start = _time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     t0 = _time.perf_counter()
-    data, runs, cached = load_or_generate(study, Path(cache_dir), log, n_jobs)
+    data, runs, cached = load_or_generate(study, Path(cache_dir), log, n_jobs, client)
     return run_on_data(study, out, data, runs, t_start=t_start, data_s=_time.perf_counter() - t0,
                        data_cached=cached, log=log, figures=figures, engine=engine)
 

@@ -28,7 +28,9 @@ Workflow (each step is a plain function)::
     xy = cell_centres(case)                      # (ncells, 2)
 
 or, for several Reynolds numbers side by side with caching,
-:func:`simulate_cylinder`; for a tensor grid of ``(Re, alpha)`` returned as
+:func:`simulate_cylinder` (on threads here or as tasks of a dask.distributed
+client; each case from rest or, with ``seeds``, continued from the settled
+field of a neighbouring Re; each solver serial or on ``ranks`` MPI processes); for a tensor grid of ``(Re, alpha)`` returned as
 arrays, :func:`simulate_cylinder_grid`; for a Reynolds number that jumps
 during the run (continued from the settled case of the first one),
 :func:`simulate_cylinder_schedule`.
@@ -75,26 +77,28 @@ see ``scripts/install_openfoam.sh``) and the Python package ``foamlib`` (with
 """
 
 from ...errors import NotSettledError, OpenFOAMError, OpenFOAMNotFoundError, RunTooShortError
-from .case import case_name, cylinder_velocity_bc, make_case
+from .case import case_name, cylinder_velocity_bc, make_case, set_viscosity
 from .config import (
     CASE_FORMAT_VERSION,
     MAX_ROTATION_RATE,
     CylinderConfig,
     check_rotation_rate,
     config_hash,
+    continued_hash,
     mesh_cell_count,
 )
-from .foam import extend_case, install_hint, openfoam_available, require_openfoam, run_case
+from .foam import check_ranks, copy_restart, extend_case, install_hint, openfoam_available, require_openfoam, run_case
 from .mesh import block_mesh_dict, geometric_expansion, initial_velocity
 from .reader import cell_centres, lift_coefficient, probe_velocity, read_snapshots, snapshot_times
 from .grid import CylinderGrid, simulate_cylinder_grid
-from .runs import CylinderRun, load_run, postprocess_case, simulate_cylinder
+from .runs import CaseTask, CylinderRun, continuation_plan, load_run, postprocess_case, run_key, run_point, simulate_cylinder
 from .scheduled import ScheduledRun, load_scheduled_run, schedule_segments, simulate_cylinder_schedule
 from .signals import settled_time, shedding_cycles, strouhal, williamson_strouhal
 
 __all__ = [
     "CASE_FORMAT_VERSION",
     "MAX_ROTATION_RATE",
+    "CaseTask",
     "CylinderConfig",
     "CylinderGrid",
     "CylinderRun",
@@ -106,8 +110,12 @@ __all__ = [
     "block_mesh_dict",
     "case_name",
     "cell_centres",
+    "check_ranks",
     "check_rotation_rate",
     "config_hash",
+    "continuation_plan",
+    "continued_hash",
+    "copy_restart",
     "cylinder_velocity_bc",
     "extend_case",
     "geometric_expansion",
@@ -124,7 +132,10 @@ __all__ = [
     "read_snapshots",
     "require_openfoam",
     "run_case",
+    "run_key",
+    "run_point",
     "schedule_segments",
+    "set_viscosity",
     "settled_time",
     "shedding_cycles",
     "simulate_cylinder",

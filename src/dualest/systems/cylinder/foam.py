@@ -79,6 +79,14 @@ def _foam_env_prefix() -> list[str]:
     return ["env", f"WM_PROJECT_DIR={DEBIAN_WM_PROJECT_DIR}"]
 
 
+def _die_with_parent() -> list[str]:
+    """``setpriv --pdeathsig KILL --`` where util-linux's ``setpriv`` is found: the OpenFOAM process is
+    killed when the process (thread) that started it dies, so a sweep worker killed mid-case leaves no
+    solver writing on into the folder its rerun rebuilds.  (With MPI this reaches ``mpirun``, whose ranks
+    abort when it is gone.)"""
+    return ["setpriv", "--pdeathsig", "KILL", "--"] if shutil.which("setpriv") else []
+
+
 def _log_tail(path: Path, n: int = 30) -> str:
     try:
         lines = path.read_text(errors="replace").splitlines()
@@ -94,7 +102,7 @@ def _foam_run(case: Path, app: str, args: Sequence[str] = (), *, nice: int | Non
     ``ranks > 1``: ``mpirun --allow-run-as-root -np ranks app -parallel`` (the case decomposed first)."""
     from foamlib import CalledProcessError, FoamCase
 
-    cmd = [*_foam_env_prefix()]
+    cmd = [*_foam_env_prefix(), *_die_with_parent()]
     if nice is not None:
         cmd += ["nice", "-n", str(nice)]  # inherited by the MPI ranks
     if ranks > 1:
