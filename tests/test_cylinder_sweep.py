@@ -90,7 +90,7 @@ def test_two_ranks_agree_with_one(tmp_path):
     (t1, cl1, s1, Z1), (t2, cl2, s2, Z2) = out[1], out[2]
     np.testing.assert_array_equal(t1, t2)
     np.testing.assert_array_equal(s1, s2)
-    assert len(s1) == 9  # 0, 0.25, ..., 2
+    assert len(s1) == 8  # 0.25, ..., 2
     assert np.abs(cl1 - cl2).max() < 1e-3 * np.abs(cl1).max()
     assert np.abs(Z1 - Z2).max() < 1e-4 * np.abs(Z1).max()
     assert np.abs(Z1[-1] - Z2[-1]).max() > 0  # two runs, not one read twice

@@ -25,6 +25,10 @@ def _square(x):
     return x * x
 
 
+def _plus(x, earlier=0):
+    return x + earlier
+
+
 def test_a_sweep_survives_a_killed_worker(tmp_path):
     study = replace(BurgersStudy.quick(), train_params=(0.0, 0.5, 1.0), test_params=(0.3,), n_steps=50,
                     n_train_snapshots=60)  # two cases (batches of two trajectories)
@@ -32,6 +36,8 @@ def test_a_sweep_survives_a_killed_worker(tmp_path):
     client, owned = make_client(workers=2)
     try:
         assert run_cases(_square, [1, 2, 3], client=client) == [1, 4, 9]
+        # a case that waits for an earlier one gets its result: 1, 2 + 1, 3 + 1, 4 + 3
+        assert run_cases(_plus, [1, 2, 3, 4], after=[None, 0, 0, 1], client=client) == [1, 3, 4, 7]
         pids = client.run(os.getpid)  # worker address -> process id
         result, logs = {}, []
         worker = threading.Thread(target=lambda: result.update(
@@ -66,3 +72,13 @@ def test_client_options_are_checked():
     with pytest.raises(ConfigError, match="positive integer"):
         make_client(workers=0)
     assert run_cases(_square, [], workers=1) == []
+    # the same submission on threads of this process
+    assert run_cases(_plus, [1, 2, 3, 4], after=[None, 0, 0, 1], threads=2) == [1, 3, 4, 7]
+    with pytest.raises(ConfigError, match="earlier one"):
+        run_cases(_plus, [1, 2], after=[1, None], threads=2)
+    with pytest.raises(ConfigError, match="2 entries for 3 cases"):
+        run_cases(_plus, [1, 2, 3], after=[None, 0], threads=1)
+    with pytest.raises(ConfigError, match="not both"):
+        run_cases(_plus, [1], threads=1, workers=2)
+    with pytest.raises(ConfigError, match="threads must be"):
+        run_cases(_plus, [1], threads=0)
