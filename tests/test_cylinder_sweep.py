@@ -156,3 +156,19 @@ def test_a_cylinder_sweep_survives_a_killed_worker(cylinder_ci_run, cylinder_qui
 
     assert FoamFile(target / "constant" / "transportProperties")["nu"].value == pytest.approx(1 / 99.0, rel=1e-14)
     assert 0.98 * base.strouhal < run99.strouhal < base.strouhal
+
+
+@pytest.mark.parametrize("study, message", [
+    # the cylinder studies take --workers: the (bad) count reaches dualest.sweep.make_client
+    ("cylinder", "workers must be a positive integer"),
+    ("cylinder-2p", "workers must be a positive integer"),
+    # a study whose cases are not dask tasks refuses it, naming the ones that take it
+    ("cylinder-drift", "cylinder-drift runs its cases on this machine"),
+])
+def test_reproduce_takes_workers_for_the_cylinder_studies(tmp_path, capsys, study, message):
+    from dualest.cli import main
+
+    code = main(["reproduce", study, "--quick", "--workers", "0", "--out", str(tmp_path / "out"),
+                 "--cache-dir", str(tmp_path / "cache"), "--no-figures"])
+    assert code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "cache" / "cylinder").exists()
