@@ -1,10 +1,14 @@
 """Finished, post-processed runs, cached per ``(Re, alpha)``: :func:`simulate_cylinder`.
 
 :func:`postprocess_case` measures the transient and the Strouhal number of a
-solved case and chooses the kept snapshots; :func:`simulate_cylinder` makes,
-runs (continuing runs whose transient needs longer), post-processes and
-caches one case per Reynolds number (at one rotation rate ``alpha``), side
-by side; :func:`simulate_cylinder_grid` does the same for a tensor grid of
+solved case and chooses the kept snapshots; :func:`run_point` makes, runs
+(continuing runs whose transient needs longer), post-processes and caches one
+case, from rest or continued from the settled field of another run;
+:func:`simulate_cylinder` runs one case per Reynolds number (at one rotation
+rate ``alpha``) side by side, on threads here or as tasks of a dask.distributed
+client (:func:`dualest.sweep.run_cases`, the same submission for both), the
+continued ones after their sources (:func:`continuation_plan`);
+:func:`simulate_cylinder_grid` does the same for a tensor grid of
 ``(Re, alpha)`` and returns the kept snapshots as arrays (:class:`CylinderGrid`).
 """
 
