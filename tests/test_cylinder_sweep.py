@@ -142,6 +142,9 @@ def test_a_cylinder_sweep_survives_a_killed_worker(cylinder_ci_run, cylinder_qui
     assert run99.config_hash == cyl.continued_hash(cfg, 99.0, 0.0, base.config_hash)
     marker = json.loads((target / cyl.config.MARKER_NAME).read_text())
     assert marker["source"] == base.case.name and marker["source_hash"] == base.config_hash
+    assert marker["t_start"] == base.end_time
+    # the marker of a run from rest is laid out as before continuation existed
+    assert not {"source", "source_hash", "t_start"} & set(json.loads((base.case / cyl.config.MARKER_NAME).read_text()))
     again = cyl.load_run(target, cfg, 99.0, key=run99.config_hash)
     assert again is not None and again.settled_time == run99.settled_time
     # complete: its own transient settled after the restart, n_snapshots after it, nothing else left
