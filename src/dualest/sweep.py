@@ -18,7 +18,9 @@ no worker processes): a thread waits for its case's dependency, which was submit
 
 What a killed worker leaves: its case's task is rescheduled by the scheduler on another worker (dask reruns
 the tasks of a worker that died, up to ``distributed.scheduler.allowed-failures`` times), and whatever the case
-had half written is a temporary that no reader takes for an entry.  The scheduling is dask's own; nothing here
+had half written is a temporary that no reader takes for an entry (a cylinder case: a folder without a current
+marker, which the rerun rebuilds).  A finished case whose result died with its worker is recomputed if a later
+case still needs it, which for a cached case is a read of its cache.  The scheduling is dask's own; nothing here
 keeps state.
 """
 
