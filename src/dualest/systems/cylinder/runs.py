@@ -358,6 +358,10 @@ def _chain_length(parents: Sequence[int | None], i: int) -> int:
     return n
 
 
+def _max_duration(task: CaseTask) -> float:
+    return task.max_end_time if task.max_end_time is not None else 3.0 * task.cfg.end_time
+
+
 def run_point(task: CaseTask, source: CylinderRun | None = None) -> CylinderRun:
     """Run (or load from cache) one case: from rest, or continued from the finished run ``source``.
 
@@ -399,8 +403,9 @@ def run_point(task: CaseTask, source: CylinderRun | None = None) -> CylinderRun:
         # then the snapshots
         end = math.ceil(t_start + (cfg.settle_cycles + 2) / source.strouhal
                         + (cfg.n_snapshots + 1) * cfg.sample_interval)
+        end = min(end, t_start + _max_duration(task))
         wall = extend_case(path, cfg, end, **run_kw)
-    limit = t_start + (task.max_end_time if task.max_end_time is not None else 3.0 * cfg.end_time)
+    limit = t_start + _max_duration(task)
     while True:
         try:
             run = postprocess_case(path, cfg, Re, wall_time_s=wall, alpha=alpha)
