@@ -63,13 +63,16 @@ def _run(kind, params, ys):
 def test_inflation_closed_form():
     params = _params(True)
     var = jnp.asarray(1e-4)
-    assert float(jx.change_inflation(params, jnp.asarray(0.5 * LIMIT), var)) == 1.0  # below the threshold
-    assert float(jx.change_inflation(params, jnp.asarray(-2.0 * LIMIT), var)) == pytest.approx(4.0)
+    inflation = lambda drift, v=var, scale=1.0, pr=params: float(jx.change_inflation(pr, jnp.asarray(drift), v, scale))
+    assert inflation(0.5 * LIMIT) == 1.0  # below the threshold
+    assert inflation(-2.0 * LIMIT) == pytest.approx(4.0)
+    # the threshold scaled by the null's spread at the estimate (AdaptiveParams.change_scale)
+    assert inflation(-2.0 * LIMIT, scale=2.0) == 1.0 and inflation(-4.0 * LIMIT, scale=2.0) == pytest.approx(4.0)
     # never beyond CHANGE_MAX_STD of the prior's standard deviation
     cap = CHANGE_MAX_STD**2 * float(params.p_var0) / 1e-4
-    assert float(jx.change_inflation(params, jnp.asarray(1e3 * LIMIT), var)) == pytest.approx(cap)
-    assert float(jx.change_inflation(params, jnp.asarray(1e3 * LIMIT), jnp.asarray(1.0))) == 1.0  # already wider
-    assert float(jx.change_inflation(_params(False), jnp.asarray(10 * LIMIT), var)) == 1.0
+    assert inflation(1e3 * LIMIT) == pytest.approx(cap)
+    assert inflation(1e3 * LIMIT, jnp.asarray(1.0)) == 1.0  # already wider
+    assert inflation(10 * LIMIT, pr=_params(False)) == 1.0
     # the running mean: lambda z, unchanged without sensors
     d = jx.change_drift(jnp.asarray(0.0), 1.0, 0.5, 1.3, 0.41, 2)
     assert float(d) == pytest.approx(LAM * 0.3 / 0.3)
@@ -166,9 +169,16 @@ def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
     rows = {(r["scenario"], r["estimator"]): r for r in res["rows"]}
     # the filters that may follow a change beat the constant-p model of p after a jump, and leave a constant p alone
     for name in ("jkf", "mkf"):
-        assert rows[("jump-down", name)]["p_abs_error_mean"] < 0.5 * rows[("jump-down", name + "-constant-p")]["p_abs_error_mean"]
+        # the mKF re-acquires the jump down more slowly: it overshoots below p = 0.2, where the change test's null
+        # measured on the training runs is wider (docs/design.md, "The test's null")
+        factor = 0.5 if name == "jkf" else 1.0
+        assert rows[("jump-down", name)]["p_abs_error_mean"] < factor * rows[("jump-down", name + "-constant-p")]["p_abs_error_mean"]
         assert rows[("ramp", name)]["ramp_lag"] < 0.5 * rows[("ramp", name + "-constant-p")]["ramp_lag"]
         assert rows[("constant", name)]["rel_mse_mean"] <= 1.01 * rows[("constant", name + "-constant-p")]["rel_mse_mean"]
+    # at p = 0.1, where the model's own error in p exceeds the filter's uncertainty, the calibrated null keeps the
+    # jKF from firing: it is the constant-p filter (with the nominal null, 30x its mean error)
+    low = rows[("constant-low", "jkf")]["p_abs_error_mean"]
+    assert low < 1.5 * rows[("constant-low", "jkf-constant-p")]["p_abs_error_mean"], low
     # the known-p(t) KF is the floor of the adaptive filters after the jump
     assert rows[("jump-up", "known-p-kf")]["rel_mse_last_third"] < rows[("jump-up", "rrom-kf")]["rel_mse_last_third"]
     assert {c["scenario"] for c in res["claims"]} == {"jump-up", "jump-down", "ramp", "sinusoid", "constant",

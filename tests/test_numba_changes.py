@@ -187,3 +187,55 @@ def test_a_carry_without_its_drift_starts_at_zero_and_a_bad_drift_is_a_clear_err
     # the fast path of step() checks the drift like the other arrays: a Fortran-ordered or 1-D one is converted
     new, _ = nb.step(jkf, nb.JKFCarry(c.mean, c.cov, np.zeros(1)), ys[0])
     np.testing.assert_array_equal(new.mean[0, 0], ref_j.estimates.p[0, 0])
+
+
+SCALED = (3.0, 1.0, 1.5)  # the change test's null at the three nodes (AdaptiveParams.change_scale)
+
+
+@pytest.mark.parametrize("name", ["jkf", "jkf-linear", "mkf", "mkf-recurrent"])
+def test_compiled_filters_take_the_change_tests_scaled_null_as_the_jax_reference(name):
+    params, ys = jump_problem(seed=1)
+    scaled = params._replace(change_scale=jnp.asarray(SCALED))
+    out, _ = compare(SPECS[name], scaled, ys)  # estimates and final carry to 1e-9
+    final, _ = jax_run(SPECS[name], scaled, ys)
+    assert_close(drift_of(numba_run(SPECS[name], scaled, ys).final), float(final.drift), DRIFT_TOL, "final drift")
+    nominal = numba_run(SPECS[name], params, ys).estimates
+    assert not np.array_equal(out.p, nominal.p[0])  # the scale changed when the inflation fires
+
+
+@pytest.mark.parametrize("engine", ["numba", "jax"])
+@pytest.mark.parametrize("name", ["jkf", "mkf"])
+def test_a_null_wide_enough_is_the_constant_p_filter(name, engine):
+    """With the threshold scaled far above the statistic the inflation never fires: the filter is the constant-p
+    one, bit for bit on the compiled engine, to round-off on the JAX one."""
+    params, ys = jump_problem(seed=1)
+    run = (lambda p: numba_run(SPECS[name], p, ys).estimates) if engine == "numba" else \
+        (lambda p: jax_run(SPECS[name], p, ys)[1])
+    wide = run(params._replace(change_scale=jnp.asarray(1e6)))
+    const = run(params._replace(p_changes=jnp.asarray(0.0)))
+    for f in ("x", "p", "p_var"):
+        np.testing.assert_allclose(np.asarray(getattr(wide, f)), np.asarray(getattr(const, f)), rtol=0, atol=1e-12,
+                                   err_msg=f)
+    assert not np.allclose(np.asarray(run(params).p), np.asarray(const.p), atol=1e-3)  # nominal: it fires
+
+
+@pytest.mark.parametrize("name", ["jkf", "mkf-recurrent"])
+def test_the_change_statistic_follows_from_the_estimates(name):
+    """:func:`change_statistic` on a constant-p filter's estimates is the running mean the filter kept (its final
+    carry's drift), at every step of a run with a jump and steps without sensors."""
+    params, ys = jump_problem(seed=2)
+    const = params._replace(p_changes=jnp.asarray(0.0))
+    final, ref = jax_run(SPECS[name], const, ys)
+    z = np.asarray(est.jax_engine.change_statistic(ref.p, ref.p_var, ref.n_reported, const.p0, const.p_var0,
+                                                   const.q_p))
+    assert_close(z[-1], float(final.drift), DRIFT_TOL, "final drift")
+    head, _ = jax_run(SPECS[name], const, ys[: T_JUMP + 20])
+    assert_close(z[T_JUMP + 19], float(head.drift), DRIFT_TOL, "drift after the jump")
+    assert abs(z[T_JUMP + 19]) > 0.1  # it moved: the corrections after the jump run one way
+
+
+def test_a_bad_change_scale_is_a_clear_error():
+    params, ys = jump_problem(seed=0)
+    for bad in ([1.0, 2.0], [1.0, -1.0, 1.0], [1.0, np.nan, 1.0]):
+        with pytest.raises(DataError, match="change_scale"):
+            numba_run(SPECS["jkf"], params._replace(change_scale=jnp.asarray(bad)), ys)

@@ -232,6 +232,13 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
         fp = fp._replace(p_model_var=identifiability.model_error_var())
     else:
         log("identifiability: not profiled (it needs three or more distinct training parameters)")
+    if tuning.parameter.changes:
+        t0 = time.perf_counter()
+        scale = selection.change_scale(models, train, sensors, fp, noise_std, tuning.sigma_points, seed, engine)
+        fp = fp._replace(adaptive=fp.adaptive._replace(change_scale=np.asarray(scale, dtype=float)))
+        timings["change_scale_s"] = time.perf_counter() - t0
+        log("the change test's null at the nodes (its spread on a constant p over the nominal one, at least 1): "
+            + ", ".join(f"{v:.2f}" for v in np.ravel(scale)) + f" ({timings['change_scale_s']:.2f} s)")
     t0 = time.perf_counter()
     lifts = {} if vector else selection.fit_lifts(models, train, fp, tuning.reconstruction)
     if lifts:

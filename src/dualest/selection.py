@@ -3,7 +3,8 @@
 * :func:`refit_by_filter` — the joint fit's ridge, and optionally its parameter coordinate, by the
   known-p Kalman filter's error on each held-out training trajectory;
 * :func:`fit_lifts` — the reconstruction lifts of a :class:`~dualest.tuning.Reconstruction`, with
-  their degree and features chosen by leave-one-out.
+  their degree and features chosen by leave-one-out;
+* :func:`change_scale` — the null of the test that p has changed, measured on the training runs.
 """
 
 from __future__ import annotations
@@ -17,14 +18,15 @@ from .data import TrajectorySet
 from .errors import ConfigError, DataError
 from .estimators import engine as eng
 from .estimators.params import FilterParams, KFParams, known_p_params
-from .estimators.spec import rrom_kf
+from .estimators.jax_engine import change_statistic
+from .estimators.spec import CHANGE_LIMIT, CHANGE_THRESHOLD, joint_ukf, rrom_kf
 from .filters.riccati import steady_state_cov
 from .rom import LiftSystem, Models, PolytopicROM, fit_joint_operators, fit_lift
 from .rom.coordinate import check_coordinate
 from .rom.joint import RIDGE_GRID, is_explicit_ridge_grid, training_nodes
 from .rom.lift import LIFT_DEGREES
 from .rom.models import _residual_cov
-from .sensors import PointSensors
+from .sensors import PointSensors, noisy_measurements
 from .tuning import Reconstruction, RomChoice
 
 
@@ -146,3 +148,33 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     lift_ad = fit_lift(system, None, None, deg, S_ad, quadratic=quad, denoise=den,
                        label="lift of jKF/mKF/MMKF/known-p KF")
     return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "mmkf": lift_ad, "known-p-kf": lift_ad}
+
+
+def change_scale(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
+                 sigma_points, seed: int = 0, engine: str = "numba") -> np.ndarray:
+    """The spread of the change test's statistic on a constant p at each training node, over its nominal one
+    (at least 1): ``AdaptiveParams.change_scale``, ``(q,)`` or ``(q, d)`` for a vector parameter.
+
+    The test (:data:`dualest.estimators.spec.CHANGE_WINDOW`) takes p's normalised corrections to be N(0, 1) and
+    white while p stays put.  Where the model's own error in p exceeds the filter's uncertainty they are not:
+    on Burgers at p = 0 the running mean's spread is 3.7 times the nominal one (0.43 times at p = 1), and the test
+    fires on a constant p.  So the spread is measured where p is known not to move: the joint UKF with the
+    constant-p model runs on each training trajectory's simulated readings (seeded, ``noise_std``), and the
+    root mean square of its statistic (:func:`~dualest.estimators.jax_engine.change_statistic`) over the second
+    half of each run, pooled over the runs of a node, is that node's spread; the test's threshold at p-hat is
+    scaled by these values blended by the model's weights.  Values below 1 are raised to 1: the test is never
+    made more sensitive than its nominal null."""
+    nodes = training_nodes(train.params)
+    ad = fp.adaptive._replace(p_changes=np.float64(0.0))
+    if np.shape(nodes.values) != np.shape(ad.centers):
+        raise DataError(f"the training set's {len(nodes.values)} parameter values are not the model's nodes "
+                        f"({np.shape(ad.centers)[0]})")
+    ys = noisy_measurements(train.snapshots, sensors, noise_std, np.random.SeedSequence([seed, 8191]))
+    est = eng.run(joint_ukf(models.polytopic.weights, sigma_points), ad, ys, engine=engine)
+    zbar = np.stack([np.asarray(change_statistic(est.p[b], est.p_var[b], est.n_reported[b], ad.p0, ad.p_var0,
+                                                 ad.q_p)) for b in range(ys.shape[0])])
+    half = zbar.shape[1] // 2
+    ms = np.mean(zbar[:, half:] ** 2, axis=1)[nodes.order]  # (trajectories,) or (.., d), by node
+    nominal = CHANGE_LIMIT / CHANGE_THRESHOLD
+    spread = np.stack([np.sqrt(np.mean(ms[g], axis=0)) for g in nodes.groups]) / nominal
+    return np.maximum(spread, 1.0)

@@ -77,7 +77,7 @@ from ..errors import ConfigError
 from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
-from .params import AdaptiveParams, Estimate, KFParams, p_bounds, polytopic_operator
+from .params import AdaptiveParams, Estimate, KFParams, change_scale_at, p_bounds, polytopic_operator
 from .spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
 
 
@@ -134,23 +134,46 @@ def _dim(params: AdaptiveParams) -> int:
 
 # --------------------------------------------------------------------------- a parameter that changes
 
-def change_inflation(params: AdaptiveParams, drift, p_var):
+def change_inflation(params: AdaptiveParams, drift, p_var, scale):
     """The factor on p's variance before a prediction (:data:`dualest.estimators.spec.CHANGE_WINDOW`): 1 unless
-    ``params.p_changes`` and the mean normalised correction ``drift`` exceeds the threshold; never beyond
-    ``CHANGE_MAX_STD^2`` times the prior variance ``p_var0``."""
-    a = (drift / CHANGE_LIMIT) ** 2
+    ``params.p_changes`` and the mean normalised correction ``drift`` exceeds the threshold times ``scale`` (the
+    statistic's spread on a constant p at the estimate, :func:`~dualest.estimators.params.change_scale_at`);
+    never beyond ``CHANGE_MAX_STD^2`` times the prior variance ``p_var0``."""
+    a = (drift / (CHANGE_LIMIT * scale)) ** 2
     cap = jnp.maximum(CHANGE_MAX_STD**2 * params.p_var0 / jnp.maximum(p_var, 1e-300), 1.0)
     return jnp.where(params.p_changes > 0, jnp.clip(a, 1.0, cap), 1.0)
 
 
 def change_drift(drift, p_pred, var_pred, p_post, var_post, k):
-    """The running mean of the normalised corrections of p after one update (unchanged by a step without sensors).
+    """The running mean of the normalised corrections of p after one update (unchanged by a step without sensors);
+    ``p_post`` is the posterior mean as the filter keeps it (clipped to the training range), so the statistic
+    follows from the filter's estimates alone (:func:`change_statistic`).
     An update whose variance drop is below round-off (``<= 1e-12`` of the predicted variance: it says nothing
     about p) counts as ``z = 0``: its correction over the rounded drop would be noise without bound."""
     drop = var_pred - var_post
     informative = drop > 1e-12 * var_pred
     z = jnp.where(informative, (p_post - p_pred) / jnp.sqrt(jnp.where(informative, drop, 1.0)), 0.0)
     return jnp.where(k > 0, (1.0 - CHANGE_LAMBDA) * drift + CHANGE_LAMBDA * z, drift)
+
+
+def change_statistic(p, p_var, n_reported, p0, p_var0, q_p):
+    """The running mean of p's normalised corrections that a filter with the constant-p model (``p_changes`` 0)
+    kept, from its estimates: ``p, p_var (T,)`` or ``(T, d)`` (posterior means and variances of each step),
+    ``n_reported (T,)``, the prior ``p0, p_var0`` and the random walk ``q_p``.  With p's variance never inflated,
+    each step's prediction is the last posterior with ``q_p`` added (the jKF's and the mKF's alike), so this is
+    :func:`change_drift` over the steps, as the filter ran it.  Returns ``(T,)`` or ``(T, d)``."""
+    p, p_var = jnp.asarray(p), jnp.asarray(p_var)
+    p_prev = jnp.concatenate([jnp.broadcast_to(jnp.asarray(p0, dtype=p.dtype), p.shape[1:])[None], p[:-1]])
+    v_prev = jnp.concatenate([jnp.broadcast_to(jnp.asarray(p_var0, dtype=p.dtype), p.shape[1:])[None], p_var[:-1]])
+
+    def body(drift, xs):
+        pp, vp, pq, vq, k = xs
+        drift = change_drift(drift, pp, vp + q_p, pq, vq, k)
+        return drift, drift
+
+    _, out = jax.lax.scan(body, jnp.zeros(p.shape[1:], dtype=p.dtype),
+                          (p_prev, v_prev, p, p_var, jnp.asarray(n_reported)))
+    return out
 
 
 # --------------------------------------------------------------------------- joint UKF
@@ -187,15 +210,17 @@ def jkf_step(
     Qj = jnp.zeros((r + d, r + d)).at[:d, :d].set(jnp.diag(_vec(params.q_p))).at[d:, d:].set(params.Q)
     # p's standard deviation (its rows and columns) inflated when its corrections run one way
     var = jnp.diag(carry.belief.cov)[:d]
-    g = jnp.ones(r + d).at[:d].set(jnp.sqrt(_vec(change_inflation(params, carry.drift, _as_model(params, var)))))
+    scale = change_scale_at(params, weights, _as_model(params, carry.belief.mean[:d]))
+    g = jnp.ones(r + d).at[:d].set(jnp.sqrt(_vec(change_inflation(params, carry.drift, _as_model(params, var), scale))))
     prior = Gaussian(carry.belief.mean, carry.belief.cov * g[:, None] * g[None, :])
     pred = ukf_predict(prior, f, Qj, scheme)
     Hj = jnp.concatenate([jnp.zeros((params.H.shape[0], d)), params.H], axis=1)
     post, info = kf_update(pred, y, Hj, params.R, mask)
     p_pred, v_pred = _as_model(params, pred.mean[:d]), _as_model(params, jnp.diag(pred.cov)[:d])
-    p_post, v_post = _as_model(params, post.mean[:d]), _as_model(params, jnp.diag(post.cov)[:d])
+    p_post = jnp.clip(_as_model(params, post.mean[:d]), lo, hi)
+    v_post = _as_model(params, jnp.diag(post.cov)[:d])
     drift = change_drift(carry.drift, p_pred, v_pred, p_post, v_post, mask.sum())
-    post = Gaussian(post.mean.at[:d].set(_vec(jnp.clip(p_post, lo, hi))), post.cov)
+    post = Gaussian(post.mean.at[:d].set(_vec(p_post)), post.cov)
     out = Estimate(post.mean[d:], jnp.diag(post.cov)[d:], _as_model(params, post.mean[:d]), v_post, info.nis,
                    mask.sum(), info.innovation)
     return JointCarry(post, drift), out
@@ -255,7 +280,8 @@ def mkf_step(
 
     # Parameter filter: random walk (p's variance inflated when its corrections run one way), then update
     # with y_k = H A(p) x_{k-1}(p) + nu.
-    alpha = _vec(change_inflation(params, carry.drift, _as_model(params, jnp.diag(carry.param.cov))))
+    scale = change_scale_at(params, weights, _as_model(params, p_prev))
+    alpha = _vec(change_inflation(params, carry.drift, _as_model(params, jnp.diag(carry.param.cov)), scale))
     if vector:  # each component's standard deviation scaled, their correlations kept
         g = jnp.sqrt(alpha)
         p_pred = Gaussian(carry.param.mean, carry.param.cov * g[:, None] * g[None, :] + jnp.diag(_vec(params.q_p)))
@@ -273,9 +299,9 @@ def mkf_step(
         return params.H @ (A_of(p) @ (x_prev + S_prev @ (p - p_prev)))
 
     p_post, _ = ukf_update(p_pred, y, h, R_p, scheme, mask)
+    p_post = Gaussian(jnp.clip(p_post.mean, lo, hi), p_post.cov)
     drift = change_drift(carry.drift, _as_model(params, p_pred.mean), _as_model(params, jnp.diag(p_pred.cov)),
                          _as_model(params, p_post.mean), _as_model(params, jnp.diag(p_post.cov)), mask.sum())
-    p_post = Gaussian(jnp.clip(p_post.mean, lo, hi), p_post.cov)
     # State filter with the current parameter estimate.
     p_hat = p_post.mean
     A = A_of(p_hat)

@@ -53,6 +53,9 @@ class AdaptiveParams(NamedTuple):
     p_var0: jax.Array  # () prior variance of p
     q_p: jax.Array  # () random-walk variance of p per step
     p_changes: jax.Array = np.float64(0.0)  # () 1.0: p may change while the system runs (see spec.CHANGE_WINDOW); 0.0: constant
+    # () or (q,) per node ((q, d) per node and component): the spread of the change test's statistic on a
+    # constant p over its nominal one, blended at p-hat by the model's weights (see spec.CHANGE_WINDOW); 1.0: nominal
+    change_scale: jax.Array = np.float64(1.0)
 
 
 class FilterParams(NamedTuple):
@@ -104,6 +107,15 @@ def polytopic_operator(params: AdaptiveParams, weights: WeightFunction, p) -> ja
     lo, hi = p_bounds(params)
     w = weights(jnp.clip(p, lo, hi), params.centers, hi - lo)
     return jnp.tensordot(w, params.operators, axes=1)
+
+
+def change_scale_at(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
+    """The change test's scale at ``p`` (``()``, or ``(d,)`` for a vector parameter): ``params.change_scale`` at
+    the nodes blended by the model's own weights at ``clip(p)``, as the operators are."""
+    lo, hi = p_bounds(params)
+    w = weights(jnp.clip(p, lo, hi), params.centers, hi - lo)
+    shape = params.centers.shape  # (q,) or (q, d)
+    return jnp.tensordot(w, jnp.broadcast_to(jnp.asarray(params.change_scale, dtype=w.dtype), shape), axes=1)
 
 
 def known_p_params(adaptive: AdaptiveParams, weights: WeightFunction, p) -> KFParams:

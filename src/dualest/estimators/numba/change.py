@@ -3,9 +3,10 @@ r"""A parameter that changes: the inflation of p's variance and the running mean
 As :func:`dualest.estimators.jax_engine.change_inflation` and ``change_drift``
 (:data:`dualest.estimators.spec.CHANGE_WINDOW`): each update with at least one sensor moves
 :math:`\bar z \leftarrow (1 - \lambda) \bar z + \lambda z`, :math:`z = (p^+ - p^-) / \sqrt{P^- - P^+}`
-(the unclipped posterior; 0 for an update whose variance drop is below round-off), and, when ``p_changes``,
-the next prediction multiplies p's variance by
-:math:`\mathrm{clip}((\bar z / L)^2, 1, \max(c\, p_{var,0} / P_{pp}, 1))`, :math:`c = \text{CHANGE\_MAX\_STD}^2`;
+(the posterior clipped to the training range; 0 for an update whose variance drop is below round-off), and,
+when ``p_changes``, the next prediction multiplies p's variance by
+:math:`\mathrm{clip}((\bar z / (L s))^2, 1, \max(c\, p_{var,0} / P_{pp}, 1))`, :math:`c = \text{CHANGE\_MAX\_STD}^2`,
+:math:`s = \sum_i w_i(\hat p)\, \text{scale}_i` the statistic's spread on a constant p at the estimate;
 with ``p_changes`` 0 the factor is 1 (the filters skip the inflation) and :math:`\bar z` is kept but unused.
 A vector parameter has one running mean and one factor per component (its own ``p_var0``), each from that
 component's mean and variance.
@@ -18,13 +19,17 @@ from numba import njit
 
 
 @njit(cache=True, _nrt=False)
-def change_inflation(mdl, j, drift, p_var):
+def change_inflation(mdl, j, drift, p_var, w):
     """The factor on the variance ``p_var`` of p's component ``j`` before a prediction, for its running mean
-    ``drift`` (1 unless ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit``; never beyond
+    ``drift`` (1 unless ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit`` times the scale at the
+    estimate, ``sum_i w[i] mdl.scale[i, j]`` for the model's weights ``w (q,)`` there; never beyond
     ``mdl.change.max_var`` times ``mdl.p_var0[j]``)."""
     if not mdl.p_changes > 0.0:
         return 1.0
-    a = (drift / mdl.change.limit) ** 2
+    s = 0.0
+    for i in range(w.shape[0]):
+        s += w[i] * mdl.scale[i, j]
+    a = (drift / (mdl.change.limit * s)) ** 2
     cap = max(mdl.change.max_var * mdl.p_var0[j] / max(p_var, 1e-300), 1.0)
     return min(max(a, 1.0), cap)
 

@@ -127,9 +127,13 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     r = n - d
     q = ops.shape[0]
     npt = 2 * d + 1
-    # each component's standard deviation (its row and column of P) inflated when its corrections run one way
+    # the weights at m_p (all but 2d sigma points); each component's standard deviation (its row and column of
+    # P) inflated when its corrections run one way
+    for a in range(d):
+        FX[0, a] = mean[a]
+    weights_at(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d)
     for i in range(d):
-        alpha = change_inflation(mdl, i, c.drift[i], P[i, i])
+        alpha = change_inflation(mdl, i, c.drift[i], P[i, i], wts[0])
         if alpha > 1.0:
             g = np.sqrt(alpha)
             P[i, i] = P[i, i] * g * g
@@ -142,14 +146,12 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
         for j in range(n):
             Pj[i, j] = c_sig * (P[i, j] + (jitter if i == j else 0.0))
     chol_into(Pj, L, n)
-    # The 2d + 1 parameter values of the sigma points: m_p (all but 2d points), m_p +- L[:d, i]; FX's p part
-    for a in range(d):
-        FX[0, a] = mean[a]
+    # The 2d + 1 parameter values of the sigma points: m_p (all but 2d points, above), m_p +- L[:d, i]
     for i in range(d):
         for a in range(d):
             FX[1 + 2 * i, a] = mean[a] + L[a, i]
             FX[2 + 2 * i, a] = mean[a] - L[a, i]
-    for s in range(npt):
+    for s in range(1, npt):
         weights_at(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d)
     # b_j = A_j m_x, c_ij = A_j l_i (l_i = L[d:, i]); A0T = A(m_p)^T = sum_j w_j(m_p) A_j^T
     for a in range(r):
@@ -241,11 +243,11 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
         wk.pv[1, i] = P[i, i]
     nis, k = linear_update(mean, P, d, mdl.H, mdl.R, y, wk.upd, inn)
     for i in range(d):
-        if k > 0:  # the running mean of p's normalised corrections (of the unclipped posterior)
-            c.drift[i] = change_drift(mdl, c.drift[i], wk.pv[0, i], wk.pv[1, i], mean[i], P[i, i])
         # clip rule on the posterior mean of p
         if mean[i] < lo[i]:
             mean[i] = lo[i]
         if mean[i] > hi[i]:
             mean[i] = hi[i]
+        if k > 0:  # the running mean of p's normalised corrections (of the clipped posterior)
+            c.drift[i] = change_drift(mdl, c.drift[i], wk.pv[0, i], wk.pv[1, i], mean[i], P[i, i])
     return nis, k

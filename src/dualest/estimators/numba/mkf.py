@@ -129,9 +129,11 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
     dd = d + d * d  # offset of the drifts in pstate
     for i in range(d):
         pm[i] = pstate[i]
-    # random walk (each component's standard deviation scaled first when its corrections run one way)
+    # random walk (each component's standard deviation scaled first when its corrections run one way); wv: the
+    # weights at the prior mean pm
+    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
     for i in range(d):
-        Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i])  # the factors, for now
+        Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i], wv)  # the factors, for now
     for i in range(d):
         for j in range(d):
             cij = pstate[d + i * d + j]
@@ -141,7 +143,6 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
                 Pp[i, j] = cij * np.sqrt(Pn[0, i]) * np.sqrt(Pn[0, j]) if mdl.p_changes > 0.0 else cij
     # Observation noise of the parameter filter
     if innov:
-        weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
         mix_into(wv, ops, A)
         # HA = H A_pred ; R_p = R + HA P HA^T + H Q H^T
         for s in range(m):
@@ -301,8 +302,8 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
             acc = 0.0
             for a in range(k):
                 acc += Kt[a, l] * v[a]
-            p_post = pm[l] + acc
-            # the running mean of p's normalised corrections (of the unclipped posterior)
+            p_post = min(max(pm[l] + acc, lo[l]), hi[l])  # clip rule on the posterior mean of p
+            # the running mean of p's normalised corrections (of the clipped posterior)
             pstate[dd + l] = change_drift(mdl, pstate[dd + l], pm[l], Pp[l, l], p_post, Pn[l, l])
             pm[l] = p_post
     for l in range(d):

@@ -58,6 +58,21 @@ class Prepared(NamedTuple):
     vector: bool = False
 
 
+def _change_scale(params, shape: tuple) -> np.ndarray:
+    """``params.change_scale`` as the kernels take it: ``(q, d)``, C-contiguous (a scalar: the same at every node;
+    shared by all trajectories)."""
+    a = np.asarray(getattr(params, "change_scale", 1.0), dtype=float)
+    q, d = shape
+    try:
+        a = np.broadcast_to(a.reshape(q, d) if a.size == q * d else a, (q, d))
+    except ValueError:
+        raise DataError(f"params.change_scale must be one value, one per node ({q},) or per node and component "
+                        f"({q}, {d}); got shape {a.shape}") from None
+    if not (np.isfinite(a).all() and (a > 0).all()):
+        raise DataError("params.change_scale must be positive and finite")
+    return np.ascontiguousarray(a)
+
+
 def weight_spec(weights) -> WeightArgs:
     """The kernel arguments of a supported weight function; ConfigError for any other."""
     if isinstance(weights, SoftmaxWeights):
@@ -222,11 +237,12 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     r, m = lv["m0"].shape[1], lv["H"].shape[1]
     Bp = max(a.shape[0] for a in lv.values())
     lo, hi = lv["centers"].min(axis=1), lv["centers"].max(axis=1)
+    scale = _change_scale(params, lv["centers"].shape[1:])
     model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lo, hi, lv["Q"], lv["q_p"],
-                          lv["H"], lv["R"], lv["p_var0"], lv["p_changes"], _CHANGE)
+                          lv["H"], lv["R"], lv["p_var0"], lv["p_changes"], scale, _CHANGE)
     one = None
     if Bp == 1:  # as adaptive_model_at selects it: the arrays' rows, p_changes a float
-        one = AdaptiveModel(*(a[0] for a in model[:-1]), _CHANGE)._replace(p_changes=float(model.p_changes[0]))
+        one = AdaptiveModel(*(a[0] for a in model[:-2]), scale, _CHANGE)._replace(p_changes=float(model.p_changes[0]))
     if kind == "mmkf":
         q = lv["centers"].shape[1]
         prior = MMKFCarry(np.array(np.broadcast_to(batch_rows(lv["m0"], Bp)[:, None], (Bp, q, r)), order="C"),
