@@ -175,3 +175,20 @@ def polytopic_np(params: est.AdaptiveParams, weights, p) -> np.ndarray:
     kind, eps, power = weight_kind(weights)
     w = closed_form_weights(p, np.asarray(params.centers), kind, eps, power)
     return np.tensordot(w, np.asarray(params.operators), axes=1)
+
+
+def kill_a_busy_worker(client, pids: dict, ready=lambda: True, timeout: float = 120.0, settle: float = 0.0):
+    """SIGKILL the first dask worker seen holding a task once ``ready()`` (after ``settle`` more seconds); returns
+    its address, or ``None`` if none was seen within ``timeout`` seconds.  ``pids``: ``client.run(os.getpid)``."""
+    import signal
+    import time
+
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        busy = [w for w, tasks in client.processing().items() if tasks and w in pids]
+        if busy and ready():
+            time.sleep(settle)
+            os.kill(pids[busy[0]], signal.SIGKILL)
+            return busy[0]
+        time.sleep(0.05)
+    return None

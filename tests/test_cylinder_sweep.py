@@ -10,13 +10,11 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import threading
-import time
 
 import numpy as np
 import pytest
-from _shared import require_openfoam
+from _shared import kill_a_busy_worker, require_openfoam
 
 from dualest.errors import ConfigError
 from dualest.systems import cylinder as cyl
@@ -120,16 +118,9 @@ def test_a_cylinder_sweep_survives_a_killed_worker(cylinder_ci_run, cylinder_qui
         sweep = threading.Thread(target=lambda: result.update(runs=cyl.simulate_cylinder(
             cfg, [99.0, 100.0], workdir, seeds=1, client=client, progress=False)))
         sweep.start()
-        killed = None
-        deadline = time.time() + 120
-        while killed is None and time.time() < deadline:
-            busy = [w for w, tasks in client.processing().items() if tasks and w in pids]
-            # mid-case: the continued case's solver is running (its log exists, its marker does not)
-            if busy and (target / "log.pimpleFoam").exists() and not (target / cyl.config.MARKER_NAME).exists():
-                time.sleep(1.0)
-                killed = busy[0]
-                os.kill(pids[killed], signal.SIGKILL)
-            time.sleep(0.05)
+        # mid-case: the continued case's solver is running (its log exists, its marker does not)
+        killed = kill_a_busy_worker(client, pids, settle=1.0, ready=lambda: (target / "log.pimpleFoam").exists()
+                                    and not (target / cyl.config.MARKER_NAME).exists())
         sweep.join(timeout=300)
         assert killed is not None, "no worker was ever seen holding the continued case"
         assert not sweep.is_alive()

@@ -7,13 +7,13 @@ elsewhere and no half-written file was read.
 """
 
 import os
-import signal
 import threading
-import time
 from dataclasses import replace
 
 import numpy as np
 import pytest
+
+from _shared import kill_a_busy_worker
 
 from dualest.data import load_trajectories
 from dualest.errors import ConfigError
@@ -43,14 +43,7 @@ def test_a_sweep_survives_a_killed_worker(tmp_path):
         worker = threading.Thread(target=lambda: result.update(
             data=load_or_generate(study, tmp_path / "sweep", log=logs.append, client=client)))
         worker.start()
-        killed = None
-        deadline = time.time() + 120
-        while killed is None and time.time() < deadline:
-            busy = [w for w, tasks in client.processing().items() if tasks and w in pids]
-            if busy:
-                killed = busy[0]
-                os.kill(pids[killed], signal.SIGKILL)
-            time.sleep(0.05)
+        killed = kill_a_busy_worker(client, pids)
         worker.join(timeout=300)
         assert killed is not None, "no worker was ever seen holding a case"
         assert not worker.is_alive()
