@@ -8,8 +8,8 @@
   package is missing, a failure in CI (``CI=true``).
 * Fixtures wrapping the small problem builders of ``tests/_shared.py``.
 * Session fixtures for the expensive runs that several test modules read: the quick cylinder
-  study's OpenFOAM cases, the dense quick Burgers data and one uninterrupted
-  ``dualest reproduce burgers --quick``.
+  study's OpenFOAM cases (simulated in the background from the session's start; the tests that read
+  them run last), the dense quick Burgers data and one uninterrupted ``dualest reproduce burgers --quick``.
 """
 
 from __future__ import annotations
@@ -47,11 +47,61 @@ def make_adaptive_params():
     return _shared.adaptive_params
 
 
+_CYLINDER_FIXTURES = {"cylinder_quick_cache", "cylinder_ci_run"}
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The tests that read the quick cylinder study's OpenFOAM cases run last (in their own order), so that the
+    cases, simulated in the background from the session's start (:func:`_cylinder_prefetch`), are ready by then."""
+    uses = [_uses_cylinder_cases(item) for item in items]
+    items[:] = [i for i, u in zip(items, uses) if not u] + [i for i, u in zip(items, uses) if u]
+
+
+def _uses_cylinder_cases(item) -> bool:
+    return bool(_CYLINDER_FIXTURES & set(getattr(item, "fixturenames", ())))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _cylinder_prefetch(tmp_path_factory, request):
+    """The session's quick-cylinder cache folder, and a background thread that simulates the quick cylinder
+    study's five cases into it (CI mesh, one OpenFOAM process at a time under ``nice -n 19``, so it takes the
+    cycles the tests leave: the suite is mostly one busy process on two cores); started at the session's start
+    when OpenFOAM is installed and a collected test reads them, joined by :func:`cylinder_quick_cache`."""
+    import threading
+    from pathlib import Path
+
+    from dualest.systems import cylinder as cyl
+
+    cache = tmp_path_factory.mktemp("cylinder-quick-cache")
+    state = {"cache": cache, "thread": None, "error": None}
+    if cyl.openfoam_available() and any(_uses_cylinder_cases(i) for i in request.session.items):
+        from dualest.experiments.cylinder import CylinderStudy
+
+        study = CylinderStudy.quick()
+
+        def simulate():
+            try:
+                cyl.simulate_cylinder(study.fom, sorted(study.all_params, reverse=True), Path(cache) / "cylinder",
+                                      n_jobs=1, progress=False)
+            except BaseException as exc:  # re-raised by the first test that needs the cases
+                state["error"] = exc
+
+        state["thread"] = threading.Thread(target=simulate, name="cylinder-prefetch", daemon=True)
+        state["thread"].start()
+    return state
+
+
 @pytest.fixture(scope="session")
-def cylinder_quick_cache(tmp_path_factory):
-    """One data cache for every test that runs the quick cylinder study's OpenFOAM cases (CI mesh): the
-    first such test simulates them, the others read them (the cache is keyed by each case's config)."""
-    return tmp_path_factory.mktemp("cylinder-quick-cache")
+def cylinder_quick_cache(_cylinder_prefetch):
+    """One data cache for every test that runs the quick cylinder study's OpenFOAM cases (CI mesh), simulated
+    in the background from the session's start (:func:`_cylinder_prefetch`; the cache is keyed by each case's
+    config, so the tests read them)."""
+    thread = _cylinder_prefetch["thread"]
+    if thread is not None:
+        thread.join()
+        if _cylinder_prefetch["error"] is not None:
+            raise _cylinder_prefetch["error"]
+    return _cylinder_prefetch["cache"]
 
 
 @pytest.fixture(scope="session")
