@@ -241,3 +241,16 @@ def test_one_component_vector_equals_the_scalar_parameter(d2):
         assert a.p.shape == b.p.shape + (1,)
         np.testing.assert_allclose(a.p[..., 0], b.p, rtol=0, atol=1e-12)
         np.testing.assert_allclose(a.x, b.x, rtol=0, atol=1e-12)
+
+
+def test_the_change_tests_scale_per_node_and_component_equals_jax(d2):
+    """``AdaptiveParams.change_scale (q, d)``: each component's threshold scaled by its own values at the nodes,
+    blended by the weights at p-hat, the same in both engines (jKF and recurrent mKF with the inflation firing)."""
+    params, ys, _ = d2
+    q = params.centers.shape[0]
+    scaled = params._replace(change_scale=1.0 + np.linspace(0.0, 2.0, 2 * q).reshape(q, 2))
+    for spec in (est.joint_ukf(SoftmaxWeights()),
+                 est.dual_ukf(LinearInterpWeights(), options=MKFOptions(param_noise="sensor", sensitivity="recurrent"))):
+        out, _ = compare(spec, scaled, ys, sensitive=isinstance(spec.weights, SoftmaxWeights))
+        nominal = est.engine.run(spec, params, ys, engine="numba", threads=1)
+        assert np.abs(out.p_var - nominal.p_var).max() > 1e-9, spec.id  # the scale changed when it fires
