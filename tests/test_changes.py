@@ -169,8 +169,8 @@ def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
     rows = {(r["scenario"], r["estimator"]): r for r in res["rows"]}
     # the filters that may follow a change beat the constant-p model of p after a jump, and leave a constant p alone
     for name in ("jkf", "mkf"):
-        # the mKF re-acquires the jump down more slowly: it overshoots below p = 0.2, where the change test's null
-        # measured on the training runs is wider (docs/design.md, "The test's null")
+        # the mKF re-acquires the jump down more slowly: its p-hat overshoots the jump (at full size to p = 0 in every
+        # run) and climbs back from where the change test's null measured on the training runs is widest (docs/design.md)
         factor = 0.5 if name == "jkf" else 1.0
         assert rows[("jump-down", name)]["p_abs_error_mean"] < factor * rows[("jump-down", name + "-constant-p")]["p_abs_error_mean"]
         assert rows[("ramp", name)]["ramp_lag"] < 0.5 * rows[("ramp", name + "-constant-p")]["ramp_lag"]
