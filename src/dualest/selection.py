@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax
 import numpy as np
 
 from .choice import LeaveOneOut, assess, assess_extended, extend_geometric, issue
@@ -171,8 +172,8 @@ def change_scale(models: Models, train: TrajectorySet, sensors: PointSensors, fp
                         f"({np.shape(ad.centers)[0]})")
     ys = noisy_measurements(train.snapshots, sensors, noise_std, np.random.SeedSequence([seed, 8191]))
     est = eng.run(joint_ukf(models.polytopic.weights, sigma_points), ad, ys, engine=engine)
-    zbar = np.stack([np.asarray(change_statistic(est.p[b], est.p_var[b], est.n_reported[b], ad.p0, ad.p_var0,
-                                                 ad.q_p)) for b in range(ys.shape[0])])
+    zbar = np.asarray(jax.vmap(change_statistic, in_axes=(0, 0, 0, None, None, None))(
+        est.p, est.p_var, est.n_reported, ad.p0, ad.p_var0, ad.q_p))
     half = zbar.shape[1] // 2
     ms = np.mean(zbar[:, half:] ** 2, axis=1)[nodes.order]  # (trajectories,) or (.., d), by node
     nominal = CHANGE_LIMIT / CHANGE_THRESHOLD

@@ -60,6 +60,16 @@ def _drising(v, power):
 
 
 @njit(cache=True, _nrt=False, inline="always")
+def _clip(x, lo, hi):
+    """``jnp.clip(x, lo, hi)`` = ``minimum(maximum(x, lo), hi)``: NaN stays NaN."""
+    if x < lo:
+        x = lo
+    if x > hi:
+        x = hi
+    return x
+
+
+@njit(cache=True, _nrt=False, inline="always")
 def weights_at(p, centers, lo, hi, kind, eps, power, w, d):
     """``w = weights(clip(p, lo, hi), centers, hi - lo)`` for ``p (d,)``, ``centers (q, d)``: the softmax of
     the normalised distances or the product of the hat functions, in the coordinate of ``power``
@@ -72,12 +82,7 @@ def weights_at(p, centers, lo, hi, kind, eps, power, w, d):
         for i in range(q):
             w[i] = 0.0
         for j in range(d):
-            pj = p[j]
-            # jnp.clip = minimum(maximum(p, lo), hi); NaN stays NaN.
-            if pj < lo[j]:
-                pj = lo[j]
-            if pj > hi[j]:
-                pj = hi[j]
+            pj = _clip(p[j], lo[j], hi[j])
             gp = _rising(pj, power)
             rng = hi[j] - lo[j] if power == 1.0 else _rising(hi[j], power) - _rising(lo[j], power)
             for i in range(q):
@@ -102,11 +107,7 @@ def weights_at(p, centers, lo, hi, kind, eps, power, w, d):
     for i in range(q):
         w[i] = 1.0
     for j in range(d):
-        pj = p[j]
-        if pj < lo[j]:
-            pj = lo[j]
-        if pj > hi[j]:
-            pj = hi[j]
+        pj = _clip(p[j], lo[j], hi[j])
         a = -np.inf
         b = np.inf
         for i in range(q):
@@ -144,10 +145,7 @@ def _dclip(p, lo, hi):
 def _clipped(p, lo, hi, power):
     """``(clip(p, lo, hi), d g(clip(p)) / dp)``: the clipped component and the derivative of its coordinate."""
     dc = _dclip(p, lo, hi)
-    if p < lo:
-        p = lo
-    if p > hi:
-        p = hi
+    p = _clip(p, lo, hi)
     return p, dc * _drising(p, power)
 
 
