@@ -16,6 +16,7 @@ import pytest
 
 import dualest  # noqa: F401  (float64)
 from dualest import estimators as est
+from dualest.schedule import Schedule
 
 # --------------------------------------------------------------------------- optional peers
 
@@ -192,3 +193,36 @@ def kill_a_busy_worker(client, pids: dict, ready=lambda: True, timeout: float = 
             return busy[0]
         time.sleep(0.05)
     return None
+
+
+# --------------------------------------------------------------------------- the cylinder's runs with a Re schedule
+
+#: The schedules of tests/test_cylinder_schedule.py: Re 60 held for 4 time units, and a jump 60 -> 80 at 2
+#: (lasting 4: given as the duration).
+SCHEDULE_FLAT = Schedule([0.0, 4.0], [60.0, 60.0])
+SCHEDULE_JUMP = Schedule.jump(60.0, 80.0, at=2.0)
+
+
+def schedule_test_runs(workdir):
+    """The runs of tests/test_cylinder_schedule.py (CI mesh, from the settled Re 60 case): ``(flat, jump)``."""
+    from dualest.systems import cylinder as cyl
+
+    cfg = cyl.CylinderConfig.ci()
+    flat = cyl.simulate_cylinder_schedule(cfg, SCHEDULE_FLAT, workdir, progress=False)
+    jump = cyl.simulate_cylinder_schedule(cfg, SCHEDULE_JUMP, workdir, duration=4.0, progress=False)
+    return flat, jump
+
+
+def cylinder_drift_quick_run(workdir):
+    """The OpenFOAM run of ``CylinderDriftStudy.quick()`` (tests/test_changes.py), as ``run_cylinder`` makes it."""
+    from dualest.experiments.drift import CylinderDriftStudy
+    from dualest.systems import cylinder as cyl
+
+    study = CylinderDriftStudy.quick()
+    return cyl.simulate_cylinder_schedule(study.base.fom, study.schedule(), workdir, duration=3 * study.change,
+                                          progress=False)
+
+
+#: The runs with a Re schedule that the session's background thread simulates after the quick cylinder study's
+#: cases (tests/conftest.py), by the test module that reads them; each test then finds its run in the cache.
+SCHEDULED_CYLINDER_RUNS = {"test_changes": cylinder_drift_quick_run, "test_cylinder_schedule": schedule_test_runs}

@@ -65,8 +65,9 @@ def _uses_cylinder_cases(item) -> bool:
 def _cylinder_prefetch(tmp_path_factory, request):
     """The session's quick-cylinder cache folder, and a background thread that simulates the quick cylinder
     study's five cases into it (CI mesh, one OpenFOAM process at a time under ``nice -n 19``, so it takes the
-    cycles the tests leave: the suite is mostly one busy process on two cores); started at the session's start
-    when OpenFOAM is installed and a collected test reads them, joined by :func:`cylinder_quick_cache`."""
+    cycles the tests leave: the suite is mostly one busy process on two cores), then the runs with a Re schedule
+    of the collected modules that read them (``_shared.SCHEDULED_CYLINDER_RUNS``); started at the session's
+    start when OpenFOAM is installed and a collected test reads them, joined by :func:`cylinder_quick_cache`."""
     import threading
     from pathlib import Path
 
@@ -78,11 +79,16 @@ def _cylinder_prefetch(tmp_path_factory, request):
         from dualest.experiments.cylinder import CylinderStudy
 
         study = CylinderStudy.quick()
+        modules = {getattr(i.module, "__name__", "") for i in request.session.items if _uses_cylinder_cases(i)}
+        scheduled = [fn for name, fn in _shared.SCHEDULED_CYLINDER_RUNS.items() if name in modules]
 
         def simulate():
             try:
-                cyl.simulate_cylinder(study.fom, sorted(study.all_params, reverse=True), Path(cache) / "cylinder",
-                                      n_jobs=1, progress=False)
+                workdir = Path(cache) / "cylinder"
+                cyl.simulate_cylinder(study.fom, sorted(study.all_params, reverse=True), workdir, n_jobs=1,
+                                      progress=False)
+                for run in scheduled:  # restarted from those cases' settled Re 60
+                    run(workdir)
             except BaseException as exc:  # re-raised by the first test that needs the cases
                 state["error"] = exc
 

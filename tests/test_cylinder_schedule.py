@@ -12,7 +12,7 @@ import shutil
 
 import numpy as np
 import pytest
-from _shared import require_openfoam
+from _shared import SCHEDULE_FLAT, SCHEDULE_JUMP, require_openfoam, schedule_test_runs
 
 from dualest.errors import ConfigError
 from dualest.schedule import Schedule
@@ -20,8 +20,7 @@ from dualest.systems import cylinder as cyl
 from dualest.systems.cylinder import scheduled
 
 CFG = cyl.CylinderConfig.ci()
-FLAT = Schedule([0.0, 4.0], [60.0, 60.0])
-JUMP = Schedule.jump(60.0, 80.0, at=2.0)  # lasts 4: given as duration
+FLAT, JUMP = SCHEDULE_FLAT, SCHEDULE_JUMP  # JUMP lasts 4: given as duration
 N = round(4.0 / CFG.sample_interval)
 
 
@@ -66,8 +65,7 @@ def test_bad_schedules_are_refused(tmp_path, schedule, duration, match):
 def runs(cylinder_quick_cache):
     require_openfoam()
     workdir = cylinder_quick_cache / "cylinder"
-    flat = cyl.simulate_cylinder_schedule(CFG, FLAT, workdir, progress=False)
-    jump = cyl.simulate_cylinder_schedule(CFG, JUMP, workdir, duration=4.0, progress=False)
+    flat, jump = schedule_test_runs(workdir)  # simulated in the session's background thread (conftest.py)
     return workdir, flat, jump
 
 
