@@ -157,6 +157,18 @@ def test_the_parameter_model_option_and_the_presets():
         ParameterModel(changes="yes")
 
 
+def test_the_settle_windows_cover_the_start_and_each_change():
+    """The drift metrics skip [c, c + settle] after the start and after each change: at t = 0 every filter is at
+    its prior, so a ratio to rROM-KF's judged there would say nothing about the filter."""
+    from dualest.study.drift import settled_mask
+
+    t = 0.5 * np.arange(41)  # 0 .. 20
+    quiet = settled_mask(t, (8.0,), 2.0)
+    assert not quiet[t <= 2.0].any() and not quiet[(t >= 8.0) & (t <= 10.0)].any()
+    np.testing.assert_array_equal(t[quiet], np.r_[2.5:8.0:0.5, 10.5:20.5:0.5])
+    assert settled_mask(t, (), 2.0).sum() == 36
+
+
 def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
     """The quick drift study, on the session's dense quick Burgers data cache (conftest.py: its model's training
     runs are those of ``burgers-dense --quick``, test_cli.py)."""

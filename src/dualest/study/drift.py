@@ -58,6 +58,15 @@ def _label(name: str) -> str:
     return LABELS.get(name, name)
 
 
+def settled_mask(t: np.ndarray, changes: Sequence[float], settle: float) -> np.ndarray:
+    """The times outside the settle windows ``[c, c + settle]`` after the start (``c = 0``: the filters start
+    from their prior) and after each change ``c``."""
+    quiet = np.ones(t.size, dtype=bool)
+    for c in (0.0, *changes):
+        quiet &= ~((t >= c) & (t <= c + settle))
+    return quiet
+
+
 def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Scenario], dt: float, *,
                 n_draws: int, seed: int, tol: float, settle: float, engine: str = "numba",
                 log: Callable[[str], None] = lambda s: None) -> tuple[list[dict], dict]:
@@ -98,10 +107,7 @@ def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Sce
     for j, sc in enumerate(scenarios):
         sel = sc_all == j
         pt = p_true[sel]
-        starts = (0.0, *sc.changes)
-        quiet = np.ones(t.size, dtype=bool)  # outside the settle windows after the changes
-        for c in starts:
-            quiet &= ~((t > c) & (t <= c + settle))
+        quiet = settled_mask(t, sc.changes, settle)
         base = errs["rrom-kf"][sel].mean(axis=0)
         for name, e in errs.items():
             mean = e[sel].mean(axis=0)
