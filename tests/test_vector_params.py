@@ -374,10 +374,15 @@ def test_model_file_and_cli_take_a_vector_parameter(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IdentifiabilityWarning)  # its verdict is tested above
         model = fit(train, 3, sensors, 0.05, "recommended")
-    assert model.recipe.rom.ridge.criterion == "one-step" and model.lifts == {}
+    # the filter-chosen ridge, the model's error per component and the p-independent lift apply to a vector p
+    assert model.recipe.rom.ridge.criterion == "filter" and model.recipe.rom.coordinate is None
+    assert model.models.polytopic.fit_info["ridge_criterion"] == "loo-filter"
+    assert np.shape(model.params.p_model_var) == GRID.shape
+    assert set(model.lifts) >= {"jkf", "mkf", "rrom-kf"} and all(v.degree == 0 for v in model.lifts.values())
     path = model.save(tmp_path / "m.h5")
     back = load(path)
     np.testing.assert_array_equal(back.models.polytopic.params, GRID)
+    np.testing.assert_array_equal(back.params.p_model_var, model.params.p_model_var)
     assert back.info()["parameter_names"] == ["a", "b"] and back.info()["training_range"] == [[0.0, 0.2], [1.0, 0.4]]
     ys = np.stack([run(np.array([0.5, 0.33]), 300)[:, [0, 5, 9]] + 0.05 * rng.standard_normal((300, 3))])
     est = back.run(ys, ["jkf", "mkf"], engine="jax")

@@ -536,3 +536,110 @@ def component_verdict(models: Models, train: TrajectorySet, sensors: PointSensor
     return {"crb_std": std.tolist(), "spacing": spacing.tolist(),
             "identifiable": [bool(s <= FRACTION * h) for s, h in zip(std, spacing)],
             "correlation": float(np.median(np.concatenate(corr))) if corr else None}
+
+
+def _second_half_nll(ad, weights, k0: int):
+    """``nll(u, operators, ys)``: minus the known-p KF's innovation log-likelihood over the steps ``k >= k0`` of one
+    run ``ys (T, m)`` (without the ``m log 2 pi`` terms), on the polytopic model of node ``operators`` with ``ad``'s
+    nodes, ``Q``, ``H``, ``R`` and prior, at ``p = lo + u (hi - lo)`` (``u`` in the unit box: the optimiser's
+    scale).  What :func:`innovation_loglik` sums, in JAX, differentiable in ``u``."""
+    import jax
+    import jax.numpy as jnp
+
+    from .estimators.jax_engine import _mask
+    from .estimators.params import p_bounds, polytopic_operator
+    from .filters.kalman import Gaussian, kf_predict, kf_update
+
+    lo, hi = (jnp.asarray(v, dtype=float) for v in p_bounds(ad))
+
+    def nll(u, operators, ys):
+        A = polytopic_operator(ad._replace(operators=operators), weights, lo + u * (hi - lo))
+        steps = jnp.arange(ys.shape[0]) >= k0
+
+        def body(carry, inp):
+            y, use = inp
+            y, mask = _mask(y)
+            post, info = kf_update(kf_predict(carry, A, ad.Q), y, ad.H, ad.R, mask)
+            logdet = 2.0 * jnp.sum(jnp.log(jnp.diag(jnp.linalg.cholesky(info.innovation_cov))))
+            return post, jnp.where(use, 0.5 * (info.nis + logdet), 0.0)
+
+        return jnp.sum(jax.lax.scan(body, Gaussian(ad.m0, ad.P0), (ys, steps))[1])
+
+    return nll
+
+
+def vector_model_error(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams,
+                       noise_std: float, seed: int = 0) -> dict:
+    """The model's own error in each component of a vector parameter at each training node: the natural
+    generalisation of :meth:`Identifiability.model_error_var` (a scalar p's), for :func:`dualest.model.fit`.
+
+    For each node that leave-one-out holds out (:attr:`dualest.rom.joint.TrainingNodes.interior`, as
+    :func:`dualest.selection.refit_by_filter` and the one-step ridge do), the joint fit without any trajectory at
+    that node (the model's degree, ridge and coordinate), evaluated at every node (the held-out one included:
+    the model's prediction there) and blended by the model's weights (degree one with multilinear weights:
+    exactly the left-out fit's bilinear ``A(p)``, a smooth function of p); the known-p KF with the estimators'
+    ``Q``, ``H``, ``R`` and prior on that model, run on the node's trajectories' simulated readings (seeded,
+    ``noise_std``, the scalar profile's noise stream); ``p_hat`` the minimiser over the training box of minus its
+    innovation log-likelihood over the second half of each run, summed over the node's trajectories
+    (L-BFGS-B from the node, the gradient by JAX).  The model's error variance there is ``(p_hat - p_i)^2`` per
+    component; a node that is not held out (an end of a component, or any node along a component with two
+    values) takes that of the nearest held-out node (distances in units of each component's range: for d = 1
+    this is what ``np.interp`` does at the end nodes).
+
+    As for a scalar p this is the error the model makes a node spacing away from its data (the left-out fit spans
+    twice the spacing the full model interpolates over), so it errs on the side of wider intervals.  Needs the
+    joint fit (the local DMD bank without a node is not a tensor grid for multilinear weights).  Returns
+    ``{"var": (q, d), "held_out": (k,) node indices, "p_hat": (k, d), "seconds": float}``."""
+    import time
+
+    import jax
+    import jax.numpy as jnp
+    import scipy.optimize
+
+    t0 = time.perf_counter()
+    poly = models.polytopic
+    info = dict(poly.fit_info or {})
+    if info.get("local_fit") != "joint":
+        raise DataError("the model's error in a vector parameter is measured for the joint fit only "
+                        "(RomChoice(local_fit='joint'))")
+    nodes = training_nodes(train.params)
+    values = nodes.values
+    if values.ndim != 2:
+        raise DataError("vector_model_error is for a vector parameter; a scalar one: profile(...).model_error_var()")
+    if not np.array_equal(values, np.asarray(poly.params, dtype=float)):
+        raise DataError("the training parameters are not the model's nodes")
+    folds = [int(i) for i in nodes.interior]
+    if not folds:
+        raise DataError("the model's error in p needs a node to hold out (three values of a component)")
+    Z = train.snapshots[nodes.order]
+    params = np.asarray(train.params, dtype=float)[nodes.order]
+    rng = np.random.default_rng([seed, _SEED_STREAM])
+    ys = [sensors.observe(z) + noise_std * rng.standard_normal((len(z), sensors.n_meas)) for z in Z]
+    xs = [z @ models.robust.U for z in Z]
+    ad = fp.adaptive
+    lo, hi = values.min(axis=0), values.max(axis=0)
+    k0 = train.n_time // 2
+    nll = _second_half_nll(ad, poly.weights, k0)
+    total = jax.jit(jax.value_and_grad(lambda u, ops, Y: jnp.sum(jax.vmap(nll, in_axes=(None, None, 0))(u, ops, Y))))
+    p_hat = np.zeros((len(folds), values.shape[1]))
+    for f, i in enumerate(folds):
+        tr = np.flatnonzero(nodes.index != i)
+        ops, _ = fit_joint_operators([xs[j] for j in tr], params[tr], int(info["degree"]), float(info["ridge"]),
+                                     at=values, power=poly.power)
+        ops = jnp.asarray(ops)
+        Y = jnp.asarray(np.stack([ys[j] for j in nodes.groups[i]]))
+        u0 = (values[i] - lo) / (hi - lo)
+
+        def fun(u):
+            v, g = total(jnp.asarray(u), ops, Y)
+            v, g = float(v), np.asarray(g, dtype=float)
+            return (v, g) if np.isfinite(v) and np.all(np.isfinite(g)) else (1e300, np.zeros_like(u))
+
+        res = scipy.optimize.minimize(fun, u0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * len(u0),
+                                      options={"maxiter": 200, "ftol": 1e-12, "gtol": 1e-9})
+        p_hat[f] = lo + res.x * (hi - lo)
+    var_held = (p_hat - values[folds]) ** 2
+    scaled = (values - lo) / (hi - lo)
+    nearest = np.argmin(np.sum((scaled[:, None, :] - scaled[folds][None]) ** 2, axis=-1), axis=1)
+    return {"var": var_held[nearest], "held_out": np.asarray(folds), "p_hat": p_hat,
+            "seconds": time.perf_counter() - t0}

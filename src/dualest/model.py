@@ -20,7 +20,8 @@ from .estimators.engine import params_for
 from .estimators.params import Estimate, FilterParams
 from .estimators.spec import EstimatorSpec
 from .evaluate.scoring import reconstruct
-from .identifiability import Identifiability, component_verdict, profile as profile_identifiability
+from .identifiability import Identifiability, component_verdict, profile as profile_identifiability, vector_model_error
+from .rom.joint import training_nodes
 from .rom import Models
 from .sensors import PointSensors
 from .tuning import Recipe, for_vector, preset
@@ -178,11 +179,11 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
 
     recipe = preset(recipe) if isinstance(recipe, str) else recipe
     vector = train.n_params is not None
-    if vector:  # the filter-chosen selections, the profile and the lift are a scalar parameter's
+    if vector:  # the parameter coordinate is a scalar parameter's choice
         recipe = for_vector(recipe)
-        log(f"a parameter of {train.n_params} components ({', '.join(train.param_names)}): the ridge by one-step "
-            "leave-one-out, POD reconstruction; which components the sensors tell apart: "
-            "dualest.identifiability.fisher_information")
+        log(f"a parameter of {train.n_params} components ({', '.join(train.param_names)}): the weights in p itself; "
+            "which components the sensors tell apart: dualest.identifiability.fisher_information; the model's own "
+            "error per component: dualest.identifiability.vector_model_error")
     timings = {}
     t0 = time.perf_counter()
     # One BLAS thread for the SVDs: on a loaded 2-core machine, OpenBLAS's spinning
@@ -222,6 +223,15 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
                 f"the sensors cannot tell {', '.join(blind)} apart through this model (Cramér-Rao std above a quarter "
                 "of the node spacing on the training data): the filters will report them near their prior"),
                 stacklevel=2)
+        if models.polytopic.fit_info.get("local_fit") == "joint" and len(training_nodes(train.params).interior):
+            err = vector_model_error(models, train, sensors, fp, noise_std, seed)
+            timings["model_error_s"] = err["seconds"]
+            fp = fp._replace(p_model_var=err["var"])
+            log("the model's own error in p (std per component, held-out nodes): " + "; ".join(
+                "(" + ", ".join(f"{v:.3g}" for v in np.sqrt(row)) + ")" for row in err["var"][err["held_out"]])
+                + f" ({err['seconds']:.2f} s)")
+        else:
+            log("the model's own error in p: not measured (it needs the joint fit and a node to hold out)")
     elif len(models.polytopic.params) >= 3:
         t0 = time.perf_counter()
         identifiability = profile_identifiability(models, train, sensors, fp, noise_std, seed)
@@ -240,7 +250,7 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
         log("the change test's null at the nodes (its spread on a constant p over the nominal one, at least 1): "
             + ", ".join(f"{v:.2f}" for v in np.ravel(scale)) + f" ({timings['change_scale_s']:.2f} s)")
     t0 = time.perf_counter()
-    lifts = {} if vector else selection.fit_lifts(models, train, fp, tuning.reconstruction)
+    lifts = selection.fit_lifts(models, train, fp, tuning.reconstruction)
     if lifts:
         timings["fit_lifts_s"] = time.perf_counter() - t0
         log(f"reconstruction lifts fitted in {timings['fit_lifts_s']:.2f} s")

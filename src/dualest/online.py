@@ -36,7 +36,7 @@ from .errors import DataError
 from .estimators import engine as eng
 from .estimators import numba as nb
 from .estimators.numba.runner import MeasurementError
-from .estimators.params import Estimate
+from .estimators.params import Estimate, model_error_at
 from .estimators.spec import EstimatorSpec
 
 __all__ = ["OnlineFilter", "OnlineState", "init", "step"]
@@ -80,7 +80,8 @@ def init(spec: EstimatorSpec, params, engine: str = "numba", p_model_var=None) -
         nodes, var = np.asarray(params.centers, dtype=float), np.asarray(p_model_var, dtype=float)
         if var.shape != nodes.shape:
             raise DataError(f"p_model_var must have one value per node, shape {nodes.shape}; got {var.shape}")
-        mv = (nodes.tolist(), var.tolist())
+        # a scalar p: the nodes and values as lists for _interp; a vector: the arrays and the spec's weights
+        mv = (nodes.tolist(), var.tolist()) if nodes.ndim == 1 else (nodes, var, getattr(spec, "weights", None))
     if engine == "numba":
         prep = eng.prepare(spec, params, batch=1)
         return OnlineState(OnlineFilter(spec, engine, prep.m, prep.r, prep, params, mv), nb.init_carry(prep), -1)
@@ -119,7 +120,10 @@ def step(state: OnlineState, y) -> tuple[OnlineState, Estimate]:
             carry, e = nb.step(flt.prepared, state.carry, y)
         except MeasurementError as exc:
             raise DataError(f"measurement {k}: {exc}") from None
-    if flt.model_var is not None:  # built without NamedTuple._replace (a microsecond per call)
+    if flt.model_var is not None and len(flt.model_var) == 3:  # a vector parameter: per component
+        e = tuple.__new__(Estimate, (e[0], e[1], e[2], np.asarray(e[3], dtype=float) + model_error_at(e[2], *flt.model_var),
+                                     *e[4:]))
+    elif flt.model_var is not None:  # built without NamedTuple._replace (a microsecond per call)
         e = tuple.__new__(Estimate, (e[0], e[1], e[2], e[3] + _interp(float(e[2]), *flt.model_var), *e[4:]))
     return OnlineState(flt, carry, k), e
 

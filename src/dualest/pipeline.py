@@ -160,6 +160,7 @@ def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, en
     out = {s.id: eng.run_known_p_series(s, fp, series, ys) if series is not None and s.params == "known-p"
            else eng.run(s, eng.params_for(s, fp, p_true), ys, engine=engine, threads=threads) for s in specs}
     if fp.p_model_var is not None:  # every estimate of p reports the model's own error in p too
-        out = {k: with_model_error(e, fp.adaptive.centers, fp.p_model_var) if s.estimates_p else e
+        out = {k: with_model_error(e, fp.adaptive.centers, fp.p_model_var, getattr(s, "weights", None))
+               if s.estimates_p else e
                for (k, e), s in zip(out.items(), specs)}
     return out

@@ -36,7 +36,9 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     """The joint fit's ridge, and with ``rom.coordinate`` its parameter coordinate, chosen by leave-one-p-out
     *filter* error.
 
-    For each candidate (coordinate power a, ridge) and each interior node (distinct training p), the
+    For each candidate (coordinate power a, ridge) and each interior node (distinct training p; for a vector
+    parameter the nodes :attr:`~dualest.rom.joint.TrainingNodes.interior` holds out, as the one-step criterion
+    does: inside the range in every component with three or more values), the
     joint operators fitted without any trajectory at that p give ``A(p)``; the known-p Kalman filter
     with the study's ``Q``, ``H``, ``R`` and prior runs on each of that node's trajectories' noisy
     sensor readings (seeded), and its second-half relative MSE in the POD coordinates is averaged
@@ -47,7 +49,8 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     (:func:`dualest.choice.extend_geometric`); a ridge still at the edge with its criterion still falling
     warns (:class:`~dualest.errors.SelectionWarning`); a power at an edge of its grid, or a choice weakly
     determined, is a note; every note is in ``fit_info["selection_notes"]``.  Returns the models with
-    the polytopic operators refitted (and its weight function in the chosen coordinate).
+    the polytopic operators refitted (and its weight function in the chosen coordinate).  The coordinate is
+    chosen for a scalar parameter only: the weights take one power for all the components of a vector.
     """
     poly = models.polytopic
     info = dict(poly.fit_info or {})
@@ -56,9 +59,14 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
                           "ridge=LeaveOneOut(criterion='filter')")
     nodes = training_nodes(train.params)
     Z, params = train.snapshots[nodes.order], np.asarray(train.params, dtype=float)[nodes.order]
-    q = len(nodes.values)
-    if q < 3:
-        raise DataError("choosing the ridge by leave-one-out needs at least three training parameters")
+    vector = nodes.values.ndim == 2
+    folds = [int(i) for i in nodes.interior]  # the held-out nodes (a scalar p: 1 .. q-2)
+    if not folds:
+        raise DataError("choosing the ridge by leave-one-out needs at least three training parameters"
+                        + (" (distinct values of at least one component)" if vector else ""))
+    if vector and rom.coordinate is not None:
+        raise ConfigError("the parameter coordinate is chosen for a scalar parameter only (the weights take one "
+                          "power for every component); drop RomChoice.coordinate (dualest.tuning.for_vector)")
     if rom.coordinate is None:
         powers = [poly.power]
     else:
@@ -78,7 +86,6 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     ys = [sensors.observe(z) + noise_std * rng.standard_normal((len(z), sensors.n_meas)) for z in Z]
     ad = fp.adaptive
     degree = int(info["degree"])
-    folds = list(range(1, q - 1))  # the interior nodes
     held = [j for i in folds for j in nodes.groups[i]]  # their trajectories, fold by fold
     fold_of = [k for k, i in enumerate(folds) for _ in nodes.groups[i]]
     keeps = {i: np.flatnonzero(nodes.index != i) for i in folds}  # the trajectories each fold is fitted on
@@ -118,7 +125,8 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
         new_info |= {"power_criterion": "loo-filter",
                      "loo_filter_error_by_power": {f"{a:g}": min(scores[a].values()) for a in powers}}
     refit = PolytopicROM(U=poly.U, operators=ops, params=poly.params,
-                         Q=_residual_cov(xs, [ops[k] for k in nodes.index]), weights=dataclasses.replace(poly.weights, power=best_a), fit_info=new_info)
+                         Q=_residual_cov(xs, [ops[k] for k in nodes.index]), weights=(dataclasses.replace(poly.weights, power=best_a)
+                                  if hasattr(poly.weights, "power") else poly.weights), fit_info=new_info)
     return Models(models.robust, refit)
 
 
@@ -131,15 +139,28 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     :class:`dualest.rom.LiftSystem`) with its filter's steady-state posterior covariance as the
     feature-error covariance: the robust model's for rROM-KF, the mean over the nodes (distinct
     training p) of the known-p filter's on ``A(p)`` for the others.  Every training trajectory
-    contributes; leave-one-out leaves out all the trajectories of a node together.
+    contributes; leave-one-out leaves out all the trajectories of a node together.  A vector parameter gets the
+    p-independent lift (``degree = 0``) for every estimator, its quadratic features as ``reconstruction`` says
+    (chosen by leaving out each node but the first and last in lexicographic order): the lift's features in p
+    are polynomials of one scalar coordinate.
     """
     if reconstruction.kind == "pod":
         return {}
     deg, quad = reconstruction.degree, reconstruction.quadratic
+    nodes = training_nodes(train.params)
+    if nodes.values.ndim == 2:
+        # A vector parameter: the lift's features are polynomials in one scaled coordinate of a scalar p
+        # (dualest.rom.Lift), so every lift is the p-independent one (degree 0, which never reads p), fitted with
+        # each node's trajectories left out together as for a scalar p: its nodes stand in as their indices.
+        deg = 0
+        lift_params = np.empty(len(nodes.index))
+        lift_params[nodes.order] = nodes.index
+    else:
+        lift_params = train.params
     max_degree = max(deg.candidates(LIFT_DEGREES)) if isinstance(deg, LeaveOneOut) else deg
     any_quad = any(quad.candidates((False, True))) if isinstance(quad, LeaveOneOut) else quad
-    system = LiftSystem(train.snapshots, train.params, models.robust.U, max_degree, any_quad)
-    params = system.nodes
+    system = LiftSystem(train.snapshots, lift_params, models.robust.U, max_degree, any_quad)
+    params = nodes.values
     rob = fp.robust
     S_rob = steady_state_cov(rob.A, rob.Q, rob.H, rob.R)
     kp = known_p_params(fp.adaptive, models.polytopic.weights, params)

@@ -301,12 +301,13 @@ def changing() -> Recipe:
 
 
 def for_vector(recipe: Recipe) -> Recipe:
-    """``recipe`` as it runs on a vector parameter: a ridge chosen by the filters' leave-one-out error becomes the
-    one-step leave-one-out choice and a chosen coordinate the parameter itself (both selections, like the
-    reconstruction lift, are a scalar parameter's: :mod:`dualest.selection`)."""
-    rom = recipe.rom
-    ridge = LeaveOneOut() if isinstance(rom.ridge, LeaveOneOut) and rom.ridge.criterion == "filter" else rom.ridge
-    return replace(recipe, rom=replace(rom, ridge=ridge, coordinate=None))
+    """``recipe`` as it runs on a vector parameter: a chosen parameter coordinate becomes the parameter itself
+    (the weights take one power for every component, so the coordinate is a scalar parameter's choice:
+    :func:`dualest.selection.refit_by_filter`).  Everything else applies as it is: the ridge chosen by the
+    known-p filter's leave-one-node-out error (over :attr:`dualest.rom.joint.TrainingNodes.interior`), the
+    model's own error in p per component (:func:`dualest.identifiability.vector_model_error_var`) and the
+    reconstruction lift (p-independent for a vector parameter: :func:`dualest.selection.fit_lifts`)."""
+    return replace(recipe, rom=replace(recipe.rom, coordinate=None))
 
 
 PRESETS = {"paper": paper, "recommended": recommended, "changing": changing}

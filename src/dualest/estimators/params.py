@@ -70,9 +70,12 @@ class FilterParams(NamedTuple):
     p_model_var: np.ndarray | None = None
 
 
-def with_model_error(estimate: Estimate, centers, p_model_var) -> Estimate:
+def with_model_error(estimate: Estimate, centers, p_model_var, weights: WeightFunction | None = None) -> Estimate:
     r"""``estimate`` with the model's error variance at its ``p`` added to ``p_var``: ``p_var + v(p)``, ``v``
-    piecewise linear between the nodes ``centers`` through ``p_model_var``.
+    piecewise linear between the nodes ``centers`` through ``p_model_var``.  A vector parameter (``centers (q, d)``,
+    ``p_model_var (q, d)``, one variance per node and component): ``v(p) = sum_i w_i(clip(p)) v_i`` with the
+    model's own ``weights`` (default :class:`~dualest.rom.LinearInterpWeights`: multilinear interpolation on the
+    tensor grid of nodes), each component's variance added to that component's.
 
     Why on top, and not inside the filter: the filters estimate the model's parameter, the value at which the
     polytopic model best explains the readings; the physical p differs from it by the model's own error
@@ -83,11 +86,45 @@ def with_model_error(estimate: Estimate, centers, p_model_var) -> Estimate:
     make p-hat noisier without making it more accurate."""
     if p_model_var is None:
         return estimate
-    if np.ndim(centers) == 2:
-        raise NotImplementedError("the model's error in p is measured for a scalar parameter only")
     p = np.asarray(estimate.p, dtype=float)
-    extra = np.interp(p, np.asarray(centers, dtype=float), np.asarray(p_model_var, dtype=float))
+    if np.ndim(centers) == 2:
+        extra = model_error_at(p, centers, p_model_var, weights)
+    else:
+        extra = np.interp(p, np.asarray(centers, dtype=float), np.asarray(p_model_var, dtype=float))
     return estimate._replace(p_var=np.asarray(estimate.p_var, dtype=float) + extra)
+
+
+def model_error_at(p, centers, p_model_var, weights: WeightFunction | None = None) -> np.ndarray:
+    """``v(p) (..., d)``: the model's error variance per component of a vector parameter at each ``p (..., d)``,
+    the node values ``p_model_var (q, d)`` blended by ``weights`` (default multilinear) at ``clip(p)`` to the
+    nodes' box (:func:`with_model_error`)."""
+    from ..rom.weights import LinearInterpWeights
+
+    centers = np.asarray(centers, dtype=float)
+    var = np.asarray(p_model_var, dtype=float)
+    if var.shape != centers.shape:
+        raise ValueError(f"p_model_var must have one value per node and component, shape {centers.shape}; got "
+                         f"{var.shape}")
+    p = np.asarray(p, dtype=float)
+    lo, hi = centers.min(axis=0), centers.max(axis=0)
+    flat = np.clip(p.reshape(-1, centers.shape[1]), lo, hi)
+    if weights is None or (isinstance(weights, LinearInterpWeights) and weights.power == 1.0):
+        w = _multilinear(flat, centers)
+    else:
+        w = np.asarray(jax.vmap(lambda v: weights(v, jnp.asarray(centers), jnp.asarray(hi - lo)))(jnp.asarray(flat)))
+    return (w @ var).reshape(p.shape)
+
+
+def _multilinear(p: np.ndarray, centers: np.ndarray) -> np.ndarray:
+    """``(n, q)`` multilinear (tensor-grid hat) weights of ``p (n, d)`` in NumPy: :class:`LinearInterpWeights`'s
+    definition at power 1 (tested equal), without a JAX call per use."""
+    w = np.ones((len(p), len(centers)))
+    for j in range(centers.shape[1]):
+        c = centers[:, j]
+        grid = np.unique(c)
+        col = np.stack([np.interp(p[:, j], grid, (grid == v).astype(float)) for v in grid], axis=1)  # (n, g)
+        w *= col[:, np.searchsorted(grid, c)]
+    return w
 
 
 def n_params(params: AdaptiveParams) -> int | None:
