@@ -580,8 +580,8 @@ def vector_model_error(models: Models, train: TrajectorySet, sensors: PointSenso
     exactly the left-out fit's bilinear ``A(p)``, a smooth function of p); the known-p KF with the estimators'
     ``Q``, ``H``, ``R`` and prior on that model, run on the node's trajectories' simulated readings (seeded,
     ``noise_std``, the scalar profile's noise stream); ``p_hat`` the minimiser over the training box of minus its
-    innovation log-likelihood over the second half of each run, summed over the node's trajectories
-    (L-BFGS-B from the node, the gradient by JAX).  The model's error variance there is ``(p_hat - p_i)^2`` per
+    innovation log-likelihood over the second half of each run, summed over the node's trajectories (the best of
+    a grid of :data:`POINTS_PER_GAP` points per gap of each component, refined by Nelder-Mead in the box).  The model's error variance there is ``(p_hat - p_i)^2`` per
     component; a node that is not held out (an end of a component, or any node along a component with two
     values) takes that of the nearest held-out node (distances in units of each component's range: for d = 1
     this is what ``np.interp`` does at the end nodes).
@@ -595,6 +595,8 @@ def vector_model_error(models: Models, train: TrajectorySet, sensors: PointSenso
     import jax
     import jax.numpy as jnp
     import scipy.optimize
+
+    from .estimators.params import blend_weights
 
     t0 = time.perf_counter()
     poly = models.polytopic
@@ -620,7 +622,7 @@ def vector_model_error(models: Models, train: TrajectorySet, sensors: PointSenso
     lo, hi = values.min(axis=0), values.max(axis=0)
     k0 = train.n_time // 2
     nll = _second_half_nll(ad, poly.weights, k0)
-    total = jax.jit(jax.value_and_grad(lambda u, ops, Y: jnp.sum(jax.vmap(nll, in_axes=(None, None, 0))(u, ops, Y))))
+    total = jax.jit(lambda u, ops, Y: jnp.sum(jax.vmap(nll, in_axes=(None, None, 0))(u, ops, Y)))
     p_hat = np.zeros((len(folds), values.shape[1]))
     for f, i in enumerate(folds):
         tr = np.flatnonzero(nodes.index != i)
@@ -628,16 +630,32 @@ def vector_model_error(models: Models, train: TrajectorySet, sensors: PointSenso
                                      at=values, power=poly.power)
         ops = jnp.asarray(ops)
         Y = jnp.asarray(np.stack([ys[j] for j in nodes.groups[i]]))
-        u0 = (values[i] - lo) / (hi - lo)
+        # a grid over the box first (POINTS_PER_GAP points per gap of each component, as the scalar profile's
+        # around its node): the likelihood is far from quadratic (a local search from the node can stall)
+        axes = [np.unique(np.concatenate([a + (b - a) * np.arange(POINTS_PER_GAP) / POINTS_PER_GAP
+                                          for a, b in zip(ax[:-1], ax[1:])] + [ax[-1:]]))
+                for ax in (np.unique(values[:, j]) for j in range(values.shape[1]))]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, values.shape[1])
+        A_grid = np.einsum("gq,qrs->grs", blend_weights(grid, values, poly.weights), np.asarray(ops))
+        group = nodes.groups[i]
+        ll = innovation_loglik(np.repeat(A_grid, len(group), axis=0), ad,
+                               np.tile(np.stack([ys[j] for j in group]), (len(grid), 1, 1)), k0)
+        ll = ll.reshape(len(grid), len(group)).sum(axis=1)
+        u0 = (grid[int(np.argmax(ll))] - lo) / (hi - lo)
 
         def fun(u):
-            v, g = total(jnp.asarray(u), ops, Y)
-            v, g = float(v), np.asarray(g, dtype=float)
-            return (v, g) if np.isfinite(v) and np.all(np.isfinite(g)) else (1e300, np.zeros_like(u))
+            v = float(total(jnp.asarray(u), ops, Y))
+            return v if np.isfinite(v) else 1e300
 
-        res = scipy.optimize.minimize(fun, u0, jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0)] * len(u0),
-                                      options={"maxiter": 200, "ftol": 1e-12, "gtol": 1e-9})
-        p_hat[f] = lo + res.x * (hi - lo)
+        # derivative-free (the weights' hat functions have kinks at the grid lines, where JAX's one-sided
+        # derivatives need not agree with the function), from a simplex of one grid step per component
+        step = np.array([1.0 / (len(ax) - 1) for ax in axes])
+        simplex = np.vstack([u0, u0 + np.diag(np.where(u0 + step <= 1.0, step, -step))])
+        res = scipy.optimize.minimize(fun, u0, method="Nelder-Mead", bounds=[(0.0, 1.0)] * len(u0),
+                                      options={"initial_simplex": simplex, "xatol": 1e-4, "fatol": 1e-6,
+                                               "maxiter": 400})
+        u = res.x if res.fun <= fun(u0) else u0  # kept only where it improves on the grid's best
+        p_hat[f] = lo + u * (hi - lo)
     var_held = (p_hat - values[folds]) ** 2
     scaled = (values - lo) / (hi - lo)
     nearest = np.argmin(np.sum((scaled[:, None, :] - scaled[folds][None]) ** 2, axis=-1), axis=1)

@@ -98,21 +98,26 @@ def model_error_at(p, centers, p_model_var, weights: WeightFunction | None = Non
     """``v(p) (..., d)``: the model's error variance per component of a vector parameter at each ``p (..., d)``,
     the node values ``p_model_var (q, d)`` blended by ``weights`` (default multilinear) at ``clip(p)`` to the
     nodes' box (:func:`with_model_error`)."""
-    from ..rom.weights import LinearInterpWeights
-
     centers = np.asarray(centers, dtype=float)
     var = np.asarray(p_model_var, dtype=float)
     if var.shape != centers.shape:
         raise ValueError(f"p_model_var must have one value per node and component, shape {centers.shape}; got "
                          f"{var.shape}")
     p = np.asarray(p, dtype=float)
+    return (blend_weights(p.reshape(-1, centers.shape[1]), centers, weights) @ var).reshape(p.shape)
+
+
+def blend_weights(p, centers, weights: WeightFunction | None = None) -> np.ndarray:
+    """``(n, q)``: the weights ``w_i(clip(p))`` of a vector parameter's model at each ``p (n, d)`` (``weights``;
+    default multilinear, computed in NumPy)."""
+    from ..rom.weights import LinearInterpWeights
+
+    centers = np.asarray(centers, dtype=float)
     lo, hi = centers.min(axis=0), centers.max(axis=0)
-    flat = np.clip(p.reshape(-1, centers.shape[1]), lo, hi)
+    flat = np.clip(np.asarray(p, dtype=float).reshape(-1, centers.shape[1]), lo, hi)
     if weights is None or (isinstance(weights, LinearInterpWeights) and weights.power == 1.0):
-        w = _multilinear(flat, centers)
-    else:
-        w = np.asarray(jax.vmap(lambda v: weights(v, jnp.asarray(centers), jnp.asarray(hi - lo)))(jnp.asarray(flat)))
-    return (w @ var).reshape(p.shape)
+        return _multilinear(flat, centers)
+    return np.asarray(jax.vmap(lambda v: weights(v, jnp.asarray(centers), jnp.asarray(hi - lo)))(jnp.asarray(flat)))
 
 
 def _multilinear(p: np.ndarray, centers: np.ndarray) -> np.ndarray:

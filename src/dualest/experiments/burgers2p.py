@@ -71,6 +71,7 @@ class Burgers2pStudy(BurgersStudy):
     test_params: tuple = TEST_POINTS
     recipe: Recipe = field(default_factory=vector_recommended)
     expected_max_known_p_ratio: float | None = 1.5
+    model_error_in_p: bool = True  # add the model's own error in p per component to p_var (vector_model_error)
     param_names: ClassVar[tuple[str, ...]] = ("p_nu", "p_omega")
 
     def __post_init__(self):
@@ -138,8 +139,11 @@ def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study
             if name in ADAPTIVE_IDS + BASELINE_IDS:
                 final = np.abs(e.p[runs, -1] - np.asarray(pt)) / p_range  # (runs, d)
                 std = np.sqrt(e.p_var[runs, -1]) / p_range
+                cover = metrics.interval_coverage(np.moveaxis(e.p[runs], -1, 0), np.moveaxis(e.p_var[runs], -1, 0),
+                                                  np.asarray(pt)[:, None])  # (d, runs): second half
                 row |= {"p_final_error_over_range_max": final.max(axis=0).tolist(),
-                        "p_final_std_over_range_mean": std.mean(axis=0).tolist()}
+                        "p_final_std_over_range_mean": std.mean(axis=0).tolist(),
+                        "p_coverage_95": cover.mean(axis=1).tolist()}
             rows.append(row)
     table = {(r["estimator"], tuple(r["p"])): r for r in rows}
     claims = []
@@ -214,8 +218,9 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     ``series_extra``: more variables of ``series.nc``; ``figures_fn(series_path, folder)`` replaces the figures."""
     import xarray as xr
 
-    from .. import pipeline, plots
+    from .. import pipeline, plots, selection
     from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
+    from ..identifiability import vector_model_error
     from ..evaluate.scoring import estimate_errors, reconstruct, reference_stats
     from ..study.io import environment, write_results
     from ..identifiability import component_identifiability, fisher_information
@@ -227,6 +232,25 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         sensors = sensors(models)
     fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.recipe.tuning)
     t_fit = _time.perf_counter() - t0
+    selections = {}
+    if study.recipe.rom.ridge_by_filter:  # the known-p filter's leave-one-node-out error chooses the ridge
+        t0 = _time.perf_counter()
+        one_step = models.polytopic.fit_info.get("ridge")
+        models = selection.refit_by_filter(models, train, sensors, fp, study.noise_std, study.recipe.rom, study.seed,
+                                           engine=engine)
+        fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.recipe.tuning)
+        selections["ridge_by_filter_s"] = _time.perf_counter() - t0
+        log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.3g} (one-step: "
+            f"{one_step:.3g}) in {selections['ridge_by_filter_s']:.1f} s")
+    if study.model_error_in_p:  # the model's own error in p per node and component, added to every p_var
+        err = vector_model_error(models, train, sensors, fp, study.noise_std, study.seed)
+        fp = fp._replace(p_model_var=err["var"])
+        selections["model_error_s"] = err["seconds"]
+        selections["p_model_std"] = np.sqrt(err["var"]).tolist()
+        log("the model's own error in p (std per component) at the held-out nodes: " + "; ".join(
+            "(" + ", ".join(f"{v:.3g}" for v in np.sqrt(row)) + ")" for row in err["var"][err["held_out"]])
+            + f" in {err['seconds']:.1f} s")
+    t_fit += sum(v for k, v in selections.items() if k.endswith("_s"))
     weights = models.polytopic.weights
     specs = study.recipe.estimators(weights)
     ys = measurements(refs, sensors, study.noise_std, study.seed)
@@ -296,11 +320,13 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         "identifiability": ident,
         "training_nodes": nodes,
         "rom": {"rank": study.rank, "polytopic_fit": models.polytopic.fit_info,
-                "train_params": np.asarray(models.polytopic.params).tolist()},
+                "train_params": np.asarray(models.polytopic.params).tolist(),
+                "p_model_std": selections.get("p_model_std")},
         "sensors": list(sensors.indices),
         **({"noise_draw_robustness": robustness} if robustness is not None else {}),
         **((extra(sensors) if callable(extra) else extra) or {}),
         "timings": {"data_s": data_s, "data_cached": data_cached, "fit_s": t_fit, "estimators_s": t_est,
+                    **{k: v for k, v in selections.items() if k.endswith("_s")},
                     **({"noise_draws_s": t_draws} if robustness is not None else {})},
     }
     for k, v in (series_extra or {}).items():

@@ -75,6 +75,7 @@ class Cylinder2pStudy(CylinderStudy):
     re_tol: float = 1.0
     alpha_tol: float = 0.05
     expected_max_known_p_ratio: float | None = None
+    model_error_in_p: bool = True  # add the model's own error in p per component to p_var (vector_model_error)
     param_names: ClassVar[tuple[str, ...]] = ("Re", "alpha")
 
     def __post_init__(self):
