@@ -9,10 +9,13 @@ study (:mod:`dualest.experiments.burgers`, whose data generation, cache and spli
 
 The model: the polytopic ROM with multilinear weights on the tensor grid and the joint fit of degree
 one in each component (bilinear: equal to the multilinear blend of the node operators), its ridge
-chosen by the leave-one-out one-step error over the interior nodes; the recommended preset's filters
-(training-mean state prior, the mKF's recurrent sensitivity).  The recommended preset's filter-chosen
-ridge and coordinate and its lifted reconstruction are those of a scalar parameter and are not used
-here (POD reconstruction).
+chosen as the recommended preset chooses it, by the known-p filter's leave-one-node-out error over the
+interior nodes (:func:`dualest.selection.refit_by_filter`); the recommended preset's filters
+(training-mean state prior, the mKF's recurrent sensitivity); every reported variance of p includes the
+model's own error in p per node and component (:func:`dualest.identifiability.vector_model_error`, blended
+multilinearly: :func:`dualest.estimators.params.with_model_error`).  The preset's chosen parameter
+coordinate is a scalar parameter's and is not used (p itself); the study scores the POD reconstruction
+``U x`` (the lift a vector parameter gets is p-independent: :func:`dualest.selection.fit_lifts`).
 
 Targets (the issue's): at every test point, over the initial conditions, each component's final error
 at most 0.01 of its range, the relative MSE (second half) at least 5x below rROM-KF's and within 1.5x of
@@ -39,8 +42,8 @@ TEST_POINTS = ((1 / 6, 1 / 6), (1 / 2, 1 / 2), (5 / 6, 5 / 6), (1 / 6, 5 / 6), (
 
 
 def vector_recommended() -> Recipe:
-    """The recommended preset for a vector parameter: multilinear weights, the bilinear joint fit with its ridge
-    by the leave-one-out one-step error (the filter-chosen ridge, coordinate and lift are the scalar preset's)."""
+    """The recommended preset for a vector parameter (:func:`dualest.tuning.for_vector`): multilinear weights, the
+    bilinear joint fit with its ridge by the known-p filter's leave-one-node-out error, p itself as the coordinate."""
     return for_vector(recommended())
 
 
@@ -342,6 +345,28 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     return results
 
 
+def _ridge_text(fit: dict) -> str:
+    """How the joint fit's ridge was set, for a summary."""
+    ridge = fit.get("ridge", float("nan"))
+    if fit.get("ridge_criterion") == "loo-filter":
+        return (f"ridge {ridge:.3g} by the known-p filter's leave-one-node-out error; the one-step leave-one-out "
+                f"error's choice {fit.get('loo_one_step_ridge', float('nan')):.3g}")
+    if "loo_one_step_error" in fit:
+        return f"ridge {ridge:.3g} by the one-step leave-one-out error"
+    return f"ridge {ridge:.3g}, fixed"
+
+
+def _model_error_text(results: dict, names) -> str:
+    """The model's own error in p the reported variances include, for a summary ("" where not measured)."""
+    std = results["rom"].get("p_model_std")
+    if std is None:
+        return " The reported variances of p are the filters' own (the model's error in p not added)."
+    std = np.asarray(std)
+    return (" Every reported variance of p includes the model's own error in p (the left-out fit's likelihood "
+            "minimiser at each held-out node, blended multilinearly), its std at the nodes: "
+            + ", ".join(f"{n} {std[:, j].min():.3g} to {std[:, j].max():.3g}" for j, n in enumerate(names)) + ".")
+
+
 def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
     """The study's summary: what was run, the targets per test point, identifiability per component."""
     from ..estimators.spec import LABELS
@@ -358,10 +383,9 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
              f"{len(np.unique(np.asarray(study.train_params)[:, 1]))} grid of both ({study.n_train_snapshots} "
              f"snapshots each), r = {study.rank}, {study.n_sensors} point sensors, noise std {study.noise_std}; "
              f"{study.n_initial_conditions} initial conditions x {study.n_steps} steps per test point. Model: "
-             "multilinear weights, bilinear joint fit (ridge "
-             f"{results['rom']['polytopic_fit'].get('ridge', float('nan')):.3g} by leave-one-out), the recommended "
-             f"filters, POD reconstruction; {results['environment'].get('engine', '')} engine. Estimates start at "
-             "the grid's centre.", "",
+             f"multilinear weights, bilinear joint fit ({_ridge_text(results['rom']['polytopic_fit'])}), the "
+             f"recommended filters, POD reconstruction; {results['environment'].get('engine', '')} engine. Estimates "
+             "start at the grid's centre." + _model_error_text(results, study.param_names), "",
              f"Targets: each component's final error <= {study.expected_max_param_error:g} of its range (worst "
              f"initial condition), relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF "
              f"and <= {study.expected_max_known_p_ratio:g}x the known-p KF's.", "",
@@ -375,14 +399,16 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
                      f"{'yes' if ok else 'NO'} |")
     met = sum(map(claim_ok, results["claims"]))
     lines += ["", f"{met} of {len(results['claims'])} targets met.", "",
-              "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, and the filter's own "
-              "final std / range (mean).", "", "| test p | estimator | p_nu error | p_omega error | p_nu std | "
-              "p_omega std |", "|---|---|---|---|---|---|"]
+              "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, the final reported "
+              "std / range (mean; the model's own error in p included) and the coverage of the 95% interval over the "
+              "second half (mean over the initial conditions).", "", "| test p | estimator | p_nu error | p_omega "
+              "error | p_nu std | p_omega std | p_nu coverage | p_omega coverage |", "|---|---|---|---|---|---|---|---|"]
     for r in results["rows"]:
         if "p_final_error_over_range_max" in r:
             e, s = r["p_final_error_over_range_max"], r["p_final_std_over_range_mean"]
+            cov = r.get("p_coverage_95", [float("nan")] * 2)
             lines.append(f"| {pt(r['p'])} | {LABELS[r['estimator']]} | {e[0]:.4f} | {e[1]:.4f} | {s[0]:.4f} | "
-                         f"{s[1]:.4f} |")
+                         f"{s[1]:.4f} | {100 * cov[0]:.0f}% | {100 * cov[1]:.0f}% |")
     lines += ["", "Identifiability per component: the Cramér-Rao standard deviation of each component from the "
               "known-p KF's Fisher information at the true p (median over the initial conditions, in units of the "
               "range), and the correlation of the two components' errors it implies.", "",
@@ -400,7 +426,8 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
     for j, name in enumerate(("p_nu", "p_omega")):
         if worst[j] > 0.1:
             lines.append(f"{name} cannot be told from these readings through this model: the filters keep its "
-                         "prior's std (see the table above) instead of claiming a value."
+                         "prior's std (the reported std in the table above is at least that) instead of claiming a "
+                         "value."
                          + (" The system's own readings do differ along it, so the limit is the model's: a linear "
                             "ROM's one-step prediction carries nu's effect (mostly the amplitude of the limit "
                             "cycle, which a linear oscillator takes from its state, not from A) too weakly for the "

@@ -16,8 +16,10 @@ and its eight new runs did not fit the time there was; ``ALPHA_GRID_3`` and ``TE
 leave-one-out holds out the nodes inside the Re range (:attr:`dualest.rom.joint.TrainingNodes.interior`).
 
 The model and filters are those of :mod:`dualest.experiments.burgers2p` (the recommended preset for a
-vector parameter: multilinear weights, the bilinear joint fit, POD reconstruction), except the joint fit's
-ridge, fixed to :data:`RIDGE` (why: there), and so is the scoring (:func:`~dualest.experiments.burgers2p.run_vector_study`).
+vector parameter: multilinear weights, the bilinear joint fit, POD reconstruction, the model's own error in p
+per component in every reported variance of p), except the joint fit's ridge, fixed to :data:`RIDGE` (why, and
+what the filter-chosen ridge does here: there), and so is the scoring
+(:func:`~dualest.experiments.burgers2p.run_vector_study`).
 
 Targets (the issue's): at every test point, for each adaptive filter, ``|Re_hat - Re| <= re_tol`` (1) and
 ``|alpha_hat - alpha| <= alpha_tol`` (0.05) of alpha's range at the final step (worst initial condition,
@@ -40,15 +42,19 @@ from ..errors import ConfigError
 from ..systems import cylinder as fom
 from ..tuning import Recipe, for_vector
 from ..study.report import claim_ok
-from .burgers2p import check_grid, run_vector_study, vector_recommended
+from .burgers2p import _model_error_text, check_grid, run_vector_study, vector_recommended
 from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, sensor_xy, sensors_for, split
 
 #: The joint fit's ridge: the value both the known-Re filter error and the one-step error choose by leave-one-Re-out
 #: on the one-parameter study's six Re nodes (alpha = 0, the same mesh; studies/cylinder/results.json).  On this
-#: study's 3 x 2 grid the one-step leave-one-out can hold out only the Re = 80 nodes, refitting from Re 60 and 100
-#: alone; it then chose 3.2e-3, and at (70, 0.25) the known-p KF came out only 1.3x below rROM-KF (6.9x with this
-#: ridge), the adaptive filters 1.4x (6.0x, 4.3x) with final Re errors up to 10 (1.8, 2.2): measured on the
-#: production cases, ``Cylinder2pStudy(recipe=vector_recommended())`` reruns it.
+#: study's 3 x 2 grid leave-one-out can hold out only the Re = 80 nodes, refitting from Re 60 and 100 alone, and
+#: both criteria then reward a flattened A(p): the one-step error chose 3.2e-3 (at (70, 0.25) the known-p KF came
+#: out only 1.3x below rROM-KF, 6.9x with this ridge; the adaptive filters 1.4x, final Re errors up to 10), and the
+#: known-p filter's leave-one-node-out error (what the recommended preset uses, :func:`dualest.selection.refit_by_filter`)
+#: chose 3.2e-2, its score falling all the way from 2.8e-2 at 1e-10 (1.8e-3 at this ridge) to 2.2e-4 there; with it the
+#: adaptive filters missed all four targets (final Re errors 10.1 / 7.2 for jKF / mKF at (70, 0.25), 8.6 / 3.5 at
+#: (90, 0.25); pooled rROM-KF / estimator 0.5 to 1.0), against one of four with this ridge.  Measured on the
+#: production cases; ``Cylinder2pStudy(recipe=vector_recommended())`` reruns it.
 RIDGE = 3.162277660168379e-06
 RE_GRID = (60.0, 80.0, 100.0)
 ALPHA_GRID = (0.0, 0.5)
@@ -184,14 +190,16 @@ def shortfalls(study: Cylinder2pStudy, results: dict) -> list[str]:
                     continue
                 note = (f"{name}: final error {e * rng[j]:.3g} (> {tol * rng[j]:.3g}); Cramér-Rao std "
                         f"{crb[j] * rng[j]:.3g}")
-                note += f"; the filter's own final std {std[j] * rng[j]:.3g}"
+                note += f"; the reported final std {std[j] * rng[j]:.3g}"
                 if crb[j] > tol / 2:
                     note += " — the readings hold too little information on it for the target"
                 else:
                     note += (f" — on the model the readings determine it, yet the estimate settles {e / std[j]:.0f} of "
                              "its own stds away: a bias of the model, not noise (the table at the training nodes shows how "
                              "much of it is there without blending between nodes)"
-                             if e >= 2.5 * std[j] else " — the filter has not yet used the information (it reports its miss)")
+                             if e >= 2.5 * std[j] else " — within its reported uncertainty (it reports its miss: "
+                             "the 95% interval, the model's own error in p included, holds the truth)"
+                             if e <= 1.96 * std[j] else " — the filter has not yet used the information")
                 why.append(note)
         if not c["ratio_ok"]:
             ratio = c.get("rel_mse_ratio_vs_rrom_pooled", c["rel_mse_ratio_vs_rrom"])
@@ -224,9 +232,9 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
              + (" (greedy Bayesian D-optimal design on the training POD coefficients)" if isinstance(study.sensor_points, str) else "")
              + f" measuring both components, noise std {study.noise_std}; {study.n_initial_conditions} initial "
              "conditions (phases of the shedding cycle) per test point. Model: multilinear weights, bilinear joint fit "
-             f"(ridge {fit.get('ridge', float('nan')):.3g}, {'by leave-one-out' if 'loo_one_step_error' in fit else 'fixed: the one-parameter study choice on its six Re nodes'}), the recommended filters, POD "
+             f"(ridge {fit.get('ridge', float('nan')):.3g}, {'by leave-one-out' if 'loo_one_step_error' in fit or 'ridge_criterion' in fit else 'fixed: the one-parameter study choice on its six Re nodes; on this grid both leave-one-out criteria choose a far larger one, with which the targets are missed by more: RIDGE in dualest.experiments.cylinder2p'}), the recommended filters, POD "
              f"reconstruction; {results['environment'].get('engine', '')} engine. Estimates start at the grid's "
-             "centre.", "",
+             "centre." + _model_error_text(results, study.param_names), "",
              f"Targets: final |Re_hat - Re| <= {study.re_tol:g} and |alpha_hat - alpha| <= {study.alpha_tol:g} of "
              f"alpha's range (= {study.alpha_tol * rng[1]:.3g}), worst initial condition, the study's noise draw; "
              f"relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF, pooled over "
@@ -245,15 +253,18 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
     short = shortfalls(study, results)
     if short:
         lines += ["", "## Where it falls short, and what was measured that says why", "", *short]
-    lines += ["", "## Per component", "", "Final estimate's absolute error (worst initial condition) and the filter's own "
-              "final std (mean over the initial conditions).", "",
-              "| test (Re, alpha) | estimator | Re error | alpha error | Re std | alpha std |", "|---|---|---|---|---|---|"]
+    lines += ["", "## Per component", "", "Final estimate's absolute error (worst initial condition), the final reported "
+              "std (mean over the initial conditions; the model's own error in p included) and the coverage of the 95% "
+              "interval over the second half (the study's noise draw, mean over the initial conditions).", "",
+              "| test (Re, alpha) | estimator | Re error | alpha error | Re std | alpha std | Re coverage | alpha coverage |",
+              "|---|---|---|---|---|---|---|---|"]
     for r in results["rows"]:
         if "p_final_error_over_range_max" in r:
             e = np.asarray(r["p_final_error_over_range_max"]) * rng
             s = np.asarray(r["p_final_std_over_range_mean"]) * rng
+            cov = r.get("p_coverage_95", [float("nan")] * 2)
             lines.append(f"| {_pt(r['p'])} | {LABELS[r['estimator']]} | {e[0]:.3g} | {e[1]:.3g} | {s[0]:.3g} | "
-                         f"{s[1]:.3g} |")
+                         f"{s[1]:.3g} | {100 * cov[0]:.0f}% | {100 * cov[1]:.0f}% |")
     lines += ["", "## Identifiability per component", "",
               "The Cramér-Rao standard deviation of each component from the known-p KF's Fisher information at the true "
               "p over the reference window (median over the initial conditions; absolute, and in units of the range), "
