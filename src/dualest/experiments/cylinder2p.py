@@ -265,6 +265,18 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
             cov = r.get("p_coverage_95", [float("nan")] * 2)
             lines.append(f"| {_pt(r['p'])} | {LABELS[r['estimator']]} | {e[0]:.3g} | {e[1]:.3g} | {s[0]:.3g} | "
                          f"{s[1]:.3g} | {100 * cov[0]:.0f}% | {100 * cov[1]:.0f}% |")
+    if results["rom"].get("p_model_std") is not None:
+        from ..estimators.spec import ADAPTIVE_IDS
+
+        ad = [r for r in results["rows"] if r["estimator"] in ADAPTIVE_IDS]
+        ratio = np.array([np.asarray(r["p_final_std_over_range_mean"]) / np.maximum(r["p_final_error_over_range_max"], 1e-12)
+                          for r in ad])
+        lines += ["", "The reported std is " + ", ".join(
+            f"{ratio[:, j].min():.2g} to {ratio[:, j].max():.2g} times the final error in {n}"
+            for j, n in enumerate(study.param_names)) + " (jKF, mKF): the intervals hold the truth, but they are wide. "
+            "The model's error in p is measured where a node can be held out, at Re = 80, from the fit to Re 60 and "
+            "100 alone: twice the Re spacing the full model interpolates over, so it is larger than the error between "
+            "the full model's nodes (as for a scalar p, it errs on the side of wider intervals)."]
     lines += ["", "## Identifiability per component", "",
               "The Cramér-Rao standard deviation of each component from the known-p KF's Fisher information at the true "
               "p over the reference window (median over the initial conditions; absolute, and in units of the range), "
