@@ -91,11 +91,16 @@ def test_quick_study_end_to_end(tmp_path):
     for pt in study.test_params:
         pt = tuple(float(v) for v in pt)
         crb_nu, crb_omega = ident[pt]["crb_std_over_range"]
-        assert crb_omega < 0.02 < 1.0 < crb_nu  # the sensors tell omega, not nu, in 400 steps
+        # the sensors tell omega, nu far less in 400 steps (with the quick grid's filter-chosen ridge, 3.2e-3, nu's
+        # bound is 0.07 to 0.5 of its range on the model; above 1 with the one-step ridge, 1e-6)
+        assert crb_omega < 0.02 and crb_omega < 0.2 * crb_nu
         for est in ("jkf", "mkf"):
             r = rows[(est, pt)]
             assert r["p_final_error_over_range_max"][1] < 0.01  # p_omega found
-            assert r["p_final_std_over_range_mean"][0] > 0.25  # p_nu: the prior's std (0.29) kept, not a claim
+            # p_nu not claimed: a wide reported std (the model's own error in p, 0.17 of the range here, included)
+            # whose 95% interval holds the truth, for both components
+            assert r["p_final_std_over_range_mean"][0] > 0.15
+            assert min(r["p_coverage_95"]) >= 0.95
             known = rows[("known-p-kf", pt)]["rel_mse_mean_second_half"]
             assert r["rel_mse_mean_second_half"] < 1.05 * known  # the state is as good as with p known
     assert not res["timings"]["data_cached"] and len(list((tmp_path / "cache" / "burgers").glob("*.nc"))) == 11

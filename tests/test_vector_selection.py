@@ -246,3 +246,25 @@ def test_cli_evaluate_takes_a_vector_model(tmp_path):
     jkf = [r for r in res["rows"] if r["estimator"] == "jkf"]
     assert len(jkf) == 2 and all(len(r["param_coverage_95"]) == 2 for r in jkf)
     assert "coverage 95%" in (tmp_path / "ev" / "summary.md").read_text()
+
+
+def test_online_steps_report_the_model_error_per_component_as_the_batch_run():
+    from dualest import online
+    from dualest.estimators import engine as eng
+    from dualest.estimators.spec import joint_ukf
+
+    B = _coefficients()
+    train = TrajectorySet(_trajectories(lambda p: _A(B, p), GRID, 200, 11), GRID, 0.1, param_names=("a", "b"))
+    models, fp = _fit(train, RomChoice(weights=LinearInterpWeights(), local_fit="joint", degree=1, ridge=1e-9))
+    var = np.stack([0.01 + 0.02 * GRID[:, 0], 1e-4 * (1 + GRID[:, 1])], axis=1)
+    fp = fp._replace(p_model_var=var)
+    spec = joint_ukf(models.polytopic.weights)
+    z = _trajectories(lambda p: _A(B, p), np.array([[0.5, 0.33]]), 60, 12)[0]
+    ys = (z[:, list(SENSORS.indices)] + 0.05 * np.random.default_rng(13).standard_normal((60, 3)))[None]
+    batch = pipeline.run(fp, ys, [spec], engine="numba")["jkf"]
+    plain = pipeline.run(fp._replace(p_model_var=None), ys, [spec], engine="numba")["jkf"]
+    np.testing.assert_allclose(batch.p_var - plain.p_var, model_error_at(plain.p, GRID, var), rtol=1e-12)
+    state = online.init(spec, eng.params_for(spec, fp), engine="numba", p_model_var=var)
+    for k in range(ys.shape[1]):
+        state, e = online.step(state, ys[0, k])
+        np.testing.assert_allclose(e.p_var, batch.p_var[0, k], rtol=1e-9, atol=1e-14)

@@ -425,9 +425,19 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
               f"{best[0]:.1e} to {worst[0]:.1e}."]
     for j, name in enumerate(("p_nu", "p_omega")):
         if worst[j] > 0.1:
-            lines.append(f"{name} cannot be told from these readings through this model: the filters keep its "
-                         "prior's std (the reported std in the table above is at least that) instead of claiming a "
-                         "value."
+            stds = [r["p_final_std_over_range_mean"][j] for r in results["rows"]
+                    if r["estimator"] in ("jkf", "mkf") and "p_final_std_over_range_mean" in r]
+            cover = [r["p_coverage_95"][j] for r in results["rows"]
+                     if r["estimator"] in ("jkf", "mkf") and "p_coverage_95" in r]
+            prior = 1 / np.sqrt(12.0)
+            said = ("keep its prior's std (the reported std in the table above is at least that)"
+                    if min(stds) >= 0.95 * prior else
+                    f"report a wide std for it ({min(stds):.2f} to {max(stds):.2f} of its range, the prior's "
+                    f"{prior:.2f})")
+            lines.append(f"{name} cannot be told from these readings through this model: the filters {said} instead "
+                         "of claiming a value" + (f"; its 95% intervals hold the truth {100 * min(cover):.0f}% to "
+                                                  f"{100 * max(cover):.0f}% of the second half" if cover else "")
+                         + "."
                          + (" The system's own readings do differ along it, so the limit is the model's: a linear "
                             "ROM's one-step prediction carries nu's effect (mostly the amplitude of the limit "
                             "cycle, which a linear oscillator takes from its state, not from A) too weakly for the "
