@@ -9,10 +9,13 @@ study (:mod:`dualest.experiments.burgers`, whose data generation, cache and spli
 
 The model: the polytopic ROM with multilinear weights on the tensor grid and the joint fit of degree
 one in each component (bilinear: equal to the multilinear blend of the node operators), its ridge
-chosen by the leave-one-out one-step error over the interior nodes; the recommended preset's filters
-(training-mean state prior, the mKF's recurrent sensitivity).  The recommended preset's filter-chosen
-ridge and coordinate and its lifted reconstruction are those of a scalar parameter and are not used
-here (POD reconstruction).
+chosen as the recommended preset chooses it, by the known-p filter's leave-one-node-out error over the
+interior nodes (:func:`dualest.selection.refit_by_filter`); the recommended preset's filters
+(training-mean state prior, the mKF's recurrent sensitivity); every reported variance of p includes the
+model's own error in p per node and component (:func:`dualest.identifiability.vector_model_error`, blended
+multilinearly: :func:`dualest.estimators.params.with_model_error`).  The preset's chosen parameter
+coordinate is a scalar parameter's and is not used (p itself); the study scores the POD reconstruction
+``U x`` (the lift a vector parameter gets is p-independent: :func:`dualest.selection.fit_lifts`).
 
 Targets (the issue's): at every test point, over the initial conditions, each component's final error
 at most 0.01 of its range, the relative MSE (second half) at least 5x below rROM-KF's and within 1.5x of
@@ -39,8 +42,8 @@ TEST_POINTS = ((1 / 6, 1 / 6), (1 / 2, 1 / 2), (5 / 6, 5 / 6), (1 / 6, 5 / 6), (
 
 
 def vector_recommended() -> Recipe:
-    """The recommended preset for a vector parameter: multilinear weights, the bilinear joint fit with its ridge
-    by the leave-one-out one-step error (the filter-chosen ridge, coordinate and lift are the scalar preset's)."""
+    """The recommended preset for a vector parameter (:func:`dualest.tuning.for_vector`): multilinear weights, the
+    bilinear joint fit with its ridge by the known-p filter's leave-one-node-out error, p itself as the coordinate."""
     return for_vector(recommended())
 
 
@@ -71,6 +74,7 @@ class Burgers2pStudy(BurgersStudy):
     test_params: tuple = TEST_POINTS
     recipe: Recipe = field(default_factory=vector_recommended)
     expected_max_known_p_ratio: float | None = 1.5
+    model_error_in_p: bool = True  # add the model's own error in p per component to p_var (vector_model_error)
     param_names: ClassVar[tuple[str, ...]] = ("p_nu", "p_omega")
 
     def __post_init__(self):
@@ -138,8 +142,11 @@ def score(estimates: dict, errs: dict, p_true: np.ndarray, tests, p_range, study
             if name in ADAPTIVE_IDS + BASELINE_IDS:
                 final = np.abs(e.p[runs, -1] - np.asarray(pt)) / p_range  # (runs, d)
                 std = np.sqrt(e.p_var[runs, -1]) / p_range
+                cover = metrics.interval_coverage(np.moveaxis(e.p[runs], -1, 0), np.moveaxis(e.p_var[runs], -1, 0),
+                                                  np.asarray(pt)[:, None])  # (d, runs): second half
                 row |= {"p_final_error_over_range_max": final.max(axis=0).tolist(),
-                        "p_final_std_over_range_mean": std.mean(axis=0).tolist()}
+                        "p_final_std_over_range_mean": std.mean(axis=0).tolist(),
+                        "p_coverage_95": cover.mean(axis=1).tolist()}
             rows.append(row)
     table = {(r["estimator"], tuple(r["p"])): r for r in rows}
     claims = []
@@ -214,8 +221,9 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     ``series_extra``: more variables of ``series.nc``; ``figures_fn(series_path, folder)`` replaces the figures."""
     import xarray as xr
 
-    from .. import pipeline, plots
+    from .. import pipeline, plots, selection
     from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
+    from ..identifiability import vector_model_error
     from ..evaluate.scoring import estimate_errors, reconstruct, reference_stats
     from ..study.io import environment, write_results
     from ..identifiability import component_identifiability, fisher_information
@@ -227,6 +235,25 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         sensors = sensors(models)
     fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.recipe.tuning)
     t_fit = _time.perf_counter() - t0
+    selections = {}
+    if study.recipe.rom.ridge_by_filter:  # the known-p filter's leave-one-node-out error chooses the ridge
+        t0 = _time.perf_counter()
+        one_step = models.polytopic.fit_info.get("ridge")
+        models = selection.refit_by_filter(models, train, sensors, fp, study.noise_std, study.recipe.rom, study.seed,
+                                           engine=engine)
+        fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.recipe.tuning)
+        selections["ridge_by_filter_s"] = _time.perf_counter() - t0
+        log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.3g} (one-step: "
+            f"{one_step:.3g}) in {selections['ridge_by_filter_s']:.1f} s")
+    if study.model_error_in_p:  # the model's own error in p per node and component, added to every p_var
+        err = vector_model_error(models, train, sensors, fp, study.noise_std, study.seed)
+        fp = fp._replace(p_model_var=err["var"])
+        selections["model_error_s"] = err["seconds"]
+        selections["p_model_std"] = np.sqrt(err["var"]).tolist()
+        log("the model's own error in p (std per component) at the held-out nodes: " + "; ".join(
+            "(" + ", ".join(f"{v:.3g}" for v in np.sqrt(row)) + ")" for row in err["var"][err["held_out"]])
+            + f" in {err['seconds']:.1f} s")
+    t_fit += sum(v for k, v in selections.items() if k.endswith("_s"))
     weights = models.polytopic.weights
     specs = study.recipe.estimators(weights)
     ys = measurements(refs, sensors, study.noise_std, study.seed)
@@ -296,11 +323,13 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         "identifiability": ident,
         "training_nodes": nodes,
         "rom": {"rank": study.rank, "polytopic_fit": models.polytopic.fit_info,
-                "train_params": np.asarray(models.polytopic.params).tolist()},
+                "train_params": np.asarray(models.polytopic.params).tolist(),
+                "p_model_std": selections.get("p_model_std")},
         "sensors": list(sensors.indices),
         **({"noise_draw_robustness": robustness} if robustness is not None else {}),
         **((extra(sensors) if callable(extra) else extra) or {}),
         "timings": {"data_s": data_s, "data_cached": data_cached, "fit_s": t_fit, "estimators_s": t_est,
+                    **{k: v for k, v in selections.items() if k.endswith("_s")},
                     **({"noise_draws_s": t_draws} if robustness is not None else {})},
     }
     for k, v in (series_extra or {}).items():
@@ -314,6 +343,28 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     write_results(out, results, series, summary_fn(results))
     log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
     return results
+
+
+def _ridge_text(fit: dict) -> str:
+    """How the joint fit's ridge was set, for a summary."""
+    ridge = fit.get("ridge", float("nan"))
+    if fit.get("ridge_criterion") == "loo-filter":
+        return (f"ridge {ridge:.3g} by the known-p filter's leave-one-node-out error; the one-step leave-one-out "
+                f"error's choice {fit.get('loo_one_step_ridge', float('nan')):.3g}")
+    if "loo_one_step_error" in fit:
+        return f"ridge {ridge:.3g} by the one-step leave-one-out error"
+    return f"ridge {ridge:.3g}, fixed"
+
+
+def _model_error_text(results: dict, names) -> str:
+    """The model's own error in p the reported variances include, for a summary ("" where not measured)."""
+    std = results["rom"].get("p_model_std")
+    if std is None:
+        return " The reported variances of p are the filters' own (the model's error in p not added)."
+    std = np.asarray(std)
+    return (" Every reported variance of p includes the model's own error in p (the left-out fit's likelihood "
+            "minimiser at each held-out node, blended multilinearly), its std at the nodes: "
+            + ", ".join(f"{n} {std[:, j].min():.3g} to {std[:, j].max():.3g}" for j, n in enumerate(names)) + ".")
 
 
 def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
@@ -332,10 +383,9 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
              f"{len(np.unique(np.asarray(study.train_params)[:, 1]))} grid of both ({study.n_train_snapshots} "
              f"snapshots each), r = {study.rank}, {study.n_sensors} point sensors, noise std {study.noise_std}; "
              f"{study.n_initial_conditions} initial conditions x {study.n_steps} steps per test point. Model: "
-             "multilinear weights, bilinear joint fit (ridge "
-             f"{results['rom']['polytopic_fit'].get('ridge', float('nan')):.3g} by leave-one-out), the recommended "
-             f"filters, POD reconstruction; {results['environment'].get('engine', '')} engine. Estimates start at "
-             "the grid's centre.", "",
+             f"multilinear weights, bilinear joint fit ({_ridge_text(results['rom']['polytopic_fit'])}), the "
+             f"recommended filters, POD reconstruction; {results['environment'].get('engine', '')} engine. Estimates "
+             "start at the grid's centre." + _model_error_text(results, study.param_names), "",
              f"Targets: each component's final error <= {study.expected_max_param_error:g} of its range (worst "
              f"initial condition), relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF "
              f"and <= {study.expected_max_known_p_ratio:g}x the known-p KF's.", "",
@@ -349,14 +399,16 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
                      f"{'yes' if ok else 'NO'} |")
     met = sum(map(claim_ok, results["claims"]))
     lines += ["", f"{met} of {len(results['claims'])} targets met.", "",
-              "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, and the filter's own "
-              "final std / range (mean).", "", "| test p | estimator | p_nu error | p_omega error | p_nu std | "
-              "p_omega std |", "|---|---|---|---|---|---|"]
+              "Per component (jKF; mKF; MMKF): final error / range, worst initial condition, the final reported "
+              "std / range (mean; the model's own error in p included) and the coverage of the 95% interval over the "
+              "second half (mean over the initial conditions).", "", "| test p | estimator | p_nu error | p_omega "
+              "error | p_nu std | p_omega std | p_nu coverage | p_omega coverage |", "|---|---|---|---|---|---|---|---|"]
     for r in results["rows"]:
         if "p_final_error_over_range_max" in r:
             e, s = r["p_final_error_over_range_max"], r["p_final_std_over_range_mean"]
+            cov = r.get("p_coverage_95", [float("nan")] * 2)
             lines.append(f"| {pt(r['p'])} | {LABELS[r['estimator']]} | {e[0]:.4f} | {e[1]:.4f} | {s[0]:.4f} | "
-                         f"{s[1]:.4f} |")
+                         f"{s[1]:.4f} | {100 * cov[0]:.0f}% | {100 * cov[1]:.0f}% |")
     lines += ["", "Identifiability per component: the Cramér-Rao standard deviation of each component from the "
               "known-p KF's Fisher information at the true p (median over the initial conditions, in units of the "
               "range), and the correlation of the two components' errors it implies.", "",
@@ -373,8 +425,19 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
               f"{best[0]:.1e} to {worst[0]:.1e}."]
     for j, name in enumerate(("p_nu", "p_omega")):
         if worst[j] > 0.1:
-            lines.append(f"{name} cannot be told from these readings through this model: the filters keep its "
-                         "prior's std (see the table above) instead of claiming a value."
+            stds = [r["p_final_std_over_range_mean"][j] for r in results["rows"]
+                    if r["estimator"] in ("jkf", "mkf") and "p_final_std_over_range_mean" in r]
+            cover = [r["p_coverage_95"][j] for r in results["rows"]
+                     if r["estimator"] in ("jkf", "mkf") and "p_coverage_95" in r]
+            prior = 1 / np.sqrt(12.0)
+            said = ("keep its prior's std (the reported std in the table above is at least that)"
+                    if min(stds) >= 0.95 * prior else
+                    f"report a wide std for it ({min(stds):.2f} to {max(stds):.2f} of its range, the prior's "
+                    f"{prior:.2f})")
+            lines.append(f"{name} cannot be told from these readings through this model: the filters {said} instead "
+                         "of claiming a value" + (f"; its 95% intervals hold the truth {100 * min(cover):.0f}% to "
+                                                  f"{100 * max(cover):.0f}% of the second half" if cover else "")
+                         + "."
                          + (" The system's own readings do differ along it, so the limit is the model's: a linear "
                             "ROM's one-step prediction carries nu's effect (mostly the amplitude of the limit "
                             "cycle, which a linear oscillator takes from its state, not from A) too weakly for the "
