@@ -246,6 +246,15 @@ def test_cli_evaluate_takes_a_vector_model(tmp_path):
     jkf = [r for r in res["rows"] if r["estimator"] == "jkf"]
     assert len(jkf) == 2 and all(len(r["param_coverage_95"]) == 2 for r in jkf)
     assert "coverage 95%" in (tmp_path / "ev" / "summary.md").read_text()
+    # the library's entry point dispatches the same way, and test data with another parameter is refused by name
+    from dualest.errors import DataError
+    from dualest.study.twin import evaluate_model
+
+    again = evaluate_model(model, test, tmp_path / "ev2")
+    assert again["rows"] == res["rows"]
+    scalar = TrajectorySet(test.snapshots, tests[:, 0], 0.1)
+    with pytest.raises(DataError, match="2 component"):
+        evaluate_model(model, scalar, tmp_path / "ev3")
 
 
 def test_online_steps_report_the_model_error_per_component_as_the_batch_run():

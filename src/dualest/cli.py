@@ -298,14 +298,8 @@ def _evaluate(args) -> int:
     test = read_dataset(args.testdata, var=args.var, param=_param_arg(args.param))
     vector = model.models.polytopic.n_params is not None
     with _Progress(f"evaluating {args.model} on {args.testdata}") as progress:
-        if vector:  # per component (no figures: the scalar twin's figures draw one p)
-            from .evaluate.vector import evaluate_vector_model
-
-            res = evaluate_vector_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite,
-                                        log=progress.log)
-        else:
-            res = evaluate_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite,
-                                 figures=not args.no_figures, log=progress.log)
+        res = evaluate_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite,
+                             figures=not args.no_figures, log=progress.log)
     print(f"{args.out / 'summary.md'}: {len(res['rows'])} rows")
     if vector:
         for name, b in res["by_estimator"].items():

@@ -31,15 +31,18 @@ def _refs(test: TrajectorySet) -> References:
 
 def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: str = "numba", overwrite: bool = False,
                    figures: bool = True, log=lambda s: None) -> dict:
-    """The twin experiment of ``model`` on ``test`` into the folder ``out``; returns the results dict."""
+    """The twin experiment of ``model`` on ``test`` into the folder ``out``; returns the results dict.  A vector
+    parameter is scored per component (:func:`dualest.evaluate.vector.evaluate_vector_model`; no figures)."""
     from ..data.points import grid_points
     from ..plots import twin_figures
 
     if test.n_space != model.sensors.n_state:
         raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
     if model.models.polytopic.n_params is not None or test.n_params is not None:
-        raise DataError("evaluate scores a scalar parameter; for a parameter of several components see the "
-                        "burgers-2p study (dualest.experiments.burgers2p: per-component errors and identifiability)")
+        # per component, without figures (these draw one p)
+        from ..evaluate.vector import evaluate_vector_model
+
+        return evaluate_vector_model(model, test, out, seed=seed, engine=engine, overwrite=overwrite, log=log)
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     lo, hi = model.models.polytopic.p_range
