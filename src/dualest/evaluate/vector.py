@@ -1,7 +1,7 @@
 """``dualest evaluate`` for a parameter of several components: the twin experiment's metrics per component.
 
-:func:`evaluate_vector_model` is :func:`dualest.study.twin.evaluate_model` for a model whose p has d >= 2
-components (or d = 1 declared as a vector): sensor readings simulated from each test trajectory's true fields
+:func:`dualest.study.twin.evaluate_model` scores a model whose p has d >= 2
+components (or d = 1 declared as a vector) with these: sensor readings simulated from each test trajectory's true fields
 (the model's sensors and noise, seeded as the scalar twin experiment seeds them), every estimator run, and per
 test trajectory and estimator the second-half relative MSE of the full-state estimate and its ratio to
 rROM-KF's; for the estimators of p, per component: the final estimate, its reported standard deviation
@@ -16,12 +16,8 @@ computations).  Writes ``results.json``, ``series.nc`` (p-hat, its std and the r
 
 from __future__ import annotations
 
-import time
-from pathlib import Path
-
 import numpy as np
 
-from ..errors import DataError
 from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
 from . import metrics
 
@@ -80,70 +76,8 @@ def by_estimator(rows: list[dict]) -> dict:
     return out
 
 
-def _refs(test):
-    from ..data import References
-
-    p = np.asarray(test.params, dtype=float)
-    ic = np.zeros(len(p), dtype=int)
-    for v in np.unique(p, axis=0):
-        sel = np.flatnonzero(np.all(p == v, axis=1))
-        ic[sel] = np.arange(len(sel))
-    return References(test.snapshots, p, np.arange(test.n_traj), np.zeros(test.n_traj, dtype=int), ic, test.n_time)
-
-
-def evaluate_vector_model(model, test, out, *, seed: int = 0, engine: str = "numba", overwrite: bool = False,
-                          log=lambda s: None) -> dict:
-    """The twin experiment of a vector-parameter ``model`` on ``test`` into the folder ``out`` (module docstring)."""
-    import xarray as xr
-
-    from ..study.io import environment, prepare_out_dir, write_results
-    from ..study.robustness import measurements
-    from .scoring import estimate_errors, reference_stats
-
-    poly = model.models.polytopic
-    d = poly.n_params
-    if test.n_space != model.sensors.n_state:
-        raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
-    if d is None or test.n_params != d:
-        raise DataError(f"the model's parameter has {d or 1} component(s), the test data's {test.n_params or 1}: "
-                        "evaluate needs the same parameter")
-    t_start = time.perf_counter()
-    out = prepare_out_dir(Path(out), overwrite)
-    refs = _refs(test)
-    ys = measurements(refs, model.sensors, model.noise_std, seed)
-    t0 = time.perf_counter()
-    est = model.run(ys, p_true=refs.p, engine=engine)
-    t_est = time.perf_counter() - t0
-    log(f"estimators run in {t_est:.1f} s ({refs.n_runs} trajectories x {refs.n_steps} steps)")
-    errs = estimate_errors(reference_stats(refs, model.models.robust.U, model.lifts), est)
-    lo, hi = poly.p_range
-    names = list(test.param_names) or list(model.layout.get("param_names", ())) or None
-    rows = per_component_rows(est, errs, refs.p, lo, hi, test.dt, names)
-    names = rows[0].get("components") or next(r["components"] for r in rows if "components" in r)
-    p_ids = [k for k in est if k in ADAPTIVE_IDS or k in BASELINE_IDS]
-    series = xr.Dataset(
-        {"p_hat": (("estimator", "trajectory", "time", "component"), np.stack([np.asarray(est[k].p) for k in p_ids])),
-         "p_std": (("estimator", "trajectory", "time", "component"),
-                   np.stack([np.sqrt(np.maximum(np.asarray(est[k].p_var), 0.0)) for k in p_ids])),
-         "p_true": (("trajectory", "component"), np.asarray(refs.p)),
-         "rel_mse": (("filter", "trajectory", "time"), np.stack([errs[k] for k in est]))},
-        coords={"estimator": p_ids, "filter": list(est), "component": names,
-                "time": np.arange(refs.n_steps) * test.dt})
-    results = {"kind": "twin experiment", "environment": environment(engine), "rows": rows,
-               "by_estimator": by_estimator(rows), "components": names,
-               "training_range": [np.asarray(lo).tolist(), np.asarray(hi).tolist()],
-               "p_model_error_std": (None if model.params.p_model_var is None
-                                     else np.sqrt(np.asarray(model.params.p_model_var)).tolist()),
-               "noise_std": model.noise_std, "seed": seed, "recipe": model.recipe.to_dict(),
-               "timings": {"estimators_s": t_est}}
-    results["timings"]["total_s"] = time.perf_counter() - t_start
-    write_results(out, results, series, summary(results))
-    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
-    return results
-
-
 def summary(results: dict) -> str:
-    """``summary.md`` of :func:`evaluate_vector_model`'s results."""
+    """``summary.md`` of the vector twin experiment's results (:func:`dualest.study.twin.evaluate_model`)."""
     names = results["components"]
     lo, hi = results["training_range"]
 

@@ -21,18 +21,20 @@ from .runner import score_model
 
 
 def _refs(test: TrajectorySet) -> References:
+    """The test trajectories as references, numbered by their parameter (scalar or vector)."""
+    p = np.asarray(test.params, dtype=float)
+    rows = p.reshape(len(p), -1)
     ic = np.zeros(test.n_traj, dtype=int)
-    for p in np.unique(test.params):
-        sel = np.flatnonzero(test.params == p)
+    for v in np.unique(rows, axis=0):
+        sel = np.flatnonzero(np.all(rows == v, axis=1))
         ic[sel] = np.arange(len(sel))
-    return References(test.snapshots, test.params, np.arange(test.n_traj), np.zeros(test.n_traj, dtype=int), ic,
-                      test.n_time)
+    return References(test.snapshots, p, np.arange(test.n_traj), np.zeros(test.n_traj, dtype=int), ic, test.n_time)
 
 
 def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: str = "numba", overwrite: bool = False,
                    figures: bool = True, log=lambda s: None) -> dict:
     """The twin experiment of ``model`` on ``test`` into the folder ``out``; returns the results dict.  A vector
-    parameter is scored per component (:func:`dualest.evaluate.vector.evaluate_vector_model`; no figures)."""
+    parameter is scored per component (:mod:`dualest.evaluate.vector`; no figures)."""
     from ..data.points import grid_points
     from ..plots import twin_figures
 
@@ -40,9 +42,7 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
         raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
     if model.models.polytopic.n_params is not None or test.n_params is not None:
         # per component, without figures (these draw one p)
-        from ..evaluate.vector import evaluate_vector_model
-
-        return evaluate_vector_model(model, test, out, seed=seed, engine=engine, overwrite=overwrite, log=log)
+        return _evaluate_vector(model, test, out, seed=seed, engine=engine, overwrite=overwrite, log=log)
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     lo, hi = model.models.polytopic.p_range
@@ -101,3 +101,55 @@ def _summary(results: dict, lo: float, hi: float) -> str:
               "truth may lie outside it): " + ", ".join(f"{r['label']} on trajectory {r['trajectory']}" for r in flagged)
               + "."]
     return "\n".join(L) + "\n"
+
+
+def _evaluate_vector(model, test, out, *, seed: int = 0, engine: str = "numba", overwrite: bool = False,
+                     log=lambda s: None) -> dict:
+    """The twin experiment of a vector-parameter ``model`` on ``test`` into the folder ``out``, per component
+    (:mod:`dualest.evaluate.vector`)."""
+    import xarray as xr
+
+    from ..evaluate.scoring import estimate_errors, reference_stats
+    from ..evaluate.vector import by_estimator, per_component_rows, summary
+    from .robustness import measurements
+
+    poly = model.models.polytopic
+    d = poly.n_params
+    if test.n_space != model.sensors.n_state:
+        raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
+    if d is None or test.n_params != d:
+        raise DataError(f"the model's parameter has {d or 1} component(s), the test data's {test.n_params or 1}: "
+                        "evaluate needs the same parameter")
+    t_start = time.perf_counter()
+    out = prepare_out_dir(Path(out), overwrite)
+    refs = _refs(test)
+    ys = measurements(refs, model.sensors, model.noise_std, seed)
+    t0 = time.perf_counter()
+    est = model.run(ys, p_true=refs.p, engine=engine)
+    t_est = time.perf_counter() - t0
+    log(f"estimators run in {t_est:.1f} s ({refs.n_runs} trajectories x {refs.n_steps} steps)")
+    errs = estimate_errors(reference_stats(refs, model.models.robust.U, model.lifts), est)
+    lo, hi = poly.p_range
+    names = list(test.param_names) or list(model.layout.get("param_names", ())) or None
+    rows = per_component_rows(est, errs, refs.p, lo, hi, test.dt, names)
+    names = rows[0].get("components") or next(r["components"] for r in rows if "components" in r)
+    p_ids = [k for k in est if k in ADAPTIVE_IDS or k in BASELINE_IDS]
+    series = xr.Dataset(
+        {"p_hat": (("estimator", "trajectory", "time", "component"), np.stack([np.asarray(est[k].p) for k in p_ids])),
+         "p_std": (("estimator", "trajectory", "time", "component"),
+                   np.stack([np.sqrt(np.maximum(np.asarray(est[k].p_var), 0.0)) for k in p_ids])),
+         "p_true": (("trajectory", "component"), np.asarray(refs.p)),
+         "rel_mse": (("filter", "trajectory", "time"), np.stack([errs[k] for k in est]))},
+        coords={"estimator": p_ids, "filter": list(est), "component": names,
+                "time": np.arange(refs.n_steps) * test.dt})
+    results = {"kind": "twin experiment", "environment": environment(engine), "rows": rows,
+               "by_estimator": by_estimator(rows), "components": names,
+               "training_range": [np.asarray(lo).tolist(), np.asarray(hi).tolist()],
+               "p_model_error_std": (None if model.params.p_model_var is None
+                                     else np.sqrt(np.asarray(model.params.p_model_var)).tolist()),
+               "noise_std": model.noise_std, "seed": seed, "recipe": model.recipe.to_dict(),
+               "timings": {"estimators_s": t_est}}
+    results["timings"]["total_s"] = time.perf_counter() - t_start
+    write_results(out, results, series, summary(results))
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
