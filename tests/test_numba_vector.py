@@ -34,13 +34,14 @@ def grid(axes):
     return np.array(np.meshgrid(*axes, indexing="ij")).reshape(len(axes), -1).T
 
 
-def problem(axes, m=3, T=80, B=2, p_changes=1.0, seed=0):
+def problem(axes, m=3, T=80, B=2, p_changes=1.0, seed=0, nodes=None, wf=None):
     """AdaptiveParams on the grid of ``axes`` and ``ys (B, T, m)`` from the multilinear model at a p that
     jumps from one corner region to another at T / 3; NaN sensors at a few steps, one step all missing.
     The model: a damped rotation per component (r = 2d) whose angle grows with that component, in a
-    random basis."""
+    random basis.  ``nodes (q, d)``: scattered nodes instead of the grid, ``wf`` the weight function that
+    simulates the measurements (default: multilinear)."""
     rng = np.random.default_rng(seed)
-    nodes = grid(axes)
+    nodes = grid(axes) if nodes is None else np.asarray(nodes, dtype=float)
     d = len(axes)
     r = 2 * d
     lo, hi = nodes.min(axis=0), nodes.max(axis=0)
@@ -57,7 +58,7 @@ def problem(axes, m=3, T=80, B=2, p_changes=1.0, seed=0):
     params = est.AdaptiveParams(ops, nodes, 1e-3 * np.eye(r), H, 0.05**2 * np.eye(m), np.zeros(r), np.eye(r),
                                 lo + 0.5 * (hi - lo), ((hi - lo) / 4) ** 2, 1e-6 * (hi - lo) ** 2,
                                 np.asarray(p_changes))
-    wf = LinearInterpWeights()
+    wf = LinearInterpWeights() if wf is None else wf
     ys = np.empty((B, T, m))
     p_true = np.empty((B, d))
     for b in range(B):
@@ -213,8 +214,8 @@ def test_mkf_vector_carry_layout(d2):
 
 def test_unsupported_vector_cases_are_clear_errors(d2):
     params, ys, _ = d2
-    with pytest.raises(ConfigError, match="engine='jax'"):
-        est.engine.prepare(est.joint_ukf(BarycentricWeights.on(params.centers)), params)
+    with pytest.raises(ConfigError, match="triangulation"):  # (with one: tests/test_numba_barycentric.py)
+        est.engine.prepare(est.joint_ukf(BarycentricWeights()), params)
     nodes = np.array(params.centers)
     nodes[3, 0] = 0.4  # (0.5, 0.2) moved off the grid
     off_grid = params._replace(centers=nodes)

@@ -37,9 +37,10 @@ The parameter may be a vector of d components (``AdaptiveParams.centers (q, d)``
 in the JAX reference: the same kernels, which lay a scalar parameter out as d = 1 (the estimates'
 ``p``, ``p_var`` then without the axis of components).
 
-Weight functions supported: :class:`dualest.rom.SoftmaxWeights` and
-:class:`dualest.rom.LinearInterpWeights` (multilinear on a tensor grid for a vector parameter;
-:class:`dualest.rom.BarycentricWeights` runs on the JAX engine only); sigma points:
+Weight functions supported: :class:`dualest.rom.SoftmaxWeights`,
+:class:`dualest.rom.LinearInterpWeights` (multilinear on a tensor grid for a vector parameter) and, for a
+vector parameter on scattered nodes, :class:`dualest.rom.BarycentricWeights` (its simplices in the model,
+:mod:`.weights`); sigma points:
 :class:`dualest.filters.unscented.MerweScaledSigmaPoints` (any alpha, beta,
 kappa, jitter).  Anything else raises :class:`~dualest.errors.ConfigError`
 (use the JAX estimators).

@@ -120,6 +120,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     """:func:`jkf_step` for a parameter of ``d`` components."""
     ops, opsT, centers, lo, hi, Q, qp = mdl.ops, mdl.opsT, mdl.centers, mdl.lo, mdl.hi, mdl.Q, mdl.q_p
     wkind, eps, power = wa.kind, wa.eps, wa.power
+    simp, tinv = mdl.simplices, mdl.tinv
     c_sig, Wm, Wc, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
     mean, P = c.mean, c.cov
     Pj, L, wts, A0T, Bm, Cm, GT, FX, mp_ = wk.Pj, wk.L, wk.wts, wk.A0T, wk.Bm, wk.Cm, wk.GT, wk.FX, wk.mean
@@ -131,7 +132,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     # P) inflated when its corrections run one way
     for a in range(d):
         FX[0, a] = mean[a]
-    weights_at(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d)
+    weights_at(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d, simp, tinv)
     for i in range(d):
         alpha = change_inflation(mdl, i, c.drift[i], P[i, i], wts[0])
         if alpha > 1.0:
@@ -152,7 +153,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
             FX[1 + 2 * i, a] = mean[a] + L[a, i]
             FX[2 + 2 * i, a] = mean[a] - L[a, i]
     for s in range(1, npt):
-        weights_at(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d)
+        weights_at(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d, simp, tinv)
     # b_j = A_j m_x, c_ij = A_j l_i (l_i = L[d:, i]); A0T = A(m_p)^T = sum_j w_j(m_p) A_j^T
     for a in range(r):
         for b in range(r):

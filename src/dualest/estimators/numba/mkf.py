@@ -114,6 +114,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
     """:func:`mkf_step` for a parameter of ``d`` components."""
     ops, centers, lo, hi, Q, qp, H, R = mdl.ops, mdl.centers, mdl.lo, mdl.hi, mdl.Q, mdl.q_p, mdl.H, mdl.R
     wkind, eps, power = wa.kind, wa.eps, wa.power
+    simp, tinv = mdl.simplices, mdl.tinv
     cs, Wm, Wc, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
     innov, recur = fl.innovation_noise, fl.recurrent
     x, P, pstate, sens = st.mean, st.cov, st.param, st.sensitivity
@@ -131,7 +132,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         pm[i] = pstate[i]
     # random walk (each component's standard deviation scaled first when its corrections run one way); wv: the
     # weights at the prior mean pm
-    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
+    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
     for i in range(d):
         Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i], wv)  # the factors, for now
     for i in range(d):
@@ -222,7 +223,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         for a in range(d):
             DX[i, a] = PT[i, a] - pm[a]
     for i in range(npt):
-        weights_at(PT[i], centers, lo, hi, wkind, eps, power, wv, d)
+        weights_at(PT[i], centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
         if recur:
             for s in range(m):
                 acc = 0.0
@@ -315,7 +316,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         for l2 in range(d):
             pstate[d + l * d + l2] = Pn[l, l2]
     # State filter with A(p_post)
-    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
+    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
     mix_into(wv, ops, A)
     for a in range(r):
         for b in range(r):
@@ -323,7 +324,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
     if not recur:
         return kf_step(KFModel(A, AT, Q, H, R), Carry(x, P), y, wk.kf, inn)
     # G = d (A(p) x_prev) / dp at p_hat, Q_eff = Q + G P_p G^T, D = A(p_hat) S_prev + G (before x is overwritten)
-    dweights_at(pm, centers, lo, hi, wkind, eps, power, fl.vector, wv, dw)
+    dweights_at(pm, centers, lo, hi, wkind, eps, power, fl.vector, wv, dw, simp, tinv)
     for l in range(d):
         for a in range(r):
             GT[l, a] = 0.0

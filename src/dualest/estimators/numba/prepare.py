@@ -9,12 +9,12 @@ import numpy as np
 
 from ...errors import ConfigError, DataError
 from ...filters.unscented import MerweScaledSigmaPoints
-from ...rom import LinearInterpWeights, SoftmaxWeights, check_coordinate
+from ...rom import BarycentricWeights, LinearInterpWeights, SoftmaxWeights, check_coordinate
 from ...rom.weights import check_tensor_grid
 from ..spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
 from .structs import (AdaptiveModel, Carry, ChangeArgs, JKFCarry, KFModel, MKFCarry, MKFFlags, MMKFArgs, MMKFCarry,
                       SigmaArgs)
-from .weights import W_LINEAR, W_SOFTMAX, WeightArgs
+from .weights import W_BARYCENTRIC, W_LINEAR, W_SOFTMAX, WeightArgs, barycentric_tinv
 
 KINDS = ("kf", "jkf", "mkf", "mmkf")
 
@@ -79,10 +79,35 @@ def weight_spec(weights) -> WeightArgs:
         return WeightArgs(W_SOFTMAX, float(weights.eps), float(weights.power))
     if isinstance(weights, LinearInterpWeights):
         return WeightArgs(W_LINEAR, 0.0, float(weights.power))
+    if isinstance(weights, BarycentricWeights):
+        return WeightArgs(W_BARYCENTRIC, 0.0, 1.0)
     raise ConfigError(
-        f"the compiled estimators support SoftmaxWeights and LinearInterpWeights, not {type(weights).__name__}; "
+        f"the compiled estimators support SoftmaxWeights, LinearInterpWeights and BarycentricWeights, not "
+        f"{type(weights).__name__}; "
         "use the JAX engine (engine='jax', dualest.estimators) for other weight functions"
     )
+
+
+def _triangulation(weights, centers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The model's ``simplices (s, d + 1)`` (int64) and ``tinv (batch, s, d, d)`` of :class:`BarycentricWeights`
+    on ``centers (batch, q, d)``; empty ones (``(0, d + 1)``, ``(1, 0, d, d)``) for any other weight function."""
+    q, d = centers.shape[1:]
+    if not isinstance(weights, BarycentricWeights):
+        return np.zeros((0, d + 1), np.int64), np.zeros((1, 0, d, d))
+    if not weights.simplices:
+        raise ConfigError("BarycentricWeights need their triangulation: BarycentricWeights.on(nodes)")
+    if d < 2:
+        raise DataError("barycentric weights are for vector parameters (nodes (q, d), d >= 2); for one parameter "
+                        "use LinearInterpWeights")
+    simplices = np.array(weights.simplices, dtype=np.int64)
+    if simplices.ndim != 2 or simplices.shape[1] != d + 1 or simplices.min() < 0 or simplices.max() >= q:
+        raise DataError(f"BarycentricWeights' simplices must be tuples of {d + 1} node indices in [0, {q}) for "
+                        f"{q} nodes of {d} components: BarycentricWeights.on(nodes)")
+    try:
+        tinv = np.stack([barycentric_tinv(row, simplices) for row in centers])
+    except np.linalg.LinAlgError:
+        raise DataError("BarycentricWeights: a simplex of the triangulation is flat on these nodes") from None
+    return np.ascontiguousarray(simplices), np.ascontiguousarray(tinv)
 
 
 def is_vector(params) -> bool:
@@ -200,7 +225,8 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     axis (of ``batch`` when given); a scalar parameter (``centers (q,)``) or a vector one of d components
     (``centers (q, d)`` distinct nodes, a full tensor grid for multilinear weights; ``p0``, ``p_var0``, ``q_p``
     ``(d,)``; a KF's ``p (d,)``).  ``weights`` (jKF, mKF; the MMKF takes none): a
-    :class:`dualest.rom.SoftmaxWeights` or :class:`~dualest.rom.LinearInterpWeights`;
+    :class:`dualest.rom.SoftmaxWeights`, :class:`~dualest.rom.LinearInterpWeights` or (a vector parameter)
+    :class:`~dualest.rom.BarycentricWeights` (its simplices);
     ``scheme``: a :class:`~dualest.filters.unscented.MerweScaledSigmaPoints` (default one if
     None); ``param_noise`` / ``sensitivity``: the mKF's options, as in
     :func:`dualest.estimators.dual_ukf`.  Raises :class:`~dualest.errors.DataError` for
@@ -238,11 +264,13 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     Bp = max(a.shape[0] for a in lv.values())
     lo, hi = lv["centers"].min(axis=1), lv["centers"].max(axis=1)
     scale = _change_scale(params, lv["centers"].shape[1:])
+    simplices, tinv = _triangulation(weights if kind != "mmkf" else None, lv["centers"])
     model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lo, hi, lv["Q"], lv["q_p"],
-                          lv["H"], lv["R"], lv["p_var0"], lv["p_changes"], scale, _CHANGE)
+                          lv["H"], lv["R"], lv["p_var0"], lv["p_changes"], scale, simplices, tinv, _CHANGE)
     one = None
     if Bp == 1:  # as adaptive_model_at selects it: the arrays' rows, p_changes a float
-        one = AdaptiveModel(*(a[0] for a in model[:-2]), scale, _CHANGE)._replace(p_changes=float(model.p_changes[0]))
+        one = AdaptiveModel(*(a[0] for a in model[:-4]), scale, simplices, tinv[0], _CHANGE)._replace(
+            p_changes=float(model.p_changes[0]))
     if kind == "mmkf":
         q = lv["centers"].shape[1]
         prior = MMKFCarry(np.array(np.broadcast_to(batch_rows(lv["m0"], Bp)[:, None], (Bp, q, r)), order="C"),

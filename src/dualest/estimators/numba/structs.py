@@ -6,7 +6,7 @@ The model tuples are used in two forms: with a leading batch axis of 1 (shared) 
 B (one entry per trajectory) on every leaf, as built by :func:`dualest.estimators.numba.prepare`
 and taken by the run kernels, and without it (one trajectory, its scalars floats), as
 selected by :func:`kf_model_at` / :func:`adaptive_model_at` and taken by the steps.
-Every array is float64 and C-contiguous (one compiled signature per kernel).  The parameter has d
+Every array is float64 (but the int64 ``simplices``) and C-contiguous (one compiled signature per kernel).  The parameter has d
 components throughout (a scalar parameter is laid out as d = 1: ``centers (q, 1)``, ``q_p (1,)``, ...), so
 that one signature serves both.
 """
@@ -59,6 +59,8 @@ class AdaptiveModel(NamedTuple):
     p_var0: np.ndarray  # (batch, d) or (d,): p's prior variances, the caps of the inflation
     p_changes: np.ndarray | float  # (batch,) or a float: 1.0 p may change, 0.0 constant
     scale: np.ndarray  # (q, d) the change test's scale at each node (AdaptiveParams.change_scale), shared
+    simplices: np.ndarray  # (s, d + 1) int64: the barycentric weights' triangulation, shared ((0, d + 1) for others)
+    tinv: np.ndarray  # (batch, s, d, d) or (s, d, d): each simplex's inverse edge matrix (weights.barycentric_tinv)
     change: ChangeArgs  # shared by all trajectories
 
 
@@ -173,4 +175,5 @@ def adaptive_model_at(mdl, b):
     return AdaptiveModel(mdl.ops[bi(mdl.ops, b)], mdl.opsT[bi(mdl.opsT, b)], mdl.centers[bi(mdl.centers, b)],
                          mdl.lo[bi(mdl.lo, b)], mdl.hi[bi(mdl.hi, b)], mdl.Q[bi(mdl.Q, b)], mdl.q_p[bi(mdl.q_p, b)],
                          mdl.H[bi(mdl.H, b)], mdl.R[bi(mdl.R, b)], mdl.p_var0[bi(mdl.p_var0, b)],
-                         mdl.p_changes[bi(mdl.p_changes, b)], mdl.scale, mdl.change)
+                         mdl.p_changes[bi(mdl.p_changes, b)], mdl.scale, mdl.simplices, mdl.tinv[bi(mdl.tinv, b)],
+                         mdl.change)

@@ -1,11 +1,15 @@
 r"""Compiled weight functions of the polytopic operator and their parameter coordinate (numpy/numba only).
 
 The kernels of :mod:`dualest.estimators.numba` evaluate ``A(p) = sum_j w_j(p) A_j`` with the
-weights of :class:`dualest.rom.SoftmaxWeights` (``kind`` :data:`W_SOFTMAX`) or
-:class:`dualest.rom.LinearInterpWeights` (hat functions, ``kind`` :data:`W_LINEAR`),
-both in the coordinate ``g(p)`` of :func:`dualest.rom.param_coordinate` (``power``:
+weights of :class:`dualest.rom.SoftmaxWeights` (``kind`` :data:`W_SOFTMAX`),
+:class:`dualest.rom.LinearInterpWeights` (hat functions, ``kind`` :data:`W_LINEAR`), both in the coordinate ``g(p)`` of :func:`dualest.rom.param_coordinate` (``power``:
 ``1`` for p itself, ``0`` for ``log p``, ``a`` for ``sign(a) p^a``), and, for the
-recurrent mKF, their derivative in p as ``jax.jacfwd`` takes it.
+recurrent mKF, their derivative in p as ``jax.jacfwd`` takes it; or of
+:class:`dualest.rom.BarycentricWeights` (``kind`` :data:`W_BARYCENTRIC`, a vector parameter on scattered
+nodes: :func:`barycentric_at`, its simplices ``(s, d + 1)`` and their inverse edge matrices ``(s, d, d)``
+in the model, :class:`~dualest.estimators.numba.structs.AdaptiveModel`).  Exactly at a node, or where p
+lies on an edge of the triangulation (a p clipped onto a side of the box that a hull edge lies on), the
+simplex and the derivative of a zero coordinate's clip depend on round-off in both engines.
 
 The parameter has d components (a scalar parameter is d = 1): ``p (d,)``, the nodes
 ``centers (q, d)`` and the box ``lo, hi (d,)`` of their ranges, p clipped to it component by
@@ -27,12 +31,14 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-W_SOFTMAX, W_LINEAR = 0, 1
+W_SOFTMAX, W_LINEAR, W_BARYCENTRIC = 0, 1, 2
 
 
 class WeightArgs(NamedTuple):
-    """A weight function as kernel arguments: ``kind`` (:data:`W_SOFTMAX` or :data:`W_LINEAR`), the softmax
-    ``eps`` (unused by the hat functions) and the parameter coordinate's ``power``."""
+    """A weight function as kernel arguments: ``kind`` (:data:`W_SOFTMAX`, :data:`W_LINEAR` or
+    :data:`W_BARYCENTRIC`), the softmax ``eps`` (unused by the others) and the parameter coordinate's ``power``
+    (1 for the barycentric weights).  The barycentric weights' triangulation is in the model
+    (:class:`~dualest.estimators.numba.structs.AdaptiveModel` ``simplices``, ``tinv``)."""
 
     kind: int
     eps: float
@@ -70,13 +76,17 @@ def _clip(x, lo, hi):
 
 
 @njit(cache=True, _nrt=False, inline="always")
-def weights_at(p, centers, lo, hi, kind, eps, power, w, d):
+def weights_at(p, centers, lo, hi, kind, eps, power, w, d, simplices, tinv):
     """``w = weights(clip(p, lo, hi), centers, hi - lo)`` for ``p (d,)``, ``centers (q, d)``: the softmax of
     the normalised distances or the product of the hat functions, in the coordinate of ``power``
     (:func:`_rising`: increasing, so the clip and the intervals are the same in p).  ``d`` is
     ``centers.shape[1]``, an argument so that a caller compiled for a constant d (the filter steps for
-    d = 1) gets this code specialised: inlined."""
+    d = 1) gets this code specialised: inlined.  ``simplices (s, d + 1)``, ``tinv (s, d, d)``: the barycentric
+    weights' triangulation (:func:`barycentric_at`; unused by the others)."""
     q = centers.shape[0]
+    if kind == W_BARYCENTRIC:
+        barycentric_at(p, centers, lo, hi, simplices, tinv, w, d)
+        return
     if kind == W_SOFTMAX:
         mx = -np.inf
         for i in range(q):
@@ -150,7 +160,7 @@ def _clipped(p, lo, hi, power):
 
 
 @njit(cache=True, _nrt=False)
-def dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw):
+def dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw, simplices, tinv):
     """``dw[i, j] = d w_i / d p_j`` of :func:`weights_at` as ``jax.jacfwd`` gives it (``w`` must hold the
     weights at ``p``; ``dw (q, d)``).
 
@@ -163,9 +173,13 @@ def dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw):
     the end one at ``hi``.  A vector parameter: the Euclidean norm has derivative 0 at 0 (the
     softmax at a node); each hat ``clip(v, 0, 1)`` (``v`` its rising or falling side, chosen by
     ``p_j <= c``) has derivative ``v'`` inside ``(0, 1)``, ``v' / 2`` at 0 or 1 and 0 beyond, and
-    ``w_i``'s derivative along j is that of its hat along j times its other hats.
+    ``w_i``'s derivative along j is that of its hat along j times its other hats.  Barycentric weights:
+    :func:`dbarycentric_at`.
     """
     q, d = centers.shape[0], centers.shape[1]
+    if kind == W_BARYCENTRIC:
+        dbarycentric_at(p, centers, lo, hi, simplices, tinv, dw)
+        return
     if kind == W_SOFTMAX:
         # l_i = 1 / (eps + D_i); softmax jvp: dw = w * (dl - sum_k w_k dl_k)
         for j in range(d):
@@ -273,7 +287,8 @@ def _weights_into(p, centers, kind, eps, power, w):
     """:func:`weights_at` for a scalar ``p`` and increasing ``centers (q,)``."""
     q = centers.shape[0]
     c2 = centers.reshape((q, 1))
-    weights_at(np.full(1, p), c2, centers[:1], centers[q - 1:], kind, eps, power, w, 1)
+    weights_at(np.full(1, p), c2, centers[:1], centers[q - 1:], kind, eps, power, w, 1, np.zeros((0, 2), np.int64),
+               np.zeros((0, 1, 1)))
 
 
 @njit(cache=True)
@@ -281,4 +296,154 @@ def _dweights_into(p, centers, kind, eps, power, w, dw):
     """:func:`dweights_at` of a scalar ``p`` and increasing ``centers (q,)`` into ``dw (q,)``."""
     q = centers.shape[0]
     dweights_at(np.full(1, p), centers.reshape((q, 1)), centers[:1], centers[q - 1:], kind, eps, power, False, w,
-                dw.reshape((q, 1)))
+                dw.reshape((q, 1)), np.zeros((0, 2), np.int64), np.zeros((0, 1, 1)))
+
+
+# --------------------------------------------------------------------------- barycentric weights
+
+
+def barycentric_tinv(centers, simplices) -> np.ndarray:
+    """The inverse of each simplex's edge matrix, ``tinv (s, d, d)``, for :func:`barycentric_at` (NumPy, once per
+    model): with ``V = centers[simplices] / (hi - lo)`` (each component in units of its range, as
+    :class:`dualest.rom.BarycentricWeights`), ``T = [v_0 - v_d, ..., v_{d-1} - v_d]`` and the coordinates
+    ``lam_{:d} = T^{-1} (x - v_d)``, ``lam_d = 1 - sum lam_{:d}``.  Raises ``np.linalg.LinAlgError`` for a flat
+    simplex."""
+    centers = np.asarray(centers, dtype=float)
+    rng = centers.max(axis=0) - centers.min(axis=0)
+    V = centers[np.asarray(simplices)] / rng  # (s, d + 1, d)
+    T = np.swapaxes(V[:, :-1] - V[:, -1:], 1, 2)
+    return np.ascontiguousarray(np.linalg.inv(T))
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _bary_lam(p, centers, lo, hi, simplices, tinv, s, k, d):
+    """Barycentric coordinate ``k < d`` of ``clip(p)`` in simplex ``s`` (in units of each component's range)."""
+    vl = simplices[s, d]
+    lam = 0.0
+    for j in range(d):
+        rng = hi[j] - lo[j]
+        u = _clip(p[j], lo[j], hi[j]) / rng - centers[vl, j] / rng
+        lam += tinv[s, k, j] * u
+    return lam
+
+
+@njit(cache=True, _nrt=False)
+def _bary_best(p, centers, lo, hi, simplices, tinv, d):
+    """The simplex of :class:`dualest.rom.BarycentricWeights`: the largest smallest coordinate (``jnp.argmax``:
+    the first of equal ones)."""
+    best = 0
+    best_min = -np.inf
+    for s in range(simplices.shape[0]):
+        tot = 0.0
+        mn = np.inf
+        for k in range(d):
+            lam = _bary_lam(p, centers, lo, hi, simplices, tinv, s, k, d)
+            tot += lam
+            if lam < mn:
+                mn = lam
+        last = 1.0 - tot
+        if last < mn:
+            mn = last
+        if mn > best_min:
+            best_min = mn
+            best = s
+    return best
+
+
+@njit(cache=True, _nrt=False)
+def barycentric_at(p, centers, lo, hi, simplices, tinv, w, d):
+    """:class:`dualest.rom.BarycentricWeights` at ``clip(p, lo, hi)``: the barycentric coordinates of p in the
+    simplex (rows of ``simplices (s, d + 1)``, indices of nodes; ``tinv`` from :func:`barycentric_tinv`) whose
+    smallest coordinate is the largest (the one containing p; outside the nodes' hull, the one p is least
+    outside), clipped at zero and renormalised; zero on the other nodes."""
+    for i in range(centers.shape[0]):
+        w[i] = 0.0
+    best = _bary_best(p, centers, lo, hi, simplices, tinv, d)
+    tot = 0.0
+    for k in range(d):
+        lam = _bary_lam(p, centers, lo, hi, simplices, tinv, best, k, d)
+        tot += lam
+        w[simplices[best, k]] = lam
+    w[simplices[best, d]] = 1.0 - tot
+    acc = 0.0
+    for k in range(d + 1):
+        i = simplices[best, k]
+        w[i] = _clip(w[i], 0.0, np.inf)
+        acc += w[i]
+    for k in range(d + 1):
+        i = simplices[best, k]
+        w[i] = w[i] / acc
+
+
+@njit(cache=True, _nrt=False)
+def dbarycentric_at(p, centers, lo, hi, simplices, tinv, dw):
+    """``dw[i, j] = d w_i / d p_j`` of :func:`barycentric_at` as ``jax.jacfwd`` takes it: in the chosen simplex
+    (its choice has no derivative) ``d lam_{:d} / dp_j = T^{-1}_{:, j} clip'(p_j) / (hi_j - lo_j)``
+    (``clip'`` 1 inside, 1/2 at a bound, 0 outside), ``d lam_d = -sum``; the clip at zero passes the derivative
+    of a positive coordinate, half of it at zero and none below; then the quotient rule of ``b / sum b``."""
+    q, d = centers.shape[0], centers.shape[1]
+    for i in range(q):
+        for j in range(d):
+            dw[i, j] = 0.0
+    best = _bary_best(p, centers, lo, hi, simplices, tinv, d)
+    # the clipped coordinates b_k and their sum (as barycentric_at)
+    tot = 0.0
+    bsum = 0.0
+    for k in range(d + 1):
+        if k < d:
+            lam = _bary_lam(p, centers, lo, hi, simplices, tinv, best, k, d)
+            tot += lam
+        else:
+            lam = 1.0 - tot
+        bsum += _clip(lam, 0.0, np.inf)
+    for j in range(d):
+        dx = _dclip(p[j], lo[j], hi[j]) / (hi[j] - lo[j])
+        tot = 0.0
+        dtot = 0.0
+        dbsum = 0.0
+        for k in range(d + 1):  # first pass: the derivative of the sum
+            if k < d:
+                lam = _bary_lam(p, centers, lo, hi, simplices, tinv, best, k, d)
+                dlam = tinv[best, k, j] * dx
+                tot += lam
+                dtot += dlam
+            else:
+                lam = 1.0 - tot
+                dlam = -dtot
+            dbsum += _dpos(lam) * dlam
+        tot = 0.0
+        dtot = 0.0
+        for k in range(d + 1):
+            if k < d:
+                lam = _bary_lam(p, centers, lo, hi, simplices, tinv, best, k, d)
+                dlam = tinv[best, k, j] * dx
+                tot += lam
+                dtot += dlam
+            else:
+                lam = 1.0 - tot
+                dlam = -dtot
+            b = _clip(lam, 0.0, np.inf)
+            dw[simplices[best, k], j] = _dpos(lam) * dlam / bsum - b * dbsum / (bsum * bsum)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def _dpos(x):
+    """``d max(x, 0) / dx`` as JAX takes it: 1 above, 1/2 at 0 (a tie), 0 below."""
+    if x > 0.0:
+        return 1.0
+    if x == 0.0:
+        return 0.5
+    return 0.0
+
+
+@njit(cache=True)
+def _vector_weights_into(p, centers, kind, eps, power, vector, simplices, tinv, w, dw):
+    """:func:`weights_at` and :func:`dweights_at` of ``p (d,)`` on nodes ``centers (q, d)`` (the box of their
+    ranges) into ``w (q,)`` and ``dw (q, d)``: the kernels' weights, callable from Python (tests)."""
+    lo = np.empty(centers.shape[1])
+    hi = np.empty(centers.shape[1])
+    for j in range(centers.shape[1]):
+        lo[j] = centers[:, j].min()
+        hi[j] = centers[:, j].max()
+    weights_at(p, centers, lo, hi, kind, eps, power, w, centers.shape[1], simplices, tinv)
+    dweights_at(p, centers, lo, hi, kind, eps, power, vector, w, dw, simplices, tinv)
