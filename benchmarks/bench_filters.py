@@ -401,7 +401,7 @@ def case_vector(T: int, repeats: int, n_calls: int, log=print) -> dict:
     from dualest.rom import LinearInterpWeights, SoftmaxWeights
 
     probs = {k: vector_problem(d, nodes, T=T) for k, (d, nodes) in VECTOR_CASES.items()}
-    nb.warmup(("jkf", "mkf"))
+    nb.warmup(("jkf", "mkf"), ds=(1, 2))  # the kernels of each class of d
     fns, preps = {}, {}
     for wname, wf in (("softmax", SoftmaxWeights(1e-2)), ("linear", LinearInterpWeights())):
         for name, spec in (("apROM-jKF", est.joint_ukf(wf)), ("apROM-mKF", est.dual_ukf(wf))):
@@ -434,6 +434,45 @@ def case_vector(T: int, repeats: int, n_calls: int, log=print) -> dict:
             "us_per_online_call": online_us}
 
 
+_COLD = """
+import os, resource, sys, time
+sys.path.insert(0, {root!r})
+import dualest
+from dualest import estimators as est
+from dualest.rom import SoftmaxWeights
+from benchmarks.bench_filters import vector_problem
+params, ys = vector_problem({d}, 4, T=50)
+spec = est.joint_ukf(SoftmaxWeights()) if {kind!r} == "jkf" else est.dual_ukf(SoftmaxWeights())
+r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+est.engine.run(spec, params, ys, engine="numba", threads=1)
+t1, r1 = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF)
+print(t1 - t0, r1.ru_utime + r1.ru_stime - r0.ru_utime - r0.ru_stime)
+"""
+
+
+def cold_compile(kinds=("jkf", "mkf"), ds=(1, 2), log=print) -> dict:
+    """Seconds (wall and CPU) of the first compiled run of the apROM-jKF / apROM-mKF (softmax weights, paper
+    options) through :func:`dualest.estimators.engine.run` for a parameter of each of ``ds`` components, each
+    in a new process with an empty numba cache (``NUMBA_CACHE_DIR``): what a first use compiles."""
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parent.parent)
+    out = {}
+    for kind in kinds:
+        for d in ds:
+            with tempfile.TemporaryDirectory() as cache:
+                env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+                res = subprocess.run([sys.executable, "-c", _COLD.format(root=root, d=d, kind=kind)], env=env,
+                                     capture_output=True, text=True, check=True)
+            wall, cpu = (float(v) for v in res.stdout.split()[-2:])
+            out[f"{kind} d={d}"] = {"wall_s": wall, "cpu_s": cpu, "load": os.getloadavg()[0]}
+            log(f"  cold compile {kind} d={d}: {wall:.1f} s wall, {cpu:.1f} s CPU")
+    return out
+
+
 def render_vector(v: dict, date: str = "") -> str:
     """The RESULTS.md section of :func:`case_vector`."""
     c41, c161, c2 = v["cases"]
@@ -462,6 +501,11 @@ def render_vector(v: dict, date: str = "") -> str:
               "mKF a 2-dimensional parameter UKF with 5 sigma points); from 4 to 16 nodes the q r^2 terms (b_j = A_j m_x, "
               "A(m_p), c_ij; the mKF's H A_j x) grow 4x with softmax weights, where every node has a weight, and hardly "
               "with multilinear ones, whose nodes with zero weight at every sigma point are skipped."]
+    if v.get("cold_compile"):
+        lines += ["", "Cold compile (`bench_filters.cold_compile`, `--cold`): the first `engine.run` in a new process with "
+                  "an empty numba cache, which compiles the kernels of its class of d only (d = 1, d = 2, any other): "
+                  + "; ".join(f"{k} {c['wall_s']:.1f} s wall, {c['cpu_s']:.1f} s CPU" for k, c in v["cold_compile"].items())
+                  + "."]
     return "\n".join(lines)
 
 
@@ -484,6 +528,7 @@ if __name__ == "__main__":
     ap = argparse.ArgumentParser(description="case 5 alone: the compiled filters with a vector parameter")
     ap.add_argument("--tiny", action="store_true", help="smoke size, writes nothing")
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--cold", action="store_true", help="also time the cold compile (new processes, empty caches)")
     ap.add_argument("--render-only", type=Path, default=None, metavar="JSON",
                     help="rewrite the RESULTS.md section from a saved results/vector_p.json, measuring nothing")
     args = ap.parse_args()
@@ -495,6 +540,8 @@ if __name__ == "__main__":
 
     rec = {"date": time.strftime("%Y-%m-%d %H:%M"), "machine": machine()}
     rec["vector"] = case_vector(200 if args.tiny else 2000, 2 if args.tiny else args.repeats, 50 if args.tiny else 1000)
+    if args.cold:
+        rec["vector"]["cold_compile"] = cold_compile()
     rec["load_average_at_end"] = os.getloadavg()
     body = _section(rec)
     print(body)

@@ -116,7 +116,7 @@ def compare(spec, params, ys, sensitive=False):
 
 @pytest.fixture(scope="module", autouse=True)
 def _warm():
-    nb.warmup()  # the compiled kernels (the disk cache): their signatures are the same for any d
+    nb.warmup(ds=(1, 2))  # the compiled kernels (the disk cache) of the classes d = 1 and d = 2
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,8 @@ Modules: :mod:`.weights` (weight functions and parameter coordinate), :mod:`.lin
 (Cholesky, the masked Joseph update), :mod:`.kf`, :mod:`.jkf`, :mod:`.mkf`, :mod:`.mmkf` (one step of
 each filter and its workspace), :mod:`.structs` (the kernels' argument tuples),
 :mod:`.change` (p's variance when p changes), :mod:`.prepare` (validation), :mod:`.runner` (whole
-trajectories, threads, single steps).
+trajectories, threads, single steps).  The jKF's and mKF's kernels are compiled per class of d (1, 2, any
+other: d a constant in the first two), chosen in Python, so that a first use compiles its class only.
 
 The parameter may be a vector of d components (``AdaptiveParams.centers (q, d)``, ``KFParams.p (d,)``), as
 in the JAX reference: the same kernels, which lay a scalar parameter out as d = 1 (the estimates'
@@ -90,8 +91,10 @@ __all__ = [
 ]
 
 
-def warmup(kinds=KINDS) -> float:
-    """Compile (or load from numba's disk cache) the run and step kernels of ``kinds``; returns the seconds.
+def warmup(kinds=KINDS, ds=(1,)) -> float:
+    """Compile (or load from numba's disk cache) the run and step kernels of ``kinds`` for parameters of ``ds``
+    components (the jKF's and mKF's kernels are compiled per class of d: 1, 2 and any other, see
+    :mod:`.jkf`); returns the seconds.
 
     ``"mkf"`` covers both sensitivities and both parameter noises (runtime flags).
     Compilation happens once per process (and once per machine with the disk cache);
@@ -103,15 +106,20 @@ def warmup(kinds=KINDS) -> float:
     t0 = time.perf_counter()
     r, m, q = 2, 1, 2
     kp = est.KFParams(np.eye(r), np.eye(r), np.ones((m, r)), np.eye(m), np.zeros(r), np.eye(r), np.asarray(0.0))
-    ap = est.AdaptiveParams(np.stack([np.eye(r)] * q), np.array([0.0, 1.0]), np.eye(r), np.ones((m, r)), np.eye(m),
-                            np.zeros(r), np.eye(r), np.asarray(0.5), np.asarray(0.1), np.asarray(1e-6))
     ys = np.zeros((1, 2, m))
-    for kind in kinds:
-        check_options(kind)
-        if kind == "mmkf":
-            prep = prepare(kind, ap)
-        else:
-            prep = prepare(kind, kp if kind == "kf" else ap, weights=SoftmaxWeights())
-        run(prep, ys, threads=1)
-        step(prep, init_carry(prep), ys[0, 0])
+    for d in ds:
+        one = (lambda v: np.asarray(v)) if d == 1 else (lambda v: np.full(d, v))
+        centers = np.array([0.0, 1.0]) if d == 1 else np.array([np.zeros(d), np.ones(d)])
+        ap = est.AdaptiveParams(np.stack([np.eye(r)] * q), centers, np.eye(r), np.ones((m, r)), np.eye(m),
+                                np.zeros(r), np.eye(r), one(0.5), one(0.1), one(1e-6))
+        for kind in kinds:
+            check_options(kind)
+            if kind in ("kf", "mmkf") and d > 1:
+                continue  # one kernel for every d
+            if kind == "mmkf":
+                prep = prepare(kind, ap)
+            else:
+                prep = prepare(kind, kp if kind == "kf" else ap, weights=SoftmaxWeights())
+            run(prep, ys, threads=1)
+            step(prep, init_carry(prep), ys[0, 0])
     return time.perf_counter() - t0

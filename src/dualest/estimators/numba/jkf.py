@@ -106,13 +106,24 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
     ``i >= 1``, used as such); ``wk``: a :class:`JKFWork`; ``inn (m,)`` receives the innovation
     ``y - H x_pred``.  Returns ``(nis, n_reported)``.
 
-    One code for every d, compiled twice: for d = 1 with d a constant (the loops over the components
-    unrolled, as fast as a scalar-only kernel; a run-time d costs a quarter more per step at r = 10), and
-    for any d.
+    One code for every d, compiled once per class of d (:data:`JKF_STEPS`, chosen in Python by the run
+    kernels' callers, so that a first use compiles one class only): this one for any d (a run-time d),
+    :func:`jkf_step1` and :func:`jkf_step2` for d = 1 and d = 2 as constants (the loops over the components
+    unrolled: a run-time d costs a quarter more per step at r = 10).
     """
-    if mdl.lo.shape[0] == 1:
-        return _jkf_step(mdl, wa, sig, c, y, wk, inn, 1)
     return _jkf_step(mdl, wa, sig, c, y, wk, inn, mdl.lo.shape[0])
+
+
+@njit(cache=True, _nrt=False)
+def jkf_step1(mdl, wa, sig, c, y, wk, inn):
+    """:func:`jkf_step` for d = 1 (a scalar parameter), d a constant."""
+    return _jkf_step(mdl, wa, sig, c, y, wk, inn, 1)
+
+
+@njit(cache=True, _nrt=False)
+def jkf_step2(mdl, wa, sig, c, y, wk, inn):
+    """:func:`jkf_step` for d = 2, d a constant."""
+    return _jkf_step(mdl, wa, sig, c, y, wk, inn, 2)
 
 
 @njit(cache=True, _nrt=False, inline="always")

@@ -101,12 +101,22 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
     ``fl.recurrent`` False: the paper's mKF (``st.sensitivity`` and ``wk.rec`` untouched and unused).
     ``fl.recurrent`` True: the recurrent sensitivity of :func:`dualest.estimators.mkf_step`.
 
-    One code for every d, compiled twice: for d = 1 with d a constant (the loops over the components
-    unrolled), and for any d.
+    One code for every d, compiled once per class of d (as :func:`dualest.estimators.numba.jkf.jkf_step`):
+    this one for any d, :func:`mkf_step1` and :func:`mkf_step2` for d = 1 and d = 2 as constants.
     """
-    if mdl.lo.shape[0] == 1:
-        return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, 1)
     return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, mdl.lo.shape[0])
+
+
+@njit(cache=True, _nrt=False)
+def mkf_step1(mdl, wa, sig, fl, st, y, wk, inn):
+    """:func:`mkf_step` for d = 1 (a scalar parameter), d a constant."""
+    return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, 1)
+
+
+@njit(cache=True, _nrt=False)
+def mkf_step2(mdl, wa, sig, fl, st, y, wk, inn):
+    """:func:`mkf_step` for d = 2, d a constant."""
+    return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, 2)
 
 
 @njit(cache=True, _nrt=False, inline="always")

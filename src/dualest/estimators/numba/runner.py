@@ -24,9 +24,9 @@ from numba import njit, typeof
 from .. import params as est
 from ..params import Estimate
 from ...errors import DataError
-from .jkf import jkf_step, jkf_work
+from .jkf import jkf_step, jkf_step1, jkf_step2, jkf_work
 from .kf import kf_step, kf_work
-from .mkf import mkf_step, mkf_work
+from .mkf import mkf_step, mkf_step1, mkf_step2, mkf_work
 from .mmkf import mmkf_step, mmkf_work
 from .prepare import Prepared, as_carry, batch_rows, check_ys, init_carry
 from .structs import Carry, JKFCarry, MKFCarry, MMKFCarry, Outputs, StepOut, adaptive_model_at, kf_model_at
@@ -71,17 +71,17 @@ def kf_run(rows, mdl, carry, ys, out):
         carry.cov[b] = c.cov
 
 
-@njit(cache=True, nogil=True)
-def jkf_run(rows, mdl, wa, sig, carry, ys, out):
-    """The joint UKF over trajectories ``rows``; ``mdl`` a batched :class:`AdaptiveModel`, ``carry`` a
-    :class:`JKFCarry` over ``[p; x]``."""
+@njit(cache=True, inline="always")
+def _jkf_rows(rows, mdl, wa, sig, carry, ys, out, step):
+    """The joint UKF over trajectories ``rows`` with the step ``step`` (one of d's class); ``mdl`` a batched
+    :class:`AdaptiveModel`, ``carry`` a :class:`JKFCarry` over ``[p; x]``."""
     d = mdl.lo.shape[1]
     wk = jkf_work(carry.mean.shape[1] - d, ys.shape[2], mdl.ops.shape[1], d)
     for b in range(rows[0], rows[1]):
         mb = adaptive_model_at(mdl, b)
         c = JKFCarry(carry.mean[b].copy(), carry.cov[b].copy(), carry.drift[b].copy())
         for t in range(ys.shape[1]):
-            nis, k = jkf_step(mb, wa, sig, c, ys[b, t], wk, out.innovation[b, t])
+            nis, k = step(mb, wa, sig, c, ys[b, t], wk, out.innovation[b, t])
             _record(out, b, t, c.mean, c.cov, d, nis, k)
             for i in range(d):
                 out.p[b, t, i] = c.mean[i]
@@ -89,6 +89,24 @@ def jkf_run(rows, mdl, wa, sig, carry, ys, out):
         carry.mean[b] = c.mean
         carry.cov[b] = c.cov
         carry.drift[b] = c.drift
+
+
+@njit(cache=True, nogil=True)
+def jkf_run(rows, mdl, wa, sig, carry, ys, out):
+    """The joint UKF over trajectories ``rows`` (any d; :data:`JKF_RUNS` for d = 1, 2)."""
+    _jkf_rows(rows, mdl, wa, sig, carry, ys, out, jkf_step)
+
+
+@njit(cache=True, nogil=True)
+def jkf_run1(rows, mdl, wa, sig, carry, ys, out):
+    """:func:`jkf_run` for d = 1."""
+    _jkf_rows(rows, mdl, wa, sig, carry, ys, out, jkf_step1)
+
+
+@njit(cache=True, nogil=True)
+def jkf_run2(rows, mdl, wa, sig, carry, ys, out):
+    """:func:`jkf_run` for d = 2."""
+    _jkf_rows(rows, mdl, wa, sig, carry, ys, out, jkf_step2)
 
 
 @njit(cache=True, _nrt=False)
@@ -99,9 +117,9 @@ def _param_out(param, d, p, p_var):
         p_var[i] = param[d + i * d + i]
 
 
-@njit(cache=True, nogil=True)
-def mkf_run(rows, mdl, wa, sig, fl, carry, ys, out):
-    """The mKF over trajectories ``rows``; ``carry`` an :class:`MKFCarry` (its sensitivity stays as given
+@njit(cache=True, inline="always")
+def _mkf_rows(rows, mdl, wa, sig, fl, carry, ys, out, step):
+    """The mKF over trajectories ``rows`` with the step ``step`` (one of d's class); ``carry`` an :class:`MKFCarry` (its sensitivity stays as given
     unless ``fl.recurrent``)."""
     d = mdl.lo.shape[1]
     wk = mkf_work(carry.mean.shape[1], ys.shape[2], mdl.ops.shape[1], d)
@@ -109,13 +127,31 @@ def mkf_run(rows, mdl, wa, sig, fl, carry, ys, out):
         mb = adaptive_model_at(mdl, b)
         c = MKFCarry(carry.mean[b].copy(), carry.cov[b].copy(), carry.param[b].copy(), carry.sensitivity[b].copy())
         for t in range(ys.shape[1]):
-            nis, k = mkf_step(mb, wa, sig, fl, c, ys[b, t], wk, out.innovation[b, t])
+            nis, k = step(mb, wa, sig, fl, c, ys[b, t], wk, out.innovation[b, t])
             _record(out, b, t, c.mean, c.cov, 0, nis, k)
             _param_out(c.param, d, out.p[b, t], out.p_var[b, t])
         carry.mean[b] = c.mean
         carry.cov[b] = c.cov
         carry.param[b] = c.param
         carry.sensitivity[b] = c.sensitivity
+
+
+@njit(cache=True, nogil=True)
+def mkf_run(rows, mdl, wa, sig, fl, carry, ys, out):
+    """The mKF over trajectories ``rows`` (any d; :data:`MKF_RUNS` for d = 1, 2)."""
+    _mkf_rows(rows, mdl, wa, sig, fl, carry, ys, out, mkf_step)
+
+
+@njit(cache=True, nogil=True)
+def mkf_run1(rows, mdl, wa, sig, fl, carry, ys, out):
+    """:func:`mkf_run` for d = 1."""
+    _mkf_rows(rows, mdl, wa, sig, fl, carry, ys, out, mkf_step1)
+
+
+@njit(cache=True, nogil=True)
+def mkf_run2(rows, mdl, wa, sig, fl, carry, ys, out):
+    """:func:`mkf_run` for d = 2."""
+    _mkf_rows(rows, mdl, wa, sig, fl, carry, ys, out, mkf_step2)
 
 
 @njit(cache=True, nogil=True)
@@ -164,15 +200,15 @@ def kf_once(mdl, carry, y, out, wk):
     return nis, k
 
 
-@njit(cache=True, _nrt=False)
-def jkf_once(mdl, wa, sig, carry, y, out, wk):
+@njit(cache=True, _nrt=False, inline="always")
+def _jkf_one(mdl, wa, sig, carry, y, out, wk, step):
     """One joint-UKF step of one trajectory (as :func:`kf_once`, ``carry`` a :class:`JKFCarry`; writes p and its
     variances into ``out``)."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, -1 - bad
     c = JKFCarry(carry.mean[0], carry.cov[0], carry.drift[0])
-    nis, k = jkf_step(mdl, wa, sig, c, y, wk, out.innovation)
+    nis, k = step(mdl, wa, sig, c, y, wk, out.innovation)
     d = mdl.lo.shape[0]
     _step_out(c.mean, c.cov, d, out)
     for i in range(d):
@@ -181,18 +217,54 @@ def jkf_once(mdl, wa, sig, carry, y, out, wk):
     return nis, k
 
 
-@njit(cache=True, _nrt=False)
-def mkf_once(mdl, wa, sig, fl, carry, y, out, wk):
+@njit(cache=True, _nrt=False, inline="always")
+def _mkf_one(mdl, wa, sig, fl, carry, y, out, wk, step):
     """One mKF step of one trajectory (as :func:`kf_once`, ``carry`` an :class:`MKFCarry`; writes p and its
     variances into ``out``)."""
     bad = _first_inf(y)
     if bad >= 0:
         return 0.0, -1 - bad
     c = MKFCarry(carry.mean[0], carry.cov[0], carry.param[0], carry.sensitivity[0])
-    nis, k = mkf_step(mdl, wa, sig, fl, c, y, wk, out.innovation)
+    nis, k = step(mdl, wa, sig, fl, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 0, out)
     _param_out(c.param, mdl.lo.shape[0], out.p, out.p_var)
     return nis, k
+
+
+@njit(cache=True, _nrt=False)
+def jkf_once(mdl, wa, sig, carry, y, out, wk):
+    """:func:`_jkf_one` with :func:`jkf_step` (any d)."""
+    return _jkf_one(mdl, wa, sig, carry, y, out, wk, jkf_step)
+
+
+@njit(cache=True, _nrt=False)
+def jkf_once1(mdl, wa, sig, carry, y, out, wk):
+    """:func:`jkf_once` for d = 1."""
+    return _jkf_one(mdl, wa, sig, carry, y, out, wk, jkf_step1)
+
+
+@njit(cache=True, _nrt=False)
+def jkf_once2(mdl, wa, sig, carry, y, out, wk):
+    """:func:`jkf_once` for d = 2."""
+    return _jkf_one(mdl, wa, sig, carry, y, out, wk, jkf_step2)
+
+
+@njit(cache=True, _nrt=False)
+def mkf_once(mdl, wa, sig, fl, carry, y, out, wk):
+    """:func:`_mkf_one` with :func:`mkf_step` (any d)."""
+    return _mkf_one(mdl, wa, sig, fl, carry, y, out, wk, mkf_step)
+
+
+@njit(cache=True, _nrt=False)
+def mkf_once1(mdl, wa, sig, fl, carry, y, out, wk):
+    """:func:`mkf_once` for d = 1."""
+    return _mkf_one(mdl, wa, sig, fl, carry, y, out, wk, mkf_step1)
+
+
+@njit(cache=True, _nrt=False)
+def mkf_once2(mdl, wa, sig, fl, carry, y, out, wk):
+    """:func:`mkf_once` for d = 2."""
+    return _mkf_one(mdl, wa, sig, fl, carry, y, out, wk, mkf_step2)
 
 
 @njit(cache=True, _nrt=False)
@@ -273,9 +345,9 @@ def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
         _launch(kf_run, B, (prep.model, final, ys, out), threads)
         out.p[:] = batch_rows(prep.p, B).reshape(B, 1, d)
     elif prep.kind == "jkf":
-        _launch(jkf_run, B, (prep.model, prep.weights, prep.sigma, final, ys, out), threads)
+        _launch(JKF_RUNS.get(d, jkf_run), B, (prep.model, prep.weights, prep.sigma, final, ys, out), threads)
     elif prep.kind == "mkf":
-        _launch(mkf_run, B, (prep.model, prep.weights, prep.sigma, prep.flags, final, ys, out), threads)
+        _launch(MKF_RUNS.get(d, mkf_run), B, (prep.model, prep.weights, prep.sigma, prep.flags, final, ys, out), threads)
     else:
         _launch(mmkf_run, B, (prep.model, prep.flags, final, ys, out), threads)
     if not prep.vector:  # a scalar parameter: p and p_var (B, T)
@@ -284,8 +356,21 @@ def run(prep: Prepared, ys, carry=None, threads: int | None = None) -> Result:
 
 
 _F8 = np.dtype(np.float64)
-_ONCE = {"kf": kf_once, "jkf": jkf_once, "mkf": mkf_once, "mmkf": mmkf_once}
+# The jKF's and mKF's kernels for each class of d (see dualest.estimators.numba.jkf.jkf_step): a d of its own
+# (d = 1, 2: d a constant in the compiled code), any other d the generic kernel; chosen here, so that a first use
+# compiles one class only.
+JKF_RUNS = {1: jkf_run1, 2: jkf_run2}
+MKF_RUNS = {1: mkf_run1, 2: mkf_run2}
+_ONCE = {("kf", 0): kf_once, ("jkf", 0): jkf_once, ("jkf", 1): jkf_once1, ("jkf", 2): jkf_once2,
+         ("mkf", 0): mkf_once, ("mkf", 1): mkf_once1, ("mkf", 2): mkf_once2, ("mmkf", 0): mmkf_once}
 _ENTRY: dict = {}
+
+
+def _once_key(prep: Prepared) -> tuple:
+    """The key of ``prep``'s one-step kernel in :data:`_ONCE`: its kind and class of d (0: any d)."""
+    if prep.kind in ("jkf", "mkf") and prep.d in (1, 2):
+        return prep.kind, prep.d
+    return prep.kind, 0
 
 
 def _settings(prep: Prepared) -> tuple:
@@ -306,12 +391,13 @@ def _entry(prep: Prepared):
     the model, :func:`_workspace` the scratch), so one signature serves every call; it is
     compiled (or loaded from the disk cache) on first use.
     """
-    ent = _ENTRY.get(prep.kind)
+    key = _once_key(prep)
+    ent = _ENTRY.get(key)
     if ent is None:
         out = StepOut(np.empty(prep.r), np.empty(prep.r), np.empty(prep.m), np.empty(prep.d), np.empty(prep.d))
         args = (*_settings(prep), init_carry(prep), np.zeros(prep.m), out, _workspace(prep))
-        ent = _ONCE[prep.kind].compile(tuple(typeof(a) for a in args))
-        _ENTRY[prep.kind] = ent
+        ent = _ONCE[key].compile(tuple(typeof(a) for a in args))
+        _ENTRY[key] = ent
     return ent
 
 

@@ -2,7 +2,8 @@ r"""Compiled weight functions of the polytopic operator and their parameter coor
 
 The kernels of :mod:`dualest.estimators.numba` evaluate ``A(p) = sum_j w_j(p) A_j`` with the
 weights of :class:`dualest.rom.SoftmaxWeights` (``kind`` :data:`W_SOFTMAX`),
-:class:`dualest.rom.LinearInterpWeights` (hat functions, ``kind`` :data:`W_LINEAR`), both in the coordinate ``g(p)`` of :func:`dualest.rom.param_coordinate` (``power``:
+:class:`dualest.rom.LinearInterpWeights` (hat functions, ``kind`` :data:`W_LINEAR`), both in the coordinate
+``g(p)`` of :func:`dualest.rom.param_coordinate` (``power``:
 ``1`` for p itself, ``0`` for ``log p``, ``a`` for ``sign(a) p^a``), and, for the
 recurrent mKF, their derivative in p as ``jax.jacfwd`` takes it; or of
 :class:`dualest.rom.BarycentricWeights` (``kind`` :data:`W_BARYCENTRIC`, a vector parameter on scattered
