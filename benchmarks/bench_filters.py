@@ -500,7 +500,12 @@ def render_vector(v: dict, date: str = "") -> str:
               "n = r + 2, weights at 5 parameter values instead of 3, the terms c_ij = A_j l_i for two columns; the "
               "mKF a 2-dimensional parameter UKF with 5 sigma points); from 4 to 16 nodes the q r^2 terms (b_j = A_j m_x, "
               "A(m_p), c_ij; the mKF's H A_j x) grow 4x with softmax weights, where every node has a weight, and hardly "
-              "with multilinear ones, whose nodes with zero weight at every sigma point are skipped."]
+              "with multilinear ones, whose nodes with zero weight at every sigma point are skipped (2^d of them are "
+              "active: 2 at d = 1, 4 at d = 2). So the softmax's d = 2 / d = 1 at 4 nodes is mostly the 4x nodes: the "
+              "jKF's transition is (d + 2) q r^2 multiply-adds, 1200 at d = 1, q = 4 and 6400 at d = 2, q = 16. The "
+              "kernels are compiled per class of d (d = 1 and d = 2 with d a constant, any other d generic): the d = 2 "
+              "class runs the jKF about a fifth faster than the generic kernel that d = 2 ran on before (same "
+              "arithmetic, the loops over the components unrolled)."]
     if v.get("cold_compile"):
         lines += ["", "Cold compile (`bench_filters.cold_compile`, `--cold`): the first `engine.run` in a new process with "
                   "an empty numba cache, which compiles the kernels of its class of d only (d = 1, d = 2, any other): "

@@ -109,7 +109,7 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
     One code for every d, compiled once per class of d (:data:`JKF_STEPS`, chosen in Python by the run
     kernels' callers, so that a first use compiles one class only): this one for any d (a run-time d),
     :func:`jkf_step1` and :func:`jkf_step2` for d = 1 and d = 2 as constants (the loops over the components
-    unrolled: a run-time d costs a quarter more per step at r = 10).
+    unrolled: at d = 2, r = 10 a run-time d costs a fifth more per step, measured).
     """
     return _jkf_step(mdl, wa, sig, c, y, wk, inn, mdl.lo.shape[0])
 
