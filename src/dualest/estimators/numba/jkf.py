@@ -57,7 +57,7 @@ from numba import njit
 
 from .change import change_drift, change_inflation
 from .linalg import UpdateWork, chol_into, linear_update, symmetrize_into, update_work
-from .weights import weights_at
+from .weights import weights_of
 
 
 class JKFWork(NamedTuple):
@@ -143,7 +143,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     # P) inflated when its corrections run one way
     for a in range(d):
         FX[0, a] = mean[a]
-    weights_at(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d, simp, tinv)
+    weights_of(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d, simp, tinv)
     for i in range(d):
         alpha = change_inflation(mdl, i, c.drift[i], P[i, i], wts[0])
         if alpha > 1.0:
@@ -164,7 +164,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
             FX[1 + 2 * i, a] = mean[a] + L[a, i]
             FX[2 + 2 * i, a] = mean[a] - L[a, i]
     for s in range(1, npt):
-        weights_at(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d, simp, tinv)
+        weights_of(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d, simp, tinv)
     # b_j = A_j m_x, c_ij = A_j l_i (l_i = L[d:, i]); A0T = A(m_p)^T = sum_j w_j(m_p) A_j^T
     for a in range(r):
         for b in range(r):

@@ -37,7 +37,7 @@ from .change import change_drift, change_inflation
 from .kf import KFWork, kf_step
 from .linalg import chol_into, mix_into, reported_into, symmetrize_into, update_work
 from .structs import Carry, KFModel
-from .weights import dweights_at, weights_at
+from .weights import dweights_at, weights_of
 
 
 class RecurrentWork(NamedTuple):
@@ -142,7 +142,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         pm[i] = pstate[i]
     # random walk (each component's standard deviation scaled first when its corrections run one way); wv: the
     # weights at the prior mean pm
-    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
+    weights_of(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
     for i in range(d):
         Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i], wv)  # the factors, for now
     for i in range(d):
@@ -233,7 +233,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         for a in range(d):
             DX[i, a] = PT[i, a] - pm[a]
     for i in range(npt):
-        weights_at(PT[i], centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
+        weights_of(PT[i], centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
         if recur:
             for s in range(m):
                 acc = 0.0
@@ -326,7 +326,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         for l2 in range(d):
             pstate[d + l * d + l2] = Pn[l, l2]
     # State filter with A(p_post)
-    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
+    weights_of(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
     mix_into(wv, ops, A)
     for a in range(r):
         for b in range(r):

@@ -57,6 +57,17 @@ def _record(out, b, t, mean, P, off, nis, k):
     out.n_reported[b, t] = k
 
 
+@njit(cache=True)
+def _put(dst, b, src):
+    """``dst[b] = src`` for a C-contiguous ``src`` of ``dst[b]``'s shape, element by element: numba's array
+    assignment checks the shapes and compiles, for its error message, string formatting that costs a run
+    kernel seconds of its first compile (measured: about 3 s of the jKF's 18 s)."""
+    row = dst[b].reshape(src.size)
+    flat = src.reshape(src.size)
+    for i in range(src.size):
+        row[i] = flat[i]
+
+
 @njit(cache=True, nogil=True)
 def kf_run(rows, mdl, carry, ys, out):
     """The KF over trajectories ``rows`` of ``ys (B, T, m)``; ``mdl`` a batched :class:`KFModel`."""
@@ -67,8 +78,8 @@ def kf_run(rows, mdl, carry, ys, out):
         for t in range(ys.shape[1]):
             nis, k = kf_step(mb, c, ys[b, t], wk, out.innovation[b, t])
             _record(out, b, t, c.mean, c.cov, 0, nis, k)
-        carry.mean[b] = c.mean
-        carry.cov[b] = c.cov
+        _put(carry.mean, b, c.mean)
+        _put(carry.cov, b, c.cov)
 
 
 @njit(cache=True, inline="always")
@@ -86,9 +97,9 @@ def _jkf_rows(rows, mdl, wa, sig, carry, ys, out, step):
             for i in range(d):
                 out.p[b, t, i] = c.mean[i]
                 out.p_var[b, t, i] = c.cov[i, i]
-        carry.mean[b] = c.mean
-        carry.cov[b] = c.cov
-        carry.drift[b] = c.drift
+        _put(carry.mean, b, c.mean)
+        _put(carry.cov, b, c.cov)
+        _put(carry.drift, b, c.drift)
 
 
 @njit(cache=True, nogil=True)
@@ -130,10 +141,10 @@ def _mkf_rows(rows, mdl, wa, sig, fl, carry, ys, out, step):
             nis, k = step(mb, wa, sig, fl, c, ys[b, t], wk, out.innovation[b, t])
             _record(out, b, t, c.mean, c.cov, 0, nis, k)
             _param_out(c.param, d, out.p[b, t], out.p_var[b, t])
-        carry.mean[b] = c.mean
-        carry.cov[b] = c.cov
-        carry.param[b] = c.param
-        carry.sensitivity[b] = c.sensitivity
+        _put(carry.mean, b, c.mean)
+        _put(carry.cov, b, c.cov)
+        _put(carry.param, b, c.param)
+        _put(carry.sensitivity, b, c.sensitivity)
 
 
 @njit(cache=True, nogil=True)
@@ -166,9 +177,9 @@ def mmkf_run(rows, mdl, args, carry, ys, out):
                                out.p[b, t], out.p_var[b, t])
             out.nis[b, t] = nis
             out.n_reported[b, t] = k
-        carry.means[b] = c.means
-        carry.covs[b] = c.covs
-        carry.logp[b] = c.logp
+        _put(carry.means, b, c.means)
+        _put(carry.covs, b, c.covs)
+        _put(carry.logp, b, c.logp)
 
 
 @njit(cache=True, _nrt=False)

@@ -143,6 +143,37 @@ def weights_at(p, centers, lo, hi, kind, eps, power, w, d, simplices, tinv):
 
 
 @njit(cache=True, _nrt=False)
+def weights1(p, centers, lo, hi, kind, eps, power, w, simplices, tinv):
+    """:func:`weights_at` for d = 1 (a constant), compiled once: the filter steps of d's class 1 call it (instead
+    of an inlined copy at each of their call sites, which would cost their first compile seconds each)."""
+    weights_at(p, centers, lo, hi, kind, eps, power, w, 1, simplices, tinv)
+
+
+@njit(cache=True, _nrt=False)
+def weights2(p, centers, lo, hi, kind, eps, power, w, simplices, tinv):
+    """:func:`weights_at` for d = 2 (a constant), compiled once (as :func:`weights1`)."""
+    weights_at(p, centers, lo, hi, kind, eps, power, w, 2, simplices, tinv)
+
+
+@njit(cache=True, _nrt=False)
+def weightsd(p, centers, lo, hi, kind, eps, power, w, d, simplices, tinv):
+    """:func:`weights_at` for a run-time d, compiled once (as :func:`weights1`)."""
+    weights_at(p, centers, lo, hi, kind, eps, power, w, d, simplices, tinv)
+
+
+@njit(cache=True, _nrt=False, inline="always")
+def weights_of(p, centers, lo, hi, kind, eps, power, w, d, simplices, tinv):
+    """:func:`weights_at` through :func:`weights1` / :func:`weights2` / :func:`weightsd` (by ``d``, a constant
+    in the callers of classes 1 and 2: the other calls are removed)."""
+    if d == 1:
+        weights1(p, centers, lo, hi, kind, eps, power, w, simplices, tinv)
+    elif d == 2:
+        weights2(p, centers, lo, hi, kind, eps, power, w, simplices, tinv)
+    else:
+        weightsd(p, centers, lo, hi, kind, eps, power, w, d, simplices, tinv)
+
+
+@njit(cache=True, _nrt=False)
 def _dclip(p, lo, hi):
     """``d clip(p, lo, hi) / dp`` as JAX takes it: 1 inside, 0 outside, 1/2 at a bound (ties of max/min)."""
     if p > lo and p < hi:
