@@ -57,7 +57,7 @@ from numba import njit
 
 from .change import change_drift, change_inflation
 from .linalg import UpdateWork, chol_into, linear_update, symmetrize_into, update_work
-from .weights import weights_at
+from .weights import weights_of
 
 
 class JKFWork(NamedTuple):
@@ -106,13 +106,24 @@ def jkf_step(mdl, wa, sig, c, y, wk, inn):
     ``i >= 1``, used as such); ``wk``: a :class:`JKFWork`; ``inn (m,)`` receives the innovation
     ``y - H x_pred``.  Returns ``(nis, n_reported)``.
 
-    One code for every d, compiled twice: for d = 1 with d a constant (the loops over the components
-    unrolled, as fast as a scalar-only kernel; a run-time d costs a quarter more per step at r = 10), and
-    for any d.
+    One code for every d, compiled once per class of d (:data:`JKF_STEPS`, chosen in Python by the run
+    kernels' callers, so that a first use compiles one class only): this one for any d (a run-time d),
+    :func:`jkf_step1` and :func:`jkf_step2` for d = 1 and d = 2 as constants (the loops over the components
+    unrolled: at d = 2, r = 10 a run-time d costs a fifth more per step, measured).
     """
-    if mdl.lo.shape[0] == 1:
-        return _jkf_step(mdl, wa, sig, c, y, wk, inn, 1)
     return _jkf_step(mdl, wa, sig, c, y, wk, inn, mdl.lo.shape[0])
+
+
+@njit(cache=True, _nrt=False)
+def jkf_step1(mdl, wa, sig, c, y, wk, inn):
+    """:func:`jkf_step` for d = 1 (a scalar parameter), d a constant."""
+    return _jkf_step(mdl, wa, sig, c, y, wk, inn, 1)
+
+
+@njit(cache=True, _nrt=False)
+def jkf_step2(mdl, wa, sig, c, y, wk, inn):
+    """:func:`jkf_step` for d = 2, d a constant."""
+    return _jkf_step(mdl, wa, sig, c, y, wk, inn, 2)
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -120,6 +131,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     """:func:`jkf_step` for a parameter of ``d`` components."""
     ops, opsT, centers, lo, hi, Q, qp = mdl.ops, mdl.opsT, mdl.centers, mdl.lo, mdl.hi, mdl.Q, mdl.q_p
     wkind, eps, power = wa.kind, wa.eps, wa.power
+    simp, tinv = mdl.simplices, mdl.tinv
     c_sig, Wm, Wc, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
     mean, P = c.mean, c.cov
     Pj, L, wts, A0T, Bm, Cm, GT, FX, mp_ = wk.Pj, wk.L, wk.wts, wk.A0T, wk.Bm, wk.Cm, wk.GT, wk.FX, wk.mean
@@ -131,7 +143,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     # P) inflated when its corrections run one way
     for a in range(d):
         FX[0, a] = mean[a]
-    weights_at(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d)
+    weights_of(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d, simp, tinv)
     for i in range(d):
         alpha = change_inflation(mdl, i, c.drift[i], P[i, i], wts[0])
         if alpha > 1.0:
@@ -152,7 +164,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
             FX[1 + 2 * i, a] = mean[a] + L[a, i]
             FX[2 + 2 * i, a] = mean[a] - L[a, i]
     for s in range(1, npt):
-        weights_at(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d)
+        weights_of(FX[s], centers, lo, hi, wkind, eps, power, wts[s], d, simp, tinv)
     # b_j = A_j m_x, c_ij = A_j l_i (l_i = L[d:, i]); A0T = A(m_p)^T = sum_j w_j(m_p) A_j^T
     for a in range(r):
         for b in range(r):

@@ -37,7 +37,7 @@ from .change import change_drift, change_inflation
 from .kf import KFWork, kf_step
 from .linalg import chol_into, mix_into, reported_into, symmetrize_into, update_work
 from .structs import Carry, KFModel
-from .weights import dweights_at, weights_at
+from .weights import dweights_at, weights_of
 
 
 class RecurrentWork(NamedTuple):
@@ -101,12 +101,22 @@ def mkf_step(mdl, wa, sig, fl, st, y, wk, inn):
     ``fl.recurrent`` False: the paper's mKF (``st.sensitivity`` and ``wk.rec`` untouched and unused).
     ``fl.recurrent`` True: the recurrent sensitivity of :func:`dualest.estimators.mkf_step`.
 
-    One code for every d, compiled twice: for d = 1 with d a constant (the loops over the components
-    unrolled), and for any d.
+    One code for every d, compiled once per class of d (as :func:`dualest.estimators.numba.jkf.jkf_step`):
+    this one for any d, :func:`mkf_step1` and :func:`mkf_step2` for d = 1 and d = 2 as constants.
     """
-    if mdl.lo.shape[0] == 1:
-        return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, 1)
     return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, mdl.lo.shape[0])
+
+
+@njit(cache=True, _nrt=False)
+def mkf_step1(mdl, wa, sig, fl, st, y, wk, inn):
+    """:func:`mkf_step` for d = 1 (a scalar parameter), d a constant."""
+    return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, 1)
+
+
+@njit(cache=True, _nrt=False)
+def mkf_step2(mdl, wa, sig, fl, st, y, wk, inn):
+    """:func:`mkf_step` for d = 2, d a constant."""
+    return _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, 2)
 
 
 @njit(cache=True, _nrt=False, inline="always")
@@ -114,6 +124,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
     """:func:`mkf_step` for a parameter of ``d`` components."""
     ops, centers, lo, hi, Q, qp, H, R = mdl.ops, mdl.centers, mdl.lo, mdl.hi, mdl.Q, mdl.q_p, mdl.H, mdl.R
     wkind, eps, power = wa.kind, wa.eps, wa.power
+    simp, tinv = mdl.simplices, mdl.tinv
     cs, Wm, Wc, jitter = sig.c, sig.Wm, sig.Wc, sig.jitter
     innov, recur = fl.innovation_noise, fl.recurrent
     x, P, pstate, sens = st.mean, st.cov, st.param, st.sensitivity
@@ -131,7 +142,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         pm[i] = pstate[i]
     # random walk (each component's standard deviation scaled first when its corrections run one way); wv: the
     # weights at the prior mean pm
-    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
+    weights_of(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
     for i in range(d):
         Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i], wv)  # the factors, for now
     for i in range(d):
@@ -222,7 +233,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         for a in range(d):
             DX[i, a] = PT[i, a] - pm[a]
     for i in range(npt):
-        weights_at(PT[i], centers, lo, hi, wkind, eps, power, wv, d)
+        weights_of(PT[i], centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
         if recur:
             for s in range(m):
                 acc = 0.0
@@ -315,7 +326,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         for l2 in range(d):
             pstate[d + l * d + l2] = Pn[l, l2]
     # State filter with A(p_post)
-    weights_at(pm, centers, lo, hi, wkind, eps, power, wv, d)
+    weights_of(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
     mix_into(wv, ops, A)
     for a in range(r):
         for b in range(r):
@@ -323,7 +334,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
     if not recur:
         return kf_step(KFModel(A, AT, Q, H, R), Carry(x, P), y, wk.kf, inn)
     # G = d (A(p) x_prev) / dp at p_hat, Q_eff = Q + G P_p G^T, D = A(p_hat) S_prev + G (before x is overwritten)
-    dweights_at(pm, centers, lo, hi, wkind, eps, power, fl.vector, wv, dw)
+    dweights_at(pm, centers, lo, hi, wkind, eps, power, fl.vector, wv, dw, simp, tinv)
     for l in range(d):
         for a in range(r):
             GT[l, a] = 0.0
