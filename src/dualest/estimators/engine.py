@@ -132,7 +132,7 @@ def run(spec: EstimatorSpec, params, ys: np.ndarray, *, engine: str = "numba", t
 
 def prepare(spec: EstimatorSpec, params, batch: int | None = None):
     """``params`` validated and laid out for the compiled kernels of ``spec`` (the same checks serve the JAX
-    engine's online use); a scalar or a vector parameter (weights: softmax or multilinear)."""
+    engine's online use); a scalar or a vector parameter (weights: softmax, multilinear or barycentric)."""
     kw = {} if spec.kind in ("kf", "mmkf") else {"weights": spec.weights, "scheme": spec.sigma_points}
     if spec.mkf is not None:
         kw |= {"param_noise": spec.mkf.param_noise, "sensitivity": spec.mkf.sensitivity}
