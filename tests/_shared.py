@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import os
+from pathlib import Path
 
 import jax.numpy as jnp
 import numpy as np
@@ -226,3 +227,36 @@ def cylinder_drift_quick_run(workdir):
 #: The runs with a Re schedule that the session's background thread simulates after the quick cylinder study's
 #: cases (tests/conftest.py), by the test module that reads them; each test then finds its run in the cache.
 SCHEDULED_CYLINDER_RUNS = {"test_changes": cylinder_drift_quick_run, "test_cylinder_schedule": schedule_test_runs}
+
+
+# --------------------------------------------------------------------------- commands run in the background
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: Scripts whose tests check only their outcome (the benchmark smoke runs): ``name: (test module, arguments of
+#: python)``; ``{out}`` is replaced by a fresh folder.  The session's background thread runs them one after the other
+#: once the cylinder's runs are done (tests/conftest.py), under ``nice``, and the tests that read them run last.
+BACKGROUND_COMMANDS = {
+    "bench_safeguards": ("test_bench_scripts", ["-m", "benchmarks.bench_safeguards", "--tiny", "--no-write"]),
+    "bench_reproduce": ("test_bench_scripts", ["-m", "benchmarks.bench_reproduce", "--quick", "--repeats", "1",
+                                               "--no-write"]),
+    "bench_startup": ("test_bench_scripts", ["-m", "benchmarks.bench_startup", "--repeats", "1", "--no-write"]),
+    "bench_outofcore": ("test_bench_scripts", ["-m", "benchmarks.bench_outofcore", "--tiny", "--no-write"]),
+    "run_all": ("test_benchmarks_smoke", ["-m", "benchmarks.run_all", "--tiny", "--out", "{out}"]),
+}
+
+
+def run_background_command(name: str, out: Path, timeout: float = 900.0) -> dict:
+    """Run :data:`BACKGROUND_COMMANDS` ``[name]`` from the repository's root under ``nice -n 10``; returns its
+    ``returncode``, ``stdout``, ``stderr``, ``out`` folder and the text of benchmarks/RESULTS.md before and after."""
+    import subprocess
+    import sys
+
+    args = [a.replace("{out}", str(out)) for a in BACKGROUND_COMMANDS[name][1]]
+    results = ROOT / "benchmarks" / "RESULTS.md"
+    before = results.read_text() if results.exists() else None
+    res = subprocess.run(["nice", "-n", "10", sys.executable, *args], capture_output=True, text=True,
+                         timeout=timeout, cwd=ROOT, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    after = results.read_text() if results.exists() else None
+    return {"returncode": res.returncode, "stdout": res.stdout, "stderr": res.stderr, "out": out,
+            "results_before": before, "results_after": after}

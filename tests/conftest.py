@@ -8,8 +8,9 @@
   package is missing, a failure in CI (``CI=true``).
 * Fixtures wrapping the small problem builders of ``tests/_shared.py``.
 * Session fixtures for the expensive runs that several test modules read: the quick cylinder
-  study's OpenFOAM cases (simulated in the background from the session's start; the tests that read
-  them run last), the dense quick Burgers data and one uninterrupted ``dualest reproduce burgers --quick``.
+  study's OpenFOAM cases and the benchmark smoke runs (made by a background thread from the session's
+  start; the tests that read them run last), the dense quick Burgers data and one uninterrupted
+  ``dualest reproduce burgers --quick``.
 """
 
 from __future__ import annotations
@@ -51,35 +52,50 @@ _CYLINDER_FIXTURES = {"cylinder_quick_cache", "cylinder_ci_run"}
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """The tests that read the quick cylinder study's OpenFOAM cases run last (in their own order), so that the
-    cases, simulated in the background from the session's start (:func:`_cylinder_prefetch`), are ready by then."""
-    uses = [_uses_cylinder_cases(item) for item in items]
-    items[:] = [i for i, u in zip(items, uses) if not u] + [i for i, u in zip(items, uses) if u]
+    """The tests that read the quick cylinder study's OpenFOAM cases run after the others, and the tests that read a
+    background command's outcome run last (each group in its own order), so that what the session's background
+    thread makes for them (:func:`_background`) is ready by then."""
+    rank = [2 if _uses_background(i) else 1 if _uses_cylinder_cases(i) else 0 for i in items]
+    items[:] = [i for _, _, i in sorted(zip(rank, range(len(items)), items), key=lambda t: t[:2])]
 
 
 def _uses_cylinder_cases(item) -> bool:
     return bool(_CYLINDER_FIXTURES & set(getattr(item, "fixturenames", ())))
 
 
+def _uses_background(item) -> bool:
+    return "background_result" in getattr(item, "fixturenames", ())
+
+
+def _module(item) -> str:
+    return getattr(getattr(item, "module", None), "__name__", "")
+
+
 @pytest.fixture(scope="session", autouse=True)
-def _cylinder_prefetch(tmp_path_factory, request):
-    """The session's quick-cylinder cache folder, and a background thread that simulates the quick cylinder
-    study's five cases into it (CI mesh, one OpenFOAM process at a time under ``nice -n 19``, so it takes the
-    cycles the tests leave: the suite is mostly one busy process on two cores), then the runs with a Re schedule
-    of the collected modules that read them (``_shared.SCHEDULED_CYLINDER_RUNS``); started at the session's
-    start when OpenFOAM is installed and a collected test reads them, joined by :func:`cylinder_quick_cache`."""
+def _background(tmp_path_factory, request):
+    """The session's background thread, started at its start: it uses the core the suite leaves idle (the suite is
+    mostly one busy process on two cores).  First, when OpenFOAM is installed and a collected test reads them, it
+    simulates the quick cylinder study's five cases into the session's quick-cylinder cache (CI mesh, one OpenFOAM
+    process at a time under ``nice -n 19``), then the runs with a Re schedule of the collected modules that read
+    them (``_shared.SCHEDULED_CYLINDER_RUNS``); then it runs the collected modules' background commands
+    (``_shared.BACKGROUND_COMMANDS``: the benchmark smoke runs, under ``nice -n 10``), after the cylinder's runs
+    so that they do not delay them, and after the tests have compiled the numba kernels they load from the cache.
+    :func:`cylinder_quick_cache` and :func:`background_result` wait for what they need."""
     import threading
     from pathlib import Path
 
     from dualest.systems import cylinder as cyl
 
+    items = request.session.items
     cache = tmp_path_factory.mktemp("cylinder-quick-cache")
-    state = {"cache": cache, "thread": None, "error": None}
-    if cyl.openfoam_available() and any(_uses_cylinder_cases(i) for i in request.session.items):
+    cylinder = threading.Event()
+    state = {"cache": cache, "cylinder": cylinder, "error": None, "results": {}, "done": {}}
+    todo = []
+    if cyl.openfoam_available() and any(_uses_cylinder_cases(i) for i in items):
         from dualest.experiments.cylinder import CylinderStudy
 
         study = CylinderStudy.quick()
-        modules = {getattr(i.module, "__name__", "") for i in request.session.items if _uses_cylinder_cases(i)}
+        modules = {_module(i) for i in items if _uses_cylinder_cases(i)}
         scheduled = [fn for name, fn in _shared.SCHEDULED_CYLINDER_RUNS.items() if name in modules]
 
         def simulate():
@@ -92,22 +108,65 @@ def _cylinder_prefetch(tmp_path_factory, request):
             except BaseException as exc:  # re-raised by the first test that needs the cases
                 state["error"] = exc
 
-        state["thread"] = threading.Thread(target=simulate, name="cylinder-prefetch", daemon=True)
-        state["thread"].start()
+        todo.append(simulate)
+    cylinder_done = len(todo)  # the index after which the cylinder's runs are over
+    wanted = {_module(i) for i in items if _uses_background(i)}
+    for name, (module, _) in _shared.BACKGROUND_COMMANDS.items():
+        if module in wanted:
+            state["done"][name] = threading.Event()
+
+            def command(name=name):
+                try:
+                    out = tmp_path_factory.mktemp(f"background-{name}")
+                    state["results"][name] = _shared.run_background_command(name, Path(out))
+                except BaseException as exc:  # reported by the test that reads it
+                    state["results"][name] = exc
+                finally:
+                    state["done"][name].set()
+
+            todo.append(command)
+
+    def work():
+        for k, job in enumerate(todo):
+            if k == cylinder_done:
+                cylinder.set()
+            job()
+        cylinder.set()
+
+    if cylinder_done == 0:
+        cylinder.set()
+    if todo:
+        threading.Thread(target=work, name="suite-background", daemon=True).start()
     return state
 
 
 @pytest.fixture(scope="session")
-def cylinder_quick_cache(_cylinder_prefetch):
+def cylinder_quick_cache(_background):
     """One data cache for every test that runs the quick cylinder study's OpenFOAM cases (CI mesh), simulated
-    in the background from the session's start (:func:`_cylinder_prefetch`; the cache is keyed by each case's
+    in the background from the session's start (:func:`_background`; the cache is keyed by each case's
     config, so the tests read them)."""
-    thread = _cylinder_prefetch["thread"]
-    if thread is not None:
-        thread.join()
-        if _cylinder_prefetch["error"] is not None:
-            raise _cylinder_prefetch["error"]
-    return _cylinder_prefetch["cache"]
+    _background["cylinder"].wait()
+    if _background["error"] is not None:
+        raise _background["error"]
+    return _background["cache"]
+
+
+@pytest.fixture
+def background_result(_background):
+    """``background_result(name)``: the outcome of ``_shared.BACKGROUND_COMMANDS[name]`` (a dict with
+    ``returncode``, ``stdout``, ``stderr``, ``out`` and benchmarks/RESULTS.md's text before and after), run by the
+    session's background thread (:func:`_background`); waits for it."""
+    def result(name: str) -> dict:
+        done = _background["done"].get(name)
+        if done is None:
+            pytest.fail(f"{name} is not a background command of a collected module (_shared.BACKGROUND_COMMANDS)")
+        done.wait()
+        res = _background["results"][name]
+        if isinstance(res, BaseException):
+            raise res
+        return res
+
+    return result
 
 
 @pytest.fixture(scope="session")
