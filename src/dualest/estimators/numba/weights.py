@@ -407,6 +407,18 @@ def barycentric_at(p, centers, lo, hi, simplices, tinv, w, d):
         w[i] = w[i] / acc
 
 
+@njit(cache=True, _nrt=False, inline="always")
+def _bary_coordinate(p, centers, lo, hi, simplices, tinv, best, k, d, j, dx, tot, dtot):
+    """Coordinate ``k`` of ``clip(p)`` in simplex ``best`` and its derivative along component ``j`` (``dx`` the
+    clip's derivative over the range), with the running sums ``tot``, ``dtot`` of the first ``d`` (the last
+    coordinate is ``1 - tot``): returns ``(lam, dlam, tot, dtot)``."""
+    if k < d:
+        lam = _bary_lam(p, centers, lo, hi, simplices, tinv, best, k, d)
+        dlam = tinv[best, k, j] * dx
+        return lam, dlam, tot + lam, dtot + dlam
+    return 1.0 - tot, -dtot, tot, dtot
+
+
 @njit(cache=True, _nrt=False)
 def dbarycentric_at(p, centers, lo, hi, simplices, tinv, dw):
     """``dw[i, j] = d w_i / d p_j`` of :func:`barycentric_at` as ``jax.jacfwd`` takes it: in the chosen simplex
@@ -434,26 +446,12 @@ def dbarycentric_at(p, centers, lo, hi, simplices, tinv, dw):
         dtot = 0.0
         dbsum = 0.0
         for k in range(d + 1):  # first pass: the derivative of the sum
-            if k < d:
-                lam = _bary_lam(p, centers, lo, hi, simplices, tinv, best, k, d)
-                dlam = tinv[best, k, j] * dx
-                tot += lam
-                dtot += dlam
-            else:
-                lam = 1.0 - tot
-                dlam = -dtot
+            lam, dlam, tot, dtot = _bary_coordinate(p, centers, lo, hi, simplices, tinv, best, k, d, j, dx, tot, dtot)
             dbsum += _dpos(lam) * dlam
         tot = 0.0
         dtot = 0.0
         for k in range(d + 1):
-            if k < d:
-                lam = _bary_lam(p, centers, lo, hi, simplices, tinv, best, k, d)
-                dlam = tinv[best, k, j] * dx
-                tot += lam
-                dtot += dlam
-            else:
-                lam = 1.0 - tot
-                dlam = -dtot
+            lam, dlam, tot, dtot = _bary_coordinate(p, centers, lo, hi, simplices, tinv, best, k, d, j, dx, tot, dtot)
             b = _clip(lam, 0.0, np.inf)
             dw[simplices[best, k], j] = _dpos(lam) * dlam / bsum - b * dbsum / (bsum * bsum)
 
