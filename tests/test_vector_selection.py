@@ -277,3 +277,38 @@ def test_online_steps_report_the_model_error_per_component_as_the_batch_run():
     for k in range(ys.shape[1]):
         state, e = online.step(state, ys[0, k])
         np.testing.assert_allclose(e.p_var, batch.p_var[0, k], rtol=1e-9, atol=1e-14)
+
+
+def test_scattered_nodes_get_barycentric_weights_through_the_model_file_and_both_engines(tmp_path):
+    """Training nodes that are not a tensor grid: the recommended fit takes barycentric weights (multilinear ones
+    are defined on a grid only) instead of refusing, the model file keeps the triangulation, and both engines
+    give the same estimates."""
+    from dualest.model import fit, load
+    from dualest.rom import BarycentricWeights
+
+    def traj(a, b, T=200, ic=0):
+        th = 0.2 + 0.1 * a + 0.05 * b
+        R = (0.995 + 0.004 * b) * np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        M = np.random.default_rng(1).standard_normal((10, 2))
+        x, Z = np.array([1.0, 0.3 * ic]), []
+        for _ in range(T):
+            Z.append(M @ x)
+            x = R @ x
+        return np.array(Z)
+
+    nodes = np.array([[0, 0], [1, 0], [0, 1], [1, 1], [0.4, 0.6], [0.7, 0.2]])
+    assert isinstance(for_vector(recommended(), GRID).rom.weights, LinearInterpWeights)  # a grid keeps them
+    train = TrajectorySet(np.stack([traj(a, b) for a, b in nodes]), nodes, 0.1, param_names=("a", "b"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", IdentifiabilityWarning)
+        model = fit(train, 2, PointSensors((0, 1, 2), 10), 0.01, "recommended")
+    w = model.models.polytopic.weights
+    assert isinstance(w, BarycentricWeights) and len(w.simplices) >= 4
+    model.save(tmp_path / "m.h5")
+    again = load(tmp_path / "m.h5")
+    assert again.models.polytopic.weights == w
+    ys = again.sensors.observe(traj(0.5, 0.3, ic=1))[None] + 0.01 * np.random.default_rng(2).standard_normal((1, 200, 3))
+    fast, ref = again.run(ys, engine="numba"), again.run(ys, engine="jax")
+    for k in ("jkf", "mkf"):
+        np.testing.assert_allclose(fast[k].p, ref[k].p, atol=1e-8)
+        np.testing.assert_allclose(fast[k].x, ref[k].x, atol=1e-8)

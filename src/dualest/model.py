@@ -180,8 +180,9 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
     recipe = preset(recipe) if isinstance(recipe, str) else recipe
     vector = train.n_params is not None
     if vector:  # the parameter coordinate is a scalar parameter's choice
-        recipe = for_vector(recipe)
-        log(f"a parameter of {train.n_params} components ({', '.join(train.param_names)}): the weights in p itself; "
+        recipe = for_vector(recipe, train.params)
+        log(f"a parameter of {train.n_params} components ({', '.join(train.param_names)}): "
+            f"{type(recipe.rom.weights).__name__} in p itself; "
             "which components the sensors tell apart: dualest.identifiability.fisher_information; the model's own "
             "error per component: dualest.identifiability.vector_model_error")
     timings = {}

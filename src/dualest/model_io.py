@@ -39,7 +39,7 @@ from .data import atomic_path
 from .errors import CorruptDataError, DataError
 from .estimators.params import AdaptiveParams, FilterParams, KFParams
 from .identifiability import Identifiability
-from .rom import LinearInterpWeights, Lift, LinearROM, Models, PolytopicROM, SoftmaxWeights
+from .rom import BarycentricWeights, LinearInterpWeights, Lift, LinearROM, Models, PolytopicROM, SoftmaxWeights
 from .sensors import PointSensors
 from .tuning import Recipe
 
@@ -58,12 +58,17 @@ def _json(o) -> str:
 
 
 def _weights_dict(w) -> dict:
+    if isinstance(w, BarycentricWeights):  # the triangulation: its simplices' node indices
+        return {"kind": "BarycentricWeights", "simplices": [list(s) for s in w.simplices]}
     return {"kind": type(w).__name__, **{k: float(v) for k, v in vars(w).items()}}
 
 
 def _weights_from(d: dict):
     d = dict(d)
-    cls = {"SoftmaxWeights": SoftmaxWeights, "LinearInterpWeights": LinearInterpWeights}[d.pop("kind")]
+    kind = d.pop("kind")
+    if kind == "BarycentricWeights":
+        return BarycentricWeights(tuple(tuple(int(i) for i in s) for s in d.get("simplices", ())))
+    cls = {"SoftmaxWeights": SoftmaxWeights, "LinearInterpWeights": LinearInterpWeights}[kind]
     return cls(**d)
 
 

@@ -20,6 +20,8 @@ Every part is a frozen dataclass; a setting that is chosen from the training dat
 from __future__ import annotations
 
 import math
+
+import numpy as np
 from dataclasses import asdict, dataclass, field, replace
 from typing import Literal
 
@@ -30,7 +32,7 @@ from .filters.unscented import MerweScaledSigmaPoints
 from .rom.coordinate import POWER_GRID, check_coordinate
 from .rom.joint import RIDGE_GRID
 from .rom.lift import LIFT_DEGREES
-from .rom.weights import LinearInterpWeights, SoftmaxWeights
+from .rom.weights import BarycentricWeights, LinearInterpWeights, SoftmaxWeights, check_tensor_grid
 
 
 def _positive(owner: str, name: str, v) -> None:
@@ -182,7 +184,7 @@ class RomChoice:
     filter's leave-one-out error (needs the joint fit and a filter-chosen ridge).
     """
 
-    weights: SoftmaxWeights | LinearInterpWeights = field(default_factory=SoftmaxWeights)
+    weights: SoftmaxWeights | LinearInterpWeights | BarycentricWeights = field(default_factory=SoftmaxWeights)
     local_fit: Literal["dmd", "joint"] = "dmd"
     local_rank: int | None = None
     degree: int | None = None
@@ -190,8 +192,9 @@ class RomChoice:
     coordinate: LeaveOneOut | None = None
 
     def __post_init__(self):
-        if not isinstance(self.weights, (SoftmaxWeights, LinearInterpWeights)):
-            raise ConfigError(f"RomChoice.weights must be SoftmaxWeights or LinearInterpWeights, got {self.weights!r}")
+        if not isinstance(self.weights, (SoftmaxWeights, LinearInterpWeights, BarycentricWeights)):
+            raise ConfigError("RomChoice.weights must be SoftmaxWeights, LinearInterpWeights or BarycentricWeights, "
+                              f"got {self.weights!r}")
         _one_of("RomChoice", "local_fit", self.local_fit, ("dmd", "joint"))
         if self.local_fit == "dmd":
             if self.degree is not None or self.ridge is not None or self.coordinate is not None:
@@ -252,7 +255,10 @@ class Recipe:
             rom = dict(d["rom"])
             w = dict(rom["weights"])
             kind = w.pop("kind")
-            weights = {"SoftmaxWeights": SoftmaxWeights, "LinearInterpWeights": LinearInterpWeights}[kind](**w)
+            if kind == "BarycentricWeights":  # the recipe's are untriangulated: the fit triangulates the nodes
+                w = {"simplices": tuple(tuple(int(i) for i in s) for s in w.get("simplices", ()))}
+            weights = {"SoftmaxWeights": SoftmaxWeights, "LinearInterpWeights": LinearInterpWeights,
+                       "BarycentricWeights": BarycentricWeights}[kind](**w)
             rom["weights"] = weights
             for k in ("ridge", "coordinate"):
                 if isinstance(rom.get(k), dict):
@@ -300,14 +306,25 @@ def changing() -> Recipe:
     return replace(rec, tuning=replace(rec.tuning, parameter=ParameterModel(changes=True)))
 
 
-def for_vector(recipe: Recipe) -> Recipe:
+def for_vector(recipe: Recipe, nodes=None) -> Recipe:
     """``recipe`` as it runs on a vector parameter: a chosen parameter coordinate becomes the parameter itself
     (the weights take one power for every component, so the coordinate is a scalar parameter's choice:
-    :func:`dualest.selection.refit_by_filter`).  Everything else applies as it is: the ridge chosen by the
-    known-p filter's leave-one-node-out error (over :attr:`dualest.rom.joint.TrainingNodes.interior`), the
-    model's own error in p per component (:func:`dualest.identifiability.vector_model_error_var`) and the
-    reconstruction lift (p-independent for a vector parameter: :func:`dualest.selection.fit_lifts`)."""
-    return replace(recipe, rom=replace(recipe.rom, coordinate=None))
+    :func:`dualest.selection.refit_by_filter`), and multilinear weights on ``nodes (q, d)`` that are not a full
+    tensor grid become barycentric ones (linear on their Delaunay triangulation: on a grid both are linear
+    interpolations between the nodes, and the multilinear ones are defined on a grid only).  Everything else
+    applies as it is: the ridge chosen by the known-p filter's leave-one-node-out error (over
+    :attr:`dualest.rom.joint.TrainingNodes.interior`), the model's own error in p per component
+    (:func:`dualest.identifiability.vector_model_error_var`) and the reconstruction lift (p-independent for a
+    vector parameter: :func:`dualest.selection.fit_lifts`)."""
+    from .errors import DataError
+
+    rom = replace(recipe.rom, coordinate=None)
+    if nodes is not None and isinstance(rom.weights, LinearInterpWeights):
+        try:
+            check_tensor_grid(np.unique(np.asarray(nodes, dtype=float), axis=0))
+        except DataError:
+            rom = replace(rom, weights=BarycentricWeights())
+    return replace(recipe, rom=rom)
 
 
 PRESETS = {"paper": paper, "recommended": recommended, "changing": changing}
