@@ -308,6 +308,13 @@ def test_scattered_nodes_get_barycentric_weights_through_the_model_file_and_both
     again = load(tmp_path / "m.h5")
     assert again.models.polytopic.weights == w
     ys = again.sensors.observe(traj(0.5, 0.3, ic=1))[None] + 0.01 * np.random.default_rng(2).standard_normal((1, 200, 3))
+    # the model's error in p is blended on the triangulation too, also for an estimator without weights (MMKF)
+    pts = np.random.default_rng(3).uniform(0, 1, size=(20, 2))
+    var = np.random.default_rng(4).uniform(0.1, 1.0, size=nodes.shape)
+    from dualest.estimators.params import model_error_at
+
+    c = np.asarray(again.models.polytopic.params, dtype=float)  # the nodes in the model's order
+    np.testing.assert_allclose(model_error_at(pts, c, var, None), model_error_at(pts, c, var, w), atol=1e-12)
     fast, ref = again.run(ys, engine="numba"), again.run(ys, engine="jax")
     for k in ("jkf", "mkf"):
         np.testing.assert_allclose(fast[k].p, ref[k].p, atol=1e-8)

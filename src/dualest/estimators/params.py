@@ -74,8 +74,8 @@ def with_model_error(estimate: Estimate, centers, p_model_var, weights: WeightFu
     r"""``estimate`` with the model's error variance at its ``p`` added to ``p_var``: ``p_var + v(p)``, ``v``
     piecewise linear between the nodes ``centers`` through ``p_model_var``.  A vector parameter (``centers (q, d)``,
     ``p_model_var (q, d)``, one variance per node and component): ``v(p) = sum_i w_i(clip(p)) v_i`` with the
-    model's own ``weights`` (default :class:`~dualest.rom.LinearInterpWeights`: multilinear interpolation on the
-    tensor grid of nodes), each component's variance added to that component's.
+    model's own ``weights`` (``None``: multilinear on a tensor grid of nodes, barycentric on scattered ones,
+    :func:`blend_weights`), each component's variance added to that component's.
 
     Why on top, and not inside the filter: the filters estimate the model's parameter, the value at which the
     polytopic model best explains the readings; the physical p differs from it by the model's own error
@@ -96,7 +96,7 @@ def with_model_error(estimate: Estimate, centers, p_model_var, weights: WeightFu
 
 def model_error_at(p, centers, p_model_var, weights: WeightFunction | None = None) -> np.ndarray:
     """``v(p) (..., d)``: the model's error variance per component of a vector parameter at each ``p (..., d)``,
-    the node values ``p_model_var (q, d)`` blended by ``weights`` (default multilinear) at ``clip(p)`` to the
+    the node values ``p_model_var (q, d)`` blended by ``weights`` (:func:`blend_weights`) at ``clip(p)`` to the
     nodes' box (:func:`with_model_error`)."""
     centers = np.asarray(centers, dtype=float)
     var = np.asarray(p_model_var, dtype=float)
@@ -109,12 +109,19 @@ def model_error_at(p, centers, p_model_var, weights: WeightFunction | None = Non
 
 def blend_weights(p, centers, weights: WeightFunction | None = None) -> np.ndarray:
     """``(n, q)``: the weights ``w_i(clip(p))`` of a vector parameter's model at each ``p (n, d)`` (``weights``;
-    default multilinear, computed in NumPy)."""
-    from ..rom.weights import LinearInterpWeights
+    ``None``, as for an estimator that takes no weight function: multilinear on a tensor grid of nodes, computed
+    in NumPy, else barycentric on the nodes' triangulation)."""
+    from ..errors import DataError
+    from ..rom.weights import BarycentricWeights, LinearInterpWeights, check_tensor_grid
 
     centers = np.asarray(centers, dtype=float)
     lo, hi = centers.min(axis=0), centers.max(axis=0)
     flat = np.clip(np.asarray(p, dtype=float).reshape(-1, centers.shape[1]), lo, hi)
+    if weights is None:
+        try:
+            check_tensor_grid(centers)
+        except DataError:
+            weights = BarycentricWeights.on(centers)
     if weights is None or (isinstance(weights, LinearInterpWeights) and weights.power == 1.0):
         return _multilinear(flat, centers)
     return np.asarray(jax.vmap(lambda v: weights(v, jnp.asarray(centers), jnp.asarray(hi - lo)))(jnp.asarray(flat)))

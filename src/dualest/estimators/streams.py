@@ -32,7 +32,7 @@ def _run_block(ys, *, fp, spec, p_true, path, fields, threads, block_info=None):
     params = params_for(spec, fp, None if p_true is None else p_true[lo:hi])
     est = run(spec, params, ys, engine="numba", threads=threads)
     if spec.estimates_p:  # as dualest.pipeline.run: every estimate of p reports the model's own error too
-        est = with_model_error(est, fp.adaptive.centers, fp.p_model_var)
+        est = with_model_error(est, fp.adaptive.centers, fp.p_model_var, getattr(spec, "weights", None))
     g = zarr.open_group(path, mode="r+")
     for f in fields:
         g[f][lo:hi] = np.asarray(getattr(est, f))
