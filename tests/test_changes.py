@@ -201,12 +201,12 @@ def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
 
     study = BurgersDriftStudy.quick()
     sched = study.scenarios()[0][1]
-    first = drift.scenario_runs(study, sched, cache)
+    (first,) = drift.scenario_runs(study, [sched], cache)
     np.testing.assert_array_equal(first.param_series[:, -1], [0.7, 0.7])
     monkey = pytest.MonkeyPatch()
     monkey.setattr(burgers, "simulate_batch", lambda *a, **k: pytest.fail("simulated again"))
     try:
-        again = drift.scenario_runs(study, sched, cache)
+        (again,) = drift.scenario_runs(study, [sched], cache)
     finally:
         monkey.undo()
     np.testing.assert_array_equal(again.snapshots, first.snapshots)

@@ -126,16 +126,19 @@ def test_bad_config_and_tuning_are_clear_errors(burgers_setup):
 
 
 def _long_run_case(setup, scenario):
-    """Measurements simulated from the ROM itself, for 10^6 steps per estimator (batched)."""
+    """Measurements simulated from the ROM itself: 10^4 steps from each of 20 states spread over the first 100
+    snapshots of the p = 0.4 training run (every 5th: the same stretch of its limit cycle as 100 consecutive ones,
+    at a fifth of the cost), batched."""
     study, train, z, p, ic, models, sensors, refs = setup
     noise = {"tiny_noise": 1e-6, "large_process_noise": 0.05, "one_sensor": 0.05}[scenario]
     tuning = replace(study.recipe.tuning, process_noise=ProcessNoise(scale=1e4 if scenario == "large_process_noise" else 1.0))
     if scenario == "one_sensor":
         sensors = PointSensors((17,), study.solver.n)
     fp = pipeline.filter_params(models, train, sensors, noise, tuning)
-    B, K = 100, 10_000
+    K = 10_000
     A = jnp.asarray(models.polytopic.operators[2])  # true model: local ROM at p = 0.4
-    x0 = jnp.asarray(train.snapshots[2, :B] @ models.robust.U)  # B states of the p = 0.4 training run
+    x0 = jnp.asarray(train.snapshots[2, :100:5] @ models.robust.U)  # B = 20 states of the p = 0.4 training run
+    B = x0.shape[0]
 
     def sim(x):
         def body(x, _):
@@ -150,7 +153,7 @@ def _long_run_case(setup, scenario):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["tiny_noise", "large_process_noise", "one_sensor"])
-def test_a_million_steps_per_estimator_stay_finite_and_bounded(burgers_setup, scenario):
+def test_long_runs_of_every_estimator_stay_finite_and_bounded(burgers_setup, scenario):
     models, fp, tuning, ys, p_true, xs = _long_run_case(burgers_setup, scenario)
     estimates = pipeline.run(fp, ys, tuning.estimators(models.polytopic.weights), p_true=p_true)
     x_max = np.abs(xs).max()

@@ -41,7 +41,7 @@ def test_a_sweep_survives_a_killed_worker(tmp_path):
         pids = client.run(os.getpid)  # worker address -> process id
         result, logs = {}, []
         worker = threading.Thread(target=lambda: result.update(
-            data=load_or_generate(study, tmp_path / "sweep", log=logs.append, client=client)))
+            data=load_or_generate(study, tmp_path / "sweep", log=logs.append, batch=2, client=client)))
         worker.start()
         killed = kill_a_busy_worker(client, pids)
         worker.join(timeout=300)

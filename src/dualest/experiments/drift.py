@@ -121,30 +121,48 @@ def _key(study: BurgersDriftStudy, sched: Schedule, offsets: list[int]) -> str:
     return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
 
 
-def scenario_runs(study: BurgersDriftStudy, sched: Schedule, cache_dir: Path | None, log=print) -> TrajectorySet:
-    """One trajectory per initial condition: ``transient_time`` at the schedule's first value, then the run with
-    p(t) (its time 0 at the first kept snapshot), the true p at every snapshot in ``param_series``; cached."""
+def scenario_runs(study: BurgersDriftStudy, scheds, cache_dir: Path | None, log=print) -> list[TrajectorySet]:
+    """Per schedule, one trajectory per initial condition: ``transient_time`` at the schedule's first value, then
+    the run with p(t) (its time 0 at the first kept snapshot), the true p at every snapshot in ``param_series``;
+    each schedule's set cached in its own file.  The schedules not in the cache are simulated together in one
+    batched call (the solver's cost per step is mostly fixed overhead at this size, so one batch of all the runs
+    costs about what two of them cost alone)."""
     cfg = study.base.solver
-    offs = study.offsets(float(sched(0.0)))
-    path = None if cache_dir is None else Path(cache_dir) / "burgers-drift" / f"{_key(study, sched, offs)}.nc"
-    if path is not None and path.exists():
-        try:
-            return load_trajectories(path)
-        except CorruptDataError as exc:
-            log(f"cache entry failed verification ({exc}); simulating it again")
     n_tr = int(round(study.base.transient_time / cfg.dt))
-    starts = [n_tr + o for o in offs]
-    shifted = [Schedule(sched.times + s * cfg.dt, sched.values) for s in starts]
-    Z = np.asarray(burgers.simulate_batch(cfg, shifted, np.zeros((len(starts), cfg.n)), max(starts) + study.n_steps))
-    snaps = np.stack([Z[i, s: s + study.n_steps] for i, s in enumerate(starts)])
-    series = np.tile(np.asarray(sched(cfg.dt * np.arange(study.n_steps)), dtype=float), (len(starts), 1))
-    ts = TrajectorySet(snapshots=snaps, params=series[:, 0], dt=cfg.dt, coords={"x": burgers.grid(cfg)},
-                       param_series=series,
-                       provenance={"system": "burgers", "schedule": sched.to_dict(), "offsets": offs,
-                                   "t_start": study.base.transient_time, "dualest": __version__})
-    if path is not None:
-        save_trajectories(ts, path)
-    return ts
+    sets: list[TrajectorySet | None] = []
+    todo = []  # (index, schedule, offsets, path)
+    for i, sched in enumerate(scheds):
+        offs = study.offsets(float(sched(0.0)))
+        path = None if cache_dir is None else Path(cache_dir) / "burgers-drift" / f"{_key(study, sched, offs)}.nc"
+        ts = None
+        if path is not None and path.exists():
+            try:
+                ts = load_trajectories(path)
+            except CorruptDataError as exc:
+                log(f"cache entry failed verification ({exc}); simulating it again")
+        sets.append(ts)
+        if ts is None:
+            todo.append((i, sched, offs, path))
+    if not todo:
+        return sets
+    starts = [[n_tr + o for o in offs] for _, _, offs, _ in todo]
+    flat = [s for ss in starts for s in ss]
+    shifted = [Schedule(sched.times + s * cfg.dt, sched.values) for (_, sched, _, _), ss in zip(todo, starts)
+               for s in ss]
+    Z = np.asarray(burgers.simulate_batch(cfg, shifted, np.zeros((len(flat), cfg.n)), max(flat) + study.n_steps))
+    row = 0
+    for (i, sched, offs, path), ss in zip(todo, starts):
+        snaps = np.stack([Z[row + j, s: s + study.n_steps] for j, s in enumerate(ss)])
+        row += len(ss)
+        series = np.tile(np.asarray(sched(cfg.dt * np.arange(study.n_steps)), dtype=float), (len(ss), 1))
+        ts = TrajectorySet(snapshots=snaps, params=series[:, 0], dt=cfg.dt, coords={"x": burgers.grid(cfg)},
+                           param_series=series,
+                           provenance={"system": "burgers", "schedule": sched.to_dict(), "offsets": offs,
+                                       "t_start": study.base.transient_time, "dualest": __version__})
+        if path is not None:
+            save_trajectories(ts, path)
+        sets[i] = ts
+    return sets
 
 
 def run(study: BurgersDriftStudy, out, cache_dir=None, overwrite=False, log=print, figures=True, engine="numba",
@@ -167,7 +185,7 @@ def run(study: BurgersDriftStudy, out, cache_dir=None, overwrite=False, log=prin
                 engine=engine, log=log)
     t0 = time.perf_counter()
     pairs = study.scenarios()
-    sets = [scenario_runs(study, sched, cache_dir, log) for _, sched in pairs]
+    sets = scenario_runs(study, [sched for _, sched in pairs], cache_dir, log)
     description = (
         f"The `{b.name}` model (forced Burgers, training p = {list(b.train_params)}, r = {b.rank}, "
         f"{b.n_sensors} sensors, noise std {b.noise_std}; the recipe's p may change: "
