@@ -16,8 +16,10 @@ Layout (schema ``dualest.Model/1``)::
     /polytopic/         operators, params, Q;  attrs: weights (JSON), fit_info (JSON, with selection_notes)
     /filter/robust/     the KFParams leaves;   /filter/adaptive/  the AdaptiveParams leaves
     /filter/p_model_var the model's own error variance in p at each node (optional; older files lack it)
-    /lifts/<id>/        B, [E];  attrs: p_lo, p_hi, degree, quadratic, x_scale, notes (JSON list; absent in
-                        older files), shares (an id it equals)
+    /lifts/<id>/        B, [E];  attrs: p_lo, p_hi (floats; arrays (d,) for a vector parameter), degree, quadratic,
+                        x_scale, notes (JSON list; absent in older files), caps (a vector parameter's largest
+                        exponent per component; absent for a scalar one and in older files), shares (an id it
+                        equals)
     /layout/            the training data's grid: attrs space (JSON: space_dims, space_shape, coord_dims), coords/
     /identifiability/   the profile likelihood of p (:class:`dualest.identifiability.Identifiability`): its arrays
                         as datasets, its floats as attrs; optional (absent in files written before it existed,
@@ -72,6 +74,12 @@ def _weights_from(d: dict):
     return cls(**d)
 
 
+def _param_bound(v):
+    """A lift's stored ``p_lo`` / ``p_hi``: a float for a scalar parameter, an array ``(d,)`` for a vector one."""
+    v = np.asarray(v, dtype=float)
+    return float(v) if v.ndim == 0 else v
+
+
 def _checksum(h5) -> str:
     sha = hashlib.sha256()
     names = []
@@ -121,6 +129,8 @@ def save(model, path, provenance: dict | None = None) -> Path:
                 g.attrs.update({"p_lo": lift.p_lo, "p_hi": lift.p_hi, "degree": int(lift.degree),
                                 "quadratic": bool(lift.quadratic), "x_scale": float(lift.x_scale),
                                 "notes": _json(list(lift.notes))})
+                if lift.caps:
+                    g.attrs["caps"] = np.asarray(lift.caps, dtype=np.int64)
             lay = dict(model.layout)
             g = f.create_group("layout")
             g.attrs["space"] = _json({"space_dims": list(lay.get("space_dims", ())),
@@ -183,10 +193,11 @@ def load(path) -> tuple[dict, dict]:
                     if "shares" in g.attrs:
                         continue
                     a = g.attrs
-                    lifts[est_id] = Lift(g["B"][()], float(a["p_lo"]), float(a["p_hi"]), int(a["degree"]),
-                                         bool(a["quadratic"]), float(a["x_scale"]), {},
+                    lifts[est_id] = Lift(g["B"][()], _param_bound(a["p_lo"]), _param_bound(a["p_hi"]),
+                                         int(a["degree"]), bool(a["quadratic"]), float(a["x_scale"]), {},
                                          g["E"][()] if "E" in g else None,
-                                         tuple(json.loads(a["notes"])) if "notes" in a else ())  # older files: none
+                                         tuple(json.loads(a["notes"])) if "notes" in a else (),  # older files: none
+                                         tuple(int(c) for c in a["caps"]) if "caps" in a else ())
                 for est_id, g in f["lifts"].items():
                     if "shares" in g.attrs:
                         lifts[est_id] = lifts[str(g.attrs["shares"])]

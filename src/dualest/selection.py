@@ -139,27 +139,20 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     :class:`dualest.rom.LiftSystem`) with its filter's steady-state posterior covariance as the
     feature-error covariance: the robust model's for rROM-KF, the mean over the nodes (distinct
     training p) of the known-p filter's on ``A(p)`` for the others.  Every training trajectory
-    contributes; leave-one-out leaves out all the trajectories of a node together.  A vector parameter gets the
-    p-independent lift (``degree = 0``) for every estimator, its quadratic features as ``reconstruction`` says
-    (chosen by leaving out each node but the first and last in lexicographic order): the lift's features in p
-    are polynomials of one scalar coordinate.
+    contributes; leave-one-out leaves out all the trajectories of a node together, over the nodes
+    :attr:`~dualest.rom.joint.TrainingNodes.interior` holds out (a scalar p: all but the first and last).  A vector
+    parameter gets the same selection: the lift's features are then tensor-product monomials of each component's
+    scaled coordinate (:class:`dualest.rom.Lift`), a component's exponent at most one less than its distinct
+    training values, and the degrees tried those every held-out fit determines
+    (:class:`dualest.rom.lift.DegreeLimits`).
     """
     if reconstruction.kind == "pod":
         return {}
     deg, quad = reconstruction.degree, reconstruction.quadratic
     nodes = training_nodes(train.params)
-    if nodes.values.ndim == 2:
-        # A vector parameter: the lift's features are polynomials in one scaled coordinate of a scalar p
-        # (dualest.rom.Lift), so every lift is the p-independent one (degree 0, which never reads p), fitted with
-        # each node's trajectories left out together as for a scalar p: its nodes stand in as their indices.
-        deg = 0
-        lift_params = np.empty(len(nodes.index))
-        lift_params[nodes.order] = nodes.index
-    else:
-        lift_params = train.params
     max_degree = max(deg.candidates(LIFT_DEGREES)) if isinstance(deg, LeaveOneOut) else deg
     any_quad = any(quad.candidates((False, True))) if isinstance(quad, LeaveOneOut) else quad
-    system = LiftSystem(train.snapshots, lift_params, models.robust.U, max_degree, any_quad)
+    system = LiftSystem(train.snapshots, train.params, models.robust.U, max_degree, any_quad)
     params = nodes.values
     rob = fp.robust
     S_rob = steady_state_cov(rob.A, rob.Q, rob.H, rob.R)

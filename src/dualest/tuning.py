@@ -314,8 +314,9 @@ def for_vector(recipe: Recipe, nodes=None) -> Recipe:
     interpolations between the nodes, and the multilinear ones are defined on a grid only).  Everything else
     applies as it is: the ridge chosen by the known-p filter's leave-one-node-out error (over
     :attr:`dualest.rom.joint.TrainingNodes.interior`), the model's own error in p per component
-    (:func:`dualest.identifiability.vector_model_error`) and the reconstruction lift (p-independent for a
-    vector parameter: :func:`dualest.selection.fit_lifts`)."""
+    (:func:`dualest.identifiability.vector_model_error`) and the reconstruction lift (for a vector parameter a
+    polynomial in every component, its degree chosen by leave-one-node-out as for a scalar one:
+    :func:`dualest.selection.fit_lifts`)."""
     from .errors import DataError
 
     rom = replace(recipe.rom, coordinate=None)

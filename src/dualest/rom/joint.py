@@ -81,15 +81,26 @@ def training_nodes(params, min_nodes: int = 2) -> TrainingNodes:
     return TrainingNodes(values, order, index, [np.flatnonzero(index == k) for k in range(len(values))])
 
 
-def _features(c: np.ndarray, degree: int) -> np.ndarray:
-    """The joint fit's polynomial features of the scaled coordinate ``c`` (scalar, or ``(d,)``): ``c^m``,
-    ``m = 0..degree``; for a vector, every product ``prod_j c_j^{a_j}`` with each ``a_j <= degree`` (the tensor
-    product: degree 1 in two components is ``1, c_2, c_1, c_1 c_2``, bilinear), constant first."""
-    c = np.atleast_1d(np.asarray(c, dtype=float))
-    f = np.ones(1)
-    for cj in c:
-        f = np.outer(f, cj ** np.arange(degree + 1)).reshape(-1)
+def monomials(c: np.ndarray, degrees) -> np.ndarray:
+    """The tensor-product monomials ``prod_j c_j^{a_j}``, each ``a_j <= degrees[j]`` (or ``<= degrees`` for every
+    component), of the scaled coordinates ``c (..., d)``: ``(..., prod_j (degrees[j] + 1))``, the exponents in
+    lexicographic order, first component slowest and constant first (degree 1 in two components:
+    ``1, c_2, c_1, c_1 c_2``, bilinear; one component: ``c^m``, ``m = 0..degree``).  Each power is ``c_j ** m`` of
+    an integer ``m`` and the products run from the first component on, so the values do not depend on the
+    other components' degrees."""
+    c = np.asarray(c, dtype=float)
+    degrees = np.broadcast_to(np.asarray(degrees, dtype=int), c.shape[-1:])
+    f = np.ones(c.shape[:-1] + (1,))
+    for j, dj in enumerate(degrees):
+        powers = np.stack([c[..., j] ** m for m in range(int(dj) + 1)], axis=-1)
+        f = (f[..., :, None] * powers[..., None, :]).reshape(c.shape[:-1] + (-1,))
     return f
+
+
+def _features(c: np.ndarray, degree: int) -> np.ndarray:
+    """The joint fit's polynomial features of the scaled coordinate ``c`` (scalar, or ``(d,)``): the
+    :func:`monomials` of ``degree`` in every component."""
+    return monomials(np.atleast_1d(np.asarray(c, dtype=float)), degree)
 
 
 def fit_joint_operators(
