@@ -14,8 +14,9 @@ interior nodes (:func:`dualest.selection.refit_by_filter`); the recommended pres
 (training-mean state prior, the mKF's recurrent sensitivity); every reported variance of p includes the
 model's own error in p per node and component (:func:`dualest.identifiability.vector_model_error`, blended
 multilinearly: :func:`dualest.estimators.params.with_model_error`).  The preset's chosen parameter
-coordinate is a scalar parameter's and is not used (p itself); the study scores the POD reconstruction
-``U x`` (the lift a vector parameter gets is p-independent: :func:`dualest.selection.fit_lifts`).
+coordinate is a scalar parameter's and is not used (p itself); the study scores the reconstruction the recipe
+names (the preset's: the lift :func:`dualest.selection.fit_lifts` fits, its degree in both components chosen by
+leave-one-node-out), and reports the POD reconstruction's ``U x`` errors beside it.
 
 Targets (the issue's): at every test point, over the initial conditions, each component's final error
 at most 0.01 of its range, the relative MSE (second half) at least 5x below rROM-KF's and within 1.5x of
@@ -224,7 +225,9 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     from .. import pipeline, plots, selection
     from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
     from ..identifiability import vector_model_error
+    from ..evaluate import metrics
     from ..evaluate.scoring import estimate_errors, reconstruct, reference_stats
+    from ..rom import lift_label
     from ..study.io import environment, write_results
     from ..identifiability import component_identifiability, fisher_information
     from ..study.robustness import measurements, noise_draw_robustness
@@ -253,6 +256,12 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         log("the model's own error in p (std per component) at the held-out nodes: " + "; ".join(
             "(" + ", ".join(f"{v:.3g}" for v in np.sqrt(row)) + ")" for row in err["var"][err["held_out"]])
             + f" in {err['seconds']:.1f} s")
+    t0 = _time.perf_counter()
+    lifts = selection.fit_lifts(models, train, fp, study.recipe.tuning.reconstruction)
+    if lifts:
+        selections["fit_lifts_s"] = _time.perf_counter() - t0
+        log(f"reconstruction lifts fitted in {selections['fit_lifts_s']:.2f} s: " + ", ".join(
+            f"{n} degree {lf.label}" for n, lf in lifts.items()))
     t_fit += sum(v for k, v in selections.items() if k.endswith("_s"))
     weights = models.polytopic.weights
     specs = study.recipe.estimators(weights)
@@ -262,8 +271,10 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     t_est = _time.perf_counter() - t0
     log(f"estimators run in {t_est:.1f} s ({refs.n_runs} runs x {refs.n_steps} steps)")
     U = models.robust.U
-    stats = reference_stats(refs, U)
+    stats = reference_stats(refs, U, lifts)
     errs = estimate_errors(stats, estimates)
+    # the POD reconstruction's errors from the same projections (the lifts' parts unused)
+    errs_pod = estimate_errors(stats._replace(zb={}, lifts={}, grams={}), estimates)
     lo, hi = models.polytopic.p_range
     p_range = hi - lo
     tests = [tuple(float(v) for v in pt) for pt in study.test_params]
@@ -277,6 +288,11 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         t_draws = _time.perf_counter() - t0
         log(f"{study.noise_draws} noise draws in {t_draws:.1f} s")
     rows, claims = score(estimates, errs, refs.p, tests, p_range, study, tol, pooled)
+    if lifts:
+        for row in rows:
+            runs = np.flatnonzero(np.all(np.isclose(refs.p, row["p"]), axis=1))
+            row["rel_mse_pod_mean_second_half"] = float(
+                metrics.time_average(errs_pod[row["estimator"]][runs], "second_half").mean())
     nodes = node_diagnostics(estimates, errs, refs.p, models.polytopic.params)
     t0 = _time.perf_counter()
     test_runs = np.flatnonzero([tuple(float(v) for v in p) in set(tests) for p in refs.p])
@@ -291,14 +307,15 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
     est_ids = [s.id for s in specs]
     p_ids = [i for i in est_ids if i in ADAPTIVE_IDS + BASELINE_IDS]
     by_pt = [np.flatnonzero(np.all(np.isclose(refs.p, pt), axis=1)) for pt in tests]
-    names = est_ids + ["lower bound"]
+    names = est_ids + [b for b in ("lower bound", "lifted bound") if b in errs]
     first = [int(r[0]) for r in by_pt]  # the first initial condition at each test point: its final state
     series = xr.Dataset(
         {
             # the final fields in single precision: drawn, not scored (a production cylinder field is 36,368 values)
             "final_truth": (("point", "space"), np.stack([refs.z(i)[-1] for i in first]).astype(np.float32)),
             "final_estimate": (("filter", "point", "space"), np.stack(
-                [reconstruct(U, e.x[first, -1]) for e in estimates.values()]).astype(np.float32)),
+                [reconstruct(U, e.x[first, -1], e.p[first, -1], lifts.get(n)) for n, e in estimates.items()]
+            ).astype(np.float32)),
             "sensor_index": (("sensor",), np.asarray(sensors.indices)),
             "rel_mse_mean": (("estimator", "point", "time"),
                              np.stack([np.stack([errs[n][r].mean(axis=0) for r in by_pt]) for n in names])),
@@ -322,6 +339,9 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         "claims": claims,
         "identifiability": ident,
         "training_nodes": nodes,
+        "lift": {n: {"degree": lf.degree, "quadratic": lf.quadratic,
+                     "loo_errors": {lift_label(*k): v for k, v in lf.loo_errors.items()},
+                     "selection_notes": list(lf.notes)} for n, lf in lifts.items()},
         "rom": {"rank": study.rank, "polytopic_fit": models.polytopic.fit_info,
                 "train_params": np.asarray(models.polytopic.params).tolist(),
                 "p_model_std": selections.get("p_model_std")},
@@ -356,6 +376,19 @@ def _ridge_text(fit: dict) -> str:
     return f"ridge {ridge:.3g}, fixed"
 
 
+def _reconstruction_text(results: dict) -> str:
+    """Which reconstruction the errors score, for a summary."""
+    lifts = results.get("lift") or {}
+    if not lifts:
+        return "POD reconstruction"
+    def what(lf):
+        return f"degree {lf['degree']}" + (" with the quadratic features" if lf["quadratic"] else "")
+    ad = lifts.get("jkf") or next(iter(lifts.values()))
+    rob = lifts.get("rrom-kf")
+    return ("lifted reconstruction (the parameter estimators' lift " + what(ad)
+            + (f", rROM-KF's {what(rob)}" if rob else "") + "; the POD reconstruction's errors in results.json)")
+
+
 def _model_error_text(results: dict, names) -> str:
     """The model's own error in p the reported variances include, for a summary ("" where not measured)."""
     std = results["rom"].get("p_model_std")
@@ -384,7 +417,7 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
              f"snapshots each), r = {study.rank}, {study.n_sensors} point sensors, noise std {study.noise_std}; "
              f"{study.n_initial_conditions} initial conditions x {study.n_steps} steps per test point. Model: "
              f"multilinear weights, bilinear joint fit ({_ridge_text(results['rom']['polytopic_fit'])}), the "
-             f"recommended filters, POD reconstruction; {results['environment'].get('engine', '')} engine. Estimates "
+             f"recommended filters, {_reconstruction_text(results)}; {results['environment'].get('engine', '')} engine. Estimates "
              "start at the grid's centre." + _model_error_text(results, study.param_names), "",
              f"Targets: each component's final error <= {study.expected_max_param_error:g} of its range (worst "
              f"initial condition), relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF "

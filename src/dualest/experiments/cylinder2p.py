@@ -16,7 +16,7 @@ and its eight new runs did not fit the time there was; ``ALPHA_GRID_3`` and ``TE
 leave-one-out holds out the nodes inside the Re range (:attr:`dualest.rom.joint.TrainingNodes.interior`).
 
 The model and filters are those of :mod:`dualest.experiments.burgers2p` (the recommended preset for a
-vector parameter: multilinear weights, the bilinear joint fit, POD reconstruction, the model's own error in p
+vector parameter: multilinear weights, the bilinear joint fit, the recipe's reconstruction, the model's own error in p
 per component in every reported variance of p), except the joint fit's ridge, fixed to :data:`RIDGE` (why, and
 what the filter-chosen ridge does here: there), and so is the scoring
 (:func:`~dualest.experiments.burgers2p.run_vector_study`).
@@ -42,7 +42,7 @@ from ..errors import ConfigError
 from ..systems import cylinder as fom
 from ..tuning import Recipe, for_vector
 from ..study.report import claim_ok
-from .burgers2p import _model_error_text, check_grid, run_vector_study, vector_recommended
+from .burgers2p import _model_error_text, _reconstruction_text, check_grid, run_vector_study, vector_recommended
 from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, sensor_xy, sensors_for, split
 
 #: The joint fit's ridge: the value both the known-Re filter error and the one-step error choose by leave-one-Re-out
@@ -232,8 +232,8 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
              + (" (greedy Bayesian D-optimal design on the training POD coefficients)" if isinstance(study.sensor_points, str) else "")
              + f" measuring both components, noise std {study.noise_std}; {study.n_initial_conditions} initial "
              "conditions (phases of the shedding cycle) per test point. Model: multilinear weights, bilinear joint fit "
-             f"(ridge {fit.get('ridge', float('nan')):.3g}, {'by leave-one-out' if 'loo_one_step_error' in fit or 'ridge_criterion' in fit else 'fixed: the one-parameter study choice on its six Re nodes; on this grid both leave-one-out criteria choose a far larger one, with which the targets are missed by more: RIDGE in dualest.experiments.cylinder2p'}), the recommended filters, POD "
-             f"reconstruction; {results['environment'].get('engine', '')} engine. Estimates start at the grid's "
+             f"(ridge {fit.get('ridge', float('nan')):.3g}, {'by leave-one-out' if 'loo_one_step_error' in fit or 'ridge_criterion' in fit else 'fixed: the one-parameter study choice on its six Re nodes; on this grid both leave-one-out criteria choose a far larger one, with which the targets are missed by more: RIDGE in dualest.experiments.cylinder2p'}), the recommended filters, "
+             f"{_reconstruction_text(results)}; {results['environment'].get('engine', '')} engine. Estimates start at the grid's "
              "centre." + _model_error_text(results, study.param_names), "",
              f"Targets: final |Re_hat - Re| <= {study.re_tol:g} and |alpha_hat - alpha| <= {study.alpha_tol:g} of "
              f"alpha's range (= {study.alpha_tol * rng[1]:.3g}), worst initial condition, the study's noise draw; "
