@@ -374,11 +374,12 @@ def test_model_file_and_cli_take_a_vector_parameter(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", IdentifiabilityWarning)  # its verdict is tested above
         model = fit(train, 3, sensors, 0.05, "recommended")
-    # the filter-chosen ridge, the model's error per component and the p-independent lift apply to a vector p
+    # the filter-chosen ridge, the model's error per component and the lift's degree in p apply to a vector p
     assert model.recipe.rom.ridge.criterion == "filter" and model.recipe.rom.coordinate is None
     assert model.models.polytopic.fit_info["ridge_criterion"] == "loo-filter"
     assert np.shape(model.params.p_model_var) == GRID.shape
-    assert set(model.lifts) >= {"jkf", "mkf", "rrom-kf"} and all(v.degree == 0 for v in model.lifts.values())
+    assert set(model.lifts) >= {"jkf", "mkf", "rrom-kf"} and model.lifts["rrom-kf"].degree == 0
+    assert model.lifts["jkf"].degree in (1, 2)  # by leave-one-out: a 4 x 3 grid determines degrees 1 and 2
     path = model.save(tmp_path / "m.h5")
     back = load(path)
     np.testing.assert_array_equal(back.models.polytopic.params, GRID)

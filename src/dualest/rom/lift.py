@@ -57,13 +57,12 @@ class Lift:
     def coordinates(self, p, shape) -> np.ndarray:
         """The scaled coordinates ``c (*shape, k)`` of ``p``: broadcastable to ``shape`` for a scalar p (``k = 1``),
         to ``shape + (k,)`` for a vector one."""
-        c = scaled_coordinate(p, self.p_lo, self.p_hi)
         if np.ndim(self.p_lo) == 0:
-            return np.broadcast_to(c, shape)[..., None]
+            return np.broadcast_to(scaled_coordinate(p, self.p_lo, self.p_hi), shape)[..., None]
         k = len(self.p_lo)
-        if np.ndim(c) == 0 or np.shape(c)[-1] != k:
+        if np.ndim(p) == 0 or np.shape(p)[-1] != k:
             raise DataError(f"a lift of a {k}-component parameter needs p of shape (..., {k}), got {np.shape(p)}")
-        return np.broadcast_to(c, tuple(shape) + (k,))
+        return np.broadcast_to(scaled_coordinate(p, self.p_lo, self.p_hi), tuple(shape) + (k,))
 
     def features(self, x, p) -> np.ndarray:
         """``f(x, p)`` for ``x (..., r)`` and ``p`` broadcastable to ``x.shape[:-1]`` (a vector p: to
