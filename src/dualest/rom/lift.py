@@ -52,7 +52,7 @@ class Lift:
         """The largest exponent of each coordinate in the monomials: ``degree``, capped per component."""
         if np.ndim(self.p_lo) == 0:
             return (int(self.degree),)
-        return tuple(min(int(self.degree), int(c)) for c in self.caps) if self.caps else (int(self.degree),) * len(self.p_lo)
+        return _capped(self.degree, self.caps or (int(self.degree),) * len(self.p_lo))
 
     def coordinates(self, p, shape) -> np.ndarray:
         """The scaled coordinates ``c (*shape, k)`` of ``p``: broadcastable to ``shape`` for a scalar p (``k = 1``),
@@ -98,6 +98,11 @@ def lift_label(degree: int, quadratic: bool) -> str:
 LIFT_DEGREES = (1, 2, 3)
 
 
+def _capped(degree: int, caps) -> tuple:
+    """Each component's largest exponent in the monomials of ``degree``: the degree, at most that component's cap."""
+    return tuple(min(int(degree), int(c)) for c in caps)
+
+
 def scaled_coordinate(p, lo, hi) -> np.ndarray:
     """``(2 p - lo - hi) / (hi - lo)``: p scaled to [-1, 1] over the training range, per component for a vector
     (``lo``, ``hi (k,)``; a component with one training value has coordinate 0)."""
@@ -124,11 +129,8 @@ class DegreeLimits:
         self.interior = [int(i) for i in nodes.interior]
         self.q = len(v)
 
-    def exponents(self, degree: int) -> tuple:
-        return tuple(min(int(degree), c) for c in self.caps)
-
     def loo_ok(self, degree: int) -> bool:
-        n_mono = int(np.prod([e + 1 for e in self.exponents(degree)]))
+        n_mono = int(np.prod([e + 1 for e in _capped(degree, self.caps)]))
         return n_mono <= self.q - 1 and any(n >= 3 and degree <= n - 2 for n in self.counts)
 
 
@@ -163,7 +165,7 @@ class LiftSystem:
         xs = [z @ self.U for z in Z]
         self.x_scale = float(np.sqrt(np.mean([np.mean(np.sum(x * x, axis=-1)) for x in xs]))) or 1.0
         shell = self.shell(np.zeros((0, Z.shape[2])), self.degree, self.quadratic)
-        self.exponents = shell.exponents  # of the largest feature set
+        self.exponents = shell.exponents  # of the largest feature set (Lift.exponents)
         self.G, self.FtR, self.rr, self.n, self.zz = [], [], [], [], []
         cs = []
         for z, x, p in zip(Z, xs, self.params):
@@ -176,7 +178,8 @@ class LiftSystem:
             self.zz.append(float(np.sum(z * z)))
             cs.append(shell.coordinates(p, (len(z),)))
         c, X = np.concatenate(cs), np.concatenate(xs)
-        # E[phi_a phi_b] as the mean of the monomial of exponent a + b (the product, one power per component)
+        # E[phi_a phi_b] as the mean of the monomial of exponent a + b (phi_a phi_b, its powers formed as the
+        # features form them: one power of each component's coordinate)
         powers = np.ascontiguousarray(monomials(c, [2 * e for e in self.exponents]).T)
         mom = np.array([np.mean(m) for m in powers]).reshape([2 * e + 1 for e in self.exponents])
         a = np.array(list(itertools.product(*[range(e + 1) for e in self.exponents])))  # monomials' exponents
@@ -195,7 +198,7 @@ class LiftSystem:
         """The features of a lift of ``degree`` (and the quadratic ones if ``quadratic``) among the system's: each
         of its monomials' ``r + 1`` columns, in the lift's own order."""
         r1 = self.r + 1
-        sub = self.limits.exponents(degree) if self.vector else (int(degree),)
+        sub = self.shell(self.U[:0].T, degree, quadratic).exponents
         mono = [k for k, a in enumerate(self._monomials) if all(a_j <= e for a_j, e in zip(a, sub))]
         lin = (r1 * np.asarray(mono, dtype=int)[:, None] + np.arange(r1)).reshape(-1)
         if not quadratic:
