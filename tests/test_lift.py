@@ -69,12 +69,12 @@ def test_leave_one_out_picks_the_degree_of_the_data():
     params = np.array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
     Z, U = _synthetic(params, basis=True, quadratic=1.0)
     lift = fit_lift(Z, params, U, LeaveOneOut(), ridge=1e-14)
-    assert set(lift.loo_errors) == {(1, False), (2, False), (3, False)}
+    assert set(lift.loo_errors) == {(0, False), (1, False), (2, False), (3, False)}
     assert lift.degree in (2, 3) and lift.loo_errors[(1, False)] > 100 * lift.loo_errors[(2, False)]
     Z1, _ = _synthetic(params, basis=True)
     assert fit_lift(Z1, params, U, LeaveOneOut(), ridge=1e-14).loo_errors[(1, False)] < 1e-12
-    # three parameters: one interior point leaves two nodes, so only degree 1 can be cross-validated
-    assert set(fit_lift(Z[:3], params[:3], U, LeaveOneOut()).loo_errors) == {(1, False)}
+    # three parameters: one interior point leaves two nodes, so only degrees 0 and 1 can be cross-validated
+    assert set(fit_lift(Z[:3], params[:3], U, LeaveOneOut()).loo_errors) == {(0, False), (1, False)}
     with pytest.raises(ConfigError, match="LeaveOneOut"):
         fit_lift(Z, params, U, "best")
 
@@ -227,7 +227,7 @@ def test_quadratic_lift_recovers_a_quadratic_manifold_and_loo_chooses_it():
     lift = fit_lift(Z, params, U, LeaveOneOut(), ridge=1e-10, quadratic=LeaveOneOut())
     # every quadratic candidate is exact here (which one wins is round-off), no linear one is
     assert lift.quadratic and lift.label == f"{lift.degree}+quadratic"
-    assert set(lift.loo_errors) == {(d, qd) for d in (1, 2, 3) for qd in (False, True)}
+    assert set(lift.loo_errors) == {(d, qd) for d in (0, 1, 2, 3) for qd in (False, True)}
     assert min(lift.loo_errors[(d, False)] for d in (1, 2, 3)) > 1e4 * max(abs(lift.loo_errors[(d, True)]) for d in (1, 2, 3))
     zt, _ = _quadratic_synthetic(np.array([1.0, 2.7, 5.0]))
     x = zt[1] @ U

@@ -87,7 +87,8 @@ def _every_fit(ts, base):
     for den in (False, True):
         lift = fit_lift(ts.snapshots, ts.params, U, LeaveOneOut(), S, quadratic=LeaveOneOut(), denoise=den)
         out[f"lift{int(den)}/B"] = lift.B
-        out[f"lift{int(den)}/loo"] = np.array([lift.loo_errors[k] for k in sorted(lift.loo_errors)])
+        # the degrees in p (the frozen numbers predate degree 0 among the candidates, which leaves them unchanged)
+        out[f"lift{int(den)}/loo"] = np.array([lift.loo_errors[k] for k in sorted(lift.loo_errors) if k[0] > 0])
         out[f"lift{int(den)}/choice"] = np.array([lift.degree, lift.quadratic])
         if den:
             out["lift1/E"] = lift.E

@@ -189,8 +189,8 @@ def test_lift_notes_an_edge_degree_and_weak_features_without_warning():
     modes = np.linalg.svd(Z.reshape(-1, train.n_space).T, full_matrices=False)[0]
     with warnings.catch_warnings():
         warnings.simplefilter("error", SelectionWarning)
-        lift = fit_lift(Z, P, modes[:, :3], LeaveOneOut(), quadratic=LeaveOneOut(), label="my lift")
-        inner = fit_lift(Z, P, modes[:, :2], LeaveOneOut(), quadratic=LeaveOneOut(), label="my lift")
+        lift = fit_lift(Z, P, modes[:, :3], LeaveOneOut((1, 2, 3)), quadratic=LeaveOneOut(), label="my lift")
+        inner = fit_lift(Z, P, modes[:, :2], LeaveOneOut((1, 2, 3)), quadratic=LeaveOneOut(), label="my lift")
     assert (lift.degree, lift.quadratic) == (1, False) and len(lift.notes) == 2
     deg, quad = lift.notes
     assert deg.startswith("my lift degree in p") and "1 is at the low edge of the grid tried, 1 .. 3" in deg

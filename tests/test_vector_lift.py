@@ -86,8 +86,8 @@ def test_lift_recovers_a_tensor_polynomial_residual_between_the_nodes():
     lo, hi = GRID.min(0), GRID.max(0)
     lift = fit_lift(Z, GRID, U, LeaveOneOut(), ridge=1e-14)
     # a 4 x 4 grid determines degree <= 2 in every held-out fit (an interior node leaves 3 values on its lines)
-    assert set(lift.loo_errors) == {(1, False), (2, False)}
-    assert lift.degree == 2 and lift.loo_errors[(1, False)] > 1e4 * lift.loo_errors[(2, False)]
+    assert set(lift.loo_errors) == {(0, False), (1, False), (2, False)}
+    assert lift.degree == 2 and min(lift.loo_errors[(d, False)] for d in (0, 1)) > 1e4 * lift.loo_errors[(2, False)]
     assert lift.caps == (3, 3) and lift.exponents == (2, 2)
     np.testing.assert_array_equal(lift.p_lo, lo)
     np.testing.assert_array_equal(lift.p_hi, hi)
@@ -110,7 +110,7 @@ def test_a_component_with_two_values_keeps_exponent_one():
     P = np.array([[a, b] for a in (0.0, 1.0) for b in G2])
     Z, U = _synthetic(P, (1, 2), seed=2)
     lift = fit_lift(Z, P, U, LeaveOneOut(), ridge=1e-14)
-    assert lift.caps == (1, 3) and set(lift.loo_errors) == {(1, False), (2, False)}
+    assert lift.caps == (1, 3) and set(lift.loo_errors) == {(0, False), (1, False), (2, False)}
     assert lift.degree == 2 and lift.exponents == (1, 2)
     Pt = np.array([[0.3, 0.25], [0.8, 0.45]])
     Zt, _ = _synthetic(Pt, (1, 2), P.min(0), P.max(0), seed=2)
@@ -193,9 +193,9 @@ def test_a_fitted_vector_model_lifts_saves_and_estimates(tmp_path):
         warnings.simplefilter("ignore", IdentifiabilityWarning)
         model = fit(train, 3, sensors, 0.05, "recommended")
     lift = model.lifts["jkf"]
-    assert model.lifts["rrom-kf"].degree == 0 and lift.degree in (1, 2) and lift is model.lifts["known-p-kf"]
+    assert model.lifts["rrom-kf"].degree == 0 and lift is model.lifts["known-p-kf"]
     assert lift.caps == (3, 2) and lift.p_lo.shape == (2,)
-    assert set(lift.loo_errors) == {(d, q) for d in (1, 2) for q in (False, True)}
+    assert set(lift.loo_errors) == {(d, q) for d in (0, 1, 2) for q in (False, True)}
     back = load(model.save(tmp_path / "m.h5"))
     for k in ("jkf", "rrom-kf"):
         a, b = model.lifts[k], back.lifts[k]

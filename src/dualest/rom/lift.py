@@ -95,7 +95,7 @@ def lift_label(degree: int, quadratic: bool) -> str:
     return f"{degree}+quadratic" if quadratic else f"{degree}"
 
 
-LIFT_DEGREES = (1, 2, 3)
+LIFT_DEGREES = (0, 1, 2, 3)  # 0: a lift in p must beat the p-independent one in leave-one-out to be used
 
 
 def _capped(degree: int, caps) -> tuple:
