@@ -18,6 +18,14 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import tempfile
+
+# One persistent JAX compilation cache for the session, set before JAX is imported: this process and every CLI
+# process a test starts (they inherit the variable, and the CLI keeps a folder given to JAX) reuse the XLA
+# compiles another one has made instead of compiling the same functions again.
+if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="dualest-suite-jax-")
+    os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 
 import pytest
 from hypothesis import settings

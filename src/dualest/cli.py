@@ -39,9 +39,12 @@ def default_cache_dir() -> Path:
 
 
 def _enable_compilation_cache(cache: Path) -> None:
+    """JAX's persistent compilation cache in ``<cache>/jax``, so that a second run skips XLA's compiles; a folder
+    the user gave JAX itself (``JAX_COMPILATION_CACHE_DIR``) is kept."""
     import jax
 
-    jax.config.update("jax_compilation_cache_dir", str(cache / "jax"))
+    if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        jax.config.update("jax_compilation_cache_dir", str(cache / "jax"))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
