@@ -126,6 +126,19 @@ def simulate_linear(A, Q, H, R, m0, P0, T: int, n_runs: int, seed: int):
     return xs, ys
 
 
+def feature_error_draws(system, trajectories, params, S, n_mc: int, rng) -> np.ndarray:
+    """Monte Carlo draws of a lift's feature errors ``f(x + e) - f(x)``, ``e ~ N(0, S)``: for the largest feature set
+    of the :class:`dualest.rom.LiftSystem` ``system`` at every training snapshot (``x = z U``) of ``trajectories``
+    (``(n_traj, time, space)``, their ``params`` one per trajectory), ``n_mc`` draws each; ``(n_mc * snapshots,
+    features)``."""
+    shell = system.shell(np.zeros((0, trajectories.shape[2])), system.degree, system.quadratic)
+    X = np.concatenate([z @ system.U for z in trajectories])
+    P = np.repeat(np.asarray(params, dtype=float), trajectories.shape[1], axis=0)
+    e = rng.multivariate_normal(np.zeros(len(S)), S, size=(n_mc, len(X)))
+    d = shell.features(X[None] + e, P[None]) - shell.features(X, P)[None]
+    return d.reshape(-1, d.shape[-1])
+
+
 # --------------------------------------------------------------------------- closed forms
 
 

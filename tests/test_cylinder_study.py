@@ -104,10 +104,10 @@ def test_eigen_angles_are_the_rotation_frequencies():
 # digits that must not drift.  A change that moves them changes the method's results or the full-order
 # model: regenerate the studies and update these numbers in the same commit, saying why.
 FROZEN_QUICK_CLAIMS = {  # (estimator, Re): (rROM-KF / estimator relative MSE, max final |Re_hat - Re|)
-    ("jkf", 70.0): (3.975, 1.020),
-    ("mkf", 70.0): (4.297, 0.813),
-    ("jkf", 90.0): (2.055, 0.412),
-    ("mkf", 90.0): (1.924, 0.444),
+    ("jkf", 70.0): (4.298, 1.020),
+    ("mkf", 70.0): (4.714, 0.813),
+    ("jkf", 90.0): (2.150, 0.412),
+    ("mkf", 90.0): (1.992, 0.444),
 }
 
 

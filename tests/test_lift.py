@@ -13,6 +13,7 @@ from dualest.rom import LinearInterpWeights, fit_models
 from dualest.tuning import Reconstruction, StatePrior, Tuning
 from dualest.errors import ConfigError, DataError
 from dualest.rom import Lift, fit_lift, fit_pod
+from _shared import feature_error_draws
 
 
 def _synthetic(params, n=60, r=4, T=80, seed=0, basis=False, quadratic=0.0):
@@ -252,13 +253,7 @@ def test_feature_error_moments_are_the_gaussian_ones():
     Lh = rng.standard_normal((3, 3)) * 0.3
     S = Lh @ Lh.T + 0.05 * np.eye(3)
     mu, C = system.error_moments(S)
-    shell = system.shell(np.zeros((0, Z.shape[2])), 2, True)
-    X = np.concatenate([z @ U for z in Z])
-    P = np.repeat(params, Z.shape[1])
-    n_mc = 4000
-    e = rng.multivariate_normal(np.zeros(3), S, size=(n_mc, len(X)))
-    d = shell.features(X[None] + e, P[None]) - shell.features(X, P)[None]
-    d = d.reshape(-1, d.shape[-1])
+    d = feature_error_draws(system, Z, params, S, 4000, rng)
     mc_mu, mc_C = d.mean(0), np.cov(d.T, bias=True)
     scale = np.sqrt(np.outer(np.diag(C), np.diag(C))) + 1e-12
     np.testing.assert_allclose(mu, mc_mu, atol=0.02 * np.abs(mu).max())

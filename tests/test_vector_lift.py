@@ -19,6 +19,7 @@ from dualest.data import TrajectorySet
 from dualest.errors import DataError, IdentifiabilityWarning
 from dualest.rom import LiftSystem, fit_lift
 from dualest.rom.joint import monomials
+from _shared import feature_error_draws
 
 
 def _coords(P, lo, hi):
@@ -133,12 +134,7 @@ def test_feature_error_moments_at_two_components_are_the_gaussian_ones():
     Lh = rng.standard_normal((3, 3)) * 0.3
     S = Lh @ Lh.T + 0.05 * np.eye(3)
     mu, C = system.error_moments(S)
-    shell = system.shell(np.zeros((0, Z.shape[2])), 2, True)
-    X = np.concatenate([z @ U for z in Z])
-    Pr = np.repeat(P, Z.shape[1], axis=0)
-    n_mc = 1500
-    e = rng.multivariate_normal(np.zeros(3), S, size=(n_mc, len(X)))
-    d = (shell.features(X[None] + e, Pr[None]) - shell.features(X, Pr)[None]).reshape(-1, len(mu))
+    d = feature_error_draws(system, Z, P, S, 1500, rng)
     n = len(d)
     mc_mu = d.mean(0)
     dc = d - mc_mu

@@ -79,7 +79,7 @@ def estimate_errors(stats: ReferenceStats, estimates: Mapping[str, Estimate]) ->
         else:
             out[name] = metrics.relative_mse_projected(stats.zz, stats.zx, x)
     out["lower bound"] = metrics.projection_mse_projected(stats.zz, stats.zx)
-    bound = next((k for k in ("known-p-kf", *ADAPTIVE_IDS) if k in stats.lifts and stats.lifts[k].degree > 0), None)
+    bound = next((k for k in ("known-p-kf", *ADAPTIVE_IDS) if k in stats.lifts), None)
     if bound is not None and np.isfinite(stats.p).all():
         lift = stats.lifts[bound]
         f = lift.features(stats.zx, stats.p[:, None])
