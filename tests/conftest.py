@@ -79,10 +79,19 @@ def _module(item) -> str:
     return getattr(getattr(item, "module", None), "__name__", "")
 
 
+def _warm_numba():
+    """Compile the compiled engine's kernels for a parameter of 2 and of any other number of components into numba's
+    disk cache, in a process of its own under ``nice -n 5``, while the main process runs its first tests (which compile
+    the one-component kernels themselves): the tests that use them later load them instead of compiling them."""
+    code = "from dualest.estimators import numba as nb; nb.warmup(ds=(2, 3))"
+    subprocess.run(["nice", "-n", "5", sys.executable, "-c", code], capture_output=True, timeout=900, check=False)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _background(tmp_path_factory, request):
     """The session's background thread, started at its start: it uses the core the suite leaves idle (the suite is
-    mostly one busy process on two cores).  First, when OpenFOAM is installed and a collected test reads them, it
+    mostly one busy process on two cores).  First it compiles the numba kernels of vector parameters
+    (:func:`_warm_numba`, when numba tests are collected); then, when OpenFOAM is installed and a collected test reads them, it
     simulates the quick cylinder study's five cases into the session's quick-cylinder cache (CI mesh, one OpenFOAM
     process at a time under ``nice -n 19``), then the runs with a Re schedule of the collected modules that read
     them (``_shared.SCHEDULED_CYLINDER_RUNS``); then it runs the collected modules' background commands
@@ -98,7 +107,7 @@ def _background(tmp_path_factory, request):
     cache = tmp_path_factory.mktemp("cylinder-quick-cache")
     cylinder = threading.Event()
     state = {"cache": cache, "cylinder": cylinder, "error": None, "results": {}, "done": {}}
-    todo = []
+    todo = [_warm_numba] if any(_module(i).startswith("test_numba") for i in items) else []
     if cyl.openfoam_available() and any(_uses_cylinder_cases(i) for i in items):
         from dualest.experiments.cylinder import CylinderStudy
 
