@@ -59,11 +59,19 @@ def make_adaptive_params():
 _CYLINDER_FIXTURES = {"cylinder_quick_cache", "cylinder_ci_run"}
 
 
+#: Modules that use neither engine's compiled kernels: they run first, while the session's background thread compiles
+#: the numba kernels (:func:`_warm_numba`), so that the tests after them load the kernels instead of compiling them.
+NUMBA_FREE_FIRST = ("test_burgers", "test_estimators", "test_schedule", "test_filters", "test_timestepping",
+                    "test_rom_tall", "test_data_openfoam", "test_data_xarray", "test_rom", "test_atomic_writes",
+                    "test_data_metrics_sensors")
+
+
 def pytest_collection_modifyitems(session, config, items):
-    """The tests that read the quick cylinder study's OpenFOAM cases run after the others, and the tests that read a
-    background command's outcome run last (each group in its own order), so that what the session's background
-    thread makes for them (:func:`_background`) is ready by then."""
-    rank = [2 if _uses_background(i) else 1 if _uses_cylinder_cases(i) else 0 for i in items]
+    """The modules of :data:`NUMBA_FREE_FIRST` run first; the tests that read the quick cylinder study's OpenFOAM cases
+    run after the others, and the tests that read a background command's outcome run last (each group in its own
+    order), so that what the session's background thread makes for them (:func:`_background`) is ready by then."""
+    rank = [2 if _uses_background(i) else 1 if _uses_cylinder_cases(i) else -1 if _module(i) in NUMBA_FREE_FIRST
+            else 0 for i in items]
     items[:] = [i for _, _, i in sorted(zip(rank, range(len(items)), items), key=lambda t: t[:2])]
 
 
@@ -80,18 +88,18 @@ def _module(item) -> str:
 
 
 def _warm_numba():
-    """Compile the compiled engine's kernels for a parameter of 2 and of any other number of components into numba's
-    disk cache, in a process of its own under ``nice -n 5``, while the main process runs its first tests (which compile
-    the one-component kernels themselves): the tests that use them later load them instead of compiling them."""
-    code = "from dualest.estimators import numba as nb; nb.warmup(ds=(2, 3))"
+    """Compile the compiled engine's kernels (for a parameter of one, two and any other number of components) into
+    numba's disk cache, in a process of its own under ``nice -n 5``, while the main process runs the modules that do not
+    use them (:data:`NUMBA_FREE_FIRST`): the tests after those load the kernels instead of compiling them."""
+    code = "from dualest.estimators import numba as nb; nb.warmup(ds=(1, 2, 3))"
     subprocess.run(["nice", "-n", "5", sys.executable, "-c", code], capture_output=True, timeout=900, check=False)
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _background(tmp_path_factory, request):
     """The session's background thread, started at its start: it uses the core the suite leaves idle (the suite is
-    mostly one busy process on two cores).  First it compiles the numba kernels of vector parameters
-    (:func:`_warm_numba`, when numba tests are collected); then, when OpenFOAM is installed and a collected test reads them, it
+    mostly one busy process on two cores).  First it compiles the numba kernels (:func:`_warm_numba`, when numba tests
+    are collected); then, when OpenFOAM is installed and a collected test reads them, it
     simulates the quick cylinder study's five cases into the session's quick-cylinder cache (CI mesh, one OpenFOAM
     process at a time under ``nice -n 19``), then the runs with a Re schedule of the collected modules that read
     them (``_shared.SCHEDULED_CYLINDER_RUNS``); then it runs the collected modules' background commands
