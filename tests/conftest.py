@@ -24,8 +24,12 @@ import tempfile
 # process a test starts (they inherit the variable, and the CLI keeps a folder given to JAX) reuse the XLA
 # compiles another one has made instead of compiling the same functions again.
 if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+    import atexit
+    import shutil
+
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="dualest-suite-jax-")
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+    atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)  # about 16 MB after a full run
 
 import pytest
 from hypothesis import settings
