@@ -180,3 +180,24 @@ def test_prepare_validates_and_init_carry_is_the_jax_prior():
     m = nb.init_carry(nb.prepare("mkf", params, weights=W))
     assert isinstance(m, nb.MKFCarry) and m.param.tolist() == [[float(params.p0), float(params.p_var0), 0.0]]
     assert nb.warmup(("kf",)) >= 0.0
+
+
+def test_a_kernels_disk_cache_is_stamped_with_every_file_of_the_package(tmp_path):
+    """numba alone stamps a cached kernel with its own file only, so the run kernels of runner.py would be read back
+    stale after an edit of jkf.py; the package's locators add the digest of all its files (numba/_cache.py)."""
+    import shutil
+
+    from dualest.estimators.numba import _cache, jkf, runner
+
+    for kernel in (jkf.jkf_step1, runner.jkf_run1):
+        locator = kernel._cache._impl._locator
+        assert type(locator).__name__.startswith("PackageStamped"), type(locator)
+        assert locator.get_source_stamp()[1] == _cache.source_digest()
+    copy = tmp_path / "numba"
+    shutil.copytree(_cache._HERE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = _cache.source_digest(str(copy))
+    (copy / "notes.txt").write_text("not a source file")
+    assert _cache.source_digest(str(copy)) == before
+    with open(copy / "jkf.py", "a") as f:
+        f.write("\n# an edit\n")
+    assert _cache.source_digest(str(copy)) != before

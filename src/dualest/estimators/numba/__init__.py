@@ -55,7 +55,8 @@ workspaces); a function that allocates or returns an array keeps the default.
 
 Threads: a batch is cut into chunks that ``threads`` worker threads (default: one
 per CPU) take as they finish.  Kernels are compiled on first use and cached on
-disk (numba ``cache=True``, next to these files or under ``NUMBA_CACHE_DIR``);
+disk (numba ``cache=True``, next to these files or under ``NUMBA_CACHE_DIR``; stamped with the contents of
+every file of this package, :mod:`._cache`, so that an edit of one file recompiles the kernels that call into it);
 :func:`warmup` compiles them all and returns the seconds.
 """
 
@@ -65,10 +66,14 @@ import time
 
 import numpy as np
 
-from .prepare import KINDS, Prepared, check_options, init_carry, prepare, sigma_spec, weight_spec
-from .runner import MeasurementError, Result, run, step
-from .structs import Carry, JKFCarry, MKFCarry, MMKFCarry
-from .weights import WeightArgs
+from . import _cache
+
+_cache.install()  # before any kernel is defined: numba picks a kernel's cache locator when it is decorated
+
+from .prepare import KINDS, Prepared, check_options, init_carry, prepare, sigma_spec, weight_spec  # noqa: E402
+from .runner import MeasurementError, Result, run, step  # noqa: E402
+from .structs import Carry, JKFCarry, MKFCarry, MMKFCarry  # noqa: E402
+from .weights import WeightArgs  # noqa: E402
 
 __all__ = [
     "prepare",
