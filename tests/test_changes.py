@@ -13,7 +13,7 @@ from dualest import pipeline
 from dualest.data import References
 from dualest.errors import ConfigError, DataError
 from dualest.estimators import jax_engine as jx
-from dualest.estimators.params import FilterParams, KFParams, known_p_params, polytopic_operator
+from dualest.estimators.params import FilterParams, KFParams, change_scale_at, known_p_params, polytopic_operator
 from dualest.estimators.spec import CHANGE_MAX_STD, CHANGE_THRESHOLD, CHANGE_WINDOW, dual_ukf, joint_ukf, known_p_kf, rrom_kf
 from dualest.rom import LinearInterpWeights
 from dualest.tuning import PRESETS, ParameterModel, changing, paper, recommended
@@ -79,6 +79,51 @@ def test_inflation_closed_form():
     assert float(jx.change_drift(jnp.asarray(0.2), 1.0, 0.5, 1.3, 0.41, 0)) == 0.2
     # an update that says nothing about p (its variance drop below round-off) counts as z = 0
     assert float(jx.change_drift(jnp.asarray(0.2), 1.0, 0.5, 1.3, 0.5 * (1 - 1e-15), 2)) == pytest.approx(0.2 * (1 - LAM))
+
+
+@pytest.mark.parametrize("kind", ["jkf", "mkf"])
+def test_when_the_test_fires_the_states_covariance_is_inflated_by_the_square_root_of_ps_factor(kind):
+    """Closed form: a step whose test fires with factor alpha on p's variance equals the step of the constant-p
+    filter from a carry whose covariance was scaled by hand: p's variance by alpha, the state's by sqrt(alpha)
+    (the jKF's cross terms by alpha^(3/4), the correlations kept)."""
+    on, off = _params(True), _params(False)
+    sp = (joint_ukf(W) if kind == "jkf" else dual_ukf(W)).sigma_points
+    rng = np.random.default_rng(3)
+    y = jnp.asarray(rng.normal(size=2))
+    r = 3
+    Lx = rng.normal(size=(r + 1, r + 1)) * 0.1
+    cov = Lx @ Lx.T + 0.05 * np.eye(r + 1)
+    cov[0, :] *= 0.1
+    cov[:, 0] *= 0.1  # p's variance well inside the cap
+    mean = np.concatenate([[2.2], rng.normal(size=r)])
+    var = cov[0, 0]
+    drift = jnp.asarray(-3.0 * LIMIT)
+    alpha = float(jx.change_inflation(on, drift, var, float(change_scale_at(on, W, 2.2))))
+    assert 1.5 < alpha < float(CHANGE_MAX_STD**2 * on.p_var0 / var)  # fires, below the cap
+
+    def scaled(state):  # the filter at p_changes 0, after the scaling by hand (state: the state's factor)
+        if kind == "jkf":
+            g = np.r_[math.sqrt(alpha), np.full(r, math.sqrt(state))]
+            c = jx.JointCarry(jx.Gaussian(jnp.asarray(mean), jnp.asarray(cov * np.outer(g, g))), drift)
+            return jx.jkf_step(off, c, y, weights=W, scheme=sp)[0].belief
+        c = jx.DualCarry(jx.Gaussian(jnp.asarray(mean[1:]), jnp.asarray(state * cov[1:, 1:])),
+                         jx.Gaussian(jnp.asarray(mean[:1]), jnp.asarray([[alpha * var]])), jnp.zeros(r), drift)
+        new = jx.mkf_step(off, c, y, weights=W, scheme=sp)[0]
+        return jx.Gaussian(jnp.concatenate([new.param.mean, new.state.mean]), new.state.cov)
+
+    if kind == "jkf":
+        got = jx.jkf_step(on, jx.JointCarry(jx.Gaussian(jnp.asarray(mean), jnp.asarray(cov)), drift), y, weights=W,
+                          scheme=sp)[0].belief
+    else:
+        c = jx.DualCarry(jx.Gaussian(jnp.asarray(mean[1:]), jnp.asarray(cov[1:, 1:])),
+                         jx.Gaussian(jnp.asarray(mean[:1]), jnp.asarray([[var]])), jnp.zeros(r), drift)
+        new = jx.mkf_step(on, c, y, weights=W, scheme=sp)[0]
+        got = jx.Gaussian(jnp.concatenate([new.param.mean, new.state.mean]), new.state.cov)
+    want = scaled(math.sqrt(alpha))
+    np.testing.assert_allclose(got.mean, want.mean, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(got.cov, want.cov, rtol=0, atol=1e-12)
+    # the state's inflation matters: with p's alone the step differs
+    assert np.abs(np.asarray(scaled(1.0).cov) - np.asarray(got.cov)).max() > 1e-6
 
 
 @pytest.mark.parametrize("kind", ["jkf", "mkf"])

@@ -144,6 +144,15 @@ def change_inflation(params: AdaptiveParams, drift, p_var, scale):
     return jnp.where(params.p_changes > 0, jnp.clip(a, 1.0, cap), 1.0)
 
 
+def state_inflation(alpha):
+    """The factor on the reduced state's covariance before a prediction, for p's factors ``alpha`` (``()`` or
+    ``(d,)``, :func:`change_inflation`): the square root of the largest.  When p has changed, the state the filter
+    is sure of was estimated with the old p: without this the filter explains the new readings by that state
+    rather than by p, and a jump into a part of the range where the sensors say little about p is re-acquired
+    in 59 time units instead of 17 (Burgers, ``docs/design.md``, "Parameters that change")."""
+    return jnp.sqrt(jnp.max(alpha))
+
+
 def change_drift(drift, p_pred, var_pred, p_post, var_post, k):
     """The running mean of the normalised corrections of p after one update (unchanged by a step without sensors);
     ``p_post`` is the posterior mean as the filter keeps it (clipped to the training range), so the statistic
@@ -208,10 +217,12 @@ def jkf_step(
         return jnp.concatenate([s[:d], polytopic_operator(params, weights, _as_model(params, s[:d])) @ s[d:]])
 
     Qj = jnp.zeros((r + d, r + d)).at[:d, :d].set(jnp.diag(_vec(params.q_p))).at[d:, d:].set(params.Q)
-    # p's standard deviation (its rows and columns) inflated when its corrections run one way
+    # p's standard deviation (its rows and columns) inflated when its corrections run one way, and the state's
+    # by the square root of p's largest factor (state_inflation); the correlations kept
     var = jnp.diag(carry.belief.cov)[:d]
     scale = change_scale_at(params, weights, _as_model(params, carry.belief.mean[:d]))
-    g = jnp.ones(r + d).at[:d].set(jnp.sqrt(_vec(change_inflation(params, carry.drift, _as_model(params, var), scale))))
+    alpha = _vec(change_inflation(params, carry.drift, _as_model(params, var), scale))
+    g = jnp.full(r + d, jnp.sqrt(state_inflation(alpha))).at[:d].set(jnp.sqrt(alpha))
     prior = Gaussian(carry.belief.mean, carry.belief.cov * g[:, None] * g[None, :])
     pred = ukf_predict(prior, f, Qj, scheme)
     Hj = jnp.concatenate([jnp.zeros((params.H.shape[0], d)), params.H], axis=1)
@@ -271,17 +282,17 @@ def mkf_step(
     lo, hi = p_bounds(params)
     vector = params.centers.ndim == 2
     y, mask = _mask(y)
-    x_prev, P_prev = carry.state
     p_prev = carry.param.mean  # (d,)
     S_prev = carry.sensitivity if vector else carry.sensitivity[:, None]  # (r, d)
 
     def A_of(pv):  # (d,) -> A(p)
         return polytopic_operator(params, weights, _as_model(params, pv))
 
-    # Parameter filter: random walk (p's variance inflated when its corrections run one way), then update
-    # with y_k = H A(p) x_{k-1}(p) + nu.
+    # p's variance inflated when its corrections run one way, and the state's covariance by state_inflation
     scale = change_scale_at(params, weights, _as_model(params, p_prev))
     alpha = _vec(change_inflation(params, carry.drift, _as_model(params, jnp.diag(carry.param.cov)), scale))
+    x_prev, P_prev = carry.state.mean, state_inflation(alpha) * carry.state.cov
+    # Parameter filter: random walk, then update with y_k = H A(p) x_{k-1}(p) + nu.
     if vector:  # each component's standard deviation scaled, their correlations kept
         g = jnp.sqrt(alpha)
         p_pred = Gaussian(carry.param.mean, carry.param.cov * g[:, None] * g[None, :] + jnp.diag(_vec(params.q_p)))
@@ -310,7 +321,7 @@ def mkf_step(
         Q = params.Q + (G @ p_post.cov @ G.T if vector else p_post.cov[0, 0] * jnp.outer(G[:, 0], G[:, 0]))
     else:
         Q = params.Q
-    pred = kf_predict(carry.state, A, Q)
+    pred = kf_predict(Gaussian(x_prev, P_prev), A, Q)
     post, info = kf_update(pred, y, params.H, params.R, mask)
     if sensitivity == "recurrent":
         D = A @ S_prev + G

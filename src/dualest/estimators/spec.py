@@ -48,7 +48,8 @@ filter's model of p holds; :math:`\bar z` then has the standard deviation
 from the estimate faster than its random walk allows; the next prediction then inflates p's standard deviation
 (and its covariances with the state, so that their correlations are kept) by
 :math:`\max(1, |\bar z| / (\text{CHANGE\_THRESHOLD}\, \sigma))`, never beyond ``CHANGE_MAX_STD`` times p's prior
-standard deviation.  Why this
+standard deviation, and multiplies the reduced state's covariance by the square root of the largest of p's
+factors (``jax_engine.state_inflation``: the state was estimated with the old p).  Why this
 mechanism, and how it was measured against the others: ``docs/design.md``, "Parameters that change"."""
 
 CHANGE_THRESHOLD = 3.0

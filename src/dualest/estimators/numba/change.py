@@ -8,6 +8,8 @@ when ``p_changes``, the next prediction multiplies p's variance by
 :math:`\mathrm{clip}((\bar z / (L s))^2, 1, \max(c\, p_{var,0} / P_{pp}, 1))`, :math:`c = \text{CHANGE\_MAX\_STD}^2`,
 :math:`s = \sum_i w_i(\hat p)\, \text{scale}_i` the statistic's spread on a constant p at the estimate;
 with ``p_changes`` 0 the factor is 1 (the filters skip the inflation) and :math:`\bar z` is kept but unused.
+When a factor exceeds 1 the reduced state's covariance is multiplied by the square root of the largest
+(:func:`state_inflation`).
 A vector parameter has one running mean and one factor per component (its own ``p_var0``), each from that
 component's mean and variance.
 """
@@ -32,6 +34,13 @@ def change_inflation(mdl, j, drift, p_var, w):
     a = (drift / (mdl.change.limit * s)) ** 2
     cap = max(mdl.change.max_var * mdl.p_var0[j] / max(p_var, 1e-300), 1.0)
     return min(max(a, 1.0), cap)
+
+
+@njit(cache=True, _nrt=False)
+def state_inflation(amax):
+    """The factor on the reduced state's covariance before a prediction, for the largest of p's factors ``amax``
+    (:func:`dualest.estimators.jax_engine.state_inflation`)."""
+    return np.sqrt(amax)
 
 
 @njit(cache=True, _nrt=False)

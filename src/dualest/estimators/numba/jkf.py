@@ -55,7 +55,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .change import change_drift, change_inflation
+from .change import change_drift, change_inflation, state_inflation
 from .linalg import UpdateWork, chol_into, linear_update, symmetrize_into, update_work
 from .weights import weights_of
 
@@ -144,15 +144,24 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     for a in range(d):
         FX[0, a] = mean[a]
     weights_of(FX[0], centers, lo, hi, wkind, eps, power, wts[0], d, simp, tinv)
+    amax = 1.0
     for i in range(d):
         alpha = change_inflation(mdl, i, c.drift[i], P[i, i], wts[0])
         if alpha > 1.0:
+            amax = max(amax, alpha)
             g = np.sqrt(alpha)
             P[i, i] = P[i, i] * g * g
             for j in range(n):
                 if j != i:
                     P[i, j] *= g
                     P[j, i] *= g
+    # and the state's variance by state_inflation (its standard deviation by the square root of that)
+    if amax > 1.0:
+        g = np.sqrt(state_inflation(amax))
+        for a in range(d, n):
+            for j in range(n):
+                P[a, j] *= g
+                P[j, a] *= g
     # Square root: L L^T = (n + lambda)(P + jitter I), lower; L[:d, d:] = 0.
     for i in range(n):
         for j in range(n):

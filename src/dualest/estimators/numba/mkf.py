@@ -2,7 +2,8 @@ r"""One step of the modular (dual) filter apROM-mKF: a parameter UKF, then a KF 
 
 The parameter has d components (a scalar one is d = 1).  The step scales each component's standard
 deviation in p's covariance by :math:`\sqrt{\alpha_j}` (the factor of :mod:`.change`, 1 unless p may
-change and that component's corrections run one way: the correlations are kept) and adds the random
+change and that component's corrections run one way: the correlations are kept), the state's covariance by
+:math:`\sqrt{\max_j \alpha_j}` (:func:`.change.state_inflation`), and adds the random
 walk :math:`\mathrm{diag}(q_p)`, updates p with the d-dimensional UKF on the reported sensors, moves the
 running means of p's normalised corrections (when a sensor reported), clips p to the box of the
 training ranges, then runs the state KF with :math:`A(\hat p_k)`.
@@ -33,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .change import change_drift, change_inflation
+from .change import change_drift, change_inflation, state_inflation
 from .kf import KFWork, kf_step
 from .linalg import chol_into, mix_into, reported_into, symmetrize_into, update_work
 from .structs import Carry, KFModel
@@ -143,8 +144,15 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
     # random walk (each component's standard deviation scaled first when its corrections run one way); wv: the
     # weights at the prior mean pm
     weights_of(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
+    amax = 1.0
     for i in range(d):
         Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i], wv)  # the factors, for now
+        amax = max(amax, Pn[0, i])
+    if amax > 1.0:  # the state's covariance by state_inflation
+        f = state_inflation(amax)
+        for a in range(r):
+            for b in range(r):
+                P[a, b] *= f
     for i in range(d):
         for j in range(d):
             cij = pstate[d + i * d + j]
