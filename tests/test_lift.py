@@ -76,6 +76,10 @@ def test_leave_one_out_picks_the_degree_of_the_data():
     assert fit_lift(Z1, params, U, LeaveOneOut(), ridge=1e-14).loo_errors[(1, False)] < 1e-12
     # three parameters: one interior point leaves two nodes, so only degrees 0 and 1 can be cross-validated
     assert set(fit_lift(Z[:3], params[:3], U, LeaveOneOut()).loo_errors) == {(0, False), (1, False)}
+    # two parameters: nothing to hold out, so no lift in p (degree 0), and a note says it was not chosen
+    two = fit_lift(Z[:2], params[:2], U, LeaveOneOut())
+    assert two.degree == 0 and two.loo_errors == {}
+    assert any("not chosen" in n for n in two.notes), two.notes
     with pytest.raises(ConfigError, match="LeaveOneOut"):
         fit_lift(Z, params, U, "best")
 

@@ -300,8 +300,9 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
     holds out), the lift fitted without any of its trajectories reconstructs
     them, and the expected relative MSE (pooled over the node's trajectories) is averaged over the
     nodes; degrees such a fit does not determine are skipped (:class:`DegreeLimits`: a scalar p, those
-    that leave fewer than ``degree + 1`` distinct parameters).  The errors per candidate are in
-    ``Lift.loo_errors``.  ``params`` holds one parameter per trajectory, ``(trajectories,)`` or a vector
+    that leave fewer than ``degree + 1`` distinct parameters); with no node to hold out (a scalar p with two
+    distinct values) the degree is 0, as a lift in p is taken only where it beats the p-independent one held out,
+    and ``Lift.notes`` says so.  The errors per candidate are in ``Lift.loo_errors``.  ``params`` holds one parameter per trajectory, ``(trajectories,)`` or a vector
     ``(trajectories, k)`` (any order; several trajectories may share one).  A degree chosen at the edge of its
     grid, or a degree or feature set weakly determined (:func:`dualest.choice.assess`), is noted in
     ``Lift.notes`` (each note starts with ``label``), for information: the grids are small and
@@ -319,9 +320,12 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
     system = trajectories if isinstance(trajectories, LiftSystem) else None
     limits = system.limits if system is not None else DegreeLimits(training_nodes(params))
     q, folds = limits.q, limits.interior
+    unchosen = False
     if isinstance(degree, LeaveOneOut):
         degs = [d for d in degree.candidates(LIFT_DEGREES) if limits.loo_ok(d)] if folds else []
-        degs = degs or [1]
+        # a lift in p only where it beats the p-independent one held out: with nothing to hold out, degree 0
+        unchosen = not degs
+        degs = degs or [0]
     else:
         degs = [degree]
     top = max(limits.caps)  # a higher degree adds no monomial
@@ -388,8 +392,12 @@ def fit_lift(trajectories, params, U: np.ndarray | None = None, degree: int | Le
         by_quad = {qd: min(v for k, v in loo.items() if k[1] == qd) for qd in quads}
         verdicts.append(assess(f"{label} quadratic features (leave-one-out reconstruction error)", by_quad, best[1],
                                ordered=False))
+    notes = issue(verdicts)
+    if unchosen:
+        notes.append(f"{label} degree in p: 0 (p-independent), not chosen: no training parameter can be held out "
+                     "(that needs three distinct training values or more)")
     cols = system.columns(*best)
     A, L = _solve_lift(system, range(len(system.n)), cols, mu, C, ridge)
     B = scipy.linalg.solve(A, L @ sum(f[cols] for f in system.FtR), assume_a="pos")
     E = -scipy.linalg.solve(A, sum(system.n) * C[np.ix_(cols, rr_)], assume_a="pos") if denoise else None
-    return system.shell(B, best[0], best[1], loo, E, issue(verdicts))
+    return system.shell(B, best[0], best[1], loo, E, notes)
