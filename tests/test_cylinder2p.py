@@ -79,10 +79,11 @@ def test_config_refuses_what_it_cannot_run():
     with pytest.raises(ConfigError, match="re_tol"):
         Cylinder2pStudy(re_tol=0.0)
     s = Cylinder2pStudy()
-    assert s.fom == fom.CylinderConfig.production() and len(s.all_params) == 8
+    assert s.fom == fom.CylinderConfig.production() and len(s.all_params) == 11  # the 3 x 3 grid and 2 test points
     np.testing.assert_allclose(s.tol_over_range, [1 / 40, 0.05])  # |dRe| <= 1 of 40; 5% of alpha's range
     q = REGISTRY["cylinder-2p"].quick()
     assert q.fom == fom.CylinderConfig.ci() and q.name == "cylinder-2p-quick"
+    assert len(q.train_params) == 6  # the CI mesh's 3 x 2 grid
     assert REGISTRY["cylinder-2p"].param_label == "Re"
 
 

@@ -5,15 +5,13 @@
 ``rotatingWallVelocity`` on the wall, :mod:`dualest.systems.cylinder`).  On the CI mesh (measured in
 ``docs/cylinder_rotation.md``) alpha shows mostly in the mean lift (about -2.4 alpha, the wake's mean
 deflection) and little in the Strouhal number, and shedding persists over ``0 <= alpha <= 0.5``, the range
-used here.  Training on a tensor grid of both (by default Re in {60, 80, 100} x alpha in {0, 0.5}, one
-OpenFOAM case each, cached), tests at points inside the grid's cells, off every grid line (by default the
-centres of two cells, (70, 0.25) and (90, 0.25)); each test point from ``n_initial_conditions`` phases of its shedding
-cycle, as in the one-parameter study (:mod:`dualest.experiments.cylinder`, whose data loading, D-optimal
-sensors and split this study shares).  The default is smaller than the 3 x 3 grid with two test points
-first planned: a rotating production case took 800 to 1100 s of OpenFOAM on a shared two-core machine,
-and its eight new runs did not fit the time there was; ``ALPHA_GRID_3`` and ``TEST_POINTS_3`` are that plan
-(``Cylinder2pStudy(train_params=..., test_params=...)``).  With two values of alpha, the ridge's
-leave-one-out holds out the nodes inside the Re range (:attr:`dualest.rom.joint.TrainingNodes.interior`).
+used here.  Training on a tensor grid of both (by default Re in {60, 80, 100} x alpha in {0, 0.25, 0.5}, one
+OpenFOAM case each, cached), tests at points inside the grid's cells, off every grid line (by default (70, 0.125)
+and (90, 0.375), one in each of two opposite cells); each test point from ``n_initial_conditions`` phases of its
+shedding cycle, as in the one-parameter study (:mod:`dualest.experiments.cylinder`, whose data loading, D-optimal
+sensors and split this study shares).  On the 3 x 3 grid the ridge's leave-one-out and the model's own error in p
+hold out the one interior node, (80, 0.25) (:attr:`dualest.rom.joint.TrainingNodes.interior`).  The quick study
+(CI mesh) trains on the 3 x 2 grid alpha in {0, 0.5} (:data:`ALPHA_GRID_2`), where they hold out the Re = 80 nodes.
 
 The model and filters are those of :mod:`dualest.experiments.burgers2p` (the recommended preset for a
 vector parameter: multilinear weights, the bilinear joint fit, the recipe's reconstruction, the model's own error in p
@@ -39,6 +37,7 @@ from typing import ClassVar
 import numpy as np
 
 from ..errors import ConfigError
+from ..rom.joint import training_nodes
 from ..systems import cylinder as fom
 from ..tuning import Recipe, for_vector
 from ..study.report import claim_ok
@@ -53,14 +52,16 @@ from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, s
 #: known-p filter's leave-one-node-out error (what the recommended preset uses, :func:`dualest.selection.refit_by_filter`)
 #: chose 3.2e-2, its score falling all the way from 2.8e-2 at 1e-10 (1.8e-3 at this ridge) to 2.2e-4 there; with it the
 #: adaptive filters missed all four targets (final Re errors 10.1 / 7.2 for jKF / mKF at (70, 0.25), 8.6 / 3.5 at
-#: (90, 0.25); pooled rROM-KF / estimator 0.5 to 1.0), against one of four with this ridge.  Measured on the
-#: production cases; ``Cylinder2pStudy(recipe=vector_recommended())`` reruns it.
+#: (90, 0.25); pooled rROM-KF / estimator 0.5 to 1.0), against one of four with this ridge.  On the 3 x 3 grid (the
+#: default since) the known-p filter's leave-one-node-out, holding out (80, 0.25), chooses 1e-5 and meets the same
+#: two of four targets as this ridge, with larger worst errors (jKF / mKF at (70, 0.125): final Re error 1.29 / 1.58
+#: against 0.75 / 0.97; the mKF's state error 2.4x below rROM-KF's against 3.0x).  Measured on the production
+#: cases; ``Cylinder2pStudy(recipe=vector_recommended())`` reruns it.
 RIDGE = 3.162277660168379e-06
 RE_GRID = (60.0, 80.0, 100.0)
-ALPHA_GRID = (0.0, 0.5)
-TEST_POINTS = ((70.0, 0.25), (90.0, 0.25))
-ALPHA_GRID_3 = (0.0, 0.25, 0.5)
-TEST_POINTS_3 = ((70.0, 0.125), (90.0, 0.375))
+ALPHA_GRID = (0.0, 0.25, 0.5)
+TEST_POINTS = ((70.0, 0.125), (90.0, 0.375))
+ALPHA_GRID_2 = (0.0, 0.5)
 
 
 def with_ridge(recipe: Recipe, ridge: float) -> Recipe:
@@ -120,8 +121,10 @@ class Cylinder2pStudy(CylinderStudy):
 
     @classmethod
     def quick(cls) -> "Cylinder2pStudy":
-        """CI size: the ~5,000-cell mesh (81 snapshots a case), the default 3 x 2 grid, one test point, short windows."""
-        return cls(name="cylinder-2p-quick", fom=fom.CylinderConfig.ci(), test_params=((70.0, 0.25),),
+        """CI size: the ~5,000-cell mesh (81 snapshots a case), the 3 x 2 grid alpha in :data:`ALPHA_GRID_2`, one test
+        point (the centre of a cell), short windows."""
+        return cls(name="cylinder-2p-quick", fom=fom.CylinderConfig.ci(),
+                   train_params=tuple((r, a) for r in RE_GRID for a in ALPHA_GRID_2), test_params=((70.0, 0.25),),
                    n_initial_conditions=2, noise_draws=2, rank=10)
 
 
@@ -199,7 +202,8 @@ def shortfalls(study: Cylinder2pStudy, results: dict) -> list[str]:
                              "much of it is there without blending between nodes)"
                              if e >= 2.5 * std[j] else " — within its reported uncertainty (it reports its miss: "
                              "the 95% interval, the model's own error in p included, holds the truth)"
-                             if e <= 1.96 * std[j] else " — the filter has not yet used the information")
+                             if e <= 1.96 * std[j] else f" — just outside its reported 95% interval ({e / std[j]:.1f} of its "
+                             "own stds)")
                 why.append(note)
         if not c["ratio_ok"]:
             ratio = c.get("rel_mse_ratio_vs_rrom_pooled", c["rel_mse_ratio_vs_rrom"])
@@ -271,12 +275,23 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
         ad = [r for r in results["rows"] if r["estimator"] in ADAPTIVE_IDS]
         ratio = np.array([np.asarray(r["p_final_std_over_range_mean"]) / np.maximum(r["p_final_error_over_range_max"], 1e-12)
                           for r in ad])
-        lines += ["", "The reported std is " + ", ".join(
+        cov = np.array([r.get("p_coverage_95", [np.nan, np.nan]) for r in ad], dtype=float)
+        nodes = training_nodes(np.asarray(study.train_params, dtype=float))
+        held = ", ".join(_pt(nodes.values[i]) for i in nodes.interior)
+        text = ("The reported std is " + ", ".join(
             f"{ratio[:, j].min():.2g} to {ratio[:, j].max():.2g} times the final error in {n}"
-            for j, n in enumerate(study.param_names)) + " (jKF, mKF): the intervals hold the truth, but they are wide. "
-            "The model's error in p is measured where a node can be held out, at Re = 80, from the fit to Re 60 and "
-            "100 alone: twice the Re spacing the full model interpolates over, so it is larger than the error between "
-            "the full model's nodes (as for a scalar p, it errs on the side of wider intervals)."]
+            for j, n in enumerate(study.param_names)) + " (jKF, mKF); the 95% intervals hold the truth " + ", ".join(
+            f"{100 * np.nanmin(cov[:, j]):.0f}% to {100 * np.nanmax(cov[:, j]):.0f}% of the second half in {n}"
+            for j, n in enumerate(study.param_names)) + ". The model's error in p is measured where a node can be held "
+            f"out ({held}), from the fit without it, and taken at the other nodes from the nearest held-out one.")
+        if np.nanmin(cov) < 0.85:
+            text += (" Where the model's bias at a test point exceeds what the held-out nodes show, the intervals cover "
+                     "less than they say: the measurement at so few nodes cannot follow how the bias varies between them.")
+        elif ratio.min() > 2:
+            text += (" The intervals are wide: the held-out fits interpolate over twice the full model's spacing, so "
+                     "their error is larger than the error between the full model's nodes (as for a scalar p, it errs "
+                     "on the side of wider intervals).")
+        lines += ["", text]
     lines += ["", "## Identifiability per component", "",
               "The Cramér-Rao standard deviation of each component from the known-p KF's Fisher information at the true "
               "p over the reference window (median over the initial conditions; absolute, and in units of the range), "
