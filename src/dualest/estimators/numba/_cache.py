@@ -57,11 +57,20 @@ _SOURCE_FILE_LOCATORS = ("UserProvidedCacheLocator", "InTreeCacheLocator", "User
 
 
 def install() -> None:
-    """Put the stamped locators before numba's own (once per process)."""
-    from numba.core.caching import CacheImpl
+    """Put the stamped locators before numba's own (once per process).  ``CacheImpl._locator_classes`` is numba's
+    internal list (numba 0.59-0.68); where a numba lacks it, its own stamps stay and a warning says so."""
+    try:
+        from numba.core.caching import CacheImpl
 
+        classes = list(CacheImpl._locator_classes)
+    except (ImportError, AttributeError):
+        import warnings
+
+        warnings.warn("this numba has no CacheImpl._locator_classes: its disk cache of dualest's kernels is stamped "
+                      "with each kernel's own file only (clear __pycache__ after editing the engine)", stacklevel=2)
+        return
     if getattr(CacheImpl, "_dualest_stamped", False):
         return
-    own = [c for c in CacheImpl._locator_classes if c.__name__ in _SOURCE_FILE_LOCATORS]
-    CacheImpl._locator_classes = [_stamped(c) for c in own] + list(CacheImpl._locator_classes)
+    own = [c for c in classes if c.__name__ in _SOURCE_FILE_LOCATORS]
+    CacheImpl._locator_classes = [_stamped(c) for c in own] + classes
     CacheImpl._dualest_stamped = True
