@@ -57,7 +57,10 @@ def problem(axes, m=3, T=80, B=2, p_changes=1.0, seed=0, nodes=None, wf=None):
     H = rng.standard_normal((m, r))
     params = est.AdaptiveParams(ops, nodes, 1e-3 * np.eye(r), H, 0.05**2 * np.eye(m), np.zeros(r), np.eye(r),
                                 lo + 0.5 * (hi - lo), ((hi - lo) / 4) ** 2, 1e-6 * (hi - lo) ** 2,
-                                np.asarray(p_changes))
+                                np.asarray(p_changes),
+                                # the nominal scale per node and component: the shape the change-scale test's
+                                # values take, so that its JAX references reuse the other tests' compiles
+                                change_scale=np.ones((len(nodes), d)))
     wf = LinearInterpWeights() if wf is None else wf
     ys = np.empty((B, T, m))
     p_true = np.empty((B, d))
@@ -234,7 +237,7 @@ def test_one_component_vector_equals_the_scalar_parameter(d2):
     c = np.unique(params.centers[:, 0])
     ops = params.operators[::3]  # the nodes (c, 0.2)
     vec = params._replace(operators=ops, centers=c[:, None], p0=params.p0[:1], p_var0=params.p_var0[:1],
-                          q_p=params.q_p[:1])
+                          q_p=params.q_p[:1], change_scale=np.float64(1.0))
     sca = vec._replace(centers=c, p0=params.p0[0], p_var0=params.p_var0[0], q_p=params.q_p[0])
     for spec in (est.joint_ukf(SoftmaxWeights()), est.dual_ukf(LinearInterpWeights()), est.multiple_model_kf()):
         a = est.engine.run(spec, vec, ys, engine="numba", threads=1)
