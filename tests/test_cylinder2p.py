@@ -20,7 +20,7 @@ from dualest.experiments import REGISTRY
 from dualest.experiments.cylinder2p import Cylinder2pStudy, run_on_data
 from dualest.systems import cylinder as fom
 
-GRID = tuple((r, a) for r in (60.0, 80.0, 100.0) for a in (0.0, 0.5))  # the study's default grid
+GRID = tuple((r, a) for r in (60.0, 80.0, 100.0) for a in (0.0, 0.5))  # the quick study's grid
 TESTS = ((70.0, 0.25), (90.0, 0.125))
 
 
@@ -112,6 +112,8 @@ def test_study_end_to_end_on_a_synthetic_wake(tmp_path):
         assert (out / "figures" / f"{name}.png").stat().st_size > 1000
     text = (out / "summary.md").read_text()
     assert "| apROM-jKF | (70, 0.25) |" in text and "Identifiability per component" in text
+    # the paragraph under the per-component table states the coverage it measured and the nodes held out
+    assert "of the second half in Re" in text and "can be held out ((80, 0), (80, 0.5))" in text, text
     rob = {(r["estimator"], tuple(r["p"])): r for r in res["noise_draw_robustness"]["rows"]}
     ident = {tuple(r["p"]): r for r in res["identifiability"]["per_point"]}
     assert len(res["claims"]) == len(ADAPTIVE_IDS) * len(TESTS)
