@@ -148,8 +148,8 @@ def state_inflation(alpha):
     """The factor on the reduced state's covariance before a prediction, for p's factors ``alpha`` (``()`` or
     ``(d,)``, :func:`change_inflation`): the square root of the largest.  When p has changed, the state the filter
     is sure of was estimated with the old p: without this the filter explains the new readings by that state
-    rather than by p, and a jump into a part of the range where the sensors say little about p is re-acquired
-    in 59 time units instead of 17 (Burgers, ``docs/design.md``, "Parameters that change")."""
+    rather than by p, and re-acquires a jump into a part of the range where the sensors say little about p
+    several times more slowly (measured: ``docs/design.md``, "Parameters that change")."""
     return jnp.sqrt(jnp.max(alpha))
 
 

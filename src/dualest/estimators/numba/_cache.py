@@ -3,10 +3,9 @@
 numba keys a cached kernel on the modification time and size of the one file that defines it
 (``cache=True``), so a kernel that calls a function of another file is read back stale after that
 file changes: the run kernels of :mod:`.runner` would go on running the previous filter step after an
-edit of :mod:`.jkf` (found so: an edit of the jKF's step left ``runner``'s cached kernels on the old
-step, and only the comparison with the JAX reference showed it). An editable install that pulls a
-change to one file is in that case. The locators installed here add to numba's stamp the digest of the
-contents of every ``.py`` file of this package, so a change anywhere in it recompiles every kernel of it.
+edit of :mod:`.jkf`, silently (an editable install that pulls a change to one file is in that case).
+The locators installed here add to numba's stamp the digest of the contents of every ``.py`` file of
+this package, so a change anywhere in it recompiles every kernel of it.
 """
 
 from __future__ import annotations
