@@ -88,7 +88,8 @@ def test_every_field_has_its_closed_form(setup, state_prior, process_noise):
 
     rob, ad = fp.robust, fp.adaptive
     _assert(rob.A, models.robust.A, "robust.A")
-    _assert(rob.Q, 2.5 * Q_rob, "robust.Q", 1e-10)
+    _assert(rob.Q, Q_rob, "robust.Q", 1e-10)  # rROM-KF's noise is never scaled (tuning.ProcessNoise)
+    _assert(fp.bank_Q, Q_ad, "bank_Q", 1e-10)  # nor the multiple-model bank's
     for name, pt in (("robust", rob), ("adaptive", ad)):
         _assert(pt.H, H, f"{name}.H")
         _assert(pt.R, R, f"{name}.R")

@@ -241,6 +241,32 @@ def search_geometric(setting: str, grid, score: Callable[[float], float], *, exp
     return scores, assess_extended(setting, scores, best, grid, added, explicit=explicit)
 
 
+def within_one_se(errors: Mapping):
+    """The largest candidate whose error is within one standard error of the best's: ``errors`` maps each candidate
+    (ordered numbers) to its errors on the same held-out cases (positive; ``inf`` where it failed), the best is the
+    one of lowest mean error, and a candidate is within when the mean of its log-ratios to the best over the cases
+    is at most their standard error.  Returns ``(chosen, best)``, or ``None`` for fewer than two cases (one case has
+    no spread to tell a difference from chance by) or no finite best.
+
+    The one-standard-error rule (Hastie, Tibshirani and Friedman, *Elements of Statistical Learning*, 7.10) with
+    "largest" as the cautious side: it is for a setting whose criterion cannot see what a larger value buys (the
+    process noise's scale: the known-p filter's error does not see the adaptive filters' confidence in p).  The
+    ratios are paired, so what the cases share cancels, and logged, so a case of large errors does not outweigh the
+    others."""
+    means = {k: float(np.mean(v)) for k, v in errors.items()}
+    best = min(means, key=means.get)
+    n = len(np.atleast_1d(errors[best]))
+    if n < 2 or not np.isfinite(means[best]):
+        return None
+    ok = []
+    with np.errstate(all="ignore"):
+        for k, v in errors.items():
+            d = np.log(np.asarray(v, dtype=float)) - np.log(np.asarray(errors[best], dtype=float))
+            if np.all(np.isfinite(d)) and float(np.mean(d)) <= float(np.std(d, ddof=1) / np.sqrt(n)):
+                ok.append(k)
+    return max(ok), best
+
+
 def issue(assessments) -> list[str]:
     """The notes of ``assessments`` (skipping ``None``s), each warning that warns also issued as a
     :class:`~dualest.errors.SelectionWarning`."""

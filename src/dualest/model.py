@@ -203,12 +203,16 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
     fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
     if recipe.rom.ridge_by_filter:
         t0 = time.perf_counter()
-        models = selection.refit_by_filter(models, train, sensors, fp, noise_std, recipe.rom, seed, engine=engine)
+        models = selection.refit_by_filter(models, train, sensors, fp, noise_std, recipe.rom, seed, engine=engine,
+                                           process_noise=tuning.process_noise)
         fp = pipeline.filter_params(models, train, sensors, noise_std, tuning)
         timings["ridge_by_filter_s"] = time.perf_counter() - t0
-        log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.2g} "
-            f"(one-step criterion: {models.polytopic.fit_info['loo_one_step_ridge']:.2g}), parameter coordinate "
-            f"power {models.polytopic.power:g} in {timings['ridge_by_filter_s']:.1f} s")
+        info = models.polytopic.fit_info
+        log(f"ridge by leave-one-out filter error: {info['ridge']:.2g} "
+            f"(one-step criterion: {info['loo_one_step_ridge']:.2g}), parameter coordinate "
+            f"power {models.polytopic.power:g}"
+            + (f", process-noise scale {info['process_noise_scale']:.3g}" if "process_noise_scale" in info else "")
+            + f" in {timings['ridge_by_filter_s']:.1f} s")
     identifiability = None
     if vector:
         t0 = time.perf_counter()

@@ -16,6 +16,7 @@ Layout (schema ``dualest.Model/1``)::
     /polytopic/         operators, params, Q;  attrs: weights (JSON), fit_info (JSON, with selection_notes)
     /filter/robust/     the KFParams leaves;   /filter/adaptive/  the AdaptiveParams leaves
     /filter/p_model_var the model's own error variance in p at each node (optional; older files lack it)
+    /filter/bank_Q      the multiple-model bank's process noise (optional; older files lack it: adaptive's Q)
     /lifts/<id>/        B, [E];  attrs: p_lo, p_hi (floats; arrays (d,) for a vector parameter), degree, quadratic,
                         x_scale, notes (JSON list; absent in older files), caps (a vector parameter's largest
                         exponent per component; absent for a scalar one and in older files), shares (an id it
@@ -116,6 +117,8 @@ def save(model, path, provenance: dict | None = None) -> Path:
                     g[k] = np.asarray(v, dtype=float)
             if model.params.p_model_var is not None:
                 f["filter/p_model_var"] = np.asarray(model.params.p_model_var, dtype=float)
+            if model.params.bank_Q is not None:
+                f["filter/bank_Q"] = np.asarray(model.params.bank_Q, dtype=float)
             seen = {}
             for est_id, lift in model.lifts.items():
                 g = f.create_group(f"lifts/{est_id}")
@@ -186,7 +189,8 @@ def load(path) -> tuple[dict, dict]:
                                 weights=_weights_from(json.loads(g.attrs["weights"])),
                                 fit_info=json.loads(g.attrs["fit_info"]))
             fp = FilterParams(KFParams(**rd(f["filter/robust"])), AdaptiveParams(**rd(f["filter/adaptive"])),
-                              f["filter/p_model_var"][()] if "p_model_var" in f["filter"] else None)
+                              f["filter/p_model_var"][()] if "p_model_var" in f["filter"] else None,
+                              f["filter/bank_Q"][()] if "bank_Q" in f["filter"] else None)
             lifts = {}
             if "lifts" in f:
                 for est_id, g in f["lifts"].items():

@@ -52,7 +52,8 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
     """The estimators' parameter pytrees (:class:`~dualest.estimators.params.FilterParams`).
 
     ``H = C U`` (the sensors' rows of the POD basis), ``R = noise_std^2 I``; the state prior of
-    ``tuning.state_prior`` from the training POD coefficients; ``Q`` of ``tuning.process_noise``;
+    ``tuning.state_prior`` from the training POD coefficients; ``Q`` of ``tuning.process_noise``
+    (:func:`process_noise_scale`);
     p's prior and random walk of ``tuning.parameter`` on the training range ``[lo, hi]``.
     """
     if not (np.isfinite(noise_std) and noise_std > 0):
@@ -90,17 +91,27 @@ def filter_params(models: Models, train: TrajectorySet, sensors: PointSensors, n
         Q_adaptive = models.polytopic.Q
     else:
         Q_adaptive = leave_one_out_residual_cov(models.polytopic, train.snapshots, train.params)
+    scale = process_noise_scale(models, pn)
     robust = KFParams(
-        A=jnp.asarray(models.robust.A), Q=pn.scale * jnp.asarray(models.robust.Q), H=H, R=R, m0=m0,
+        A=jnp.asarray(models.robust.A), Q=jnp.asarray(models.robust.Q), H=H, R=R, m0=m0,
         P0=jnp.asarray(P0), p=jnp.asarray(np.nan),
     )
     adaptive = AdaptiveParams(
         operators=jnp.asarray(models.polytopic.operators), centers=jnp.asarray(models.polytopic.params),
-        Q=pn.scale * jnp.asarray(Q_adaptive), H=H, R=R, m0=m0, P0=jnp.asarray(P0), p0=jnp.asarray(p0),
+        Q=scale * jnp.asarray(Q_adaptive), H=H, R=R, m0=m0, P0=jnp.asarray(P0), p0=jnp.asarray(p0),
         p_var0=jnp.asarray(p_var0), q_p=jnp.asarray((pm.walk_std_per_step * dp) ** 2),
         p_changes=jnp.asarray(float(pm.changes)),
     )
-    return FilterParams(robust, adaptive)
+    return FilterParams(robust, adaptive, bank_Q=jnp.asarray(Q_adaptive))
+
+
+def process_noise_scale(models: Models, process_noise) -> float:
+    """The polytopic filters' process-noise scale: ``process_noise.scale``, or where it is chosen
+    (:class:`~dualest.tuning.ProcessNoise` with a ``LeaveOneOut``) the one
+    :func:`dualest.selection.refit_by_filter` stored in the polytopic model's ``fit_info`` (1 before that choice)."""
+    if not process_noise.chosen:
+        return float(process_noise.scale)
+    return float((models.polytopic.fit_info or {}).get("process_noise_scale", 1.0))
 
 
 def _per_component(v, d: int | None, name: str):

@@ -14,7 +14,8 @@ import dataclasses
 import jax
 import numpy as np
 
-from .choice import LeaveOneOut, assess, assess_extended, extend_geometric, issue
+from .choice import (Assessment, LeaveOneOut, assess, assess_extended, extend_geometric, issue, search_geometric,
+                     within_one_se)
 from .data import TrajectorySet
 from .errors import ConfigError, DataError
 from .estimators import engine as eng
@@ -22,17 +23,19 @@ from .estimators.params import FilterParams, KFParams, known_p_params
 from .estimators.jax_engine import change_statistic
 from .estimators.spec import CHANGE_LIMIT, CHANGE_THRESHOLD, joint_ukf, rrom_kf
 from .filters.riccati import steady_state_cov
+from .pipeline import process_noise_scale
 from .rom import LiftSystem, Models, PolytopicROM, fit_joint_operators, fit_lift
 from .rom.coordinate import check_coordinate
 from .rom.joint import RIDGE_GRID, is_explicit_ridge_grid, training_nodes
 from .rom.lift import LIFT_DEGREES
 from .rom.models import _residual_cov
 from .sensors import PointSensors, noisy_measurements
-from .tuning import Reconstruction, RomChoice
+from .tuning import PROCESS_NOISE_SCALES, ProcessNoise, Reconstruction, RomChoice
 
 
 def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
-                    rom: RomChoice, seed: int = 0, engine: str = "numba") -> Models:
+                    rom: RomChoice, seed: int = 0, engine: str = "numba",
+                    process_noise: ProcessNoise | None = None) -> Models:
     """The joint fit's ridge, and with ``rom.coordinate`` its parameter coordinate, chosen by leave-one-p-out
     *filter* error.
 
@@ -51,6 +54,17 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     determined, is a note; every note is in ``fit_info["selection_notes"]``.  Returns the models with
     the polytopic operators refitted (and its weight function in the chosen coordinate).  The coordinate is
     chosen for a scalar parameter only: the weights take one power for all the components of a vector.
+
+    With ``process_noise`` a :class:`~dualest.tuning.ProcessNoise` whose scale is a ``LeaveOneOut``, the scale of
+    the polytopic filters' process noise is then chosen at that ridge and power by the same error: the largest
+    scale within one standard error of the best (:func:`dualest.choice.within_one_se`), the errors paired by held-out
+    node (the trajectories of one node share its model error: the node is what a choice must hold across).  The
+    known-p filter's error falls as the noise shrinks towards the polytopic model's own one-step error and then
+    levels off; what a larger noise buys below that level, it cannot see: the adaptive filters' honest uncertainty
+    in p.  With one held-out node (a 3 x 3 grid) the scale stays 1: on ``cylinder-2p`` that node, at the grid's
+    centre, scores 0.03 best, while at the test points inside the cells every scale below 1 lowers the filters'
+    gain on rROM-KF and the coverage of Re.  The scale is stored in ``fit_info["process_noise_scale"]``, where
+    :func:`dualest.pipeline.filter_params` reads it.
     """
     poly = models.polytopic
     info = dict(poly.fit_info or {})
@@ -94,16 +108,24 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     ys_folds = np.stack([ys[j] for j in held])
     kf = dataclasses.replace(rrom_kf(), id="known-p-kf")  # the KF on given operators, all folds in one batch
     scores = {a: {} for a in powers}
+    choose_scale = process_noise is not None and process_noise.chosen
+    Q0 = ad.Q / (process_noise_scale(models, process_noise) if process_noise is not None else 1.0)  # scale 1
+
+    def fold_operators(a, lam):
+        A = [fit_joint_operators([xs[j] for j in keeps[i]], params[keeps[i]], degree, float(lam),
+                                 at=[nodes.values[i]], power=a)[0][0] for i in folds]
+        return np.stack([A[k] for k in fold_of])
+
+    def errors(A, Q):  # each held-out trajectory's second-half relative MSE (inf where the filter diverged)
+        kp = KFParams(A, Q, ad.H, ad.R, ad.m0, ad.P0, params[held])
+        with np.errstate(all="ignore"):
+            e = np.sum((x_true - eng.run(kf, kp, ys_folds, engine=engine).x) ** 2, axis=-1) / zz
+            e = e[:, e.shape[1] // 2 :].mean(axis=1)
+        return np.where(np.isfinite(e), e, np.inf)
 
     def score(lam):  # every power at one ridge; the ridge's score is its best over the powers
         for a in powers:
-            A = [fit_joint_operators([xs[j] for j in keeps[i]], params[keeps[i]], degree, float(lam),
-                                     at=[nodes.values[i]], power=a)[0][0] for i in folds]
-            kp = KFParams(np.stack([A[k] for k in fold_of]), ad.Q, ad.H, ad.R, ad.m0, ad.P0, params[held])
-            with np.errstate(all="ignore"):
-                e = np.sum((x_true - eng.run(kf, kp, ys_folds, engine=engine).x) ** 2, axis=-1) / zz
-                s = float(e[:, e.shape[1] // 2 :].mean())
-            scores[a][float(lam)] = s if np.isfinite(s) else float("inf")  # the filter diverged
+            scores[a][float(lam)] = float(np.mean(errors(fold_operators(a, lam), ad.Q)))
         return min(scores[a][float(lam)] for a in powers)
 
     profile = {float(lam): score(lam) for lam in ridge_grid}
@@ -118,9 +140,36 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
         # the end 1 is p itself, what a system near-linear in p picks (a warning there would fire on most)
         verdicts.append(assess("parameter coordinate power (leave-one-out filter error)", by_power, best_a,
                                warn_edge=False))
+    scale_info = {}
+    if choose_scale:
+        A_best = fold_operators(best_a, best)
+        per_scale = {}
+
+        def scale_score(c):
+            per_scale[float(c)] = errors(A_best, float(c) * Q0)
+            return float(np.mean(per_scale[float(c)]))
+
+        given = process_noise.scale.grid
+        by_scale, verdict = search_geometric("process-noise scale (leave-one-out filter error)",
+                                             process_noise.scale.candidates(PROCESS_NOISE_SCALES), scale_score,
+                                             explicit=bool(given) and tuple(given) != PROCESS_NOISE_SCALES)
+        verdicts.append(verdict)
+        by_node = {c: np.array([e[np.asarray(fold_of) == k].mean() for k in range(len(folds))])
+                   for c, e in per_scale.items()}
+        picked = within_one_se(by_node)
+        if picked is None:
+            chosen, detail = 1.0, ("one held-out node cannot show that a scale holds across p: 1 kept"
+                                   if len(folds) < 2 else "the known-p filter diverged at every scale tried: 1 kept")
+        else:
+            chosen, lowest = picked
+            detail = (f"{chosen:.3g}, the largest within one standard error of the best, {lowest:.3g}, over the "
+                      f"{len(folds)} held-out nodes" if chosen != lowest else "")
+        if detail:
+            verdicts.append(Assessment(chosen, None, 0.0, f"process-noise scale (leave-one-out filter error): {detail}"))
+        scale_info = {"process_noise_scale": chosen, "loo_filter_error_by_scale": by_scale}
     ops, new_info = fit_joint_operators(xs, params, degree, best, power=best_a)
     new_info = {"local_fit": "joint", **new_info, "ridge_criterion": "loo-filter", "loo_filter_error": scores[best_a],
-                "loo_one_step_ridge": info.get("ridge"), "selection_notes": issue(verdicts)}
+                "loo_one_step_ridge": info.get("ridge"), **scale_info, "selection_notes": issue(verdicts)}
     if len(powers) > 1:
         new_info |= {"power_criterion": "loo-filter",
                      "loo_filter_error_by_power": {f"{a:g}": min(scores[a].values()) for a in powers}}

@@ -8,9 +8,9 @@ filters are tuned (:class:`Tuning`).  Two presets name the recipes that matter:
   ``U x`` reconstruction, the one-step parameter observation of the mKF;
 * ``recommended`` — the package's best recipe (what the cylinder study uses; rationale in
   ``docs/design.md``): one joint least-squares fit of ``A(p)`` with piecewise-linear weights, its
-  ridge and parameter coordinate chosen by the leave-one-parameter-out error of the known-p Kalman
-  filter, the training mean as state prior, a lifted reconstruction chosen by leave-one-out, and the
-  mKF's recurrent sensitivity.  For a p that may change while the system runs, :func:`changing` is
+  ridge, parameter coordinate and the polytopic filters' process-noise scale chosen by the
+  leave-one-parameter-out error of the known-p Kalman filter, the training mean as state prior, a
+  lifted reconstruction chosen by leave-one-out, and the mKF's recurrent sensitivity.  For a p that may change while the system runs, :func:`changing` is
   it with ``ParameterModel(changes=True)``.
 
 Every part is a frozen dataclass; a setting that is chosen from the training data is a
@@ -63,22 +63,45 @@ class StatePrior:
         _positive("StatePrior", "cov_scale", self.cov_scale)
 
 
+PROCESS_NOISE_SCALES = (3.0, 1.0, 0.3, 0.1, 0.03, 0.01)
+"""The scales of the polytopic filters' process noise tried by ``ProcessNoise(scale=LeaveOneOut(...))`` (extended
+geometrically beyond an edge where the criterion still falls there)."""
+
+
 @dataclass(frozen=True)
 class ProcessNoise:
-    """``Q = scale * C``, ``C`` a covariance of one-step residuals in the reduced coordinates.
+    """The process noise: ``Q = scale * C`` for the filters on the polytopic model at p (the jKF, the mKF and the
+    known-p KF), ``Q = C`` for rROM-KF and the multiple-model bank (their models sit at fixed values of p: one for
+    all, or the nodes), ``C`` a covariance of one-step residuals in the reduced coordinates.
 
-    ``source``: ``"robust"`` (the robust ROM's residuals on all training data, the same ``Q`` for
+    ``source``: ``"robust"`` (the robust ROM's residuals on all training data, the same ``C`` for
     every estimator), ``"own"`` (each model's own residuals: the polytopic model's node operators on
     their own trajectories) or ``"leave-one-out"`` (for the polytopic filters, the residuals of the
     model fitted without each interior training trajectory; :func:`dualest.rom.leave_one_out_residual_cov`).
+    ``scale``: a number, or ``LeaveOneOut(grid, "filter")`` to choose it by the known-p filter's
+    leave-one-node-out error (:func:`dualest.selection.refit_by_filter`; the default grid
+    :data:`PROCESS_NOISE_SCALES`).  The robust ROM's residuals are those of one operator for every p, larger than
+    the polytopic model's error wherever it is better than that: on Burgers the adaptive filters' error falls
+    2.3x from scale 1 to 0.1, while rROM-KF needs all of its own (``docs/design.md``, "Process noise").
     """
 
     source: Literal["robust", "own", "leave-one-out"] = "robust"
-    scale: float = 1.0
+    scale: float | LeaveOneOut = 1.0
 
     def __post_init__(self):
         _one_of("ProcessNoise", "source", self.source, ("robust", "own", "leave-one-out"))
-        _positive("ProcessNoise", "scale", self.scale)
+        if isinstance(self.scale, LeaveOneOut):
+            if self.scale.criterion != "filter":
+                raise ConfigError("ProcessNoise.scale is chosen by the known-p filter's leave-one-out error: "
+                                  f"LeaveOneOut(criterion='filter'), got criterion {self.scale.criterion!r}")
+            for v in self.scale.candidates(PROCESS_NOISE_SCALES):
+                _positive("ProcessNoise", "scale's grid value", v)
+        else:
+            _positive("ProcessNoise", "scale", self.scale)
+
+    @property
+    def chosen(self) -> bool:
+        return isinstance(self.scale, LeaveOneOut)
 
 
 @dataclass(frozen=True)
@@ -238,6 +261,13 @@ class Recipe:
     rom: RomChoice = field(default_factory=RomChoice)
     tuning: Tuning = field(default_factory=Tuning)
 
+    def __post_init__(self):
+        if not isinstance(self.rom, RomChoice) or not isinstance(self.tuning, Tuning):
+            raise ConfigError(f"Recipe takes a RomChoice and a Tuning, got {self.rom!r}, {self.tuning!r}")
+        if self.tuning.process_noise.chosen and not self.rom.ridge_by_filter:
+            raise ConfigError("ProcessNoise.scale is chosen with the ridge by the known-p filter's leave-one-out error: "
+                              "it needs RomChoice(local_fit='joint', ridge=LeaveOneOut(criterion='filter'))")
+
     def estimators(self, weights, known_p: bool = True) -> tuple[EstimatorSpec, ...]:
         """:meth:`Tuning.estimators` of this recipe's tuning."""
         return self.tuning.estimators(weights, known_p)
@@ -264,12 +294,15 @@ class Recipe:
                 if isinstance(rom.get(k), dict):
                     rom[k] = _choice(rom[k])
             t = dict(d["tuning"])
+            pn = dict(t["process_noise"])
+            if isinstance(pn.get("scale"), dict):
+                pn["scale"] = _choice(pn["scale"])
             rec = dict(t["reconstruction"])
             for k in ("degree", "quadratic"):
                 if isinstance(rec.get(k), dict):
                     rec[k] = _choice(rec[k])
             tuning = Tuning(
-                state_prior=StatePrior(**t["state_prior"]), process_noise=ProcessNoise(**t["process_noise"]),
+                state_prior=StatePrior(**t["state_prior"]), process_noise=ProcessNoise(**pn),
                 parameter=ParameterModel(**t["parameter"]), sigma_points=MerweScaledSigmaPoints(**t["sigma_points"]),
                 mkf=MKFOptions(**t["mkf"]), reconstruction=Reconstruction(**rec),
             )
@@ -292,8 +325,9 @@ def recommended() -> Recipe:
     return Recipe(
         rom=RomChoice(weights=LinearInterpWeights(), local_fit="joint", degree=1,
                       ridge=LeaveOneOut(RIDGE_GRID, "filter"), coordinate=LeaveOneOut(POWER_GRID, "filter")),
-        tuning=Tuning(state_prior=StatePrior("training-mean"), mkf=MKFOptions(sensitivity="recurrent"),
-                      reconstruction=Reconstruction("lifted")),
+        tuning=Tuning(state_prior=StatePrior("training-mean"),
+                      process_noise=ProcessNoise(scale=LeaveOneOut(PROCESS_NOISE_SCALES, "filter")),
+                      mkf=MKFOptions(sensitivity="recurrent"), reconstruction=Reconstruction("lifted")),
     )
 
 

@@ -56,7 +56,7 @@ def params_for(spec: EstimatorSpec, fp: FilterParams, p_true=None):
     if spec.params == "robust":
         return fp.robust
     if spec.params == "adaptive":
-        return fp.adaptive
+        return fp.adaptive._replace(Q=fp.bank_Q) if spec.kind == "mmkf" and fp.bank_Q is not None else fp.adaptive
     if p_true is None:
         raise DataError(f"estimator {spec.id!r} runs at the true parameter: give p_true")
     return known_p_params(fp.adaptive, spec.weights, p_true)

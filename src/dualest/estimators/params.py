@@ -63,11 +63,14 @@ class FilterParams(NamedTuple):
     (the known-p KF's are :func:`known_p_params` of ``adaptive`` at the true p), and ``p_model_var``, the
     variance of the model's own error in p at each node ``adaptive.centers`` (``None``: not measured;
     :meth:`dualest.identifiability.Identifiability.model_error_var`), which every estimate of p reports on
-    top of its filter's variance (:func:`with_model_error`)."""
+    top of its filter's variance (:func:`with_model_error`); ``bank_Q``, the process noise of the multiple-model
+    bank (``None``: ``adaptive.Q``): the residual covariance unscaled, as rROM-KF's, since the bank's models sit at
+    the nodes, not at p (:class:`dualest.tuning.ProcessNoise`)."""
 
     robust: KFParams
     adaptive: AdaptiveParams
     p_model_var: np.ndarray | None = None
+    bank_Q: np.ndarray | None = None
 
 
 def with_model_error(estimate: Estimate, centers, p_model_var, weights: WeightFunction | None = None) -> Estimate:

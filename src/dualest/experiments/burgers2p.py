@@ -243,7 +243,7 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         t0 = _time.perf_counter()
         one_step = models.polytopic.fit_info.get("ridge")
         models = selection.refit_by_filter(models, train, sensors, fp, study.noise_std, study.recipe.rom, study.seed,
-                                           engine=engine)
+                                           engine=engine, process_noise=study.recipe.tuning.process_noise)
         fp = pipeline.filter_params(models, train, sensors, study.noise_std, study.recipe.tuning)
         selections["ridge_by_filter_s"] = _time.perf_counter() - t0
         log(f"ridge by leave-one-out filter error: {models.polytopic.fit_info['ridge']:.3g} (one-step: "
@@ -376,6 +376,14 @@ def _ridge_text(fit: dict) -> str:
     return f"ridge {ridge:.3g}, fixed"
 
 
+def _noise_text(fit: dict) -> str:
+    """The polytopic filters' process-noise scale, for a summary."""
+    if "process_noise_scale" not in fit:
+        return "the recommended filters"
+    return (f"the recommended filters (their process noise the robust ROM's residual covariance x "
+            f"{fit['process_noise_scale']:.3g}, by the same error: dualest.tuning.ProcessNoise)")
+
+
 def _reconstruction_text(results: dict) -> str:
     """Which reconstruction the errors score, for a summary."""
     lifts = results.get("lift") or {}
@@ -416,8 +424,8 @@ def summary_markdown(study: Burgers2pStudy, results: dict) -> str:
              f"{len(np.unique(np.asarray(study.train_params)[:, 1]))} grid of both ({study.n_train_snapshots} "
              f"snapshots each), r = {study.rank}, {study.n_sensors} point sensors, noise std {study.noise_std}; "
              f"{study.n_initial_conditions} initial conditions x {study.n_steps} steps per test point. Model: "
-             f"multilinear weights, bilinear joint fit ({_ridge_text(results['rom']['polytopic_fit'])}), the "
-             f"recommended filters, {_reconstruction_text(results)}; {results['environment'].get('engine', '')} engine. Estimates "
+             f"multilinear weights, bilinear joint fit ({_ridge_text(results['rom']['polytopic_fit'])}), "
+             f"{_noise_text(results['rom']['polytopic_fit'])}, {_reconstruction_text(results)}; {results['environment'].get('engine', '')} engine. Estimates "
              "start at the grid's centre." + _model_error_text(results, study.param_names), "",
              f"Targets: each component's final error <= {study.expected_max_param_error:g} of its range (worst "
              f"initial condition), relative MSE (second half) >= {study.expected_min_error_ratio:g}x below rROM-KF "

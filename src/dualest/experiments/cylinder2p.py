@@ -37,11 +37,12 @@ from typing import ClassVar
 import numpy as np
 
 from ..errors import ConfigError
+from ..choice import LeaveOneOut
 from ..rom.joint import training_nodes
 from ..systems import cylinder as fom
 from ..tuning import Recipe, for_vector
 from ..study.report import claim_ok
-from .burgers2p import _model_error_text, _reconstruction_text, check_grid, run_vector_study, vector_recommended
+from .burgers2p import _model_error_text, _noise_text, _reconstruction_text, check_grid, run_vector_study, vector_recommended
 from .cylinder import CylinderStudy, fom_markdown, fom_rows, load_or_generate, sensor_xy, sensors_for, split
 
 #: The joint fit's ridge: the value both the known-Re filter error and the one-step error choose by leave-one-Re-out
@@ -64,9 +65,15 @@ TEST_POINTS = ((70.0, 0.125), (90.0, 0.375))
 ALPHA_GRID_2 = (0.0, 0.5)
 
 
+def _ridge_chosen(recipe: Recipe) -> bool:
+    r = recipe.rom.ridge
+    return isinstance(r, LeaveOneOut) and len(r.candidates((None, None))) > 1
+
+
 def with_ridge(recipe: Recipe, ridge: float) -> Recipe:
-    """``recipe`` with the joint fit's ridge fixed to ``ridge``."""
-    return replace(recipe, rom=replace(recipe.rom, ridge=float(ridge)))
+    """``recipe`` with the joint fit's ridge fixed to ``ridge``: the known-p filter's leave-one-node-out error then
+    scores that ridge alone, and chooses what else the recipe leaves to it (the process noise's scale)."""
+    return replace(recipe, rom=replace(recipe.rom, ridge=LeaveOneOut((float(ridge),), "filter")))
 
 
 @dataclass(frozen=True)
@@ -236,7 +243,7 @@ def summary_markdown(study: Cylinder2pStudy, results: dict, data) -> str:
              + (" (greedy Bayesian D-optimal design on the training POD coefficients)" if isinstance(study.sensor_points, str) else "")
              + f" measuring both components, noise std {study.noise_std}; {study.n_initial_conditions} initial "
              "conditions (phases of the shedding cycle) per test point. Model: multilinear weights, bilinear joint fit "
-             f"(ridge {fit.get('ridge', float('nan')):.3g}, {'by leave-one-out' if 'loo_one_step_error' in fit or 'ridge_criterion' in fit else 'fixed: the one-parameter study choice on its six Re nodes; on this grid both leave-one-out criteria choose a far larger one, with which the targets are missed by more: RIDGE in dualest.experiments.cylinder2p'}), the recommended filters, "
+             f"(ridge {fit.get('ridge', float('nan')):.3g}, {'by leave-one-out' if _ridge_chosen(study.recipe) else 'fixed: the one-parameter study choice on its six Re nodes; on this grid both leave-one-out criteria choose a far larger one, with which the targets are missed by more: RIDGE in dualest.experiments.cylinder2p'}), {_noise_text(fit)}, "
              f"{_reconstruction_text(results)}; {results['environment'].get('engine', '')} engine. Estimates start at the grid's "
              "centre." + _model_error_text(results, study.param_names), "",
              f"Targets: final |Re_hat - Re| <= {study.re_tol:g} and |alpha_hat - alpha| <= {study.alpha_tol:g} of "
