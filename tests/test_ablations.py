@@ -55,7 +55,8 @@ CYLINDER_CHANGES = {
     "late-windows": _LATE,
     "later-windows": {"train_start": 20},
     "late-windows-log-re-one-step-ridge": _LATE | _LINEAR_RE | {"recipe.rom.weights.power": 0.0,
-                                                                "recipe.rom.ridge.criterion": "one-step"},
+                                                                "recipe.rom.ridge.criterion": "one-step",
+                                                                "recipe.tuning.process_noise.scale": 1.0},
     "late-windows-linear-re": _LATE | _LINEAR_RE,
 }
 CYLINDER_PRESET = {"paper", "paper-leave-one-out-q"}  # the paper's recipe: checked against the preset

@@ -136,8 +136,9 @@ def test_dense_study_meets_its_targets_off_the_midpoints_and_shows_the_paper_bia
     r = json.loads((out / "results.json").read_text())
     assert r["study"] == "burgers-dense-quick" and r["config"]["recipe"]["rom"]["local_fit"] == "joint"
     got = {(c["estimator"], c["p"]): c for c in r["claims"]}
-    frozen = {("jkf", 0.15): 1.0325, ("mkf", 0.15): 1.0096, ("jkf", 0.45): 1.0420, ("mkf", 0.45): 1.0212,
-              ("jkf", 0.85): 1.0043, ("mkf", 0.85): 0.9981}  # error / known-p KF's (seed 0, compiled engine)
+    frozen = {("jkf", 0.15): 1.0890, ("mkf", 0.15): 1.0895, ("jkf", 0.45): 1.1953, ("mkf", 0.45): 0.9472,
+              ("jkf", 0.85): 1.0124, ("mkf", 0.85): 1.1464}  # error / known-p KF's (seed 0, compiled engine)
+    assert r["rom"]["polytopic_fit"]["process_noise_scale"] == 0.1  # the known-p filter's choice on its 4 nodes
     assert set(got) == set(frozen)
     for key, v in frozen.items():
         assert got[key]["rel_mse_ratio_vs_known_p"] == pytest.approx(v, abs=2e-4), key

@@ -82,14 +82,15 @@ def test_the_scale_is_where_the_held_out_filter_error_says_the_true_noise_is(dth
     np.testing.assert_allclose(eng.params_for(rrom_kf(), fp).Q, C, rtol=1e-12)
 
 
-def test_with_one_held_out_node_the_scale_stays_1():
-    """Three training values: one interior node, whose trajectories share its model error; nothing shows that a
-    scale chosen there holds elsewhere in the range."""
-    *_, refit, _, _ = _case(0.03, PARAMS[:6])
+@pytest.mark.parametrize("n_values", [3, 4])
+def test_with_fewer_than_three_held_out_nodes_the_scale_stays_1(n_values):
+    """Three or four training values: one or two interior nodes, whose trajectories share each node's model error;
+    their errors' spread cannot show that a scale chosen there holds elsewhere in the range."""
+    *_, refit, _, _ = _case(0.03, PARAMS[: 2 * n_values])
     info = refit.polytopic.fit_info
     assert min(info["loo_filter_error_by_scale"], key=info["loo_filter_error_by_scale"].get) < 1.0
     assert info["process_noise_scale"] == 1.0
-    assert any("one held-out node" in n for n in info["selection_notes"])
+    assert any(f"{n_values - 2} held-out node" in n and "1 kept" in n for n in info["selection_notes"])
 
 
 def test_within_one_se_takes_the_largest_candidate_not_told_apart_from_the_best():

@@ -14,8 +14,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from .choice import (Assessment, LeaveOneOut, assess, assess_extended, extend_geometric, issue, search_geometric,
-                     within_one_se)
+from .choice import Assessment, LeaveOneOut, assess, assess_extended, extend_geometric, issue, within_one_se
 from .data import TrajectorySet
 from .errors import ConfigError, DataError
 from .estimators import engine as eng
@@ -31,6 +30,13 @@ from .rom.lift import LIFT_DEGREES
 from .rom.models import _residual_cov
 from .sensors import PointSensors, noisy_measurements
 from .tuning import PROCESS_NOISE_SCALES, ProcessNoise, Reconstruction, RomChoice
+
+
+MIN_SCALE_NODES = 3
+"""Held-out nodes the process noise's scale is chosen over, at least (fewer keep 1).  The one-standard-error rule
+needs the spread of the nodes' errors to judge a difference by: one node has none, two give it one degree of
+freedom.  On a 3 x 3 grid's one node (``cylinder-2p``, its centre) the criterion's best is 0.03, with which every
+test point inside the cells did worse than at 1 (``docs/design.md``)."""
 
 
 def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
@@ -61,9 +67,9 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     node (the trajectories of one node share its model error: the node is what a choice must hold across).  The
     known-p filter's error falls as the noise shrinks towards the polytopic model's own one-step error and then
     levels off; what a larger noise buys below that level, it cannot see: the adaptive filters' honest uncertainty
-    in p.  With one held-out node (a 3 x 3 grid) the scale stays 1: on ``cylinder-2p`` that node, at the grid's
-    centre, scores 0.03 best, while at the test points inside the cells every scale below 1 lowers the filters'
-    gain on rROM-KF and the coverage of Re.  The scale is stored in ``fit_info["process_noise_scale"]``, where
+    in p.  With fewer than :data:`MIN_SCALE_NODES` held-out nodes the scale stays 1: on ``cylinder-2p`` the one
+    node, at the grid's centre, scores 0.03 best, while at the test points inside the cells every scale below 1
+    lowers the filters' gain on rROM-KF and the coverage of Re.  The scale is stored in ``fit_info["process_noise_scale"]``, where
     :func:`dualest.pipeline.filter_params` reads it.
     """
     poly = models.polytopic
@@ -149,17 +155,17 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
             per_scale[float(c)] = errors(A_best, float(c) * Q0)
             return float(np.mean(per_scale[float(c)]))
 
-        given = process_noise.scale.grid
-        by_scale, verdict = search_geometric("process-noise scale (leave-one-out filter error)",
-                                             process_noise.scale.candidates(PROCESS_NOISE_SCALES), scale_score,
-                                             explicit=bool(given) and tuple(given) != PROCESS_NOISE_SCALES)
-        verdicts.append(verdict)
+        # not extended beyond the grid: below its end the adaptive filters pay for a p they do not know (tuning)
+        by_scale = {float(c): scale_score(c) for c in process_noise.scale.candidates(PROCESS_NOISE_SCALES)}
+        verdicts.append(assess("process-noise scale (leave-one-out filter error)", by_scale, warn_edge=False))
         by_node = {c: np.array([e[np.asarray(fold_of) == k].mean() for k in range(len(folds))])
                    for c, e in per_scale.items()}
-        picked = within_one_se(by_node)
+        picked = within_one_se(by_node) if len(folds) >= MIN_SCALE_NODES else None
         if picked is None:
-            chosen, detail = 1.0, ("one held-out node cannot show that a scale holds across p: 1 kept"
-                                   if len(folds) < 2 else "the known-p filter diverged at every scale tried: 1 kept")
+            chosen, detail = 1.0, (f"{len(folds)} held-out node{'s' if len(folds) > 1 else ''} cannot show that a "
+                                   f"scale holds across p (it needs {MIN_SCALE_NODES}): 1 kept"
+                                   if len(folds) < MIN_SCALE_NODES
+                                   else "the known-p filter diverged at every scale tried: 1 kept")
         else:
             chosen, lowest = picked
             detail = (f"{chosen:.3g}, the largest within one standard error of the best, {lowest:.3g}, over the "

@@ -444,10 +444,14 @@ def _zero_prior(s: CylinderStudy) -> CylinderStudy:
 
 
 def _one_step_ridge(s: CylinderStudy) -> CylinderStudy:
+    """The ridge by the one-step error; the process noise's scale, which the known-Re filter chooses with the
+    ridge, fixed to 1 (the value it chooses on this study)."""
     from ..choice import LeaveOneOut
     from ..rom import RIDGE_GRID
 
-    return set_rom(s, ridge=LeaveOneOut(RIDGE_GRID, "one-step"))
+    tuning = replace(s.recipe.tuning, process_noise=replace(s.recipe.tuning.process_noise, scale=1.0))
+    rom = replace(s.recipe.rom, ridge=LeaveOneOut(RIDGE_GRID, "one-step"))
+    return replace(s, recipe=replace(s.recipe, rom=rom, tuning=tuning))
 
 
 def _leave_one_out_q(s: CylinderStudy) -> CylinderStudy:
