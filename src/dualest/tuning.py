@@ -63,11 +63,14 @@ class StatePrior:
         _positive("StatePrior", "cov_scale", self.cov_scale)
 
 
-PROCESS_NOISE_SCALES = (3.0, 1.0, 0.3, 0.1)
+PROCESS_NOISE_SCALES = (1.0, 0.3, 0.1)
 """The scales of the polytopic filters' process noise tried by ``ProcessNoise(scale=LeaveOneOut(...))``, not
-extended beyond.  The known-p filter's error, which chooses among them, keeps falling below 0.1 on Burgers (to
-0.01), but the adaptive filters pay for the p they do not know more there: on the quick ``burgers-dense`` the mKF's
-error at p = 0.85 is 1.15x the known-p KF's at 0.1, 1.8x at 0.03 and 3.1x at 0.01 (``docs/design.md``)."""
+extended beyond.  Above 1: the robust ROM's residuals bound the polytopic model's one-step error on the training
+data (the joint fit holds the robust operator as its special case), so more noise than them is not what the model
+lacks; on a grid up to 3 the cylinder's variant linear in Re chose 3 and its jKF did worse at every test Re.  Below
+0.1: the known-p filter's error, which chooses, keeps falling on Burgers (to 0.01), but the adaptive filters pay
+more for the p they do not know: on the quick ``burgers-dense`` the mKF's error at p = 0.85 is 1.15x the known-p
+KF's at 0.1, 1.8x at 0.03 and 3.1x at 0.01 (``docs/design.md``)."""
 
 
 @dataclass(frozen=True)
@@ -82,7 +85,7 @@ class ProcessNoise:
     model fitted without each interior training trajectory; :func:`dualest.rom.leave_one_out_residual_cov`).
     ``scale``: a number, or ``LeaveOneOut(grid, "filter")`` to choose it by the known-p filter's
     leave-one-node-out error (:func:`dualest.selection.refit_by_filter`; the default grid
-    :data:`PROCESS_NOISE_SCALES`, 3 to 0.1).  The robust ROM's residuals are those of one operator for every p, larger than
+    :data:`PROCESS_NOISE_SCALES`, 1 to 0.1).  The robust ROM's residuals are those of one operator for every p, larger than
     the polytopic model's error wherever it is better than that: on Burgers the adaptive filters' error falls
     2.3x from scale 1 to 0.1, while rROM-KF needs all of its own (``docs/design.md``, "Process noise").
     """
