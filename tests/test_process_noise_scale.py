@@ -117,3 +117,22 @@ def test_a_chosen_scale_needs_the_filter_chosen_ridge_and_a_filter_criterion():
     rec = recommended()
     assert rec.tuning.process_noise.chosen and not paper().tuning.process_noise.chosen
     assert Recipe.from_dict(rec.to_dict()) == rec
+
+
+def test_a_saved_model_keeps_the_scale_and_the_banks_unscaled_noise(tmp_path):
+    from dualest.model import fit, load
+
+    train, *_ = _case(0.03)
+    model = fit(train, R, PointSensors((1, 7, 19, 33), N), 0.05, "recommended")
+    fp = model.params
+    scale = model.models.polytopic.fit_info["process_noise_scale"]
+    assert scale < 1.0
+    np.testing.assert_allclose(fp.adaptive.Q, scale * np.asarray(fp.bank_Q), rtol=1e-12)
+    model.save(tmp_path / "m.h5")
+    again = load(tmp_path / "m.h5")
+    np.testing.assert_array_equal(again.params.bank_Q, fp.bank_Q)
+    np.testing.assert_array_equal(again.params.adaptive.Q, fp.adaptive.Q)
+    assert again.models.polytopic.fit_info["process_noise_scale"] == scale
+    ys = again.sensors.observe(train.snapshots[4:6, :100])
+    a, b = again.run(ys, ["mmkf"]), model.run(ys, ["mmkf"])
+    np.testing.assert_allclose(a["mmkf"].x, b["mmkf"].x, atol=1e-12)
