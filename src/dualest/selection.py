@@ -149,17 +149,13 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
     scale_info = {}
     if choose_scale:
         A_best = fold_operators(best_a, best)
-        per_scale = {}
-
-        def scale_score(c):
-            per_scale[float(c)] = errors(A_best, float(c) * Q0)
-            return float(np.mean(per_scale[float(c)]))
-
         # not extended beyond the grid: below its end the adaptive filters pay for a p they do not know (tuning)
-        by_scale = {float(c): scale_score(c) for c in process_noise.scale.candidates(PROCESS_NOISE_SCALES)}
+        per_scale = {float(c): errors(A_best, float(c) * Q0)
+                     for c in process_noise.scale.candidates(PROCESS_NOISE_SCALES)}
+        by_scale = {c: float(np.mean(e)) for c, e in per_scale.items()}
         verdicts.append(assess("process-noise scale (leave-one-out filter error)", by_scale, warn_edge=False))
-        by_node = {c: np.array([e[np.asarray(fold_of) == k].mean() for k in range(len(folds))])
-                   for c, e in per_scale.items()}
+        node_of = np.asarray(fold_of)
+        by_node = {c: np.array([e[node_of == k].mean() for k in range(len(folds))]) for c, e in per_scale.items()}
         picked = within_one_se(by_node) if len(folds) >= MIN_SCALE_NODES else None
         if picked is None:
             chosen, detail = 1.0, (f"{len(folds)} held-out node{'s' if len(folds) > 1 else ''} cannot show that a "

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..choice import LeaveOneOut
-from ..rom.joint import training_nodes
+from ..rom.joint import RIDGE_GRID, training_nodes
 from ..systems import cylinder as fom
 from ..tuning import Recipe, for_vector
 from ..study.report import claim_ok
@@ -67,7 +67,7 @@ ALPHA_GRID_2 = (0.0, 0.5)
 
 def _ridge_chosen(recipe: Recipe) -> bool:
     r = recipe.rom.ridge
-    return isinstance(r, LeaveOneOut) and len(r.candidates((None, None))) > 1
+    return isinstance(r, LeaveOneOut) and len(r.candidates(RIDGE_GRID)) > 1
 
 
 def with_ridge(recipe: Recipe, ridge: float) -> Recipe:
