@@ -473,6 +473,19 @@ def cold_compile(kinds=("jkf", "mkf"), ds=(1, 2), log=print) -> dict:
     return out
 
 
+def _verdict(ratios: dict) -> str:
+    """The target's verdict per weight function, at as many nodes per component (4): the recommended preset's
+    multilinear weights (``linear``) and the paper's softmax."""
+    def part(wname):
+        r = {k.split(" | ")[0]: v["vs 4 nodes"] for k, v in ratios.items() if k.endswith(" | " + wname)}
+        ok = all(x <= 1.5 for x in r.values())
+        return ("met" if ok else "not met") + " (" + ", ".join(f"{k} {x:.2f}x" for k, x in r.items()) + ")"
+    return (f"Target with the recommended preset's weights (multilinear, which the vector studies run on; the filters "
+            f"with the paper's options as above): "
+            f"{part('linear')}. The paper preset's softmax weights: {part('softmax')}: every one of the 4 x 4 nodes "
+            "carries a weight, so the node terms are 4x those at d = 1 (below).")
+
+
 def render_vector(v: dict, date: str = "") -> str:
     """The RESULTS.md section of :func:`case_vector`."""
     c41, c161, c2 = v["cases"]
@@ -484,6 +497,8 @@ def render_vector(v: dict, date: str = "") -> str:
         "(damped rotations whose frequencies grow with the components, nodes evenly spaced in [0, 1] per component). "
         "All cases interleaved in one run; `median (min-max)` microseconds per step. The issue's target: d = 2 at "
         "most 1.5x d = 1.",
+        "",
+        _verdict(v["ratio_d2"]),
         "",
         f"| estimator | weights | {c41} | {c161} | {c2} | d = 2 / d = 1, 4 nodes | d = 2 / d = 1, 16 nodes |",
         "|---|---|---|---|---|---|---|",
