@@ -273,3 +273,28 @@ def run_background_command(name: str, out: Path, timeout: float = 900.0) -> dict
     after = results.read_text() if results.exists() else None
     return {"returncode": res.returncode, "stdout": res.stdout, "stderr": res.stderr, "out": out,
             "results_before": before, "results_after": after}
+
+
+def cli(*args, cwd=None) -> "subprocess.CompletedProcess":
+    """``dualest ARGS`` run in this process (``dualest.cli.main``), its stdout and stderr captured: for the tests of
+    the CLI's refusals, which would otherwise pay a new interpreter's imports (~4 s) per call.  The commands that do
+    the work, and the entry point itself, are run as real processes elsewhere (conftest's ``reproduce burgers
+    --quick``, test_cli_model's fit / estimate / evaluate).  An exception other than the CLI's own exit propagates."""
+    import contextlib
+    import io
+    import subprocess
+
+    from dualest.cli import main
+
+    out, err, here = io.StringIO(), io.StringIO(), os.getcwd()
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                code = main([str(a) for a in args])
+            except SystemExit as exc:  # argparse's refusals
+                code = exc.code if isinstance(exc.code, int) else 2
+    finally:
+        os.chdir(here)
+    return subprocess.CompletedProcess(["dualest", *map(str, args)], code, out.getvalue(), err.getvalue())

@@ -9,6 +9,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from _shared import cli
 
 from dualest.choice import LeaveOneOut
 from dualest.data import TrajectorySet
@@ -288,11 +289,11 @@ def test_cli_ablate_writes_the_file_and_refuses_to_overwrite_it(tmp_path, cache,
     text = out.read_text()
     assert "`dualest ablate burgers --quick --variants linear-weights,recurrent-mkf`" in text
     assert {row[0].strip("`") for row in _table(text)} == {BASELINE, "linear-weights", "recurrent-mkf"}
-    again = dualest(*args)
+    again = cli(*args)
     assert again.returncode == 2 and "already exists" in again.stderr and "Traceback" not in again.stderr
     assert len(again.stderr.strip().splitlines()) == 1 and out.read_text() == text
-    bad = dualest("ablate", "burgers", "--quick", "--variants", "nope", "--out", str(tmp_path / "x.md"))
+    bad = cli("ablate", "burgers", "--quick", "--variants", "nope", "--out", str(tmp_path / "x.md"))
     assert bad.returncode == 2 and "unknown variant 'nope'" in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "x.md").exists()
-    bad = dualest("ablate", "heat")
+    bad = cli("ablate", "heat")
     assert bad.returncode == 2 and "unknown study 'heat'" in bad.stderr

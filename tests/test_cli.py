@@ -6,6 +6,7 @@ import subprocess
 import sys
 
 import pytest
+from _shared import cli
 
 
 def dualest(*args, env=None, timeout=600):
@@ -78,7 +79,7 @@ def test_quick_study_reproduces_its_frozen_numbers(quick_run):
 
 def test_rerun_uses_the_cache_and_refuses_to_overwrite(quick_run):
     base, out, cache = quick_run
-    again = dualest("reproduce", "burgers", "--quick", "--out", str(out), "--cache-dir", str(cache))
+    again = cli("reproduce", "burgers", "--quick", "--out", str(out), "--cache-dir", str(cache))
     assert again.returncode == 2
     assert "already holds results" in again.stderr and "Traceback" not in again.stderr
     out2 = base / "out2"
@@ -92,7 +93,7 @@ def test_rerun_uses_the_cache_and_refuses_to_overwrite(quick_run):
 
 def test_bad_arguments_give_one_line():
     for args in (["reproduce", "nosuchstudy"], ["frobnicate"], ["reproduce"]):
-        res = dualest(*args)
+        res = cli(*args)
         assert res.returncode == 2
         lines = [l for l in res.stderr.splitlines() if l.strip()]
         assert len(lines) == 1 and "error" in lines[0] and "Traceback" not in res.stderr, res.stderr
@@ -113,12 +114,12 @@ def test_preset_and_engine_are_chosen_and_recorded(tmp_path, quick_run):
     assert r["config"]["recipe"]["rom"]["local_fit"] == "joint"
     assert r["config"]["recipe"]["tuning"]["mkf"]["sensitivity"] == "recurrent"
     assert r["rom"]["polytopic_fit"]["ridge_criterion"] == "loo-filter"
-    bad = dualest("reproduce", "burgers", "--quick", "--preset", "best")
+    bad = cli("reproduce", "burgers", "--quick", "--preset", "best")
     assert bad.returncode == 2 and "invalid choice" in bad.stderr
 
 
 def test_list():
-    res = dualest("list")
+    res = cli("list")
     assert res.returncode == 0 and "burgers" in res.stdout
 
 

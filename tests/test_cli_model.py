@@ -9,6 +9,7 @@ import sys
 import numpy as np
 import pytest
 import xarray as xr
+from _shared import cli
 
 
 def dualest(*args, cwd=None):
@@ -88,7 +89,7 @@ def test_fit_mistakes_are_one_line(files, tmp_path, args, message):
     args = [str(d / "points.csv") if a == "POINTS" else a for a in args]
     if "--param" not in args:
         args += ["--param", "speed"]
-    res = dualest("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", *args)
+    res = cli("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", *args)
     assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr
     assert not (tmp_path / "m.h5").exists()
 
@@ -97,7 +98,7 @@ def test_fit_refuses_a_sensor_point_outside_the_grid(files, tmp_path):
     """Once, not in every case above (it is the same command in each)."""
     d, _ = files
     (tmp_path / "far.csv").write_text("x,y\n99.0,0.0\n")
-    res = dualest("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", "--param", "speed",
+    res = cli("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--noise-std", "0.01", "--param", "speed",
                   "--sensors", str(tmp_path / "far.csv"))
     assert res.returncode == 2 and "outside the grid" in res.stderr
 
@@ -107,7 +108,7 @@ def test_estimate_mistakes_are_one_line(files, tmp_path):
     xr.Dataset({"z": (("time", "sensor"), np.zeros((5, 3)))}).to_netcdf(tmp_path / "noy.nc", engine="h5netcdf")
     xr.Dataset({"y": (("time", "sensor"), np.zeros((5, 4)))}).to_netcdf(tmp_path / "four.nc", engine="h5netcdf")
     for f, message in (("noy.nc", "no variable 'y'"), ("four.nc", "4 sensors, the model has 3")):
-        res = dualest("estimate", str(d / "model.h5"), str(tmp_path / f), "-o", str(tmp_path / "e.nc"))
+        res = cli("estimate", str(d / "model.h5"), str(tmp_path / f), "-o", str(tmp_path / "e.nc"))
         assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr
-    res = dualest("info", str(tmp_path / "four.nc"))
+    res = cli("info", str(tmp_path / "four.nc"))
     assert res.returncode == 2 and "model file" in res.stderr
