@@ -279,10 +279,10 @@ def test_online_steps_report_the_model_error_per_component_as_the_batch_run():
         np.testing.assert_allclose(e.p_var, batch.p_var[0, k], rtol=1e-9, atol=1e-14)
 
 
-def test_scattered_nodes_get_barycentric_weights_through_the_model_file_and_both_engines(tmp_path):
+def test_scattered_nodes_get_barycentric_weights_through_the_model_file(tmp_path):
     """Training nodes that are not a tensor grid: the recommended fit takes barycentric weights (multilinear ones
-    are defined on a grid only) instead of refusing, the model file keeps the triangulation, and both engines
-    give the same estimates."""
+    are defined on a grid only) instead of refusing, and the model file keeps the triangulation: the loaded model
+    gives the fitted one's estimates (the engines' agreement on barycentric weights: test_numba_barycentric.py)."""
     from dualest.model import fit, load
     from dualest.rom import BarycentricWeights
 
@@ -315,7 +315,8 @@ def test_scattered_nodes_get_barycentric_weights_through_the_model_file_and_both
 
     c = np.asarray(again.models.polytopic.params, dtype=float)  # the nodes in the model's order
     np.testing.assert_allclose(model_error_at(pts, c, var, None), model_error_at(pts, c, var, w), atol=1e-12)
-    fast, ref = again.run(ys, engine="numba"), again.run(ys, engine="jax")
+    loaded, fitted = again.run(ys), model.run(ys)
     for k in ("jkf", "mkf"):
-        np.testing.assert_allclose(fast[k].p, ref[k].p, atol=1e-8)
-        np.testing.assert_allclose(fast[k].x, ref[k].x, atol=1e-8)
+        assert np.abs(np.asarray(loaded[k].p) - np.asarray(fitted[k].p)).max() < 1e-12
+        assert np.abs(np.asarray(loaded[k].x) - np.asarray(fitted[k].x)).max() < 1e-12
+        assert np.all(np.isfinite(np.asarray(loaded[k].p)))
