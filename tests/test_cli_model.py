@@ -112,3 +112,36 @@ def test_estimate_mistakes_are_one_line(files, tmp_path):
         assert res.returncode == 2 and message in res.stderr and "Traceback" not in res.stderr, res.stderr
     res = cli("info", str(tmp_path / "four.nc"))
     assert res.returncode == 2 and "model file" in res.stderr
+
+
+def test_dims_of_other_names_are_given_with_dims(files, tmp_path):
+    """A file whose trajectory and time dimensions have other names: the refusal says how to name them on the
+    command line, ``--dims`` does, and a malformed ``--dims`` is one line."""
+    d, _ = files
+    ds = xr.open_dataset(d / "train.nc", engine="h5netcdf").rename(trajectory="run", time="t")
+    ds.to_netcdf(tmp_path / "renamed.nc", engine="h5netcdf")
+    args = ("fit", tmp_path / "renamed.nc", "-o", tmp_path / "m.h5", "--param", "speed", "--rank", "4",
+            "--sensors", "0,40,80", "--noise-std", "0.01", "--preset", "paper")
+    res = cli(*args)
+    assert res.returncode == 2 and "--dims trajectory=<dimension>,time=<dimension>" in res.stderr, res.stderr
+    for bad in ("run,t", "trajectory=run,times=t", "time="):
+        res = cli(*args, "--dims", bad)
+        assert res.returncode == 2 and "--dims takes trajectory=<dimension>,time=<dimension>" in res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1 and not (tmp_path / "m.h5").exists()
+    res = cli(*args, "--dims", "trajectory=run,time=t")
+    assert res.returncode == 0, res.stderr
+    assert json.loads(cli("info", tmp_path / "m.h5").stdout)["provenance"]["n_trajectories"] == 10
+
+
+def test_evaluate_warns_about_test_runs_outside_the_training_range(files, tmp_path):
+    d, test = files
+    x, y, t, _ = _field(1.0)
+    xr.Dataset({"u": (("trajectory", "time", "x", "y"), np.stack([_field(c, phase=0.5)[3] for c in (1.1, 2.0)]))},
+               coords={"speed": ("trajectory", [1.1, 2.0]), "time": t, "x": x, "y": y}
+               ).to_netcdf(tmp_path / "far.nc", engine="h5netcdf")
+    res = cli("evaluate", d / "model.h5", tmp_path / "far.nc", "--param", "speed", "--out", tmp_path / "ev",
+              "--no-figures")
+    assert res.returncode == 0, res.stderr
+    lines = [l for l in res.stderr.splitlines() if l.startswith("dualest: warning:")]
+    assert any("test runs [1] have p = [2.0], outside the model's training range [0.5, 1.5]" in l for l in lines), res.stderr
+    assert "UserWarning" not in res.stderr

@@ -358,3 +358,33 @@ def test_filter_criterion_picks_the_coordinate_the_system_is_affine_in():
         log_only = RomChoice(LinearInterpWeights(), "joint", ridge=LeaveOneOut((1e-8,), "filter"),
                              coordinate=LeaveOneOut((0.0,), "filter"))
         selection.refit_by_filter(m2, shifted, sensors, fp, 0.01, log_only)
+
+
+@pytest.mark.parametrize("size", [0.0, 1e-13], ids=["exactly singular", "singular to working precision"])
+def test_a_singular_joint_fit_is_reported_once_not_warned_per_solve(size):
+    """A reduced coordinate that never moves makes the normal equations singular: scipy warns on every solve (a
+    ridge search makes hundreds); the fit raises none of them and reports the final fit's conditioning instead
+    (``model.fit`` turns it into one SelectionWarning).  A well-posed fit has no such entry, and its operators are
+    those of the plain solve."""
+    import warnings
+
+    import scipy.linalg
+
+    rng = np.random.default_rng(3)
+    A_of_p, _, _ = _linear_in_p_system(rng)
+    good = []
+    for p in PARAMS:
+        x, xs = rng.standard_normal(6), []
+        for _ in range(60):
+            xs.append(x)
+            x = A_of_p(p) @ x
+        good.append(np.array(xs))
+    dead = [np.concatenate([x, size * rng.standard_normal((len(x), 1))], axis=1) for x in good]  # a 7th, ~0
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        _, info = fit_joint_operators(dead, PARAMS, 1, LeaveOneOut())
+        ops, ok = fit_joint_operators(good, PARAMS, 1, 1e-6)
+    assert not [w for w in caught if issubclass(w.category, scipy.linalg.LinAlgWarning)]
+    assert info["ill_conditioned"] is True
+    assert "ill_conditioned" not in ok
+    np.testing.assert_allclose(ops[2], A_of_p(PARAMS[2]), atol=1e-5)

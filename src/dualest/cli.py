@@ -21,6 +21,7 @@ import dataclasses
 import inspect
 import os
 import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -115,6 +116,7 @@ def _add_model_verbs(sub) -> None:
     fp.add_argument("--var", default=None, help="the data variable (default: the only one with trajectory and time dims)")
     fp.add_argument("--param", default="param", help="the parameter coordinate along trajectory (default: param); "
                     "several, comma-separated (e.g. nu,omega), for a parameter of several components")
+    fp.add_argument("--dims", default=None, help=_DIMS_HELP)
     fp.add_argument("--rank", type=int, default=10, help="POD rank (default 10)")
     fp.add_argument("--preset", choices=sorted(PRESETS), default="recommended",
                     help="'recommended' (the package's best, default), 'paper' (the paper's recipe exactly) or "
@@ -141,6 +143,7 @@ def _add_model_verbs(sub) -> None:
     vp.add_argument("--out", type=Path, required=True, help="output folder (results.json, summary.md, figures/)")
     vp.add_argument("--var", default=None)
     vp.add_argument("--param", default="param")
+    vp.add_argument("--dims", default=None, help=_DIMS_HELP)
     vp.add_argument("--seed", type=int, default=0, help="seed of the simulated sensor noise")
     vp.add_argument("--no-figures", action="store_true")
     vp.add_argument("--overwrite", action="store_true")
@@ -153,10 +156,37 @@ def _p_text(v) -> str:
     return f"{v:.4g}" if np.ndim(v) == 0 else "(" + ", ".join(f"{c:.4g}" for c in v) + ")"
 
 
+_DIMS_HELP = ("the names of your trajectory and time dimensions when they are not 'trajectory' and 'time', "
+              "e.g. trajectory=run,time=t")
+
+
+def _dims_arg(text: str | None) -> dict:
+    """``--dims trajectory=run,time=t``: the keyword arguments of :func:`dualest.data.read_dataset`."""
+    if not text:
+        return {}
+    out = {}
+    for item in text.split(","):
+        key, sep, value = (s.strip() for s in item.partition("="))
+        if not sep or key not in ("trajectory", "time") or not value:
+            raise ConfigError(f"--dims takes trajectory=<dimension>,time=<dimension> (either or both), got {text!r}")
+        out[key] = value
+    return out
+
+
 def _param_arg(text: str):
     """``--param``: one coordinate name, or a tuple of names for a parameter of several components."""
     names = tuple(n.strip() for n in text.split(","))
     return names[0] if len(names) == 1 else names
+
+
+def _report(caught) -> None:
+    """Warnings caught while a status line was up, after it is gone: the package's own (:class:`DualestWarning`) as
+    one line each, others as usual."""
+    for w in caught:
+        if issubclass(w.category, DualestWarning):
+            print(f"dualest: warning: {w.message}", file=sys.stderr)
+        else:
+            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
 
 def _fit(args) -> int:
@@ -166,8 +196,6 @@ def _fit(args) -> int:
     if args.output.exists() and not args.overwrite:
         raise OutputExistsError(f"{args.output} exists; pass --overwrite to replace it")
     data = _read_training(args)
-    import warnings
-
     from .data import check
 
     with warnings.catch_warnings(record=True) as caught:
@@ -181,11 +209,7 @@ def _fit(args) -> int:
         warnings.simplefilter("always", DualestWarning)
         model = fit(data, args.rank, None if design else sensors, args.noise_std, args.preset, seed=args.seed,
                     sensor_design=design, log=progress.log)
-    for w in caught:  # after the status line is gone: the package's own warnings as one line each, others as usual
-        if issubclass(w.category, DualestWarning):
-            print(f"dualest: warning: {w.message}", file=sys.stderr)
-        else:
-            warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+    _report(caught)
     model.save(args.output, provenance={"data": str(args.data), "data_sha256": _sha256(data.snapshots),
                                         "n_trajectories": data.n_traj, "params": data.params.tolist()})
     lo, hi = (np.round(np.asarray(v, dtype=float), 6).tolist() for v in model.models.polytopic.p_range)
@@ -200,7 +224,9 @@ def _read_training(args):
     from .data import read_dataset, read_openfoam_cases
 
     if args.data.suffix.lower() != ".csv":
-        return read_dataset(args.data, var=args.var, param=_param_arg(args.param))
+        return read_dataset(args.data, var=args.var, param=_param_arg(args.param), **_dims_arg(args.dims))
+    if args.dims:
+        raise ConfigError("--dims names a dataset file's dimensions; a CSV list of OpenFOAM cases has none")
     import csv
 
     if not args.data.exists():
@@ -298,11 +324,14 @@ def _evaluate(args) -> int:
     from .study.twin import evaluate_model
 
     model = load(args.model)
-    test = read_dataset(args.testdata, var=args.var, param=_param_arg(args.param))
+    test = read_dataset(args.testdata, var=args.var, param=_param_arg(args.param), **_dims_arg(args.dims))
     vector = model.models.polytopic.n_params is not None
-    with _Progress(f"evaluating {args.model} on {args.testdata}") as progress:
+    with _Progress(f"evaluating {args.model} on {args.testdata}") as progress, \
+            warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", DualestWarning)
         res = evaluate_model(model, test, args.out, seed=args.seed, overwrite=args.overwrite,
                              figures=not args.no_figures, log=progress.log)
+    _report(caught)
     print(f"{args.out / 'summary.md'}: {len(res['rows'])} rows")
     if vector:
         for name, b in res["by_estimator"].items():

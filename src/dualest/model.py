@@ -15,7 +15,7 @@ import numpy as np
 
 from . import model_io, pipeline, selection
 from .data import TrajectorySet
-from .errors import ConfigError, DataError, IdentifiabilityWarning
+from .errors import ConfigError, DataError, IdentifiabilityWarning, SelectionWarning
 from .estimators.engine import params_for
 from .estimators.params import Estimate, FilterParams
 from .estimators.spec import EstimatorSpec
@@ -213,6 +213,12 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
             f"power {models.polytopic.power:g}"
             + (f", process-noise scale {info['process_noise_scale']:.3g}" if "process_noise_scale" in info else "")
             + f" in {timings['ridge_by_filter_s']:.1f} s")
+    if models.polytopic.fit_info.get("ill_conditioned"):
+        warnings.warn(SelectionWarning(
+            f"the joint fit of A(p) is singular to working precision at the chosen ridge "
+            f"{models.polytopic.fit_info['ridge']:.2g}: the training runs do not determine how every one of the "
+            f"{rank} reduced coordinates moves with p (a smaller rank, or runs that excite more of the state, would "
+            "help)"), stacklevel=2)
     identifiability = None
     if vector:
         t0 = time.perf_counter()

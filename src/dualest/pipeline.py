@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .data import TrajectorySet
-from .errors import ConfigError, DataError, SelectionWarning
+from .errors import ConfigError, DataError, DualestWarning, SelectionWarning
 from .estimators import engine as eng
 from .estimators.engine import check_measurements  # noqa: F401  (part of the pipeline's API)
 from .estimators.params import AdaptiveParams, Estimate, FilterParams, KFParams, with_model_error
@@ -144,8 +144,8 @@ def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, en
         lo, hi = np.min(fp.adaptive.centers, axis=0), np.max(fp.adaptive.centers, axis=0)
         out = np.flatnonzero(np.any((p_true < lo) | (p_true > hi), axis=1))
         if out.size and any(s.params == "known-p" for s in specs):
-            warnings.warn(f"true p of sequences {out.tolist()} outside the training box: the known-p reference runs "
-                          "at the clipped value", stacklevel=2)
+            warnings.warn(DualestWarning(f"true p of sequences {out.tolist()} outside the training box: the known-p "
+                                         "reference runs at the clipped value"), stacklevel=2)
     elif p_true is not None:
         p_true = np.asarray(p_true, dtype=float)
         if p_true.shape == ys.shape[:2]:
@@ -163,8 +163,9 @@ def run(fp: FilterParams, ys, specs: Sequence[EstimatorSpec], *, p_true=None, en
         out = np.flatnonzero(np.any((whole < lo) | (whole > hi), axis=1))
         if out.size and any(s.params == "known-p" for s in specs):
             what = p_true[out].tolist() if series is None else "(t)"
-            warnings.warn(f"true p {what} (sequences {out.tolist()}) outside the training range "
-                          f"[{lo:g}, {hi:g}]: the known-p reference runs at the clipped value", stacklevel=2)
+            warnings.warn(DualestWarning(f"true p {what} (sequences {out.tolist()}) outside the training range "
+                                         f"[{lo:g}, {hi:g}]: the known-p reference runs at the clipped value"),
+                          stacklevel=2)
     ids = [s.id for s in specs]
     if len(set(ids)) != len(ids):
         raise ConfigError(f"estimator identifiers must be distinct, got {ids}")

@@ -304,7 +304,7 @@ class TrajectorySet:
             if dim not in da.dims:
                 raise DataError(
                     f"variable {name!r} has no {dim!r} dimension (its dimensions: {_dims_text(da)}); "
-                    f"name yours with {kw}=<dimension>"
+                    f"name yours with {kw}=<dimension> (on the command line: --dims {kw}=<dimension>)"
                 )
         space_dims = tuple(str(d) for d in da.dims if d not in (trajectory, time))
         if not space_dims:
@@ -582,7 +582,8 @@ def _pick_variable(ds, var, time, trajectory):
     if not found:
         raise DataError(
             f"no data variable has both a {trajectory!r} and a {time!r} dimension; data variables: {listing} "
-            f"(name the dimensions with trajectory=, time=, or rename them)"
+            f"(name yours with trajectory=<dimension>, time=<dimension>; on the command line: "
+            f"--dims trajectory=<dimension>,time=<dimension>)"
         )
     raise DataError(
         f"several data variables have {trajectory!r} and {time!r} dimensions: {', '.join(map(str, found))}; "

@@ -12,6 +12,7 @@ snapshot pairs, and leave-one-out leaves out every trajectory of a node.
 
 from __future__ import annotations
 
+import warnings
 from typing import NamedTuple, Sequence
 
 import numpy as np
@@ -183,12 +184,27 @@ def fit_joint_operators(
             Cs.append(np.concatenate([pw[m] * XY for m in range(nb)]))
         traces.append(np.trace(XX) / r)
 
+    singular = []  # the ridges whose normal equations were singular to working precision
+
     def solve(lam, keep):
         keep = list(keep)
         G = sum(Gs[j] for j in keep)
         C = sum(Cs[j] for j in keep)
         pen = np.concatenate([np.zeros(r), np.full((nb - 1) * r, lam * sum(traces[j] for j in keep))])
-        B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T  # (r, nb r)
+        # scipy warns on every such solve (hundreds in a ridge search); the candidates are scored as they are, and
+        # only the final fit's conditioning is reported (info["ill_conditioned"], True when singular).  An exactly
+        # singular system (a reduced coordinate the runs never move) takes the minimum-norm least-squares solution.
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", scipy.linalg.LinAlgWarning)
+            try:
+                B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T  # (r, nb r)
+            except scipy.linalg.LinAlgWarning:
+                warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
+                B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T
+                singular.append(lam)
+            except np.linalg.LinAlgError:
+                B = scipy.linalg.lstsq(G + np.diag(pen), C)[0].T
+                singular.append(lam)
         return B.reshape(r, nb, r).transpose(1, 0, 2)  # (nb, r, r)
 
     def at_(B, ci):
@@ -227,7 +243,10 @@ def fit_joint_operators(
             lam = float("nan")
         if not (np.isfinite(lam) and lam >= 0):
             raise ConfigError(f"ridge must be a number >= 0 or a LeaveOneOut, got {ridge!r}")
+    singular.clear()
     B = solve(lam, range(len(xs)))
     info["ridge"] = float(lam)
+    if singular:
+        info["ill_conditioned"] = True
     c_out = c_nodes if at is None else coord(np.asarray(at, dtype=float).reshape((-1,) + nodes.values.shape[1:]))
     return np.stack([at_(B, ci) for ci in c_out]), info

@@ -8,12 +8,13 @@ trajectory and estimator), ``series.nc``, ``summary.md`` and the figures into a 
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
 from ..data import References, TrajectorySet
-from ..errors import DataError
+from ..errors import DataError, DualestWarning
 from ..estimators.spec import ADAPTIVE_IDS, BASELINE_IDS, LABELS
 from ..evaluate import metrics
 from .io import environment, prepare_out_dir, write_results
@@ -46,6 +47,12 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     lo, hi = model.models.polytopic.p_range
+    outside = np.flatnonzero((test.params < lo) | (test.params > hi))
+    if outside.size:
+        warnings.warn(DualestWarning(
+            f"test runs {outside.tolist()} have p = {np.round(test.params[outside], 6).tolist()}, outside the "
+            f"model's training range [{lo:g}, {hi:g}]: the estimators keep p-hat inside it, so their p error "
+            "there is at least the distance to the range"), stacklevel=2)
     res = score_model(model, _refs(test), model.models.polytopic.params, test.dt, seed=seed, p_tol=0.01 * (hi - lo),
                       engine=engine, test_params=np.unique(test.params), log=log)
     errs, est = res.errors, res.estimates
