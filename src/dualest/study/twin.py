@@ -32,6 +32,21 @@ def _refs(test: TrajectorySet) -> References:
     return References(test.snapshots, p, np.arange(test.n_traj), np.zeros(test.n_traj, dtype=int), ic, test.n_time)
 
 
+def _warn_outside(model, test: TrajectorySet) -> None:
+    """A :class:`DualestWarning` naming the test runs whose parameter (any component) is outside the training range."""
+    lo, hi = (np.asarray(v, dtype=float) for v in model.models.polytopic.p_range)
+    p = np.asarray(test.params, dtype=float).reshape(test.n_traj, -1)
+    outside = np.flatnonzero(np.any((p < lo.reshape(-1)) | (p > hi.reshape(-1)), axis=1))
+    if outside.size:
+        shown = np.round(p[outside, 0] if p.shape[1] == 1 else p[outside], 6).tolist()
+        box = (f"[{lo.item():g}, {hi.item():g}]" if lo.size == 1
+               else " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo.ravel(), hi.ravel())))
+        warnings.warn(DualestWarning(
+            f"test runs {outside.tolist()} have p = {shown}, outside the model's training range {box}: the "
+            "estimators keep p-hat inside it, so their p error there is at least the distance to the range"),
+            stacklevel=3)
+
+
 def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: str = "numba", overwrite: bool = False,
                    figures: bool = True, log=lambda s: None) -> dict:
     """The twin experiment of ``model`` on ``test`` into the folder ``out``; returns the results dict.  A vector
@@ -41,18 +56,13 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
 
     if test.n_space != model.sensors.n_state:
         raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
+    _warn_outside(model, test)
     if model.models.polytopic.n_params is not None or test.n_params is not None:
         # per component, without figures (these draw one p)
         return _evaluate_vector(model, test, out, seed=seed, engine=engine, overwrite=overwrite, log=log)
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     lo, hi = model.models.polytopic.p_range
-    outside = np.flatnonzero((test.params < lo) | (test.params > hi))
-    if outside.size:
-        warnings.warn(DualestWarning(
-            f"test runs {outside.tolist()} have p = {np.round(test.params[outside], 6).tolist()}, outside the "
-            f"model's training range [{lo:g}, {hi:g}]: the estimators keep p-hat inside it, so their p error "
-            "there is at least the distance to the range"), stacklevel=2)
     res = score_model(model, _refs(test), model.models.polytopic.params, test.dt, seed=seed, p_tol=0.01 * (hi - lo),
                       engine=engine, test_params=np.unique(test.params), log=log)
     errs, est = res.errors, res.estimates
