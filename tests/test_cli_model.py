@@ -48,8 +48,10 @@ def files(tmp_path_factory):
 
 
 def test_fit_info_estimate_evaluate_on_a_flattened_2d_field(files):
+    """``fit`` as a real process (the module's fixture), the other verbs in-process (the tutorial runs every verb as
+    a real process: test_tutorial.py)."""
     d, test = files
-    info = json.loads(dualest("info", str(d / "model.h5")).stdout)
+    info = json.loads(cli("info", str(d / "model.h5")).stdout)
     assert info["state_size"] == 120 and info["nodes"] == [0.5, 0.75, 1.0, 1.25, 1.5]
     idx = info["sensors"]["indices"]
     assert len(idx) == 3  # one value per point: a scalar field
@@ -61,14 +63,14 @@ def test_fit_info_estimate_evaluate_on_a_flattened_2d_field(files):
         for k, row in enumerate(ys[0]):
             cells = ["" if (k == 5 and j == 1) else f"{v:.6f}" for j, v in enumerate(row)]
             fh.write(f"{0.1 * k:.1f}," + ",".join(cells) + "\n")
-    res = dualest("estimate", str(d / "model.h5"), str(d / "readings.csv"), "-o", str(d / "est.nc"), "--field-steps",
+    res = cli("estimate", str(d / "model.h5"), str(d / "readings.csv"), "-o", str(d / "est.nc"), "--field-steps",
                   "-1", "--estimator", "jkf")
     assert res.returncode == 0, res.stderr
     with xr.open_dataset(d / "est.nc", engine="h5netcdf") as ds:
         assert ds["field"].dims == ("estimator", "stream", "field_time", "x", "y")
         assert list(ds["estimator"].values) == ["jkf"] and int(ds["n_reported"][0, 0, 5]) == 2
         assert abs(float(ds["p"][0, 0, -1]) - 0.6) < 0.05
-    res = dualest("evaluate", str(d / "model.h5"), str(d / "test.nc"), "--param", "speed", "--out", str(d / "ev"))
+    res = cli("evaluate", str(d / "model.h5"), str(d / "test.nc"), "--param", "speed", "--out", str(d / "ev"))
     assert res.returncode == 0, res.stderr
     rows = json.loads((d / "ev" / "results.json").read_text())["rows"]
     keys = {"estimator", "param", "rel_mse_second_half", "ratio_vs_rrom"}
