@@ -169,6 +169,8 @@ def refit_by_filter(models: Models, train: TrajectorySet, sensors: PointSensors,
         if detail:
             verdicts.append(Assessment(chosen, None, 0.0, f"process-noise scale (leave-one-out filter error): {detail}"))
         scale_info = {"process_noise_scale": chosen, "loo_filter_error_by_scale": by_scale}
+        if picked is None:
+            scale_info["process_noise_scale_kept"] = detail  # why 1 was kept, for the reports
     ops, new_info = fit_joint_operators(xs, params, degree, best, power=best_a)
     new_info = {"local_fit": "joint", **new_info, "ridge_criterion": "loo-filter", "loo_filter_error": scores[best_a],
                 "loo_one_step_ridge": info.get("ridge"), **scale_info, "selection_notes": issue(verdicts)}

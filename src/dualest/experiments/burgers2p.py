@@ -380,8 +380,7 @@ def _noise_text(fit: dict) -> str:
     """The polytopic filters' process-noise scale, for a summary."""
     if "process_noise_scale" not in fit:
         return "the recommended filters"
-    kept = [n.split(": ", 1)[-1] for n in fit.get("selection_notes", []) if n.endswith("1 kept")]
-    how = kept[0] if kept else "by the same error"
+    how = fit.get("process_noise_scale_kept", "by the same error")
     return (f"the recommended filters (their process noise the robust ROM's residual covariance x "
             f"{fit['process_noise_scale']:.3g}, {how}: dualest.tuning.ProcessNoise)")
 

@@ -194,17 +194,15 @@ def fit_joint_operators(
         # scipy warns on every such solve (hundreds in a ridge search); the candidates are scored as they are, and
         # only the final fit's conditioning is reported (info["ill_conditioned"], True when singular).  An exactly
         # singular system (a reduced coordinate the runs never move) takes the minimum-norm least-squares solution.
-        with warnings.catch_warnings():
-            warnings.simplefilter("error", scipy.linalg.LinAlgWarning)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", scipy.linalg.LinAlgWarning)
             try:
                 B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T  # (r, nb r)
-            except scipy.linalg.LinAlgWarning:
-                warnings.simplefilter("ignore", scipy.linalg.LinAlgWarning)
-                B = scipy.linalg.solve(G + np.diag(pen), C, assume_a="sym").T
-                singular.append(lam)
             except np.linalg.LinAlgError:
                 B = scipy.linalg.lstsq(G + np.diag(pen), C)[0].T
                 singular.append(lam)
+        if any(issubclass(w.category, scipy.linalg.LinAlgWarning) for w in caught):
+            singular.append(lam)
         return B.reshape(r, nb, r).transpose(1, 0, 2)  # (nb, r, r)
 
     def at_(B, ci):
