@@ -135,12 +135,50 @@ def test_a_jump_is_followed_only_when_p_may_change(kind):
     err_on, err_off = np.abs(on.p - p_series), np.abs(off.p - p_series)
     assert err_on[:, -200:].max() < 0.1, err_on[:, -200:].max()
     assert err_off[:, -200:].min() > 0.3, err_off[:, -200:].min()  # the constant-p model stays behind
-    # the variance was inflated after the jump (never beyond the prior), not before it
+    # the variance was inflated after the jump (the filter's own never beyond the inflation's cap:
+    # test_the_reported_interval_widens_while_the_mean_lags), not before it
     assert np.all(on.p_var[:, jump:jump + 200].max(axis=1) > 5 * on.p_var[:, jump - 1])
-    assert on.p_var[:, jump:].max() <= CHANGE_MAX_STD**2 * float(_params(True).p_var0) * 1.5
     # before the jump it is never worse (the constant-p mKF can even settle on a wrong p during its first
     # convergence, which the inflation undoes)
     assert np.all(err_on[:, 200:jump].mean(axis=1) <= err_off[:, 200:jump].mean(axis=1) + 0.02)
+
+
+def _run_with_carry(kind, params, y):
+    """One sequence through the JAX step, with the filter's own variance of p and its running mean after each step."""
+    spec = joint_ukf(W) if kind == "jkf" else dual_ukf(W)
+    init, step = (jx.jkf_init, jx.jkf_step) if kind == "jkf" else (jx.mkf_init, jx.mkf_step)
+
+    def body(carry, yk):
+        carry, est = step(params, carry, yk, weights=W, scheme=spec.sigma_points)
+        own = carry.belief.cov[0, 0] if kind == "jkf" else carry.param.cov[0, 0]
+        return carry, (est, own, carry.drift)
+
+    _, (est, own, drift) = jax.jit(lambda ys: jax.lax.scan(body, init(params), ys))(jnp.asarray(y))
+    return jax.tree_util.tree_map(np.asarray, est), np.asarray(own), np.asarray(drift)
+
+
+@pytest.mark.parametrize("kind", ["jkf", "mkf"])
+def test_the_reported_interval_widens_while_the_mean_lags(kind):
+    """The variance of p a filter reports is its own times max(1, (zbar / sigma)^2) (zbar: its running mean of the
+    normalised corrections, sigma that mean's spread on a constant p; the change scale here is 1), never beyond
+    the larger of its own and the prior's; the filter's own variance stays within the inflation's cap.  After a
+    jump the widened interval covers the truth more often than the filter's own, and on a constant-p model the
+    reported variance is the filter's."""
+    T, jump = 900, 300
+    p_series = np.where(np.arange(T) < jump, 1.3, 2.7)
+    y = _truth(_params(False), p_series, 3)
+    v0 = float(_params(True).p_var0)
+    est, own, drift = _run_with_carry(kind, _params(True), y)
+    sigma = math.sqrt(LAM / (2 - LAM))
+    expected = np.minimum(own * np.maximum((drift / sigma) ** 2, 1.0), np.maximum(own, v0))
+    np.testing.assert_allclose(est.p_var, expected, rtol=1e-12)
+    assert own[jump:].max() <= CHANGE_MAX_STD**2 * v0 * 1.5
+    assert (est.p_var[jump:jump + 200] > 2 * own[jump:jump + 200]).mean() > 0.2  # widened while the mean lags
+    err = np.abs(est.p - p_series)[jump:jump + 300]
+    cover = [np.mean(err <= 1.96 * np.sqrt(v)) for v in (est.p_var[jump:jump + 300], own[jump:jump + 300])]
+    assert cover[0] > cover[1] + 0.03, cover
+    const, own0, _ = _run_with_carry(kind, _params(False), y)
+    np.testing.assert_array_equal(const.p_var, own0)
 
 
 def test_on_a_constant_p_the_filter_is_the_constant_p_filter():

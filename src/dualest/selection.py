@@ -20,7 +20,7 @@ from .errors import ConfigError, DataError
 from .estimators import engine as eng
 from .estimators.params import FilterParams, KFParams, known_p_params
 from .estimators.jax_engine import change_statistic
-from .estimators.spec import CHANGE_LIMIT, CHANGE_THRESHOLD, joint_ukf, rrom_kf
+from .estimators.spec import CHANGE_SIGMA, joint_ukf, rrom_kf
 from .filters.riccati import steady_state_cov
 from .pipeline import process_noise_scale
 from .rom import LiftSystem, Models, PolytopicROM, fit_joint_operators, fit_lift
@@ -243,6 +243,5 @@ def change_scale(models: Models, train: TrajectorySet, sensors: PointSensors, fp
         est.p, est.p_var, est.n_reported, ad.p0, ad.p_var0, ad.q_p))
     half = zbar.shape[1] // 2
     ms = np.mean(zbar[:, half:] ** 2, axis=1)[nodes.order]  # (trajectories,) or (.., d), by node
-    nominal = CHANGE_LIMIT / CHANGE_THRESHOLD
-    spread = np.stack([np.sqrt(np.mean(ms[g], axis=0)) for g in nodes.groups]) / nominal
+    spread = np.stack([np.sqrt(np.mean(ms[g], axis=0)) for g in nodes.groups]) / CHANGE_SIGMA
     return np.maximum(spread, 1.0)

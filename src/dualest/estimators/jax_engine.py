@@ -78,7 +78,7 @@ from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
 from .params import AdaptiveParams, Estimate, KFParams, change_scale_at, p_bounds, polytopic_operator
-from .spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
+from .spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, CHANGE_SIGMA, MMKF_PROB_FLOOR
 
 
 def _mask(y):
@@ -142,6 +142,20 @@ def change_inflation(params: AdaptiveParams, drift, p_var, scale):
     a = (drift / (CHANGE_LIMIT * scale)) ** 2
     cap = jnp.maximum(CHANGE_MAX_STD**2 * params.p_var0 / jnp.maximum(p_var, 1e-300), 1.0)
     return jnp.where(params.p_changes > 0, jnp.clip(a, 1.0, cap), 1.0)
+
+
+def reported_p_var(params: AdaptiveParams, drift, p_var, scale):
+    """The variance of p a filter reports for its posterior variance ``p_var`` after an update that left the mean
+    normalised correction at ``drift`` (:data:`dualest.estimators.spec.CHANGE_WINDOW`; ``scale`` as in
+    :func:`change_inflation`): ``p_var`` unless ``params.p_changes``; then ``p_var`` times
+    ``max(1, (drift / (sigma scale))^2)``, sigma the running mean's spread on a constant p, never beyond the
+    larger of ``p_var`` and the prior's ``p_var0``.  While p moves, the corrections run one way and the mean
+    lags the truth by more than its variance says; the interval then widens by the ratio of the running mean
+    to its spread (its standard deviation by ``|drift| / (sigma scale)``), and on a constant p it is the
+    filter's (measured: ``docs/design.md``, "Parameters that change").  The filter's own covariance is not
+    changed."""
+    f = jnp.maximum((drift / (CHANGE_SIGMA * scale)) ** 2, 1.0)
+    return jnp.where(params.p_changes > 0, jnp.minimum(p_var * f, jnp.maximum(p_var, params.p_var0)), p_var)
 
 
 def state_inflation(alpha):
@@ -232,7 +246,8 @@ def jkf_step(
     v_post = _as_model(params, jnp.diag(post.cov)[:d])
     drift = change_drift(carry.drift, p_pred, v_pred, p_post, v_post, mask.sum())
     post = Gaussian(post.mean.at[:d].set(_vec(p_post)), post.cov)
-    out = Estimate(post.mean[d:], jnp.diag(post.cov)[d:], _as_model(params, post.mean[:d]), v_post, info.nis,
+    out = Estimate(post.mean[d:], jnp.diag(post.cov)[d:], _as_model(params, post.mean[:d]),
+                   reported_p_var(params, drift, v_post, scale), info.nis,
                    mask.sum(), info.innovation)
     return JointCarry(post, drift), out
 
@@ -335,7 +350,8 @@ def mkf_step(
         S_new = S_prev
     else:
         raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
-    out = Estimate(post.mean, jnp.diag(post.cov), _as_model(params, p_hat), _as_model(params, jnp.diag(p_post.cov)),
+    out = Estimate(post.mean, jnp.diag(post.cov), _as_model(params, p_hat),
+                   reported_p_var(params, drift, _as_model(params, jnp.diag(p_post.cov)), scale),
                    info.nis, mask.sum(), info.innovation)
     return DualCarry(post, p_post, S_new if vector else S_new[:, 0], drift), out
 

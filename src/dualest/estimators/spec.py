@@ -49,8 +49,10 @@ from the estimate faster than its random walk allows; the next prediction then i
 (and its covariances with the state, so that their correlations are kept) by
 :math:`\max(1, |\bar z| / (\text{CHANGE\_THRESHOLD}\, \sigma))`, never beyond ``CHANGE_MAX_STD`` times p's prior
 standard deviation, and multiplies the reduced state's covariance by the square root of the largest of p's
-factors (``jax_engine.state_inflation``: the state was estimated with the old p).  Why this
-mechanism, and how it was measured against the others: ``docs/design.md``, "Parameters that change"."""
+factors (``jax_engine.state_inflation``: the state was estimated with the old p).  The variance of p the
+filters report is their posterior's times :math:`\max(1, (\bar z / \sigma)^2)` (``jax_engine.reported_p_var``:
+while p moves, the mean lags the truth).  Why this mechanism, and how it was measured against the others:
+``docs/design.md``, "Parameters that change"."""
 
 CHANGE_THRESHOLD = 3.0
 """The mean correction, in its standard deviations, above which p's variance is inflated (see :data:`CHANGE_WINDOW`)."""
@@ -63,8 +65,10 @@ Re, p wanders over the range (the jKF's state error 1.7x that of the filter with
 1.03x with a quarter; ``docs/design.md``)."""
 
 CHANGE_LAMBDA = 1.0 / CHANGE_WINDOW
-CHANGE_LIMIT = CHANGE_THRESHOLD * math.sqrt(CHANGE_LAMBDA / (2.0 - CHANGE_LAMBDA))
-"""The weight of a step in the running mean and the mean above which p's variance is inflated (both engines)."""
+CHANGE_SIGMA = math.sqrt(CHANGE_LAMBDA / (2.0 - CHANGE_LAMBDA))
+CHANGE_LIMIT = CHANGE_THRESHOLD * CHANGE_SIGMA
+"""The weight of a step in the running mean, the running mean's standard deviation on a constant p and the mean
+above which p's variance is inflated (both engines)."""
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,9 @@ when ``p_changes``, the next prediction multiplies p's variance by
 :math:`s = \sum_i w_i(\hat p)\, \text{scale}_i` the statistic's spread on a constant p at the estimate;
 with ``p_changes`` 0 the factor is 1 (the filters skip the inflation) and :math:`\bar z` is kept but unused.
 When a factor exceeds 1 the reduced state's covariance is multiplied by the square root of the largest
-(:func:`state_inflation`).
+(:func:`state_inflation`).  The variance of p the filters report is their posterior's times
+:math:`\max(1, (\bar z / (\sigma s))^2)`, :math:`\sigma = \sqrt{\lambda / (2 - \lambda)}`, capped at the larger of
+the posterior's and the prior's (:func:`reported_var`; 1 with ``p_changes`` 0).
 A vector parameter has one running mean and one factor per component (its own ``p_var0``), each from that
 component's mean and variance.
 """
@@ -21,19 +23,37 @@ from numba import njit
 
 
 @njit(cache=True, _nrt=False)
-def change_inflation(mdl, j, drift, p_var, w):
-    """The factor on the variance ``p_var`` of p's component ``j`` before a prediction, for its running mean
-    ``drift`` (1 unless ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit`` times the scale at the
-    estimate, ``sum_i w[i] mdl.scale[i, j]`` for the model's weights ``w (q,)`` there; never beyond
-    ``mdl.change.max_var`` times ``mdl.p_var0[j]``)."""
-    if not mdl.p_changes > 0.0:
-        return 1.0
+def change_scale(mdl, j, w):
+    """The change test's scale for p's component ``j`` at the estimate where the model's weights are ``w (q,)``:
+    ``sum_i w[i] mdl.scale[i, j]`` (:func:`dualest.estimators.params.change_scale_at`)."""
     s = 0.0
     for i in range(w.shape[0]):
         s += w[i] * mdl.scale[i, j]
+    return s
+
+
+@njit(cache=True, _nrt=False)
+def change_inflation(mdl, j, drift, p_var, s):
+    """The factor on the variance ``p_var`` of p's component ``j`` before a prediction, for its running mean
+    ``drift`` (1 unless ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit`` times the scale ``s`` at
+    the estimate, :func:`change_scale`; never beyond ``mdl.change.max_var`` times ``mdl.p_var0[j]``)."""
+    if not mdl.p_changes > 0.0:
+        return 1.0
     a = (drift / (mdl.change.limit * s)) ** 2
     cap = max(mdl.change.max_var * mdl.p_var0[j] / max(p_var, 1e-300), 1.0)
     return min(max(a, 1.0), cap)
+
+
+@njit(cache=True, _nrt=False)
+def reported_var(mdl, j, drift, p_var, s):
+    """The variance of p's component ``j`` the filter reports for its posterior variance ``p_var``, the running
+    mean ``drift`` after the update and the scale ``s`` (:func:`dualest.estimators.jax_engine.reported_p_var`):
+    ``p_var`` unless ``mdl.p_changes``; then ``p_var max(1, (drift / (sigma s))^2)``, never beyond the larger
+    of ``p_var`` and ``mdl.p_var0[j]``."""
+    if not mdl.p_changes > 0.0:
+        return p_var
+    f = max((drift / (mdl.change.sigma * s)) ** 2, 1.0)
+    return min(p_var * f, max(p_var, mdl.p_var0[j]))
 
 
 @njit(cache=True, _nrt=False)

@@ -11,7 +11,7 @@ from ...errors import ConfigError, DataError
 from ...filters.unscented import MerweScaledSigmaPoints
 from ...rom import BarycentricWeights, LinearInterpWeights, SoftmaxWeights, check_coordinate
 from ...rom.weights import check_tensor_grid
-from ..spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, MMKF_PROB_FLOOR
+from ..spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, CHANGE_SIGMA, MMKF_PROB_FLOOR
 from .structs import (AdaptiveModel, Carry, ChangeArgs, JKFCarry, KFModel, MKFCarry, MKFFlags, MMKFArgs, MMKFCarry,
                       SigmaArgs)
 from .weights import W_BARYCENTRIC, W_LINEAR, W_SOFTMAX, WeightArgs, barycentric_tinv
@@ -26,7 +26,7 @@ _KF_NDIM_VEC = _KF_NDIM | {"p": 1}
 _AD_NDIM_VEC = _AD_NDIM | {"centers": 2, "p0": 1, "p_var0": 1, "q_p": 1}
 _PARAM_LEAVES = ("centers", "p0", "p_var0", "q_p")
 
-_CHANGE = ChangeArgs(CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD**2)
+_CHANGE = ChangeArgs(CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD**2, CHANGE_SIGMA)
 
 
 class Prepared(NamedTuple):

@@ -96,7 +96,7 @@ def _jkf_rows(rows, mdl, wa, sig, carry, ys, out, step):
             _record(out, b, t, c.mean, c.cov, d, nis, k)
             for i in range(d):
                 out.p[b, t, i] = c.mean[i]
-                out.p_var[b, t, i] = c.cov[i, i]
+                out.p_var[b, t, i] = wk.pv[2, i]  # the reported variance (jkf.JKFWork)
         _put(carry.mean, b, c.mean)
         _put(carry.cov, b, c.cov)
         _put(carry.drift, b, c.drift)
@@ -121,11 +121,12 @@ def jkf_run2(rows, mdl, wa, sig, carry, ys, out):
 
 
 @njit(cache=True, _nrt=False)
-def _param_out(param, d, p, p_var):
-    """The mKF's ``[p (d), cov p (d x d), drift (d)]`` into ``p (d,)`` and its variances ``p_var (d,)``."""
+def _param_out(param, rv, d, p, p_var):
+    """The mKF's mean of p from its ``[p (d), cov p (d x d), drift (d)]`` into ``p (d,)``, and the variances
+    its step reported, ``rv (d,)`` (mkf.MKFWork), into ``p_var (d,)``."""
     for i in range(d):
         p[i] = param[i]
-        p_var[i] = param[d + i * d + i]
+        p_var[i] = rv[i]
 
 
 @njit(cache=True, inline="always")
@@ -140,7 +141,7 @@ def _mkf_rows(rows, mdl, wa, sig, fl, carry, ys, out, step):
         for t in range(ys.shape[1]):
             nis, k = step(mb, wa, sig, fl, c, ys[b, t], wk, out.innovation[b, t])
             _record(out, b, t, c.mean, c.cov, 0, nis, k)
-            _param_out(c.param, d, out.p[b, t], out.p_var[b, t])
+            _param_out(c.param, wk.rv, d, out.p[b, t], out.p_var[b, t])
         _put(carry.mean, b, c.mean)
         _put(carry.cov, b, c.cov)
         _put(carry.param, b, c.param)
@@ -224,7 +225,7 @@ def _jkf_one(mdl, wa, sig, carry, y, out, wk, step):
     _step_out(c.mean, c.cov, d, out)
     for i in range(d):
         out.p[i] = c.mean[i]
-        out.p_var[i] = c.cov[i, i]
+        out.p_var[i] = wk.pv[2, i]  # the reported variance (jkf.JKFWork)
     return nis, k
 
 
@@ -238,7 +239,7 @@ def _mkf_one(mdl, wa, sig, fl, carry, y, out, wk, step):
     c = MKFCarry(carry.mean[0], carry.cov[0], carry.param[0], carry.sensitivity[0])
     nis, k = step(mdl, wa, sig, fl, c, y, wk, out.innovation)
     _step_out(c.mean, c.cov, 0, out)
-    _param_out(c.param, mdl.lo.shape[0], out.p, out.p_var)
+    _param_out(c.param, wk.rv, mdl.lo.shape[0], out.p, out.p_var)
     return nis, k
 
 

@@ -31,14 +31,16 @@ class KFModel(NamedTuple):
 
 class ChangeArgs(NamedTuple):
     """Constants of the inflation of p's variance when p changes (:data:`dualest.estimators.spec.CHANGE_WINDOW`):
-    ``lam = 1 / CHANGE_WINDOW``, the weight of a step in the running mean of p's normalised corrections, and
-    ``limit = CHANGE_THRESHOLD sqrt(lam / (2 - lam))``, the mean above which the variance is inflated, and
-    ``max_var = CHANGE_MAX_STD^2``, the largest inflated variance over the prior's (runtime values, so that
-    numba's disk cache never holds stale ones)."""
+    ``lam = 1 / CHANGE_WINDOW``, the weight of a step in the running mean of p's normalised corrections,
+    ``limit = CHANGE_THRESHOLD sigma``, the mean above which the variance is inflated, ``max_var =
+    CHANGE_MAX_STD^2``, the largest inflated variance over the prior's, and ``sigma = sqrt(lam / (2 - lam))``, the
+    running mean's spread on a constant p (the reported variance, :func:`.change.reported_var`); runtime values,
+    so that numba's disk cache never holds stale ones."""
 
     lam: float
     limit: float
     max_var: float
+    sigma: float
 
 
 class AdaptiveModel(NamedTuple):
