@@ -128,11 +128,8 @@ def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Sce
                 row["p_coverage_95_quiet"] = float(inside[:, quiet].mean())
                 reacq = []
                 for c, nxt in zip(sc.changes, (*sc.changes[1:], np.inf)):
-                    span = (t >= c) & (t < nxt)
-                    bad = err[:, span] > tol
-                    last = np.where(bad.any(axis=1), span.sum() - np.argmax(bad[:, ::-1], axis=1), 0)
-                    times = last * dt
-                    times[bad[:, -1]] = np.inf  # still off at the next change or the end: not re-acquired
+                    span = (t >= c) & (t < nxt)  # inf where still off at the next change or the end
+                    times = metrics.convergence_time(ph[:, span], pt[:, span], dt, tol)
                     reacq.append({"at": float(c), "max": float(times.max()), "median": float(np.median(times))})
                 if sc.kind == "jump":
                     row["reacquisition"] = reacq
