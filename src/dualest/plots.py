@@ -73,8 +73,10 @@ def error_vs_time(ds, folder: Path, label: str = "p") -> list[Path]:
             s = ds["rel_mse_std"].sel(estimator=name, p=p).values
             ls = "--" if name in BOUNDS else "-"
             ax.semilogy(t, m, ls, color=COLORS.get(name), lw=1, label=name, rasterized=True)
-            # +-1 std band drawn symmetric in log space: [m^2/(m+s), m+s]
-            ax.fill_between(t, m**2 / (m + s), m + s, color=COLORS.get(name), alpha=0.2, lw=0, rasterized=True)
+            # +-1 std band drawn symmetric in log space: [m^2/(m+s), m+s] (0 where m and s are: an exact estimate)
+            hi = m + s
+            lo = np.divide(m**2, hi, out=np.zeros_like(hi, dtype=float), where=hi > 0)
+            ax.fill_between(t, lo, hi, color=COLORS.get(name), alpha=0.2, lw=0, rasterized=True)
         ax.set_title(f"{label} = {p:g}")
         ax.set_xlabel("t")
     axes[0][0].set_ylabel("relative MSE")
