@@ -228,11 +228,13 @@ def schedule_test_runs(workdir):
 
 
 def cylinder_drift_quick_run(workdir):
-    """The OpenFOAM run of ``CylinderDriftStudy.quick()`` (tests/test_changes.py), as ``run_cylinder`` makes it."""
-    from dualest.experiments.drift import CylinderDriftStudy
+    """The OpenFOAM runs of ``CylinderDriftStudy.quick()`` (tests/test_changes.py), as ``run_cylinder`` makes them:
+    its training transients, then the test run."""
+    from dualest.experiments.drift import CylinderDriftStudy, transient_runs
     from dualest.systems import cylinder as cyl
 
     study = CylinderDriftStudy.quick()
+    transient_runs(study, workdir, n_jobs=1, progress=False)
     return cyl.simulate_cylinder_schedule(study.base.fom, study.schedule(), workdir, duration=3 * study.change,
                                           progress=False)
 

@@ -2,6 +2,7 @@
 KF, the reference runs with p(t), and the drift study at its quick size."""
 
 import math
+from dataclasses import replace
 
 import jax
 import jax.numpy as jnp
@@ -295,6 +296,40 @@ def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
     np.testing.assert_array_equal(again.snapshots, first.snapshots)
 
 
+def test_cylinder_drift_trains_on_the_transients_beside_windows_of_the_limit_cycles():
+    """``with_transients``: the limit-cycle runs cut into windows of ``transient_time`` (the remainder dropped), each
+    transient's first ``transient_time`` snapshots beside them at its constant Re; bad pairs are refused."""
+    from dualest.data import TrajectorySet
+    from dualest.experiments.cylinder import CylinderStudy
+    from dualest.experiments.drift import CylinderDriftStudy, with_transients
+
+    study = CylinderDriftStudy.quick()  # transients (100 -> 80,), 10 time units = 40 snapshots of 0.25
+    rng = np.random.default_rng(0)
+    train = TrajectorySet(rng.normal(size=(3, 81, 6)), [60.0, 80.0, 100.0], 0.25, {"cell_centres": np.zeros((3, 2))})
+
+    class Run:  # what with_transients reads of a ScheduledRun
+        Z = rng.normal(size=(1, 41, 6))
+
+        def trajectory_set(self):
+            return TrajectorySet(self.Z, [80.0], 0.25, {"cell_centres": np.zeros((3, 2))}, param_series=np.full((1, 41), 80.0))
+
+    aug = with_transients(study, train, [Run()])
+    assert aug.n_time == 40 and aug.param_series is None
+    np.testing.assert_array_equal(aug.params, [60, 80, 100, 60, 80, 100, 80])
+    np.testing.assert_array_equal(aug.snapshots[:3], train.snapshots[:, :40])
+    np.testing.assert_array_equal(aug.snapshots[3:6], train.snapshots[:, 40:80])
+    np.testing.assert_array_equal(aug.snapshots[6], Run.Z[0, :40])
+    assert aug.provenance["transients"] == [[100.0, 80.0]]
+    assert with_transients(replace(study, transients=()), train, []) is train
+    for bad in (((60.0, 60.0),), ((60.0, 70.0),)):  # the same Re; 70 is not a training Re of the quick study
+        with pytest.raises(ConfigError, match="two different training Re"):
+            replace(study, transients=bad)
+    with pytest.raises(ConfigError, match="transient_time"):
+        replace(study, transient_time=10.1)
+    with pytest.raises(ConfigError, match="transient_time"):
+        CylinderDriftStudy(base=CylinderStudy.quick(), transients=((100.0, 80.0),), transient_time=1000.0)
+
+
 def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):
     import os
 
@@ -309,6 +344,7 @@ def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):
     res = run_cylinder(study, tmp_path / "out", cache_dir=cylinder_quick_cache, log=lambda s: None, figures=False)
     (sc,) = res["scenarios"]
     assert list(sc["changes"]) == [10.0, 20.0]
+    assert res["config"]["transients"] == [[100.0, 80.0]] and "trained also on runs of 10 time units" in (tmp_path / "out" / "summary.md").read_text()
     rows = {r["estimator"]: r for r in res["rows"]}
     assert set(rows) >= {"rrom-kf", "jkf", "mkf", "known-p-kf", "jkf-constant-p", "mkf-constant-p"}
     assert len(rows["jkf"]["reacquisition"]) == 2

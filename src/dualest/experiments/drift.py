@@ -259,6 +259,12 @@ class CylinderDriftStudy(_DriftConfig):
     low: float = 60.0
     high: float = 80.0
     change: float = 30.0
+    # Training runs on the way to a limit cycle: (from, to) runs at the constant Re ``to`` restarted from the
+    # settled field at ``from`` (both training Re), each ``transient_time`` long, added to the training set, whose
+    # limit-cycle runs are then cut into windows of that length.  None of them is the test run's path 60 <-> 80.
+    transients: tuple[tuple[float, float], ...] = ((50.0, 60.0), (60.0, 70.0), (70.0, 80.0), (90.0, 80.0),
+                                                   (80.0, 70.0), (70.0, 60.0))
+    transient_time: float = 50.0
     noise_draws: int = 10
     seed: int = 0
     p_tol: float = 2.0
@@ -277,16 +283,67 @@ class CylinderDriftStudy(_DriftConfig):
             raise ConfigError(f"need {lo} <= low < high <= {hi}, got low={self.low}, high={self.high}")
         if not (self.change > 0 and self.noise_draws >= 1 and self.p_tol > 0 and self.settle > 0):
             raise ConfigError("change, p_tol and settle must be positive and noise_draws >= 1")
+        object.__setattr__(self, "transients", tuple((float(a), float(b)) for a, b in self.transients))
+        for a, b in self.transients:
+            if a == b or a not in self.base.train_params or b not in self.base.train_params:
+                raise ConfigError(f"a transient (from, to) needs two different training Re "
+                                  f"{list(self.base.train_params)}, got ({a:g}, {b:g})")
+        if self.transients:
+            dt, n_train = self.base.fom.sample_interval, self.base.fom.n_snapshots - self.base.train_start
+            m = self.transient_time / dt
+            if not (abs(m - round(m)) < 1e-9 and 2 <= round(m) <= n_train):
+                raise ConfigError(f"transient_time must be a multiple of the snapshot interval {dt:g} between "
+                                  f"{2 * dt:g} and the training runs' {n_train * dt:g}, got {self.transient_time!r}")
 
     @classmethod
     def quick(cls) -> "CylinderDriftStudy":
         """The CI size: the quick cylinder study's mesh and model, jumps 10 time units apart, two draws."""
         return cls(name="cylinder-drift-quick", base=CylinderStudy.quick(), change=10.0, noise_draws=2, p_tol=4.0,
-                   expected_max_reacquisition=10.0)
+                   expected_max_reacquisition=10.0, transients=((100.0, 80.0),), transient_time=10.0)
 
     def schedule(self) -> Schedule:
         c = self.change
         return Schedule([c, c, 2 * c, 2 * c], [self.low, self.high, self.high, self.low])
+
+
+def transient_runs(study: CylinderDriftStudy, workdir: Path, n_jobs: int | None = None, progress: bool = True
+                   ) -> list:
+    """The OpenFOAM runs of ``study.transients`` (cached; :func:`~dualest.systems.cylinder.simulate_cylinder_schedule`
+    from the settled case at ``from``), ``n_jobs`` at a time (default 2)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from ..systems import cylinder as fom
+
+    def one(pair):
+        a, b = pair
+        return fom.simulate_cylinder_schedule(study.base.fom, Schedule([0.0, 0.0], [a, b]), workdir,
+                                              duration=study.transient_time, progress=progress)
+
+    with ThreadPoolExecutor(max(1, n_jobs or 2)) as pool:
+        return list(pool.map(one, study.transients))
+
+
+def with_transients(study: CylinderDriftStudy, train: TrajectorySet, runs) -> TrajectorySet:
+    """``train`` (the limit-cycle runs) cut into windows of ``transient_time`` and the transient ``runs``
+    (:func:`transient_runs`) beside them, each at its constant Re; ``train`` itself without transients."""
+    if not study.transients:
+        return train
+    m = int(round(study.transient_time / train.dt))
+    wins = [train.window(k * m, m) for k in range(train.n_time // m)]
+    extra = [r.trajectory_set() for r in runs]
+    snaps = np.concatenate([w.snapshots for w in wins] + [x.snapshots[:, :m] for x in extra])
+    params = np.concatenate([w.params for w in wins] + [[b for _, b in study.transients]])
+    return replace(train, snapshots=snaps, params=params, t0=0.0, param_series=None,
+                   provenance={**train.provenance, "transients": [list(t) for t in study.transients],
+                               "transient_time": study.transient_time})
+
+
+def _transients_text(study: CylinderDriftStudy) -> str:
+    if not study.transients:
+        return ""
+    pairs = ", ".join(f"{a:g} -> {b:g}" for a, b in study.transients)
+    return (f", trained also on runs of {study.transient_time:g} time units at a constant Re restarted from another "
+            f"Re's settled field ({pairs}), its limit-cycle runs cut into windows of that length")
 
 
 def run_cylinder(study: CylinderDriftStudy, out, cache_dir=None, overwrite=False, log=print, figures=True,
@@ -307,6 +364,11 @@ def run_cylinder(study: CylinderDriftStudy, out, cache_dir=None, overwrite=False
     data, runs, _ = load_or_generate(b, Path(cache_dir), log, n_jobs)
     train, _ = split(b, data, runs)
     design = sensors_for(b, data.coords["cell_centres"], train)
+    if study.transients:
+        t0 = time.perf_counter()
+        train = with_transients(study, train, transient_runs(study, Path(cache_dir) / "cylinder", n_jobs))
+        log(f"{len(study.transients)} transient runs ready in {time.perf_counter() - t0:.1f} s; training on "
+            f"{train.n_traj} trajectories of {train.n_time} snapshots")
     model = fit(train, b.rank, None if callable(design) else design, b.noise_std, study.recipe, seed=b.seed,
                 engine=engine, sensor_design=design if callable(design) else None, log=log)
     t0 = time.perf_counter()
@@ -319,7 +381,8 @@ def run_cylinder(study: CylinderDriftStudy, out, cache_dir=None, overwrite=False
     description = (
         f"The `{b.name}` model (2D flow past a cylinder, OpenFOAM, training Re = {list(b.train_params)}, "
         f"r = {b.rank}, {len(model.sensors.indices) // 2} D-optimal velocity sensors, noise std {b.noise_std}; "
-        f"the recipe's Re may change: {study.recipe.tuning.parameter.changes}) on one OpenFOAM run restarted from "
+        f"the recipe's Re may change: {study.recipe.tuning.parameter.changes}){_transients_text(study)} on one "
+        f"OpenFOAM run restarted from "
         f"the settled case at Re {study.low:g}, whose Re jumps to {study.high:g} at t = {study.change:g} and back at "
         f"t = {2 * study.change:g} ({ts.n_time} snapshots every {b.fom.sample_interval:g}), {study.noise_draws} "
         f"noise draws.  The wake takes longer than {study.change:g} time units to reach the new limit cycle after a "
