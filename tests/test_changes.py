@@ -344,7 +344,10 @@ def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):
     res = run_cylinder(study, tmp_path / "out", cache_dir=cylinder_quick_cache, log=lambda s: None, figures=False)
     (sc,) = res["scenarios"]
     assert list(sc["changes"]) == [10.0, 20.0]
-    assert res["config"]["transients"] == [[100.0, 80.0]] and "trained also on runs of 10 time units" in (tmp_path / "out" / "summary.md").read_text()
+    import json
+
+    assert json.loads((tmp_path / "out" / "results.json").read_text())["config"]["transients"] == [[100.0, 80.0]]
+    assert "trained also on runs of 10 time units" in (tmp_path / "out" / "summary.md").read_text()
     rows = {r["estimator"]: r for r in res["rows"]}
     assert set(rows) >= {"rrom-kf", "jkf", "mkf", "known-p-kf", "jkf-constant-p", "mkf-constant-p"}
     assert len(rows["jkf"]["reacquisition"]) == 2
