@@ -31,6 +31,13 @@ if not os.environ.get("JAX_COMPILATION_CACHE_DIR"):
     os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
     atexit.register(shutil.rmtree, os.environ["JAX_COMPILATION_CACHE_DIR"], True)  # about 16 MB after a full run
 
+# XLA's lowest backend optimisation level for the suite (and the CLI processes it starts): the suite compiles
+# hundreds of small XLA programs and runs most of them a few times, so compiling is most of its JAX time; at
+# level 0 the compiles take about 30% less (measured on the vector-parameter modules: 73 s -> 52 s, the modules'
+# wall 122 s -> 107 s) and every number the tests check is the same.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0").strip()
+
 import pytest
 from hypothesis import settings
 

@@ -258,10 +258,18 @@ def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
     runs are those of ``burgers-dense --quick``, test_cli.py)."""
     from dualest.experiments.drift import BurgersDriftStudy, run
 
+    import xarray as xr
+
+    from dualest.study.drift import drift_figures
+
     cache = burgers_dense_quick_cache
-    res = run(BurgersDriftStudy.quick(), tmp_path / "out", cache_dir=cache, log=lambda s: None)
-    for f in ("results.json", "series.nc", "summary.md", "figures/drift_jump-up.png"):
+    res = run(BurgersDriftStudy.quick(), tmp_path / "out", cache_dir=cache, log=lambda s: None, figures=False)
+    for f in ("results.json", "series.nc", "summary.md"):
         assert (tmp_path / "out" / f).exists(), f
+    # the figures (one scenario's here: each takes about 1.5 s)
+    xr.load_dataset(tmp_path / "out" / "series.nc").isel(scenario=[0]).to_netcdf(tmp_path / "one.nc", engine="h5netcdf")
+    drift_figures(tmp_path / "one.nc", tmp_path / "figures")
+    assert (tmp_path / "figures" / "drift_jump-up.png").exists()
     rows = {(r["scenario"], r["estimator"]): r for r in res["rows"]}
     # the filters that may follow a change beat the constant-p model of p after a jump, and leave a constant p alone
     for name in ("jkf", "mkf"):

@@ -59,8 +59,9 @@ class Prepared(NamedTuple):
 
 
 def _change_scale(params, shape: tuple) -> np.ndarray:
-    """``params.change_scale`` as the kernels take it: ``(q, d)``, C-contiguous (a scalar: the same at every node;
-    shared by all trajectories)."""
+    """``params.change_scale`` as the kernels take it: ``(q, d)``, C-contiguous and writeable (a scalar: the same at
+    every node; shared by all trajectories).  Writeable always: numba types a read-only array apart, so a read-only
+    one (what ``broadcast_to`` gives) would compile every kernel a second time."""
     a = np.asarray(getattr(params, "change_scale", 1.0), dtype=float)
     q, d = shape
     try:
@@ -70,7 +71,7 @@ def _change_scale(params, shape: tuple) -> np.ndarray:
                         f"({q}, {d}); got shape {a.shape}") from None
     if not (np.isfinite(a).all() and (a > 0).all()):
         raise DataError("params.change_scale must be positive and finite")
-    return np.ascontiguousarray(a)
+    return np.array(a, dtype=float, order="C")
 
 
 def weight_spec(weights) -> WeightArgs:
