@@ -1,6 +1,7 @@
 """A parameter that changes while the system runs: the filters that follow it (JAX reference), the known-p(t)
 KF, the reference runs with p(t), and the drift study at its quick size."""
 
+import json
 import math
 from dataclasses import replace
 
@@ -256,10 +257,9 @@ def test_the_settle_windows_cover_the_start_and_each_change():
 def test_burgers_drift_quick_end_to_end(tmp_path, burgers_dense_quick_cache):
     """The quick drift study, on the session's dense quick Burgers data cache (conftest.py: its model's training
     runs are those of ``burgers-dense --quick``, test_cli.py)."""
-    from dualest.experiments.drift import BurgersDriftStudy, run
-
     import xarray as xr
 
+    from dualest.experiments.drift import BurgersDriftStudy, run
     from dualest.study.drift import drift_figures
 
     cache = burgers_dense_quick_cache
@@ -352,8 +352,6 @@ def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):
     res = run_cylinder(study, tmp_path / "out", cache_dir=cylinder_quick_cache, log=lambda s: None, figures=False)
     (sc,) = res["scenarios"]
     assert list(sc["changes"]) == [10.0, 20.0]
-    import json
-
     assert json.loads((tmp_path / "out" / "results.json").read_text())["config"]["transients"] == [[100.0, 80.0]]
     assert "trained also on runs of 10 time units" in (tmp_path / "out" / "summary.md").read_text()
     rows = {r["estimator"]: r for r in res["rows"]}

@@ -325,14 +325,14 @@ def transient_runs(study: CylinderDriftStudy, workdir: Path, n_jobs: int | None 
 
 def with_transients(study: CylinderDriftStudy, train: TrajectorySet, runs) -> TrajectorySet:
     """``train`` (the limit-cycle runs) cut into windows of ``transient_time`` and the transient ``runs``
-    (:func:`transient_runs`) beside them, each at its constant Re; ``train`` itself without transients."""
+    (:func:`transient_runs`) beside them, each at its own constant Re; ``train`` itself without transients."""
     if not study.transients:
         return train
     m = int(round(study.transient_time / train.dt))
     wins = [train.window(k * m, m) for k in range(train.n_time // m)]
     extra = [r.trajectory_set() for r in runs]
     snaps = np.concatenate([w.snapshots for w in wins] + [x.snapshots[:, :m] for x in extra])
-    params = np.concatenate([w.params for w in wins] + [[b for _, b in study.transients]])
+    params = np.concatenate([w.params for w in wins] + [x.params for x in extra])
     return replace(train, snapshots=snaps, params=params, t0=0.0, param_series=None,
                    provenance={**train.provenance, "transients": [list(t) for t in study.transients],
                                "transient_time": study.transient_time})
