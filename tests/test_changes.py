@@ -183,6 +183,79 @@ def test_the_reported_interval_widens_while_the_mean_lags(kind):
     np.testing.assert_array_equal(const.p_var, own0)
 
 
+@pytest.mark.parametrize("kind", ["jkf", "mkf"])
+def test_the_reported_variance_is_the_posteriors_calibrated_on_a_constant_p(kind):
+    """With a calibration of p's variance at the nodes (AdaptiveParams.p_var_scale, measured on the training runs by
+    selection.change_null), the variance reported is the filter's own times max(c(p), (zbar / sigma)^2): c blended
+    geometrically between the nodes at the step's prior mean of p.  The filter itself is unchanged: the same p-hat,
+    the same own variance, bit for bit."""
+    T, jump = 600, 300
+    p_series = np.where(np.arange(T) < jump, 1.3, 2.7)
+    y = _truth(_params(False), p_series, 4)
+    c = np.array([4.0, 0.25, 1.0])
+    est, own, drift = _run_with_carry(kind, _params(True)._replace(p_var_scale=jnp.asarray(c)), y)
+    ref, own_ref, _ = _run_with_carry(kind, _params(True), y)
+    np.testing.assert_array_equal(est.p, ref.p)
+    np.testing.assert_array_equal(own, own_ref)
+    prior = np.r_[float(_params(True).p0), est.p[:-1]]
+    cal = np.exp(np.interp(prior, [1.0, 2.0, 3.0], np.log(c)))
+    sigma = math.sqrt(LAM / (2 - LAM))
+    v0 = float(_params(True).p_var0)
+    expected = np.minimum(own * np.maximum((drift / sigma) ** 2, cal), np.maximum(own, v0))
+    np.testing.assert_allclose(est.p_var, expected, rtol=1e-12)
+    quiet = slice(100, jump)  # p near 1.3 (c ~ 2-3): wider than the uncalibrated interval wherever the floor is set
+    assert np.mean(est.p_var[quiet] > 1.3 * ref.p_var[quiet]) > 0.2
+    # on a constant-p model the calibration does not enter: the reported variance is the filter's
+    const, own0, _ = _run_with_carry(kind, _params(False)._replace(p_var_scale=jnp.asarray(c)), y)
+    np.testing.assert_array_equal(const.p_var, own0)
+
+
+def test_the_change_tests_null_and_ps_calibration_are_measured_on_the_training_runs():
+    """selection.change_null: both constant-p filters of the recipe on the training runs' simulated readings, over
+    the second half of each run, pooled by node whatever the runs' order: the change statistic's rms over its
+    nominal spread (at least 1) and the larger of the two filters' mean (p_hat - p)^2 / P."""
+    from types import SimpleNamespace
+
+    from dualest.data import TrajectorySet
+    from dualest.estimators import engine as eng
+    from dualest.estimators.spec import CHANGE_SIGMA
+    from dualest.selection import change_null
+    from dualest.sensors import PointSensors, noisy_measurements
+
+    std, T = 0.1, 400
+    sensors = PointSensors((0, 2), 3)
+    params = _params(False)._replace(H=jnp.asarray(np.eye(3)[[0, 2]]), R=jnp.asarray(std**2 * np.eye(2)))
+    order = np.array([2.0, 1.0, 3.0, 1.0, 3.0, 2.0])  # two runs per node, not in the nodes' order
+    rng = np.random.default_rng(0)
+    snaps = []
+    for p in order:
+        A, x, xs = np.asarray(polytopic_operator(params, W, p)), np.asarray(params.m0), []
+        for _ in range(T):
+            x = A @ x + rng.multivariate_normal(np.zeros(3), np.asarray(params.Q))
+            xs.append(x)
+        snaps.append(xs)
+    train = TrajectorySet(np.array(snaps), order, 0.1, {}, {})
+    models, tuning = SimpleNamespace(polytopic=SimpleNamespace(weights=W)), changing().tuning
+    ys = noisy_measurements(train.snapshots, sensors, std, np.random.SeedSequence([5, 8191]))
+    scale, cal = change_null(models, train, sensors, FilterParams(None, params), std, tuning, seed=5)
+    want = []
+    for spec in tuning.estimators(W, known_p=False):
+        if spec.kind not in ("jkf", "mkf"):
+            continue
+        e = eng.run(spec, params, ys)
+        p, v = np.asarray(e.p), np.asarray(e.p_var)
+        nees = np.mean((p[:, T // 2:] - order[:, None]) ** 2 / v[:, T // 2:], axis=1)
+        want.append([nees[order == c].mean() for c in (1.0, 2.0, 3.0)])
+        if spec.kind == "jkf":
+            zbar = np.asarray(jax.vmap(jx.change_statistic, in_axes=(0, 0, 0, None, None, None))(
+                e.p, e.p_var, e.n_reported, params.p0, params.p_var0, params.q_p))
+            ms = np.mean(zbar[:, T // 2:] ** 2, axis=1)
+            spread = [np.sqrt(ms[order == c].mean()) / CHANGE_SIGMA for c in (1.0, 2.0, 3.0)]
+    np.testing.assert_allclose(cal, np.max(want, axis=0), rtol=1e-10)
+    np.testing.assert_allclose(scale, np.maximum(spread, 1.0), rtol=1e-10)
+    assert len(want) == 2 and not np.allclose(want[0], want[1])  # both filters ran, and they differ
+
+
 def test_on_a_constant_p_the_filter_is_the_constant_p_filter():
     p_series = np.full(900, 2.2)
     ys = np.stack([_truth(_params(False), p_series, 10 + s) for s in range(4)])

@@ -203,6 +203,17 @@ def test_compiled_filters_take_the_change_tests_scaled_null_as_the_jax_reference
     assert not np.array_equal(out.p, nominal.p[0])  # the scale changed when the inflation fires
 
 
+@pytest.mark.parametrize("name", ["jkf", "mkf-recurrent"])
+def test_compiled_filters_take_the_variance_calibration_as_the_jax_reference(name):
+    """``AdaptiveParams.p_var_scale`` per node: the reported variance of p is the JAX reference's, and the filter
+    itself (its p-hat) is the uncalibrated one's, bit for bit."""
+    params, ys = jump_problem(seed=1)
+    out, _ = compare(SPECS[name], params._replace(p_var_scale=jnp.asarray(SCALED)), ys)
+    nominal = numba_run(SPECS[name], params, ys).estimates
+    np.testing.assert_array_equal(out.p, nominal.p[0])
+    assert np.abs(out.p_var - nominal.p_var[0]).max() > 1e-6
+
+
 @pytest.mark.parametrize("engine", ["numba", "jax"])
 @pytest.mark.parametrize("name", ["jkf", "mkf"])
 def test_a_null_wide_enough_is_the_constant_p_filter(name, engine):
@@ -234,8 +245,9 @@ def test_the_change_statistic_follows_from_the_estimates(name):
     assert abs(z[T_JUMP + 19]) > 0.1  # it moved: the corrections after the jump run one way
 
 
-def test_a_bad_change_scale_is_a_clear_error():
+def test_a_bad_change_scale_or_calibration_is_a_clear_error():
     params, ys = jump_problem(seed=0)
-    for bad in ([1.0, 2.0], [1.0, -1.0, 1.0], [1.0, np.nan, 1.0]):
-        with pytest.raises(DataError, match="change_scale"):
-            numba_run(SPECS["jkf"], params._replace(change_scale=jnp.asarray(bad)), ys)
+    for name in ("change_scale", "p_var_scale"):
+        for bad in ([1.0, 2.0], [1.0, -1.0, 1.0], [1.0, np.nan, 1.0]):
+            with pytest.raises(DataError, match=name):
+                numba_run(SPECS["jkf"], params._replace(**{name: jnp.asarray(bad)}), ys)

@@ -258,3 +258,11 @@ def test_the_change_tests_scale_per_node_and_component_equals_jax(d2):
         out, _ = compare(spec, scaled, ys, sensitive=isinstance(spec.weights, SoftmaxWeights))
         nominal = est.engine.run(spec, params, ys, engine="numba", threads=1)
         assert np.abs(out.p_var - nominal.p_var).max() > 1e-9, spec.id  # the scale changed when it fires
+    # and p's variance calibration (q, d) (AdaptiveParams.p_var_scale): blended geometrically per component, the
+    # reported variance only
+    calibrated = scaled._replace(p_var_scale=np.exp(np.linspace(-1.5, 1.5, 2 * q)).reshape(q, 2))
+    for spec in (est.joint_ukf(LinearInterpWeights()), est.dual_ukf(LinearInterpWeights())):
+        out, _ = compare(spec, calibrated, ys)
+        plain = est.engine.run(spec, scaled, ys, engine="numba", threads=1)
+        np.testing.assert_array_equal(out.p, plain.p)
+        assert np.abs(out.p_var - plain.p_var).max() > 1e-9, spec.id

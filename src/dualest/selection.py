@@ -4,7 +4,8 @@
   known-p Kalman filter's error on each held-out training trajectory;
 * :func:`fit_lifts` — the reconstruction lifts of a :class:`~dualest.tuning.Reconstruction`, with
   their degree and features chosen by leave-one-out;
-* :func:`change_scale` — the null of the test that p has changed, measured on the training runs.
+* :func:`change_null` — the null of the test that p has changed and the calibration of p's variance,
+  measured on the training runs.
 """
 
 from __future__ import annotations
@@ -218,30 +219,47 @@ def fit_lifts(models: Models, train: TrajectorySet, fp: FilterParams, reconstruc
     return {"rrom-kf": lift_rob, "jkf": lift_ad, "mkf": lift_ad, "mmkf": lift_ad, "known-p-kf": lift_ad}
 
 
-def change_scale(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
-                 sigma_points, seed: int = 0, engine: str = "numba") -> np.ndarray:
-    """The spread of the change test's statistic on a constant p at each training node, over its nominal one
-    (at least 1): ``AdaptiveParams.change_scale``, ``(q,)`` or ``(q, d)`` for a vector parameter.
+def change_null(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
+                tuning, seed: int = 0, engine: str = "numba") -> tuple[np.ndarray, np.ndarray]:
+    """What the filters of a p that may change take from runs where p is known not to move: per training node,
+    ``(change_scale, p_var_scale)`` (``AdaptiveParams``' fields, each ``(q,)`` or ``(q, d)`` for a vector parameter).
 
-    The test (:data:`dualest.estimators.spec.CHANGE_WINDOW`) takes p's normalised corrections to be N(0, 1) and
-    white while p stays put.  Where the model's own error in p exceeds the filter's uncertainty they are not:
-    on Burgers at p = 0 the running mean's spread is 3.7 times the nominal one (0.43 times at p = 1), and the test
-    fires on a constant p.  So the spread is measured where p is known not to move: the joint UKF with the
-    constant-p model runs on each training trajectory's simulated readings (seeded, ``noise_std``), and the
-    root mean square of its statistic (:func:`~dualest.estimators.jax_engine.change_statistic`) over the second
-    half of each run, pooled over the runs of a node, is that node's spread; the test's threshold at p-hat is
-    scaled by these values blended by the model's weights.  Values below 1 are raised to 1: the test is never
-    made more sensitive than its nominal null."""
+    The jKF and the mKF of ``tuning`` (:meth:`dualest.tuning.Tuning.estimators`) with the constant-p model run on
+    each training trajectory's simulated readings (seeded, ``noise_std``), and over the second half of each run:
+
+    * ``change_scale``: the root mean square of the jKF's change statistic
+      (:func:`~dualest.estimators.jax_engine.change_statistic`), pooled over the runs of a node, over its nominal
+      spread.  The test (:data:`dualest.estimators.spec.CHANGE_WINDOW`) takes p's normalised corrections to be
+      N(0, 1) and white while p stays put; where the model's own error in p exceeds the filter's uncertainty they
+      are not (on Burgers at p = 0 the spread is 6.6 times the nominal one) and the test would fire on a constant
+      p.  Values below 1 are raised to 1: the test is never made more sensitive than its nominal null.
+    * ``p_var_scale``: the mean of ``(p_hat - p)^2 / P`` (the filter's squared error of p over its posterior
+      variance), pooled over the runs of a node, the larger of the two filters'.  The filters' process noise is
+      that of the worst node's model, so on a constant p their posterior variance of p overstates the error where
+      the polytopic model fits well (on Burgers 0.03-0.3 at p >= 0.2) and understates it where it does not (25 at
+      p = 0); the reported variance of a p that may change is calibrated by it
+      (:func:`~dualest.estimators.jax_engine.reported_p_var`)."""
     nodes = training_nodes(train.params)
     ad = fp.adaptive._replace(p_changes=np.float64(0.0))
     if np.shape(nodes.values) != np.shape(ad.centers):
         raise DataError(f"the training set's {len(nodes.values)} parameter values are not the model's nodes "
                         f"({np.shape(ad.centers)[0]})")
     ys = noisy_measurements(train.snapshots, sensors, noise_std, np.random.SeedSequence([seed, 8191]))
-    est = eng.run(joint_ukf(models.polytopic.weights, sigma_points), ad, ys, engine=engine)
-    zbar = np.asarray(jax.vmap(change_statistic, in_axes=(0, 0, 0, None, None, None))(
-        est.p, est.p_var, est.n_reported, ad.p0, ad.p_var0, ad.q_p))
-    half = zbar.shape[1] // 2
-    ms = np.mean(zbar[:, half:] ** 2, axis=1)[nodes.order]  # (trajectories,) or (.., d), by node
-    spread = np.stack([np.sqrt(np.mean(ms[g], axis=0)) for g in nodes.groups]) / CHANGE_SIGMA
-    return np.maximum(spread, 1.0)
+    half = train.n_time // 2
+    truth = np.asarray(train.params, dtype=float).reshape((train.n_traj, 1) + np.shape(ad.p0))
+
+    def by_node(per_run):  # (trajectories,) or (.., d) -> (q,) or (q, d): the mean over each node's runs
+        per_run = per_run[nodes.order]
+        return np.stack([np.mean(per_run[g], axis=0) for g in nodes.groups])
+
+    specs = {s.kind: s for s in tuning.estimators(models.polytopic.weights, known_p=False) if s.kind in ("jkf", "mkf")}
+    cal = []
+    for kind, spec in specs.items():
+        est = eng.run(spec, ad, ys, engine=engine)
+        p, v = np.asarray(est.p), np.asarray(est.p_var)
+        cal.append(by_node(np.mean((p[:, half:] - truth) ** 2 / np.maximum(v[:, half:], 1e-300), axis=1)))
+        if kind == "jkf":
+            zbar = np.asarray(jax.vmap(change_statistic, in_axes=(0, 0, 0, None, None, None))(
+                est.p, est.p_var, est.n_reported, ad.p0, ad.p_var0, ad.q_p))
+            spread = np.sqrt(by_node(np.mean(zbar[:, half:] ** 2, axis=1))) / CHANGE_SIGMA
+    return np.maximum(spread, 1.0), np.max(cal, axis=0)

@@ -64,7 +64,7 @@ def params_for(spec: EstimatorSpec, fp: FilterParams, p_true=None):
 
 _LEAF_NDIM = {
     KFParams: (2, 2, 2, 2, 1, 2, 0),
-    AdaptiveParams: (3, 1, 2, 2, 2, 1, 2, 0, 0, 0, 0, 1),
+    AdaptiveParams: (3, 1, 2, 2, 2, 1, 2, 0, 0, 0, 0, 1, 1),
 }
 
 
@@ -79,7 +79,8 @@ def _batch_axes(params):
     if isinstance(params, KFParams):
         axes[-1] = axes[0]
     elif np.ndim(params.centers) - (np.ndim(params.operators) - 3) == 2:  # a vector parameter
-        per_component = ("centers", "p0", "p_var0", "q_p", "change_scale")  # one axis more: the components
+        # one axis more: the components
+        per_component = ("centers", "p0", "p_var0", "q_p", "change_scale", "p_var_scale")
         axes = [0 if np.ndim(leaf) == nd + 1 + (name in per_component) else None
                 for name, leaf, nd in zip(params._fields, params, nds)]
     return type(params)(*axes)

@@ -77,7 +77,7 @@ from ..errors import ConfigError
 from ..filters.kalman import Gaussian, kf_predict, kf_update
 from ..filters.unscented import SigmaPointScheme, ukf_predict, ukf_update
 from ..rom.weights import WeightFunction
-from .params import AdaptiveParams, Estimate, KFParams, change_scale_at, p_bounds, polytopic_operator
+from .params import AdaptiveParams, Estimate, KFParams, change_scales_at, p_bounds, polytopic_operator
 from .spec import CHANGE_LAMBDA, CHANGE_LIMIT, CHANGE_MAX_STD, CHANGE_SIGMA, MMKF_PROB_FLOOR
 
 
@@ -144,17 +144,18 @@ def change_inflation(params: AdaptiveParams, drift, p_var, scale):
     return jnp.where(params.p_changes > 0, jnp.clip(a, 1.0, cap), 1.0)
 
 
-def reported_p_var(params: AdaptiveParams, drift, p_var, scale):
+def reported_p_var(params: AdaptiveParams, drift, p_var, scale, calibration):
     """The variance of p a filter reports for its posterior variance ``p_var`` after an update that left the mean
-    normalised correction at ``drift`` (:data:`dualest.estimators.spec.CHANGE_WINDOW`; ``scale`` as in
-    :func:`change_inflation`): ``p_var`` unless ``params.p_changes``; then ``p_var`` times
-    ``max(1, (drift / (sigma scale))^2)``, sigma the running mean's spread on a constant p, never beyond the
-    larger of ``p_var`` and the prior's ``p_var0``.  While p moves, the corrections run one way and the mean
-    lags the truth by more than its variance says; the interval then widens by the ratio of the running mean
-    to its spread (its standard deviation by ``|drift| / (sigma scale)``), and on a constant p it is the
-    filter's (measured: ``docs/design.md``, "Parameters that change").  The filter's own covariance is not
-    changed."""
-    f = jnp.maximum((drift / (CHANGE_SIGMA * scale)) ** 2, 1.0)
+    normalised correction at ``drift`` (:data:`dualest.estimators.spec.CHANGE_WINDOW`; ``scale`` and
+    ``calibration`` at the estimate, :func:`~dualest.estimators.params.change_scales_at`): ``p_var`` unless
+    ``params.p_changes``; then ``p_var`` times ``max(calibration, (drift / (sigma scale))^2)``, sigma the running
+    mean's spread on a constant p, never beyond the larger of ``p_var`` and the prior's ``p_var0``.  On a constant
+    p the filter's error variance is its posterior's times the calibration (measured on the training runs:
+    ``AdaptiveParams.p_var_scale``); while p moves, the corrections run one way and the mean lags the truth by
+    more than that says, and the interval widens by the ratio of the running mean to its spread (its standard
+    deviation by ``|drift| / (sigma scale)``; measured: ``docs/design.md``, "Parameters that change").  The
+    filter's own covariance is not changed."""
+    f = jnp.maximum((drift / (CHANGE_SIGMA * scale)) ** 2, calibration)
     return jnp.where(params.p_changes > 0, jnp.minimum(p_var * f, jnp.maximum(p_var, params.p_var0)), p_var)
 
 
@@ -234,7 +235,7 @@ def jkf_step(
     # p's standard deviation (its rows and columns) inflated when its corrections run one way, and the state's
     # by the square root of p's largest factor (state_inflation); the correlations kept
     var = jnp.diag(carry.belief.cov)[:d]
-    scale = change_scale_at(params, weights, _as_model(params, carry.belief.mean[:d]))
+    scale, calibration = change_scales_at(params, weights, _as_model(params, carry.belief.mean[:d]))
     alpha = _vec(change_inflation(params, carry.drift, _as_model(params, var), scale))
     g = jnp.full(r + d, jnp.sqrt(state_inflation(alpha))).at[:d].set(jnp.sqrt(alpha))
     prior = Gaussian(carry.belief.mean, carry.belief.cov * g[:, None] * g[None, :])
@@ -247,7 +248,7 @@ def jkf_step(
     drift = change_drift(carry.drift, p_pred, v_pred, p_post, v_post, mask.sum())
     post = Gaussian(post.mean.at[:d].set(_vec(p_post)), post.cov)
     out = Estimate(post.mean[d:], jnp.diag(post.cov)[d:], _as_model(params, post.mean[:d]),
-                   reported_p_var(params, drift, v_post, scale), info.nis,
+                   reported_p_var(params, drift, v_post, scale, calibration), info.nis,
                    mask.sum(), info.innovation)
     return JointCarry(post, drift), out
 
@@ -304,7 +305,7 @@ def mkf_step(
         return polytopic_operator(params, weights, _as_model(params, pv))
 
     # p's variance inflated when its corrections run one way, and the state's covariance by state_inflation
-    scale = change_scale_at(params, weights, _as_model(params, p_prev))
+    scale, calibration = change_scales_at(params, weights, _as_model(params, p_prev))
     alpha = _vec(change_inflation(params, carry.drift, _as_model(params, jnp.diag(carry.param.cov)), scale))
     x_prev, P_prev = carry.state.mean, state_inflation(alpha) * carry.state.cov
     # Parameter filter: random walk, then update with y_k = H A(p) x_{k-1}(p) + nu.
@@ -351,7 +352,7 @@ def mkf_step(
     else:
         raise ConfigError(f"sensitivity must be 'none' or 'recurrent', got {sensitivity!r}")
     out = Estimate(post.mean, jnp.diag(post.cov), _as_model(params, p_hat),
-                   reported_p_var(params, drift, _as_model(params, jnp.diag(p_post.cov)), scale),
+                   reported_p_var(params, drift, _as_model(params, jnp.diag(p_post.cov)), scale, calibration),
                    info.nis, mask.sum(), info.innovation)
     return DualCarry(post, p_post, S_new if vector else S_new[:, 0], drift), out
 

@@ -56,6 +56,10 @@ class AdaptiveParams(NamedTuple):
     # () or (q,) per node ((q, d) per node and component): the spread of the change test's statistic on a
     # constant p over its nominal one, blended at p-hat by the model's weights (see spec.CHANGE_WINDOW); 1.0: nominal
     change_scale: jax.Array = np.float64(1.0)
+    # () or (q,) per node ((q, d) per node and component): the filters' mean squared error of p over their posterior
+    # variance on a constant p (measured on the training runs), blended geometrically at p-hat by the model's weights;
+    # the floor of the reported variance's factor when p may change (see spec.CHANGE_WINDOW); 1.0: none measured
+    p_var_scale: jax.Array = np.float64(1.0)
 
 
 class FilterParams(NamedTuple):
@@ -161,13 +165,24 @@ def polytopic_operator(params: AdaptiveParams, weights: WeightFunction, p) -> ja
     return jnp.tensordot(w, params.operators, axes=1)
 
 
-def change_scale_at(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
-    """The change test's scale at ``p`` (``()``, or ``(d,)`` for a vector parameter): ``params.change_scale`` at
-    the nodes blended by the model's own weights at ``clip(p)``, as the operators are."""
+def change_scales_at(params: AdaptiveParams, weights: WeightFunction, p) -> tuple[jax.Array, jax.Array]:
+    """At ``p`` (each ``()``, or ``(d,)`` for a vector parameter), from the model's own weights at ``clip(p)``: the
+    change test's scale, ``params.change_scale`` at the nodes blended as the operators are, and the calibration of
+    p's variance, ``params.p_var_scale`` at the nodes blended geometrically (``exp(sum_i w_i log c_i)``: a ratio)."""
     lo, hi = p_bounds(params)
     w = weights(jnp.clip(p, lo, hi), params.centers, hi - lo)
     shape = params.centers.shape  # (q,) or (q, d)
-    return jnp.tensordot(w, jnp.broadcast_to(jnp.asarray(params.change_scale, dtype=w.dtype), shape), axes=1)
+
+    def at_nodes(a):
+        return jnp.broadcast_to(jnp.asarray(a, dtype=w.dtype), shape)
+
+    return (jnp.tensordot(w, at_nodes(params.change_scale), axes=1),
+            jnp.exp(jnp.tensordot(w, jnp.log(at_nodes(params.p_var_scale)), axes=1)))
+
+
+def change_scale_at(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
+    """The change test's scale at ``p`` (:func:`change_scales_at`)."""
+    return change_scales_at(params, weights, p)[0]
 
 
 def known_p_params(adaptive: AdaptiveParams, weights: WeightFunction, p) -> KFParams:

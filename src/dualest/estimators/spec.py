@@ -50,8 +50,9 @@ from the estimate faster than its random walk allows; the next prediction then i
 :math:`\max(1, |\bar z| / (\text{CHANGE\_THRESHOLD}\, \sigma))`, never beyond ``CHANGE_MAX_STD`` times p's prior
 standard deviation, and multiplies the reduced state's covariance by the square root of the largest of p's
 factors (``jax_engine.state_inflation``: the state was estimated with the old p).  The variance of p the
-filters report is their posterior's times :math:`\max(1, (\bar z / \sigma)^2)` (``jax_engine.reported_p_var``:
-while p moves, the mean lags the truth).  Why this mechanism, and how it was measured against the others:
+filters report is their posterior's times :math:`\max(c_p, (\bar z / \sigma)^2)` (``jax_engine.reported_p_var``:
+:math:`c_p` the filters' squared error of p over their posterior variance on a constant p, measured on the training
+runs; while p moves, the mean lags the truth by more).  Why this mechanism, and how it was measured against the others:
 ``docs/design.md``, "Parameters that change"."""
 
 CHANGE_THRESHOLD = 3.0

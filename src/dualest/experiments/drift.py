@@ -361,8 +361,10 @@ def run_cylinder(study: CylinderDriftStudy, out, cache_dir=None, overwrite=False
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     b = study.base
-    data, runs, _ = load_or_generate(b, Path(cache_dir), log, n_jobs)
-    train, _ = split(b, data, runs)
+    # the model is fitted on the training cases only: the base study's test cases are not simulated
+    only_train = replace(b, test_params=())
+    data, runs, _ = load_or_generate(only_train, Path(cache_dir), log, n_jobs)
+    train, _ = split(only_train, data, runs)
     design = sensors_for(b, data.coords["cell_centres"], train)
     if study.transients:
         t0 = time.perf_counter()

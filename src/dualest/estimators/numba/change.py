@@ -10,8 +10,9 @@ when ``p_changes``, the next prediction multiplies p's variance by
 with ``p_changes`` 0 the factor is 1 (the filters skip the inflation) and :math:`\bar z` is kept but unused.
 When a factor exceeds 1 the reduced state's covariance is multiplied by the square root of the largest
 (:func:`state_inflation`).  The variance of p the filters report is their posterior's times
-:math:`\max(1, (\bar z / (\sigma s))^2)`, :math:`\sigma = \sqrt{\lambda / (2 - \lambda)}`, capped at the larger of
-the posterior's and the prior's (:func:`reported_var`; 1 with ``p_changes`` 0).
+:math:`\max(c_p, (\bar z / (\sigma s))^2)`, :math:`\sigma = \sqrt{\lambda / (2 - \lambda)}`, :math:`c_p` the
+calibration of p's variance at the estimate (:func:`calibration`), capped at the larger of the posterior's and the
+prior's (:func:`reported_var`; 1 with ``p_changes`` 0).
 A vector parameter has one running mean and one factor per component (its own ``p_var0``), each from that
 component's mean and variance.
 """
@@ -33,6 +34,16 @@ def change_scale(mdl, j, w):
 
 
 @njit(cache=True, _nrt=False)
+def calibration(mdl, j, w):
+    """The calibration of the variance of p's component ``j`` at the estimate where the model's weights are ``w``:
+    ``exp(sum_i w[i] mdl.log_p_var_scale[i, j])`` (:func:`dualest.estimators.params.change_scales_at`)."""
+    s = 0.0
+    for i in range(w.shape[0]):
+        s += w[i] * mdl.log_p_var_scale[i, j]
+    return np.exp(s)
+
+
+@njit(cache=True, _nrt=False)
 def change_inflation(mdl, j, drift, p_var, s):
     """The factor on the variance ``p_var`` of p's component ``j`` before a prediction, for its running mean
     ``drift`` (1 unless ``mdl.p_changes`` and ``|drift|`` exceeds ``mdl.change.limit`` times the scale ``s`` at
@@ -45,14 +56,14 @@ def change_inflation(mdl, j, drift, p_var, s):
 
 
 @njit(cache=True, _nrt=False)
-def reported_var(mdl, j, drift, p_var, s):
+def reported_var(mdl, j, drift, p_var, s, cal):
     """The variance of p's component ``j`` the filter reports for its posterior variance ``p_var``, the running
-    mean ``drift`` after the update and the scale ``s`` (:func:`dualest.estimators.jax_engine.reported_p_var`):
-    ``p_var`` unless ``mdl.p_changes``; then ``p_var max(1, (drift / (sigma s))^2)``, never beyond the larger
-    of ``p_var`` and ``mdl.p_var0[j]``."""
+    mean ``drift`` after the update, the scale ``s`` and the calibration ``cal`` (:func:`calibration`) at the
+    estimate (:func:`dualest.estimators.jax_engine.reported_p_var`): ``p_var`` unless ``mdl.p_changes``; then
+    ``p_var max(cal, (drift / (sigma s))^2)``, never beyond the larger of ``p_var`` and ``mdl.p_var0[j]``."""
     if not mdl.p_changes > 0.0:
         return p_var
-    f = max((drift / (mdl.change.sigma * s)) ** 2, 1.0)
+    f = max((drift / (mdl.change.sigma * s)) ** 2, cal)
     return min(p_var * f, max(p_var, mdl.p_var0[j]))
 
 

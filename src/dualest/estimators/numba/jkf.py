@@ -55,7 +55,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .change import change_drift, change_inflation, change_scale, reported_var, state_inflation
+from .change import calibration, change_drift, change_inflation, change_scale, reported_var, state_inflation
 from .linalg import UpdateWork, chol_into, linear_update, symmetrize_into, update_work
 from .weights import weights_of
 
@@ -72,7 +72,8 @@ class JKFWork(NamedTuple):
     GT: np.ndarray  # (r, r): G^T, G = A(m_p) L[d:, d:]
     FX: np.ndarray  # (2d + 1, n): f at the points of wts, then their deviations from the predicted mean
     mean: np.ndarray  # (n,): the predicted mean
-    pv: np.ndarray  # (3, d): p's predicted mean and variances; the change test's scale, then the reported variances
+    pv: np.ndarray  # (4, d): p's predicted mean and variances; the change test's scale, then the reported variances;
+    # the calibration of p's variance
     upd: UpdateWork
 
 
@@ -82,7 +83,7 @@ def jkf_work(r, m, q, d):
     n = r + d
     return JKFWork(Pj=np.empty((n, n)), L=np.empty((n, n)), wts=np.empty((2 * d + 1, q)), A0T=np.empty((r, r)),
                    Bm=np.empty((q, r)), Cm=np.empty((d, q, r)), GT=np.empty((r, r)), FX=np.empty((2 * d + 1, n)),
-                   mean=np.empty(n), pv=np.empty((3, d)), upd=update_work(m, n, n))
+                   mean=np.empty(n), pv=np.empty((4, d)), upd=update_work(m, n, n))
 
 
 @njit(cache=True, _nrt=False)
@@ -147,6 +148,7 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
     amax = 1.0
     for i in range(d):
         wk.pv[2, i] = change_scale(mdl, i, wts[0]) if mdl.p_changes > 0.0 else 1.0
+        wk.pv[3, i] = calibration(mdl, i, wts[0]) if mdl.p_changes > 0.0 else 1.0
         alpha = change_inflation(mdl, i, c.drift[i], P[i, i], wk.pv[2, i])
         if alpha > 1.0:
             amax = max(amax, alpha)
@@ -272,5 +274,5 @@ def _jkf_step(mdl, wa, sig, c, y, wk, inn, d):
             mean[i] = hi[i]
         if k > 0:  # the running mean of p's normalised corrections (of the clipped posterior)
             c.drift[i] = change_drift(mdl, c.drift[i], wk.pv[0, i], wk.pv[1, i], mean[i], P[i, i])
-        wk.pv[2, i] = reported_var(mdl, i, c.drift[i], P[i, i], wk.pv[2, i])
+        wk.pv[2, i] = reported_var(mdl, i, c.drift[i], P[i, i], wk.pv[2, i], wk.pv[3, i])
     return nis, k

@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from .change import change_drift, change_inflation, change_scale, reported_var, state_inflation
+from .change import calibration, change_drift, change_inflation, change_scale, reported_var, state_inflation
 from .kf import KFWork, kf_step
 from .linalg import chol_into, mix_into, reported_into, symmetrize_into, update_work
 from .structs import Carry, KFModel
@@ -73,6 +73,7 @@ class MKFWork(NamedTuple):
     pm: np.ndarray  # (d,): p's mean, then its posterior
     res: np.ndarray  # (d,): a residual dX_i - K dZ_i
     rv: np.ndarray  # (d,): the change test's scale, then the reported variances of p
+    cv: np.ndarray  # (d,): the calibration of p's variance at the prior mean
     kf: KFWork
     rec: RecurrentWork
 
@@ -87,7 +88,8 @@ def mkf_work(r, m, q, d):
     return MKFWork(A=np.empty((r, r)), AT=np.empty((r, r)), wv=np.empty(q), Gz=np.empty((q, m)),
                    Z=np.empty((npt, m)), Rp=np.empty((m, m)), HA=np.empty((m, r)), HAP=np.empty((m, r)),
                    Pp=np.empty((d, d)), Lp=np.empty((d, d)), Pn=np.empty((d, d)), PT=np.empty((npt, d)),
-                   DX=np.empty((npt, d)), pm=np.empty(d), res=np.empty(d), rv=np.empty(d), kf=kfw, rec=rec)
+                   DX=np.empty((npt, d)), pm=np.empty(d), res=np.empty(d), rv=np.empty(d), cv=np.empty(d), kf=kfw,
+                   rec=rec)
 
 
 @njit(cache=True, _nrt=False)
@@ -148,6 +150,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
     amax = 1.0
     for i in range(d):
         wk.rv[i] = change_scale(mdl, i, wv) if mdl.p_changes > 0.0 else 1.0
+        wk.cv[i] = calibration(mdl, i, wv) if mdl.p_changes > 0.0 else 1.0
         Pn[0, i] = change_inflation(mdl, i, pstate[dd + i], pstate[d + i * d + i], wk.rv[i])  # the factors, for now
         amax = max(amax, Pn[0, i])
     if amax > 1.0:  # the state's covariance by state_inflation
@@ -335,7 +338,7 @@ def _mkf_step(mdl, wa, sig, fl, st, y, wk, inn, d):
         pstate[l] = pm[l]
         for l2 in range(d):
             pstate[d + l * d + l2] = Pn[l, l2]
-        wk.rv[l] = reported_var(mdl, l, pstate[dd + l], Pn[l, l], wk.rv[l])
+        wk.rv[l] = reported_var(mdl, l, pstate[dd + l], Pn[l, l], wk.rv[l], wk.cv[l])
     # State filter with A(p_post)
     weights_of(pm, centers, lo, hi, wkind, eps, power, wv, d, simp, tinv)
     mix_into(wv, ops, A)

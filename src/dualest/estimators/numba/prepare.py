@@ -58,19 +58,20 @@ class Prepared(NamedTuple):
     vector: bool = False
 
 
-def _change_scale(params, shape: tuple) -> np.ndarray:
-    """``params.change_scale`` as the kernels take it: ``(q, d)``, C-contiguous and writeable (a scalar: the same at
-    every node; shared by all trajectories).  Writeable always: numba types a read-only array apart, so a read-only
-    one (what ``broadcast_to`` gives) would compile every kernel a second time."""
-    a = np.asarray(getattr(params, "change_scale", 1.0), dtype=float)
+def _per_node(params, name: str, shape: tuple) -> np.ndarray:
+    """``params.<name>`` (``change_scale``, ``p_var_scale``) as the kernels take it: ``(q, d)``, C-contiguous and
+    writeable (a scalar: the same at every node; shared by all trajectories).  Writeable always: numba types a
+    read-only array apart, so a read-only one (what ``broadcast_to`` gives) would compile every kernel a second
+    time."""
+    a = np.asarray(getattr(params, name, 1.0), dtype=float)
     q, d = shape
     try:
         a = np.broadcast_to(a.reshape(q, d) if a.size == q * d else a, (q, d))
     except ValueError:
-        raise DataError(f"params.change_scale must be one value, one per node ({q},) or per node and component "
+        raise DataError(f"params.{name} must be one value, one per node ({q},) or per node and component "
                         f"({q}, {d}); got shape {a.shape}") from None
     if not (np.isfinite(a).all() and (a > 0).all()):
-        raise DataError("params.change_scale must be positive and finite")
+        raise DataError(f"params.{name} must be positive and finite")
     return np.array(a, dtype=float, order="C")
 
 
@@ -264,13 +265,15 @@ def prepare(kind: str, params, *, weights=None, scheme=None, param_noise: str = 
     r, m = lv["m0"].shape[1], lv["H"].shape[1]
     Bp = max(a.shape[0] for a in lv.values())
     lo, hi = lv["centers"].min(axis=1), lv["centers"].max(axis=1)
-    scale = _change_scale(params, lv["centers"].shape[1:])
+    scale = _per_node(params, "change_scale", lv["centers"].shape[1:])
+    log_cal = np.log(_per_node(params, "p_var_scale", lv["centers"].shape[1:]))
     simplices, tinv = _triangulation(weights if kind != "mmkf" else None, lv["centers"])
     model = AdaptiveModel(lv["operators"], _transposed(lv["operators"]), lv["centers"], lo, hi, lv["Q"], lv["q_p"],
-                          lv["H"], lv["R"], lv["p_var0"], lv["p_changes"], scale, simplices, tinv, _CHANGE)
+                          lv["H"], lv["R"], lv["p_var0"], lv["p_changes"], scale, log_cal, simplices, tinv,
+                          _CHANGE)
     one = None
     if Bp == 1:  # as adaptive_model_at selects it: the arrays' rows, p_changes a float
-        one = AdaptiveModel(*(a[0] for a in model[:-4]), scale, simplices, tinv[0], _CHANGE)._replace(
+        one = AdaptiveModel(*(a[0] for a in model[:-5]), scale, log_cal, simplices, tinv[0], _CHANGE)._replace(
             p_changes=float(model.p_changes[0]))
     if kind == "mmkf":
         q = lv["centers"].shape[1]

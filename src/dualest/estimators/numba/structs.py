@@ -61,6 +61,7 @@ class AdaptiveModel(NamedTuple):
     p_var0: np.ndarray  # (batch, d) or (d,): p's prior variances, the caps of the inflation
     p_changes: np.ndarray | float  # (batch,) or a float: 1.0 p may change, 0.0 constant
     scale: np.ndarray  # (q, d) the change test's scale at each node (AdaptiveParams.change_scale), shared
+    log_p_var_scale: np.ndarray  # (q, d) the log of p's variance calibration at each node (AdaptiveParams.p_var_scale)
     simplices: np.ndarray  # (s, d + 1) int64: the barycentric weights' triangulation, shared ((0, d + 1) for others)
     tinv: np.ndarray  # (batch, s, d, d) or (s, d, d): each simplex's inverse edge matrix (weights.barycentric_tinv)
     change: ChangeArgs  # shared by all trajectories
@@ -177,5 +178,6 @@ def adaptive_model_at(mdl, b):
     return AdaptiveModel(mdl.ops[bi(mdl.ops, b)], mdl.opsT[bi(mdl.opsT, b)], mdl.centers[bi(mdl.centers, b)],
                          mdl.lo[bi(mdl.lo, b)], mdl.hi[bi(mdl.hi, b)], mdl.Q[bi(mdl.Q, b)], mdl.q_p[bi(mdl.q_p, b)],
                          mdl.H[bi(mdl.H, b)], mdl.R[bi(mdl.R, b)], mdl.p_var0[bi(mdl.p_var0, b)],
-                         mdl.p_changes[bi(mdl.p_changes, b)], mdl.scale, mdl.simplices, mdl.tinv[bi(mdl.tinv, b)],
+                         mdl.p_changes[bi(mdl.p_changes, b)], mdl.scale, mdl.log_p_var_scale, mdl.simplices,
+                         mdl.tinv[bi(mdl.tinv, b)],
                          mdl.change)
