@@ -4,6 +4,7 @@ half-written."""
 import json
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -141,6 +142,15 @@ def test_bound_estimator_filters_to_a_dataset_and_streams_the_same_numbers(saved
     other = model.estimator("mkf", sensors=PointSensors((0, 5), 40), noise_std=0.02)
     assert other.model.params.adaptive.H.shape == (2, 4) and float(other.model.params.robust.R[0, 0]) == 0.02**2
     np.testing.assert_array_equal(other.model.params.adaptive.operators, model.params.adaptive.operators)
+    for name in ("p_model_var", "bank_Q"):
+        a, b = getattr(other.model.params, name), getattr(model.params, name)
+        assert (a is None) == (b is None) and (a is None or np.array_equal(a, b)), name
+    # the calibration of p's variance was measured with the fit's sensors: dropped with them
+    q = len(model.params.adaptive.centers)
+    calibrated = replace(model, params=model.params._replace(
+        adaptive=model.params.adaptive._replace(p_var_scale=np.full(q, 0.1))))
+    assert calibrated.info()["p_var_calibration"] == [0.1] * q
+    assert float(calibrated.with_sensors(PointSensors((0, 5), 40), 0.02).params.adaptive.p_var_scale) == 1.0
     with pytest.raises(DataError, match="state of 64 values"):
         model.estimator("jkf", sensors=PointSensors((0,), 64))
     with pytest.raises(Exception, match="unknown estimator"):

@@ -94,6 +94,9 @@ class Model:
             "identifiability": None if self.identifiability is None else self.identifiability.to_dict(),
             "p_model_error_std": (None if self.params.p_model_var is None
                                   else np.sqrt(np.asarray(self.params.p_model_var, dtype=float)).tolist()),
+            # where p may change, what the training runs say of a constant p at each node (selection.change_null)
+            "change_test_null": np.asarray(self.params.adaptive.change_scale, dtype=float).tolist(),
+            "p_var_calibration": np.asarray(self.params.adaptive.p_var_scale, dtype=float).tolist(),
         }
 
     def save(self, path, provenance: dict | None = None):
@@ -103,7 +106,9 @@ class Model:
     def with_sensors(self, sensors: PointSensors, noise_std: float) -> "Model":
         """The model read through other sensors: ``H = C U`` and ``R = noise_std^2 I`` replaced, everything else
         kept (the settings chosen at fit time with the fit's sensors in the loop stay as chosen, and so does
-        the model's error in p); the identifiability verdict, which was for the fit's sensors, is dropped."""
+        the model's error in p); what was measured of the fit's sensors' information is dropped: the
+        identifiability verdict, and the calibration of p's variance (``AdaptiveParams.p_var_scale``, back to 1:
+        a calibration below 1 would narrow the interval of sensors that may say less)."""
         import jax.numpy as jnp
 
         from dataclasses import replace
@@ -115,8 +120,8 @@ class Model:
             raise ConfigError(f"noise_std must be positive, got {noise_std}")
         H = jnp.asarray(sensors.reduced(self.models.robust.U))
         R = noise_std**2 * jnp.eye(sensors.n_meas)
-        fp = FilterParams(self.params.robust._replace(H=H, R=R), self.params.adaptive._replace(H=H, R=R),
-                          self.params.p_model_var)
+        fp = self.params._replace(robust=self.params.robust._replace(H=H, R=R),
+                                  adaptive=self.params.adaptive._replace(H=H, R=R, p_var_scale=np.float64(1.0)))
         # the identifiability verdict was for the fit's sensors; the model's own error in p is kept
         return replace(self, params=fp, sensors=sensors, noise_std=float(noise_std), identifiability=None)
 
