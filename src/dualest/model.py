@@ -260,13 +260,9 @@ def fit(train: TrajectorySet, rank: int, sensors: PointSensors, noise_std: float
         log("identifiability: not profiled (it needs three or more distinct training parameters)")
     if tuning.parameter.changes:
         t0 = time.perf_counter()
-        scale, cal = selection.change_null(models, train, sensors, fp, noise_std, tuning, seed, engine)
-        fp = fp._replace(adaptive=fp.adaptive._replace(change_scale=np.asarray(scale, dtype=float),
-                                                       p_var_scale=np.asarray(cal, dtype=float)))
+        fp, line = selection.with_change_null(models, train, sensors, fp, noise_std, tuning, seed, engine)
         timings["change_scale_s"] = time.perf_counter() - t0
-        log("on a constant p at the nodes, the change test's null (its spread over the nominal one, at least 1): "
-            + ", ".join(f"{v:.2f}" for v in np.ravel(scale)) + "; the filters' squared error of p over their "
-            "variance: " + ", ".join(f"{v:.3g}" for v in np.ravel(cal)) + f" ({timings['change_scale_s']:.2f} s)")
+        log(f"{line} ({timings['change_scale_s']:.2f} s)")
     t0 = time.perf_counter()
     lifts = selection.fit_lifts(models, train, fp, tuning.reconstruction)
     if lifts:

@@ -263,3 +263,15 @@ def change_null(models: Models, train: TrajectorySet, sensors: PointSensors, fp:
                 est.p, est.p_var, est.n_reported, ad.p0, ad.p_var0, ad.q_p))
             spread = np.sqrt(by_node(np.mean(zbar[:, half:] ** 2, axis=1))) / CHANGE_SIGMA
     return np.maximum(spread, 1.0), np.max(cal, axis=0)
+
+
+def with_change_null(models: Models, train: TrajectorySet, sensors: PointSensors, fp: FilterParams, noise_std: float,
+                     tuning, seed: int = 0, engine: str = "numba") -> tuple[FilterParams, str]:
+    """``fp`` with :func:`change_null`'s ``change_scale`` and ``p_var_scale`` in its adaptive parameters, and a line
+    for the log (what every fit of a recipe whose p may change does: :func:`dualest.model.fit`, the vector studies)."""
+    scale, cal = change_null(models, train, sensors, fp, noise_std, tuning, seed, engine)
+    fp = fp._replace(adaptive=fp.adaptive._replace(change_scale=np.asarray(scale, dtype=float),
+                                                   p_var_scale=np.asarray(cal, dtype=float)))
+    return fp, ("on a constant p at the nodes, the change test's null (its spread over the nominal one, at least 1): "
+                + ", ".join(f"{v:.2f}" for v in np.ravel(scale)) + "; the filters' squared error of p over their "
+                "variance: " + ", ".join(f"{v:.3g}" for v in np.ravel(cal)))

@@ -256,6 +256,12 @@ def run_vector_study(study, out: Path, train, refs, sensors, *, t_start: float, 
         log("the model's own error in p (std per component) at the held-out nodes: " + "; ".join(
             "(" + ", ".join(f"{v:.3g}" for v in np.sqrt(row)) + ")" for row in err["var"][err["held_out"]])
             + f" in {err['seconds']:.1f} s")
+    if study.recipe.tuning.parameter.changes:  # as model.fit: the change test's null and p's calibration
+        t0 = _time.perf_counter()
+        fp, line = selection.with_change_null(models, train, sensors, fp, study.noise_std, study.recipe.tuning,
+                                              study.seed, engine)
+        selections["change_scale_s"] = _time.perf_counter() - t0
+        log(f"{line} ({selections['change_scale_s']:.2f} s)")
     t0 = _time.perf_counter()
     lifts = selection.fit_lifts(models, train, fp, study.recipe.tuning.reconstruction)
     if lifts:
