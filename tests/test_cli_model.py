@@ -147,3 +147,28 @@ def test_evaluate_warns_about_test_runs_outside_the_training_range(files, tmp_pa
     lines = [l for l in res.stderr.splitlines() if l.startswith("dualest: warning:")]
     assert any("test runs [1] have p = [2.0], outside the model's training range [0.5, 1.5]" in l for l in lines), res.stderr
     assert "UserWarning" not in res.stderr
+
+
+def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_refuses_it(files, tmp_path):
+    """A user's test file with the parameter on (trajectory, time) (a run whose speed jumps): read as the true p at
+    every snapshot (not as a vector parameter of one component per time step); evaluate, whose metrics are of one
+    p per run, says so in one line instead of scoring against the first value."""
+    from dualest.data import read_dataset
+
+    d, _ = files
+    x, y, t, _ = _field(1.0)
+    speed = np.where(t >= 15.0, 1.1, 0.6)
+    u = np.where(t[:, None, None] >= 15.0, _field(1.1, phase=0.5)[3], _field(0.6, phase=0.5)[3])
+    xr.Dataset({"u": (("trajectory", "time", "x", "y"), np.stack([_field(0.9)[3], u]))},
+               coords={"speed": (("trajectory", "time"), np.stack([np.full(t.size, 0.9), speed])), "time": t,
+                       "x": x, "y": y}).to_netcdf(tmp_path / "jump.nc", engine="h5netcdf")
+    ts = read_dataset(tmp_path / "jump.nc", param="speed")
+    assert ts.n_params is None and ts.params.tolist() == [0.9, 0.6]
+    np.testing.assert_array_equal(ts.param_series[1], speed)
+    assert ts.varying.tolist() == [False, True]
+    res = cli("evaluate", d / "model.h5", tmp_path / "jump.nc", "--param", "speed", "--out", tmp_path / "ev",
+              "--no-figures")
+    assert res.returncode == 2
+    assert "test trajectories [1] have a parameter that changes along them (trajectory 1: 0.6 at the start, 1.1 " \
+           "at the end)" in res.stderr, res.stderr
+    assert not (tmp_path / "ev").exists()

@@ -283,7 +283,8 @@ class TrajectorySet:
         to the recorded provenance.  A coordinate (or Dataset variable) named
         ``param_series`` on ``(trajectory, time)``, when there is one, is the
         true parameter at every snapshot (:attr:`param_series`; ``param`` may
-        then be absent: it is taken as the series' first column).
+        then be absent: it is taken as the series' first column); so is
+        ``param`` itself when it lies on ``(trajectory, time)``.
 
         Raises :class:`DataError` naming what is missing and what is there.
         """
@@ -316,7 +317,10 @@ class TrajectorySet:
             raise DataError(f"variable {name!r} must hold real numbers, its dtype is {da.dtype}")
         n_traj = da.sizes[trajectory]
         series = _series(ds, da, param_series, trajectory, time)
-        if series is not None and param not in da.coords and not (ds is not None and param in ds.variables):
+        if series is None and isinstance(param, str) and _dims_of(ds, da, param) == {trajectory, time}:
+            series = _series(ds, da, param, trajectory, time)  # the parameter itself given at every snapshot
+            params = series[:, 0].copy()
+        elif series is not None and param not in da.coords and not (ds is not None and param in ds.variables):
             params = series[:, 0].copy()
         elif isinstance(param, (tuple, list)):  # a vector parameter, one coordinate per component
             names = tuple(str(n) for n in param)
@@ -625,6 +629,15 @@ def _parameter(ds, da, param, trajectory, n_traj):
     if not np.issubdtype(values.dtype, np.number):
         raise DataError(f"parameter {param!r} must hold numbers, its dtype is {values.dtype}")
     return values.astype(float)
+
+
+def _dims_of(ds, da, name) -> set | None:
+    """The dimensions of the coordinate (or Dataset variable) ``name``, ``None`` if there is none."""
+    if name in da.coords:
+        return set(da.coords[name].dims)
+    if ds is not None and name in ds.variables:
+        return set(ds[name].dims)
+    return None
 
 
 def _series(ds, da, name, trajectory, time) -> np.ndarray | None:

@@ -56,6 +56,15 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
 
     if test.n_space != model.sensors.n_state:
         raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
+    moving = np.flatnonzero(test.varying)
+    if moving.size:  # its rows and metrics are of one p per run: scored against the first value they would be wrong
+        i = int(moving[0])
+        raise DataError(
+            f"test trajectories {moving[:5].tolist()}{' ...' if moving.size > 5 else ''} have a parameter that changes "
+            f"along them (trajectory {i}: {np.ravel(test.param_series[i, 0])[0]:g} at the start, "
+            f"{np.ravel(test.param_series[i, -1])[0]:g} at the end); evaluate scores runs at a constant parameter: "
+            "estimate their readings (dualest estimate) and compare p with the series, or cut the runs where p is "
+            "constant")
     _warn_outside(model, test)
     if model.models.polytopic.n_params is not None or test.n_params is not None:
         # per component, without figures (these draw one p)
