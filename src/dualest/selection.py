@@ -21,7 +21,7 @@ from .errors import ConfigError, DataError
 from .estimators import engine as eng
 from .estimators.params import FilterParams, KFParams, known_p_params
 from .estimators.jax_engine import change_statistic
-from .estimators.spec import CHANGE_SIGMA, joint_ukf, rrom_kf
+from .estimators.spec import CHANGE_SIGMA, rrom_kf
 from .filters.riccati import steady_state_cov
 from .pipeline import process_noise_scale
 from .rom import LiftSystem, Models, PolytopicROM, fit_joint_operators, fit_lift
@@ -236,7 +236,7 @@ def change_null(models: Models, train: TrajectorySet, sensors: PointSensors, fp:
     * ``p_var_scale``: the mean of ``(p_hat - p)^2 / P`` (the filter's squared error of p over its posterior
       variance), pooled over the runs of a node, the larger of the two filters'.  The filters' process noise is
       that of the worst node's model, so on a constant p their posterior variance of p overstates the error where
-      the polytopic model fits well (on Burgers 0.03-0.3 at p >= 0.2) and understates it where it does not (25 at
+      the polytopic model fits well (on Burgers 0.05-0.3 at p >= 0.2) and understates it where it does not (25 at
       p = 0); the reported variance of a p that may change is calibrated by it
       (:func:`~dualest.estimators.jax_engine.reported_p_var`)."""
     nodes = training_nodes(train.params)
