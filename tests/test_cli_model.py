@@ -79,6 +79,21 @@ def test_fit_info_estimate_evaluate_on_a_flattened_2d_field(files):
     assert (d / "ev" / "figures" / "field_final.png").stat().st_size > 5000
 
 
+def test_fit_with_the_changing_preset_records_the_null_and_the_calibration(files, tmp_path):
+    """``fit --preset changing`` on a user's file: the change test's null and p's variance calibration, one value per
+    node, measured on the training runs and written to the model (``info``); the other presets record 1."""
+    d, _ = files
+    res = cli("fit", str(d / "train.nc"), "-o", str(tmp_path / "m.h5"), "--param", "speed", "--rank", "4",
+              "--sensors", str(d / "points.csv"), "--noise-std", "0.01", "--preset", "changing")
+    assert res.returncode == 0, res.stderr
+    info = json.loads(cli("info", str(tmp_path / "m.h5")).stdout)
+    assert info["recipe"]["tuning"]["parameter"]["changes"] is True
+    cal, null = np.asarray(info["p_var_calibration"]), np.asarray(info["change_test_null"])
+    assert cal.shape == null.shape == (5,) and np.all(cal > 0) and np.all(null >= 1.0)
+    assert not np.allclose(cal, 1.0)  # measured, not the default
+    assert json.loads(cli("info", str(d / "model.h5")).stdout)["p_var_calibration"] == 1.0  # the paper preset's
+
+
 @pytest.mark.parametrize("args, message", [
     (["--sensors", "x=0.5"], "1D grid with coordinate 'x'"),
     (["--sensors", "0,64.5"], "must be integers"),
