@@ -15,7 +15,7 @@ from dualest import pipeline
 from dualest.data import References
 from dualest.errors import ConfigError, DataError
 from dualest.estimators import jax_engine as jx
-from dualest.estimators.params import FilterParams, KFParams, change_scale_at, known_p_params, polytopic_operator
+from dualest.estimators.params import FilterParams, KFParams, change_scales_at, known_p_params, polytopic_operator
 from dualest.estimators.spec import CHANGE_MAX_STD, CHANGE_THRESHOLD, CHANGE_WINDOW, dual_ukf, joint_ukf, known_p_kf, rrom_kf
 from dualest.rom import LinearInterpWeights
 from dualest.tuning import PRESETS, ParameterModel, changing, paper, recommended
@@ -100,7 +100,7 @@ def test_when_the_test_fires_the_states_covariance_is_inflated_by_the_square_roo
     mean = np.concatenate([[2.2], rng.normal(size=r)])
     var = cov[0, 0]
     drift = jnp.asarray(-3.0 * LIMIT)
-    alpha = float(jx.change_inflation(on, drift, var, float(change_scale_at(on, W, 2.2))))
+    alpha = float(jx.change_inflation(on, drift, var, float(change_scales_at(on, W, 2.2)[0])))
     assert 1.5 < alpha < float(CHANGE_MAX_STD**2 * on.p_var0 / var)  # fires, below the cap
 
     def scaled(state):  # the filter at p_changes 0, after the scaling by hand (state: the state's factor)

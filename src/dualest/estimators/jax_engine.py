@@ -137,7 +137,7 @@ def _dim(params: AdaptiveParams) -> int:
 def change_inflation(params: AdaptiveParams, drift, p_var, scale):
     """The factor on p's variance before a prediction (:data:`dualest.estimators.spec.CHANGE_WINDOW`): 1 unless
     ``params.p_changes`` and the mean normalised correction ``drift`` exceeds the threshold times ``scale`` (the
-    statistic's spread on a constant p at the estimate, :func:`~dualest.estimators.params.change_scale_at`);
+    statistic's spread on a constant p at the estimate, :func:`~dualest.estimators.params.change_scales_at`);
     never beyond ``CHANGE_MAX_STD^2`` times the prior variance ``p_var0``."""
     a = (drift / (CHANGE_LIMIT * scale)) ** 2
     cap = jnp.maximum(CHANGE_MAX_STD**2 * params.p_var0 / jnp.maximum(p_var, 1e-300), 1.0)

@@ -180,11 +180,6 @@ def change_scales_at(params: AdaptiveParams, weights: WeightFunction, p) -> tupl
             jnp.exp(jnp.tensordot(w, jnp.log(at_nodes(params.p_var_scale)), axes=1)))
 
 
-def change_scale_at(params: AdaptiveParams, weights: WeightFunction, p) -> jax.Array:
-    """The change test's scale at ``p`` (:func:`change_scales_at`)."""
-    return change_scales_at(params, weights, p)[0]
-
-
 def known_p_params(adaptive: AdaptiveParams, weights: WeightFunction, p) -> KFParams:
     """Batched :class:`KFParams` of the KF on ``A(p_b)`` for each ``p (batch,)`` (``(batch, d)`` for a vector
     parameter): the known-p reference."""

@@ -26,7 +26,7 @@ from numba import njit
 @njit(cache=True, _nrt=False)
 def change_scale(mdl, j, w):
     """The change test's scale for p's component ``j`` at the estimate where the model's weights are ``w (q,)``:
-    ``sum_i w[i] mdl.scale[i, j]`` (:func:`dualest.estimators.params.change_scale_at`)."""
+    ``sum_i w[i] mdl.scale[i, j]`` (:func:`dualest.estimators.params.change_scales_at`)."""
     s = 0.0
     for i in range(w.shape[0]):
         s += w[i] * mdl.scale[i, j]
