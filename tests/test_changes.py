@@ -437,3 +437,16 @@ def test_cylinder_drift_quick_end_to_end(tmp_path, cylinder_quick_cache):
     p_true = xr.load_dataset(tmp_path / "out" / "series.nc")["p_true"].values[0]
     t = 0.25 * np.arange(p_true.size)
     np.testing.assert_array_equal(p_true, np.where((t >= 10) & (t < 20), 80.0, 60.0))
+
+
+def test_the_scenario_of_a_users_series_names_its_changes():
+    """`evaluate` labels each run by what its true p does: constant, jumps (each at the step that differs from the one
+    before), or a p that moves (a change at the start of each stretch of moving steps)."""
+    from dualest.study.drift import Scenario, scenario_of
+
+    assert scenario_of("a", np.full(10, 0.3), 0.5) == Scenario("a", "constant")
+    assert scenario_of("b", np.r_[np.full(4, 0.3), np.full(3, 0.7), np.full(3, 0.3)], 0.5) == Scenario("b", "jump", (2.0, 3.5))
+    ramp = np.r_[np.full(4, 0.3), 0.3 + 0.1 * np.arange(1, 4), np.full(3, 0.6)]
+    assert scenario_of("c", ramp, 0.5) == Scenario("c", "varying", (2.0,))
+    assert scenario_of("d", np.sin(np.arange(10.0)), 1.0) == Scenario("d", "varying", (1.0,))
+    assert scenario_of("e", np.r_[0.3, 0.7, 0.7, 0.8, 0.9, 0.9], 1.0) == Scenario("e", "varying", (1.0, 3.0))

@@ -164,10 +164,10 @@ def test_evaluate_warns_about_test_runs_outside_the_training_range(files, tmp_pa
     assert "UserWarning" not in res.stderr
 
 
-def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_refuses_it(files, tmp_path):
+def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_scores_against_it(files, tmp_path):
     """A user's test file with the parameter on (trajectory, time) (a run whose speed jumps): read as the true p at
-    every snapshot (not as a vector parameter of one component per time step); evaluate, whose metrics are of one
-    p per run, says so in one line instead of scoring against the first value."""
+    every snapshot (not as a vector parameter of one component per time step); evaluate scores every estimate of p
+    against the series, step by step (oracle: the coverage and the re-acquisition recomputed from series.nc)."""
     from dualest.data import read_dataset
 
     d, _ = files
@@ -183,7 +183,25 @@ def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_
     assert ts.varying.tolist() == [False, True]
     res = cli("evaluate", d / "model.h5", tmp_path / "jump.nc", "--param", "speed", "--out", tmp_path / "ev",
               "--no-figures")
-    assert res.returncode == 2
-    assert "test trajectories [1] have a parameter that changes along them (trajectory 1: 0.6 at the start, 1.1 " \
-           "at the end)" in res.stderr, res.stderr
-    assert not (tmp_path / "ev").exists()
+    assert res.returncode == 0, res.stderr
+    assert "jkf: largest final p error" in res.stdout and "slowest re-acquisition after a jump" in res.stdout
+    out = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert [(r["kind"], r["changes"]) for r in out["runs"]] == [("constant", []), ("jump", [15.0])]
+    rows = {(r["scenario"], r["estimator"]): r for r in out["rows"]}
+    assert ("trajectory-1", "known-p-kf") in rows
+    assert not any(k[1].endswith("constant-p") for k in rows)  # the paper preset's p is constant already
+    ds = xr.load_dataset(tmp_path / "ev" / "series.nc", engine="h5netcdf")
+    np.testing.assert_array_equal(ds["p_true"].sel(scenario="trajectory-1").values, speed)
+    tt = ds["time"].values
+    quiet = ~((tt <= out["settle"]) | ((tt >= 15.0) & (tt <= 15.0 + out["settle"])))
+    for label, name in (("apROM-jKF", "jkf"), ("MMKF", "mmkf")):
+        ph = ds["p_hat"].sel(scenario="trajectory-1", p_estimator=label).values
+        sd = ds["p_std"].sel(scenario="trajectory-1", p_estimator=label).values
+        row = rows[("trajectory-1", name)]
+        inside = np.abs(ph - speed) <= 1.959963984540054 * sd
+        assert row["p_coverage_95_quiet"] == pytest.approx(inside[quiet].mean(), abs=1e-12)
+        off = np.flatnonzero((tt >= 15.0) & (np.abs(ph - speed) > out["p_tol"]))
+        expect = 0.0 if off.size == 0 else (np.inf if off[-1] == tt.size - 1 else tt[off[-1] + 1] - 15.0)
+        assert row["reacquisition"][0]["max"] == pytest.approx(expect)
+        assert row["p_final_abs_error_max"] == pytest.approx(abs(ph[-1] - 1.1))
+    assert "## trajectory-1 (jump, changes at t = 15)" in (tmp_path / "ev" / "summary.md").read_text()

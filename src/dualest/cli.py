@@ -333,7 +333,16 @@ def _evaluate(args) -> int:
                              figures=not args.no_figures, log=progress.log)
     _report(caught)
     print(f"{args.out / 'summary.md'}: {len(res['rows'])} rows")
-    if vector:
+    if "runs" in res:  # a parameter that changes
+        for name in dict.fromkeys(r["estimator"] for r in res["rows"] if "p_final_abs_error_max" in r):
+            rs = [r for r in res["rows"] if r["estimator"] == name]
+            cov = sorted({f"{r['p_coverage_95_quiet']:.0%}" for r in rs}, key=lambda c: float(c.rstrip("%")))
+            times = [q["max"] for r in rs for q in r.get("reacquisition", ())]
+            slowest = "" if not times else "; slowest re-acquisition after a jump " + (
+                f"{max(times):.3g}" if np.isfinite(max(times)) else "never")
+            print(f"{name}: largest final p error {max(r['p_final_abs_error_max'] for r in rs):.3g}; 95% interval "
+                  f"coverage (settled) {cov[0] + ('-' + cov[-1] if len(cov) > 1 else '')}{slowest}")
+    elif vector:
         for name, b in res["by_estimator"].items():
             print(f"{name}: coverage of the 95% interval per component "
                   + ", ".join(f"{n} {100 * c:.0f}%" for n, c in zip(res["components"], b["coverage_95_mean"]))

@@ -67,12 +67,26 @@ def settled_mask(t: np.ndarray, changes: Sequence[float], settle: float) -> np.n
     return quiet
 
 
+def scenario_of(name: str, p: np.ndarray, dt: float) -> Scenario:
+    """The :class:`Scenario` of a true series ``p (time,)`` (a user's test run): ``"constant"``; ``"jump"`` when
+    p changes only in single steps, each change at the step whose value differs from the one before; otherwise
+    ``"varying"``, a change at the start of each stretch of steps over which p moves (a ramp, a sinusoid)."""
+    moving = np.flatnonzero(np.diff(np.asarray(p, dtype=float)) != 0) + 1
+    if moving.size == 0:
+        return Scenario(name, "constant")
+    first = np.r_[True, np.diff(moving) > 1]
+    kind = "jump" if first.all() else "varying"
+    return Scenario(name, kind, tuple(float(dt * k) for k in moving[first]))
+
+
 def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Scenario], dt: float, *,
                 n_draws: int, seed: int, tol: float, settle: float, engine: str = "numba",
+                constant_baseline: bool = True,
                 log: Callable[[str], None] = lambda s: None) -> tuple[list[dict], dict]:
     """Rows of metrics (one per scenario and estimator) and the arrays the figures need (see the module
     docstring).  ``scenario_index (runs,)``: the scenario of each run of ``refs``; run ``i``, draw ``d`` is
-    seeded by ``(seed, scenario, refs.ic[i], d)``."""
+    seeded by ``(seed, scenario, refs.ic[i], d)``.  ``constant_baseline=False`` leaves out the adaptive filters'
+    second run with the constant-p model (for a model whose p is constant already)."""
     fp, sensors, lifts = model.params, model.sensors, dict(model.lifts)
     specs = model.recipe.estimators(model.models.polytopic.weights)
     R = refs.n_runs
@@ -84,8 +98,8 @@ def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Sce
     p_true = np.tile(refs.p_series, (n_draws, 1))
     est = pipeline.run(fp, ys, specs, p_true=p_true, engine=engine)
     const = fp._replace(adaptive=fp.adaptive._replace(p_changes=np.float64(0.0)))
-    adaptive = [s for s in specs if s.id in ADAPTIVE_IDS]
-    for k, e in pipeline.run(const, ys, adaptive, engine=engine).items():
+    adaptive = [s for s in specs if s.id in ADAPTIVE_IDS] if constant_baseline else []
+    for k, e in (pipeline.run(const, ys, adaptive, engine=engine) if adaptive else {}).items():
         est[k + CONSTANT_SUFFIX] = e
         if k in lifts:
             lifts[k + CONSTANT_SUFFIX] = lifts[k]
@@ -116,16 +130,17 @@ def score_drift(model, refs, scenario_index: np.ndarray, scenarios: Sequence[Sce
                    "rel_mse_last_third": float(mean[-(t.size // 3):].mean())}
             if name != "rrom-kf" and name != "lower bound":
                 ratio = _smooth(mean, n_smooth) / _smooth(base, n_smooth)
-                row["ratio_to_rrom_max"] = float(ratio[quiet].max())
-                row["ratio_to_rrom_max_time"] = float(t[quiet][np.argmax(ratio[quiet])])
+                row["ratio_to_rrom_max"] = float(ratio[quiet].max()) if quiet.any() else np.nan
+                row["ratio_to_rrom_max_time"] = float(t[quiet][np.argmax(ratio[quiet])]) if quiet.any() else np.nan
             curves[(sc.name, name)] = mean
             if name in estimates_p:
                 ph, pv = np.asarray(est[name].p)[sel], np.asarray(est[name].p_var)[sel]
                 err = np.abs(ph - pt)
                 row["p_final_abs_error_max"] = float(err[:, -1].max())
-                row["p_abs_error_mean"] = float(err[:, quiet].mean())
                 inside = err <= 1.959963984540054 * np.sqrt(np.maximum(pv, 0.0))
-                row["p_coverage_95_quiet"] = float(inside[:, quiet].mean())
+                # nan where the settle windows cover the whole run
+                row["p_abs_error_mean"] = float(err[:, quiet].mean()) if quiet.any() else np.nan
+                row["p_coverage_95_quiet"] = float(inside[:, quiet].mean()) if quiet.any() else np.nan
                 reacq = []
                 for c, nxt in zip(sc.changes, (*sc.changes[1:], np.inf)):
                     span = (t >= c) & (t < nxt)  # inf where still off at the next change or the end
@@ -200,14 +215,14 @@ def drift_claims(rows: list[dict], scenarios: Sequence[Scenario], *, max_reacqui
     return out
 
 
-def drift_markdown(title: str, description: str, rows: list[dict], claims: list[dict], scenarios, labels: dict,
+def drift_markdown(title: str, description: str, rows: list[dict], claims: list[dict] | None, scenarios, labels: dict,
                    unit: str = "time units") -> str:
-    """summary.md of a drift study: the targets, then one table per scenario."""
-    ok = sum(c["ok"] for c in claims)
-    lines = [f"# {title}", "", description, "",
-             f"## Targets ({ok} of {len(claims)} met)", "",
-             "| scenario | estimator | what | value | target | met |", "|---|---|---|---|---|---|"]
-    for c in claims:
+    """summary.md of a drift study: the targets (none for ``claims=None``), then one table per scenario."""
+    lines = [f"# {title}", "", description]
+    if claims is not None:
+        lines += ["", f"## Targets ({sum(c['ok'] for c in claims)} of {len(claims)} met)", "",
+                  "| scenario | estimator | what | value | target | met |", "|---|---|---|---|---|---|"]
+    for c in claims or ():
         v = c["value"]
         vs = "never" if not np.isfinite(v) else f"{v:.3g}"
         lines.append(f"| {c['scenario']} | {LABELS[c['estimator']]} | {c['what']} | {vs} | {c['target']} | "

@@ -36,6 +36,9 @@ def _warn_outside(model, test: TrajectorySet) -> None:
     """A :class:`DualestWarning` naming the test runs whose parameter (any component) is outside the training range."""
     lo, hi = (np.asarray(v, dtype=float) for v in model.models.polytopic.p_range)
     p = np.asarray(test.params, dtype=float).reshape(test.n_traj, -1)
+    if test.param_series is not None:  # a parameter that changes: its lowest value where below the range, else its highest
+        s = np.asarray(test.param_series, dtype=float)
+        p = np.where(s.min(axis=1) < lo.item(), s.min(axis=1), s.max(axis=1))[:, None]
     outside = np.flatnonzero(np.any((p < lo.reshape(-1)) | (p > hi.reshape(-1)), axis=1))
     if outside.size:
         shown = np.round(p[outside, 0] if p.shape[1] == 1 else p[outside], 6).tolist()
@@ -56,16 +59,10 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
 
     if test.n_space != model.sensors.n_state:
         raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
-    moving = np.flatnonzero(test.varying)
-    if moving.size:  # its rows and metrics are of one p per run: scored against the first value they would be wrong
-        i = int(moving[0])
-        raise DataError(
-            f"test trajectories {moving[:5].tolist()}{' ...' if moving.size > 5 else ''} have a parameter that changes "
-            f"along them (trajectory {i}: {np.ravel(test.param_series[i, 0])[0]:g} at the start, "
-            f"{np.ravel(test.param_series[i, -1])[0]:g} at the end); evaluate scores runs at a constant parameter: "
-            "estimate their readings (dualest estimate) and compare p with the series, or cut the runs where p is "
-            "constant")
     _warn_outside(model, test)
+    if test.varying.any():  # scored against p(t) at every step
+        return _evaluate_changing(model, test, out, seed=seed, engine=engine, overwrite=overwrite, figures=figures,
+                                  log=log)
     if model.models.polytopic.n_params is not None or test.n_params is not None:
         # per component, without figures (these draw one p)
         return _evaluate_vector(model, test, out, seed=seed, engine=engine, overwrite=overwrite, log=log)
@@ -177,5 +174,56 @@ def _evaluate_vector(model, test, out, *, seed: int = 0, engine: str = "numba", 
                "timings": {"estimators_s": t_est}}
     results["timings"]["total_s"] = time.perf_counter() - t_start
     write_results(out, results, series, summary(results))
+    log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
+    return results
+
+
+def _evaluate_changing(model, test: TrajectorySet, out, *, seed: int = 0, engine: str = "numba",
+                       overwrite: bool = False, figures: bool = True, log=lambda s: None) -> dict:
+    """The twin experiment of ``model`` on test runs whose parameter changes along them (``test.param_series``),
+    scored against p(t) at every step by :func:`dualest.study.drift.score_drift`, each run its own scenario
+    (:func:`dualest.study.drift.scenario_of`: constant, jumps, or a p that moves), with the known-p KF at the
+    true p(t) and, for a model whose p may change, the adaptive filters with the constant-p model beside it.
+    A run is settled one tenth of its duration after its start and after each change."""
+    from .drift import drift_figures, drift_markdown, scenario_of, score_drift, series_dataset
+
+    t_start = time.perf_counter()
+    out = prepare_out_dir(Path(out), overwrite)
+    n = test.n_traj
+    refs = References(test.snapshots, np.asarray(test.params, dtype=float), np.arange(n), np.zeros(n, dtype=int),
+                      np.zeros(n, dtype=int), test.n_time, traj_param_series=test.param_series)
+    scenarios = [scenario_of(f"trajectory-{i}", test.param_series[i], test.dt) for i in range(n)]
+    lo, hi = model.models.polytopic.p_range
+    tol, settle = 0.01 * (hi - lo), 0.1 * test.n_time * test.dt
+    changes = bool(np.any(np.asarray(model.params.adaptive.p_changes)))
+    rows, scored = score_drift(model, refs, np.arange(n), scenarios, test.dt, n_draws=1, seed=seed, tol=tol,
+                               settle=settle, engine=engine, constant_baseline=changes, log=log)
+    series = series_dataset(scenarios, scored)
+    runs = [{"trajectory": i, "scenario": sc.name, "kind": sc.kind, "changes": list(sc.changes),
+             "param_start": float(test.param_series[i, 0]), "param_end": float(test.param_series[i, -1])}
+            for i, sc in enumerate(scenarios)]
+    results = {"kind": "twin experiment (changing parameter)", "environment": environment(engine), "rows": rows,
+               "runs": runs, "p_tol": tol, "settle": settle, "noise_std": model.noise_std, "seed": seed,
+               "recipe": model.recipe.to_dict(), "timings": {}}
+    description = (
+        f"Sensor readings simulated from each test trajectory's true fields (noise std {model.noise_std:g}, seed "
+        f"{seed}), the parameter changing along some of them; every estimate of p is scored against the true p at "
+        f"each step, the known-p KF runs at the true p(t)"
+        + (", and the adaptive filters run once more with the constant-p model of p (`changing` off)" if changes
+           else "; the model's filters take p for constant (fit with `--preset changing` for a p that changes)")
+        + f". The model's training range is [{lo:g}, {hi:g}]. Re-acquisition: the time from a jump to the last step "
+        f"at which |p-hat - p| > {tol:.3g} (0.01 of the range) before the next change. Settled: more than "
+        f"{settle:g} time units (a tenth of a run) after the start and after each change. "
+        + "; ".join(f"{r['scenario']}: {r['kind']}, p {r['param_start']:g} -> {r['param_end']:g}"
+                    + (f" (changes at t = {', '.join(f'{c:g}' for c in r['changes'][:5])}"
+                       + (" ...)" if len(r["changes"]) > 5 else ")") if r["changes"] else "")
+                    for r in runs) + ".")
+    summary = drift_markdown("Twin experiment: a parameter that changes", description, rows, None, scenarios,
+                             scored["labels"])
+    write_results(out, results, series, "")
+    if figures:
+        drift_figures(out / "series.nc", out / "figures")
+    results["timings"]["total_s"] = time.perf_counter() - t_start
+    write_results(out, results, series, summary)
     log(f"results written to {out} in {results['timings']['total_s']:.1f} s")
     return results
