@@ -60,12 +60,12 @@ def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: st
     if test.n_space != model.sensors.n_state:
         raise DataError(f"the test data has {test.n_space} values per snapshot, the model {model.sensors.n_state}")
     _warn_outside(model, test)
+    if model.models.polytopic.n_params is not None or test.n_params is not None:
+        # per component, without figures (these draw one p); a p that changes is a scalar one
+        return _evaluate_vector(model, test, out, seed=seed, engine=engine, overwrite=overwrite, log=log)
     if test.varying.any():  # scored against p(t) at every step
         return _evaluate_changing(model, test, out, seed=seed, engine=engine, overwrite=overwrite, figures=figures,
                                   log=log)
-    if model.models.polytopic.n_params is not None or test.n_params is not None:
-        # per component, without figures (these draw one p)
-        return _evaluate_vector(model, test, out, seed=seed, engine=engine, overwrite=overwrite, log=log)
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
     lo, hi = model.models.polytopic.p_range
