@@ -7,8 +7,10 @@ What an embedded controller calls::
     for y_k in sensor_stream:                        # (m,) per call, NaN = sensor missing
         state, e = online.step(state, y_k)           # e.x, e.x_var, e.p, e.p_var, e.nis, e.n_reported, e.innovation
 
-``spec`` is an :class:`~dualest.estimators.EstimatorSpec` (e.g. ``model.spec("jkf")`` of a fitted
-:class:`dualest.model.Model`) and ``params`` the parameter pytree it runs on
+From a fitted :class:`dualest.model.Model`, ``state = model.estimator("jkf").online()`` is the prior with
+everything ``model.run`` reports (the model's own error in p included in ``p_var``).  In general,
+``spec`` is an :class:`~dualest.estimators.EstimatorSpec` (e.g. ``model.spec("jkf")``) and ``params`` the
+parameter pytree it runs on
 (:func:`dualest.estimators.params_for`; ``model.params.adaptive`` for the jKF and the mKF,
 ``model.params.robust`` for rROM-KF).  ``step`` is pure: it returns a new state and never
 modifies the one it is given, so a state can be kept, copied or replayed.  The sequence of
