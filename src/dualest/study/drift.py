@@ -222,6 +222,8 @@ def drift_markdown(title: str, description: str, rows: list[dict], claims: list[
     if claims is not None:
         lines += ["", f"## Targets ({sum(c['ok'] for c in claims)} of {len(claims)} met)", "",
                   "| scenario | estimator | what | value | target | met |", "|---|---|---|---|---|---|"]
+    jumps = any(sc.kind == "jump" for sc in scenarios)  # the columns only where some scenario has them
+    ramps = any(sc.kind == "ramp" and sc.rate for sc in scenarios)
     for c in claims or ():
         v = c["value"]
         vs = "never" if not np.isfinite(v) else f"{v:.3g}"
@@ -231,9 +233,9 @@ def drift_markdown(title: str, description: str, rows: list[dict], claims: list[
         lines += ["", f"## {sc.name} ({sc.kind}" + (f", changes at t = {', '.join(f'{c:g}' for c in sc.changes)}"
                                                   if sc.changes else "") + ")", "",
                   "| estimator | rel. MSE (mean) | last third | worst ratio to rROM-KF | final max abs p error "
-                  "| mean abs p error (settled) | 95% coverage (settled) | re-acquisition max / median "
-                  f"({unit}) | ramp lag |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| mean abs p error (settled) | 95% coverage (settled) |"
+                  + (f" re-acquisition max / median ({unit}) |" if jumps else "") + (" ramp lag |" if ramps else ""),
+                  "|---|---|---|---|---|---|---|" + "---|" * (jumps + ramps)]
         for r in (r for r in rows if r["scenario"] == sc.name):
             def f(k, spec=".3g"):
                 v = r.get(k)
@@ -244,7 +246,8 @@ def drift_markdown(title: str, description: str, rows: list[dict], claims: list[
                             for q in r.get("reacquisition", []))
             lines.append(f"| {labels.get(r['estimator'], r['estimator'])} | {f('rel_mse_mean', '.2e')} | "
                          f"{f('rel_mse_last_third', '.2e')} | {f('ratio_to_rrom_max')} | {f('p_final_abs_error_max')} | "
-                         f"{f('p_abs_error_mean')} | {f('p_coverage_95_quiet', '.1%')} | {re_} | {f('ramp_lag')} |")
+                         f"{f('p_abs_error_mean')} | {f('p_coverage_95_quiet', '.1%')} |"
+                         + (f" {re_} |" if jumps else "") + (f" {f('ramp_lag')} |" if ramps else ""))
     return "\n".join(lines) + "\n"
 
 
