@@ -205,3 +205,18 @@ def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_
         assert row["reacquisition"][0]["max"] == pytest.approx(expect)
         assert row["p_final_abs_error_max"] == pytest.approx(abs(ph[-1] - 1.1))
     assert "## trajectory-1 (jump, changes at t = 15)" in (tmp_path / "ev" / "summary.md").read_text()
+
+
+def test_evaluate_warns_about_a_changing_parameter_that_leaves_the_training_range(files, tmp_path):
+    """The range check reads the whole series of a run whose parameter changes, not its first value."""
+    d, _ = files
+    x, y, t, _ = _field(1.0)
+    speed = np.where(t >= 15.0, 1.9, 0.6)
+    u = np.where(t[:, None, None] >= 15.0, _field(1.1, phase=0.5)[3], _field(0.6, phase=0.5)[3])
+    xr.Dataset({"u": (("trajectory", "time", "x", "y"), np.stack([_field(0.9)[3], u]))},
+               coords={"speed": (("trajectory", "time"), np.stack([np.full(t.size, 0.9), speed])), "time": t,
+                       "x": x, "y": y}).to_netcdf(tmp_path / "far.nc", engine="h5netcdf")
+    res = cli("evaluate", d / "model.h5", tmp_path / "far.nc", "--param", "speed", "--out", tmp_path / "ev",
+              "--no-figures")
+    assert res.returncode == 0, res.stderr
+    assert "test runs [1] have p = [1.9], outside the model's training range [0.5, 1.5]" in res.stderr, res.stderr
