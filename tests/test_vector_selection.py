@@ -255,6 +255,11 @@ def test_cli_evaluate_takes_a_vector_model(tmp_path):
     scalar = TrajectorySet(test.snapshots, tests[:, 0], 0.1)
     with pytest.raises(DataError, match="2 component"):
         evaluate_model(model, scalar, tmp_path / "ev3")
+    series = np.repeat(tests[:, :1], test.n_time, axis=1)
+    series[:, test.n_time // 2:] += 0.1  # a scalar p that changes: refused by the same check, not scored
+    changing = TrajectorySet(test.snapshots, tests[:, 0], 0.1, param_series=series)
+    with pytest.raises(DataError, match="2 component"):
+        evaluate_model(model, changing, tmp_path / "ev4")
 
 
 def test_online_steps_report_the_model_error_per_component_as_the_batch_run():

@@ -36,7 +36,7 @@ def _warn_outside(model, test: TrajectorySet) -> None:
     """A :class:`DualestWarning` naming the test runs whose parameter (any component) is outside the training range."""
     lo, hi = (np.asarray(v, dtype=float) for v in model.models.polytopic.p_range)
     p = np.asarray(test.params, dtype=float).reshape(test.n_traj, -1)
-    if test.param_series is not None:  # a parameter that changes: its lowest value where below the range, else its highest
+    if test.param_series is not None and lo.size == 1:  # a p that changes: its lowest value where below the range, else its highest
         s = np.asarray(test.param_series, dtype=float)
         p = np.where(s.min(axis=1) < lo.item(), s.min(axis=1), s.max(axis=1))[:, None]
     outside = np.flatnonzero(np.any((p < lo.reshape(-1)) | (p > hi.reshape(-1)), axis=1))
@@ -53,7 +53,8 @@ def _warn_outside(model, test: TrajectorySet) -> None:
 def evaluate_model(model, test: TrajectorySet, out, *, seed: int = 0, engine: str = "numba", overwrite: bool = False,
                    figures: bool = True, log=lambda s: None) -> dict:
     """The twin experiment of ``model`` on ``test`` into the folder ``out``; returns the results dict.  A vector
-    parameter is scored per component (:mod:`dualest.evaluate.vector`; no figures)."""
+    parameter is scored per component (:mod:`dualest.evaluate.vector`; no figures); test runs whose parameter
+    changes along them (``test.param_series``) against p(t) at every step (:func:`_evaluate_changing`)."""
     from ..data.points import grid_points
     from ..plots import twin_figures
 
