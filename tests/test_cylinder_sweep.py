@@ -56,6 +56,25 @@ def test_repeated_points_cannot_continue(tmp_path):
         cyl.simulate_cylinder(CFG, [60.0, 60.0], tmp_path, seeds=1, progress=False)
 
 
+def test_a_run_that_settles_just_before_its_end_is_too_short_not_an_error(tmp_path, monkeypatch):
+    """A continued case near the shedding threshold can settle a few periods before its first run ends (measured:
+    Re 52.5 from 60 settled 11.6 time units before its end): that is a run to extend (RunTooShortError with the end
+    time it needs), not a failed Strouhal measurement on the little signal after it."""
+    from dualest.errors import RunTooShortError
+    from dualest.systems.cylinder import runs
+
+    cfg = cyl.CylinderConfig()
+    t = np.arange(1030.05, 1168.0 + 1e-9, cfg.dt)
+    cl = 0.03 * np.sin(2 * np.pi * 0.127 * t) * (1 - np.exp(-(t - 1030.0) / 30.0))
+    monkeypatch.setattr(runs, "lift_coefficient", lambda case: (t, cl))
+    monkeypatch.setattr(runs, "settled_time", lambda *a, **k: 1156.38)
+    monkeypatch.setattr(runs, "probe_velocity", lambda case: (t, np.zeros((t.size, 3, 2))))  # no crossing at all
+    monkeypatch.setattr(runs, "snapshot_times", lambda case: np.arange(1030.0, 1168.0 + 1e-9, cfg.sample_interval))
+    with pytest.raises(RunTooShortError, match="only 47 snapshots after the transient") as info:
+        runs.postprocess_case(tmp_path, cfg, 52.5)
+    assert info.value.needed_end_time == pytest.approx(1156.38 + (cfg.n_snapshots + 1) * cfg.sample_interval)
+
+
 def test_continued_key_and_name():
     key = cyl.config_hash(CFG, 100.0)
     name = cyl.case_name(CFG, 99.0, 0.0, (100.0, key))

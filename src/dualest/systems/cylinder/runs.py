@@ -137,11 +137,7 @@ def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: floa
         settle = exc.estimated_time if exc.estimated_time is not None else t0 + 1.5 * (float(t[-1]) - t0)
         need = max(settle, float(t[-1]) + 10.0) + (cfg.n_snapshots + 4) * cfg.sample_interval
         raise RunTooShortError(f"{case}: {exc}", need) from None
-    m = t >= t_set
-    st = strouhal(t[m], cl[m])
-    tp, up = probe_velocity(case)
-    mp = tp >= t_set
-    st_probe = strouhal(tp[mp], up[mp, 0, 1])
+    # the snapshots first: a run that settled just before its end has too little signal after it for a frequency
     avail = snapshot_times(case)
     kept = avail[avail >= t_set - 1e-9][: cfg.n_snapshots]
     if len(kept) < cfg.n_snapshots:
@@ -151,6 +147,11 @@ def postprocess_case(case: str | os.PathLike[str], cfg: CylinderConfig, Re: floa
             f"need {cfg.n_snapshots}: set end_time >= {need:.0f}",
             need,
         )
+    m = t >= t_set
+    st = strouhal(t[m], cl[m])
+    tp, up = probe_velocity(case)
+    mp = tp >= t_set
+    st_probe = strouhal(tp[mp], up[mp, 0, 1])
     return CylinderRun(
         Re=float(Re), alpha=alpha, case=case, config_hash=config_hash(cfg, Re, alpha),
         n_cells=mesh_cell_count(cfg),
