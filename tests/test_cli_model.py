@@ -164,6 +164,18 @@ def test_evaluate_warns_about_test_runs_outside_the_training_range(files, tmp_pa
     assert "UserWarning" not in res.stderr
 
 
+def _jump_file(path, high):
+    """A user's test file with the speed on (trajectory, time): run 0 at 0.9, run 1 jumping 0.6 -> ``high`` at t = 15
+    (its field that of 1.1 after the jump); returns the times and run 1's speed."""
+    x, y, t, _ = _field(1.0)
+    speed = np.where(t >= 15.0, high, 0.6)
+    u = np.where(t[:, None, None] >= 15.0, _field(1.1, phase=0.5)[3], _field(0.6, phase=0.5)[3])
+    xr.Dataset({"u": (("trajectory", "time", "x", "y"), np.stack([_field(0.9)[3], u]))},
+               coords={"speed": (("trajectory", "time"), np.stack([np.full(t.size, 0.9), speed])), "time": t,
+                       "x": x, "y": y}).to_netcdf(path, engine="h5netcdf")
+    return t, speed
+
+
 def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_scores_against_it(files, tmp_path):
     """A user's test file with the parameter on (trajectory, time) (a run whose speed jumps): read as the true p at
     every snapshot (not as a vector parameter of one component per time step); evaluate scores every estimate of p
@@ -171,12 +183,7 @@ def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_
     from dualest.data import read_dataset
 
     d, _ = files
-    x, y, t, _ = _field(1.0)
-    speed = np.where(t >= 15.0, 1.1, 0.6)
-    u = np.where(t[:, None, None] >= 15.0, _field(1.1, phase=0.5)[3], _field(0.6, phase=0.5)[3])
-    xr.Dataset({"u": (("trajectory", "time", "x", "y"), np.stack([_field(0.9)[3], u]))},
-               coords={"speed": (("trajectory", "time"), np.stack([np.full(t.size, 0.9), speed])), "time": t,
-                       "x": x, "y": y}).to_netcdf(tmp_path / "jump.nc", engine="h5netcdf")
+    t, speed = _jump_file(tmp_path / "jump.nc", 1.1)
     ts = read_dataset(tmp_path / "jump.nc", param="speed")
     assert ts.n_params is None and ts.params.tolist() == [0.9, 0.6]
     np.testing.assert_array_equal(ts.param_series[1], speed)
@@ -210,12 +217,7 @@ def test_a_parameter_given_at_every_snapshot_is_read_as_its_series_and_evaluate_
 def test_evaluate_warns_about_a_changing_parameter_that_leaves_the_training_range(files, tmp_path):
     """The range check reads the whole series of a run whose parameter changes, not its first value."""
     d, _ = files
-    x, y, t, _ = _field(1.0)
-    speed = np.where(t >= 15.0, 1.9, 0.6)
-    u = np.where(t[:, None, None] >= 15.0, _field(1.1, phase=0.5)[3], _field(0.6, phase=0.5)[3])
-    xr.Dataset({"u": (("trajectory", "time", "x", "y"), np.stack([_field(0.9)[3], u]))},
-               coords={"speed": (("trajectory", "time"), np.stack([np.full(t.size, 0.9), speed])), "time": t,
-                       "x": x, "y": y}).to_netcdf(tmp_path / "far.nc", engine="h5netcdf")
+    _jump_file(tmp_path / "far.nc", 1.9)
     res = cli("evaluate", d / "model.h5", tmp_path / "far.nc", "--param", "speed", "--out", tmp_path / "ev",
               "--no-figures")
     assert res.returncode == 0, res.stderr
