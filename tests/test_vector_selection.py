@@ -253,13 +253,14 @@ def test_cli_evaluate_takes_a_vector_model(tmp_path):
     again = evaluate_model(model, test, tmp_path / "ev2")
     assert again["rows"] == res["rows"]
     scalar = TrajectorySet(test.snapshots, tests[:, 0], 0.1)
-    with pytest.raises(DataError, match="2 component"):
-        evaluate_model(model, scalar, tmp_path / "ev3")
     series = np.repeat(tests[:, :1], test.n_time, axis=1)
     series[:, test.n_time // 2:] += 0.1  # a scalar p that changes: refused by the same check, not scored
     changing = TrajectorySet(test.snapshots, tests[:, 0], 0.1, param_series=series)
-    with pytest.raises(DataError, match="2 component"):
-        evaluate_model(model, changing, tmp_path / "ev4")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # refused in one error, without a range warning of one component against two
+        for k, data in enumerate((scalar, changing)):
+            with pytest.raises(DataError, match="2 component"):
+                evaluate_model(model, data, tmp_path / f"ev{3 + k}")
 
 
 def test_online_steps_report_the_model_error_per_component_as_the_batch_run():

@@ -34,6 +34,8 @@ def _refs(test: TrajectorySet) -> References:
 
 def _warn_outside(model, test: TrajectorySet) -> None:
     """A :class:`DualestWarning` naming the test runs whose parameter (any component) is outside the training range."""
+    if (test.n_params or 1) != (model.models.polytopic.n_params or 1):
+        return  # another parameter: refused by the evaluation, not compared with this range
     lo, hi = (np.asarray(v, dtype=float) for v in model.models.polytopic.p_range)
     p = np.asarray(test.params, dtype=float).reshape(test.n_traj, -1)
     if test.param_series is not None and lo.size == 1:  # a p that changes: its lowest value where below the range, else its highest
