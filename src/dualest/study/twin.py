@@ -22,14 +22,16 @@ from .runner import score_model
 
 
 def _refs(test: TrajectorySet) -> References:
-    """The test trajectories as references, numbered by their parameter (scalar or vector)."""
+    """The test trajectories as references, numbered by their parameter (scalar or vector; a scalar one's series
+    where it changes along them)."""
     p = np.asarray(test.params, dtype=float)
     rows = p.reshape(len(p), -1)
     ic = np.zeros(test.n_traj, dtype=int)
     for v in np.unique(rows, axis=0):
         sel = np.flatnonzero(np.all(rows == v, axis=1))
         ic[sel] = np.arange(len(sel))
-    return References(test.snapshots, p, np.arange(test.n_traj), np.zeros(test.n_traj, dtype=int), ic, test.n_time)
+    return References(test.snapshots, p, np.arange(test.n_traj), np.zeros(test.n_traj, dtype=int), ic, test.n_time,
+                      traj_param_series=test.param_series)
 
 
 def _warn_outside(model, test: TrajectorySet) -> None:
@@ -192,9 +194,7 @@ def _evaluate_changing(model, test: TrajectorySet, out, *, seed: int = 0, engine
 
     t_start = time.perf_counter()
     out = prepare_out_dir(Path(out), overwrite)
-    n = test.n_traj
-    refs = References(test.snapshots, np.asarray(test.params, dtype=float), np.arange(n), np.zeros(n, dtype=int),
-                      np.zeros(n, dtype=int), test.n_time, traj_param_series=test.param_series)
+    n, refs = test.n_traj, _refs(test)
     scenarios = [scenario_of(f"trajectory-{i}", test.param_series[i], test.dt) for i in range(n)]
     lo, hi = model.models.polytopic.p_range
     tol, settle = 0.01 * (hi - lo), 0.1 * test.n_time * test.dt
