@@ -38,7 +38,6 @@ from .signals import settled_time, strouhal, williamson_strouhal
 
 __all__ = [
     "CaseTask",
-    "CylinderGrid",
     "CylinderRun",
     "continuation_plan",
     "RunTooShortError",
@@ -47,7 +46,6 @@ __all__ = [
     "run_key",
     "run_point",
     "simulate_cylinder",
-    "simulate_cylinder_grid",
 ]
 
 FloatArray = NDArray[np.float64]
